@@ -1,0 +1,5 @@
+"""Allow ``python -m payloadstl``."""
+
+from payloadstl.cli import main
+
+raise SystemExit(main())
