@@ -24,6 +24,7 @@ functions.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 
@@ -257,11 +258,11 @@ class _Evaluator:
                 if e.name == "sqrt":
                     return self._finite(np.sqrt(args[0]), e)
                 if e.name == "min":
-                    return np.minimum.reduce(args)
+                    return functools.reduce(np.minimum, args)
                 if e.name == "max":
-                    return np.maximum.reduce(args)
+                    return functools.reduce(np.maximum, args)
                 if e.name == "norminf":
-                    return np.maximum.reduce([np.abs(a) for a in args])
+                    return functools.reduce(np.maximum, [np.abs(a) for a in args])
                 half = len(args) // 2  # dist
                 total = 0.0
                 for p, c in zip(args[:half], args[half:], strict=True):
