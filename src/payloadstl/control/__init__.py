@@ -1,0 +1,1 @@
+"""Controllers: UAV inner loops, and (later) the HOCBF-QP mission controller."""

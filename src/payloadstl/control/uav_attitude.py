@@ -1,0 +1,169 @@
+"""Per-UAV inner loop: track a desired world force with thrust and attitude, mix to rotors.
+
+Runs at the physics rate, like an onboard autopilot. For UAV i with desired force F
+(world, N):
+
+- thrust ``T = F . (R e_z)``, the projection on the current body z axis (>= 0);
+- desired attitude ``R_d`` with body z along F and yaw held at ``yaw_ref``;
+- geometric control on SO(3) (Lee, Leok, McClamroch 2010):
+  ``tau = -k_R e_R - k_w w + w x J w`` with ``e_R = vee(R_d^T R - R^T R_d) / 2``;
+- "+" mixing to four rotor thrusts, clipped to ``[0, k_f w_max^2]``.
+
+:class:`RotorBank` is the physics side: first-order lag of rotor speed with the RotorS
+time constants (faster up than down), thrust ``k_f w^2`` and yaw moment
+``k_m k_f w^2``.
+
+The hot path uses scalar Python on flat UAV states ``[qw, qx, qy, qz, p, q, r]``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from payloadstl.params import RotorParams, UAVParams
+
+
+@dataclass(frozen=True)
+class InnerLoopGains:
+    """Natural frequencies (rad/s) and damping ratio of the attitude loop.
+
+    Gains follow as ``k_R = J w_n^2``, ``k_w = 2 zeta J w_n`` per axis (diagonal of J).
+    """
+
+    omega_roll_pitch: float = 16.0
+    omega_yaw: float = 5.0
+    damping: float = 1.0
+
+
+def mix(rotor: RotorParams, thrust: float, tx: float, ty: float, tz: float) -> tuple[float, float, float, float]:
+    """Rotor thrusts (N) giving total thrust (N) and body torques (N m), "+" layout, unclipped."""
+    a = 0.25 * thrust
+    bx = tx / (2.0 * rotor.arm_length)
+    by = ty / (2.0 * rotor.arm_length)
+    c = tz / (4.0 * rotor.moment_constant)
+    return (a - by + c, a + bx - c, a + by + c, a - bx - c)
+
+
+def unmix(rotor: RotorParams, f: Sequence[float]) -> tuple[float, float, float, float]:
+    """(thrust N, tau_x, tau_y, tau_z N m) of rotor thrusts ``f`` (4,), "+" layout."""
+    f0, f1, f2, f3 = f
+    arm, km = rotor.arm_length, rotor.moment_constant
+    return (f0 + f1 + f2 + f3, arm * (f1 - f3), arm * (f2 - f0), km * (f0 - f1 + f2 - f3))
+
+
+class InnerLoop:
+    """Thrust-vector tracking controller of one UAV.
+
+    Parameters
+    ----------
+    uav : UAVParams
+    gains : InnerLoopGains, optional
+    """
+
+    def __init__(self, uav: UAVParams, gains: InnerLoopGains | None = None) -> None:
+        self.uav = uav
+        self.gains = gains or InnerLoopGains()
+        g = self.gains
+        jx, jy, jz = uav.inertia[0][0], uav.inertia[1][1], uav.inertia[2][2]
+        self._j = uav.inertia
+        self._kr = (jx * g.omega_roll_pitch**2, jy * g.omega_roll_pitch**2, jz * g.omega_yaw**2)
+        self._kw = (
+            2 * g.damping * jx * g.omega_roll_pitch,
+            2 * g.damping * jy * g.omega_roll_pitch,
+            2 * g.damping * jz * g.omega_yaw,
+        )
+        self.f_max = uav.rotor.max_thrust
+
+    def rotor_thrusts(
+        self, x: Sequence[float], force: Sequence[float], yaw_ref: float
+    ) -> tuple[float, float, float, float]:
+        """Commanded rotor thrusts (N, clipped) for flat state ``x`` and world force ``force``."""
+        qw, qx, qy, qz, p, q, r = x
+        xx, yy, zz = qx * qx, qy * qy, qz * qz
+        xy, xz, yz = qx * qy, qx * qz, qy * qz
+        wx, wy, wz = qw * qx, qw * qy, qw * qz
+        r00, r01, r02 = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
+        r10, r11, r12 = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
+        r20, r21, r22 = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
+        fx, fy, fz = force
+        thrust = fx * r02 + fy * r12 + fz * r22
+        if thrust < 0.0:
+            thrust = 0.0
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if norm > 1e-9:
+            b3x, b3y, b3z = fx / norm, fy / norm, fz / norm
+        else:
+            b3x, b3y, b3z = 0.0, 0.0, 1.0
+        cy, sy = math.cos(yaw_ref), math.sin(yaw_ref)
+        # b2 = b3 x b1c, normalised; b1 = b2 x b3
+        b2x, b2y, b2z = -b3z * sy, b3z * cy, b3x * sy - b3y * cy
+        n2 = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z)
+        if n2 < 1e-9:  # force along the yaw heading: keep the current body x
+            b2x, b2y, b2z = b3y * r20 - b3z * r10, b3z * r00 - b3x * r20, b3x * r10 - b3y * r00
+            n2 = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z)
+        b2x, b2y, b2z = b2x / n2, b2y / n2, b2z / n2
+        b1x, b1y, b1z = b2y * b3z - b2z * b3y, b2z * b3x - b2x * b3z, b2x * b3y - b2y * b3x
+        # M = Rd^T R; e_R = vee(M - M^T) / 2
+        m01 = b1x * r01 + b1y * r11 + b1z * r21
+        m02 = b1x * r02 + b1y * r12 + b1z * r22
+        m10 = b2x * r00 + b2y * r10 + b2z * r20
+        m12 = b2x * r02 + b2y * r12 + b2z * r22
+        m20 = b3x * r00 + b3y * r10 + b3z * r20
+        m21 = b3x * r01 + b3y * r11 + b3z * r21
+        erx, ery, erz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
+        j = self._j
+        hx = j[0][0] * p + j[0][1] * q + j[0][2] * r
+        hy = j[1][0] * p + j[1][1] * q + j[1][2] * r
+        hz = j[2][0] * p + j[2][1] * q + j[2][2] * r
+        kr, kw = self._kr, self._kw
+        tx = -kr[0] * erx - kw[0] * p + (q * hz - r * hy)
+        ty = -kr[1] * ery - kw[1] * q + (r * hx - p * hz)
+        tz = -kr[2] * erz - kw[2] * r + (p * hy - q * hx)
+        fmax = self.f_max
+        out = mix(self.uav.rotor, thrust, tx, ty, tz)
+        return tuple(0.0 if f < 0.0 else fmax if f > fmax else f for f in out)  # type: ignore[return-value]
+
+
+class RotorBank:
+    """Rotor speeds of N UAVs x 4 rotors with the asymmetric first-order lag of RotorS.
+
+    Parameters
+    ----------
+    uavs : sequence of UAVParams
+    lag : bool
+        False makes rotors reach the commanded speed at once (for cross-checks).
+    """
+
+    def __init__(self, uavs: Sequence[UAVParams], lag: bool = True) -> None:
+        self.uavs = tuple(uavs)
+        self.lag = lag
+        self.speeds = [[0.0] * 4 for _ in self.uavs]
+        self._decay: tuple[float, float] | None = None
+        self._dt = -1.0
+
+    def set_thrusts(self, thrusts: Sequence[Sequence[float]]) -> None:
+        """Set rotor speeds so that rotor thrusts equal ``thrusts`` (N, 4) now."""
+        for k, (uav, fs) in enumerate(zip(self.uavs, thrusts, strict=True)):
+            kf = uav.rotor.thrust_constant
+            self.speeds[k] = [math.sqrt(max(0.0, f) / kf) for f in fs]
+
+    def thrusts(self) -> list[list[float]]:
+        """Current rotor thrusts, N, (N, 4)."""
+        return [[u.rotor.thrust_constant * w * w for w in ws] for u, ws in zip(self.uavs, self.speeds, strict=True)]
+
+    def step(self, commands: Sequence[Sequence[float]], dt: float) -> None:
+        """Advance rotor speeds by ``dt`` (s) toward the speeds giving thrust ``commands`` (N)."""
+        for k, (uav, fs) in enumerate(zip(self.uavs, commands, strict=True)):
+            rotor = uav.rotor
+            kf, wmax = rotor.thrust_constant, rotor.max_rotor_speed
+            up = 1.0 - math.exp(-dt / rotor.time_constant_up) if self.lag else 1.0
+            down = 1.0 - math.exp(-dt / rotor.time_constant_down) if self.lag else 1.0
+            ws = self.speeds[k]
+            for j in range(4):
+                target = math.sqrt(max(0.0, fs[j]) / kf)
+                if target > wmax:
+                    target = wmax
+                w = ws[j]
+                ws[j] = w + (target - w) * (up if target > w else down)

@@ -1,0 +1,130 @@
+"""Feedback linearisation of the payload position and allocation to UAV forces.
+
+With ``ubar_i = R0^T F_i`` (UAV forces in payload axes) the payload's world acceleration
+is ``r0'' = d(x) + Delta(x) ubar`` with (DESIGN.md, paper eq. r_b_delta)::
+
+    d(x)     = R0 (P11 b0_top + P12 b0_bottom),     Delta(x) = R0 (P11 S1 + P12 S2),
+    [P11 P12] = first three rows of M^-1,  S1 = [I ... I],  S2 = [hat(s_1) ... hat(s_N)].
+
+Two allocations turn a desired payload acceleration ``v`` (world, m/s^2) into UAV forces
+(world, N, shape (N, 3)), both implementing :class:`Allocation`:
+
+- :class:`TranslationalAllocation`, the paper's: ``ubar = pinv(Delta) (v - d)``
+  (the paper prints ``pinv(Delta) v - d``, a slip). The payload attitude is then zero
+  dynamics, undamped.
+- :class:`SixDofAllocation`, the default: ``ubar = pinv(B) (M [R0^T v; w'_des] - b0)``,
+  which also tracks an angular acceleration from an attitude PD (level, yaw hold). Needs
+  rank B = 6 (N >= 3 attachments not on one line).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from payloadstl.errors import ParameterError
+from payloadstl.model.payload import PayloadModel, PayloadState
+from payloadstl.model.rigid_body import euler_zyx_to_matrix, vee
+
+
+def drift_and_gain(model: PayloadModel, state: PayloadState) -> tuple[np.ndarray, np.ndarray]:
+    """``(d(x) (3,), Delta(x) (3, 3N))`` with ``r0'' = d + Delta ubar`` (world frame)."""
+    minv_top = model.mass_matrix_inv[:3]
+    r = state.rotation
+    d = r @ (minv_top @ model.b0(state))
+    delta = r @ (minv_top @ model.B)
+    return d, delta
+
+
+class Allocation(Protocol):
+    """Maps a desired payload acceleration to UAV forces."""
+
+    name: str
+
+    def forces(self, state: PayloadState, v: np.ndarray) -> np.ndarray:
+        """UAV forces, world frame, N, shape (N, 3), for desired ``r0'' = v`` (world, (3,))."""
+        ...
+
+
+class TranslationalAllocation:
+    """The paper's allocation ``ubar = pinv(Delta(x)) (v - d(x))``: min-norm forces."""
+
+    name = "translational"
+
+    def __init__(self, model: PayloadModel) -> None:
+        self.model = model
+        minv_top = model.mass_matrix_inv[:3]
+        self._d0 = minv_top @ model.B  # Delta = R0 D0, pinv(Delta) = pinv(D0) R0^T
+        self._d0_pinv = np.linalg.pinv(self._d0)
+        self._minv_top = minv_top
+
+    def forces(self, state: PayloadState, v: np.ndarray) -> np.ndarray:
+        r = state.rotation
+        d_body = self._minv_top @ self.model.b0(state)
+        ubar = self._d0_pinv @ (r.T @ np.asarray(v, dtype=float) - d_body)
+        return ubar.reshape(-1, 3) @ r.T
+
+
+@dataclass(frozen=True)
+class AttitudeGains:
+    """Payload attitude PD of the 6-DOF allocation: ``w'_des = -kp e_R - kd w`` (1/s^2, 1/s)."""
+
+    kp: float = 4.0
+    kd: float = 4.0
+
+
+class SixDofAllocation:
+    """``ubar = pinv(B) (M [R0^T v; w'_des] - b0(x))``: tracks v and levels the payload.
+
+    Parameters
+    ----------
+    model : PayloadModel
+    gains : AttitudeGains
+        PD toward the level attitude with yaw ``yaw_ref``.
+    yaw_ref : float
+        Payload yaw to hold, rad.
+    """
+
+    name = "6dof"
+
+    def __init__(self, model: PayloadModel, gains: AttitudeGains | None = None, yaw_ref: float = 0.0) -> None:
+        rank = np.linalg.matrix_rank(model.B)
+        if rank < 6:
+            raise ParameterError(
+                f"6-DOF allocation needs rank(B) = 6 but the {model.n} attachment(s) give "
+                f"rank {rank}: use N >= 3 UAVs not on one line, or allocation = 'translational'"
+            )
+        self.model = model
+        self.gains = gains or AttitudeGains()
+        self.r_ref = euler_zyx_to_matrix(0.0, 0.0, yaw_ref)
+        self._b_pinv = np.linalg.pinv(model.B)
+
+    def angular_acceleration(self, state: PayloadState) -> np.ndarray:
+        """Desired payload angular acceleration, body frame, rad/s^2 (3,)."""
+        r = state.rotation
+        e_r = vee(self.r_ref.T @ r - r.T @ self.r_ref)
+        return -self.gains.kp * e_r - self.gains.kd * state.angular_velocity
+
+    def forces(self, state: PayloadState, v: np.ndarray) -> np.ndarray:
+        r = state.rotation
+        a_des = np.concatenate([r.T @ np.asarray(v, dtype=float), self.angular_acceleration(state)])
+        ubar = self._b_pinv @ (self.model.mass_matrix @ a_des - self.model.b0(state))
+        return ubar.reshape(-1, 3) @ r.T
+
+
+def make_allocation(model: PayloadModel, name: str = "6dof", **kwargs: float) -> Allocation:
+    """Allocation by name: ``"6dof"`` (default) or ``"translational"`` (the paper's)."""
+    if name == "6dof":
+        gains = AttitudeGains(**{k: kwargs[k] for k in ("kp", "kd") if k in kwargs})
+        return SixDofAllocation(model, gains, yaw_ref=kwargs.get("yaw_ref", 0.0))
+    if name == "translational":
+        return TranslationalAllocation(model)
+    raise ParameterError(f"allocation must be '6dof' or 'translational', got {name!r}")
+
+
+def tilt_deg(state: PayloadState) -> float:
+    """Angle between the payload's z axis and the world vertical, degrees."""
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(state.rotation[2, 2])))))

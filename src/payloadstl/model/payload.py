@@ -1,0 +1,422 @@
+"""Rigid-body dynamics of N UAVs on rigid vertical rods carrying a payload.
+
+The paper's equations (v_0), (w_0), (w_i), in the z-up world frame, with the lever arm
+corrected to ``s_i = rho_i + l_i e_z`` (see DESIGN.md and docs/model.md). Each UAV is
+joined to its rod by a ball joint at its centre of mass, so for the payload it is a
+point mass ``m_i`` rigidly at ``s_i`` whose force ``F_i`` (world frame) acts there; its
+attitude is decoupled: ``J_i w_i' + w_i x J_i w_i = tau_i``.
+
+With ``a = R0^T r0''`` (world acceleration in payload axes) and ``w`` the payload's body
+angular velocity, Newton-Euler about the payload CoM reads ::
+
+    M [a; w'] = b0(x) + B ubar,      ubar_i = R0^T F_i,
+    M  = [[m_T I, -m_T hat(c)], [m_T hat(c), Jbar]],      c = sum m_i s_i / m_T,
+    b0 = [m_T g_b - m_T w x (w x c);  m_T c x g_b - w x Jbar w],   g_b = R0^T g,
+    B  = [I ... I; hat(s_1) ... hat(s_N)],    Jbar = J0 - sum m_i hat(s_i)^2.
+
+M and B are constant. The hot path (RK4 at 1 kHz) is written in scalar Python: numpy's
+per-call overhead on 3-vectors costs more than the arithmetic (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from payloadstl.errors import ParameterError
+from payloadstl.model.rigid_body import (
+    euler_zyx_to_matrix,
+    hat,
+    is_rotation,
+    matrix_to_euler_zyx,
+    matrix_to_quat,
+    quat_to_matrix,
+)
+from payloadstl.params import SystemParams
+
+
+def _readonly(a: object, shape: tuple[int, ...], name: str) -> np.ndarray:
+    arr = np.array(a, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class PayloadState:
+    """State of the payload and its N UAVs.
+
+    Attributes
+    ----------
+    position : ndarray (3,)
+        Payload CoM in the world frame (z up), m.
+    rotation : ndarray (3, 3)
+        Payload attitude, body -> world.
+    velocity : ndarray (3,)
+        Payload CoM velocity, world frame, m/s.
+    angular_velocity : ndarray (3,)
+        Payload angular velocity, payload body frame, rad/s.
+    uav_rotations : ndarray (N, 3, 3)
+        UAV attitudes, UAV body -> world.
+    uav_angular_velocities : ndarray (N, 3)
+        UAV angular velocities, each in its body frame, rad/s.
+    """
+
+    position: np.ndarray
+    rotation: np.ndarray
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+    uav_rotations: np.ndarray
+    uav_angular_velocities: np.ndarray
+
+    def __post_init__(self) -> None:
+        rot = np.asarray(self.uav_rotations, dtype=float)
+        n = rot.shape[0] if rot.ndim == 3 else -1
+        object.__setattr__(self, "position", _readonly(self.position, (3,), "position"))
+        object.__setattr__(self, "rotation", _readonly(self.rotation, (3, 3), "rotation"))
+        object.__setattr__(self, "velocity", _readonly(self.velocity, (3,), "velocity"))
+        object.__setattr__(
+            self, "angular_velocity", _readonly(self.angular_velocity, (3,), "angular_velocity")
+        )
+        object.__setattr__(
+            self, "uav_rotations", _readonly(self.uav_rotations, (max(n, 0), 3, 3), "uav_rotations")
+        )
+        object.__setattr__(
+            self,
+            "uav_angular_velocities",
+            _readonly(self.uav_angular_velocities, (max(n, 0), 3), "uav_angular_velocities"),
+        )
+        if n < 1:
+            raise ValueError("uav_rotations must have shape (N, 3, 3) with N >= 1")
+        if not is_rotation(self.rotation, 1e-6):
+            raise ValueError("rotation is not a rotation matrix")
+        for k in range(n):
+            if not is_rotation(self.uav_rotations[k], 1e-6):
+                raise ValueError(f"uav_rotations[{k}] is not a rotation matrix")
+
+    @classmethod
+    def hover(
+        cls, params: SystemParams, position: Sequence[float] = (0.0, 0.0, 1.0), yaw: float = 0.0
+    ) -> PayloadState:
+        """At rest, level, at ``position`` (m, world) with payload and UAV yaw ``yaw`` (rad)."""
+        n = params.n_uavs
+        r = euler_zyx_to_matrix(0.0, 0.0, yaw)
+        return cls(
+            position=np.asarray(position, dtype=float),
+            rotation=r,
+            velocity=np.zeros(3),
+            angular_velocity=np.zeros(3),
+            uav_rotations=np.repeat(r[None], n, axis=0),
+            uav_angular_velocities=np.zeros((n, 3)),
+        )
+
+    @property
+    def n_uavs(self) -> int:
+        """Number of UAVs N."""
+        return int(self.uav_rotations.shape[0])
+
+    @property
+    def euler(self) -> tuple[float, float, float]:
+        """Payload (roll, pitch, yaw), Euler ZYX, rad."""
+        return matrix_to_euler_zyx(self.rotation)
+
+    def replace(self, **changes: object) -> PayloadState:
+        """Copy with some fields changed."""
+        fields_ = {
+            "position": self.position,
+            "rotation": self.rotation,
+            "velocity": self.velocity,
+            "angular_velocity": self.angular_velocity,
+            "uav_rotations": self.uav_rotations,
+            "uav_angular_velocities": self.uav_angular_velocities,
+        }
+        fields_.update(changes)
+        return PayloadState(**fields_)  # type: ignore[arg-type]
+
+    # flat representation used by the integrators (quaternions, Python floats)
+    def to_flat(self) -> tuple[list[float], list[list[float]]]:
+        """(payload [r, q, v, w] 13 floats, per-UAV [q, w] 7 floats)."""
+        payload = [
+            *self.position.tolist(),
+            *matrix_to_quat(self.rotation).tolist(),
+            *self.velocity.tolist(),
+            *self.angular_velocity.tolist(),
+        ]
+        uavs = [
+            [*matrix_to_quat(r).tolist(), *w.tolist()]
+            for r, w in zip(self.uav_rotations, self.uav_angular_velocities, strict=True)
+        ]
+        return payload, uavs
+
+    @classmethod
+    def from_flat(cls, payload: Sequence[float], uavs: Sequence[Sequence[float]]) -> PayloadState:
+        """Inverse of :meth:`to_flat`."""
+        return cls(
+            position=np.array(payload[0:3]),
+            rotation=quat_to_matrix(np.array(payload[3:7])),
+            velocity=np.array(payload[7:10]),
+            angular_velocity=np.array(payload[10:13]),
+            uav_rotations=np.array([quat_to_matrix(np.array(u[0:4])) for u in uavs]),
+            uav_angular_velocities=np.array([u[4:7] for u in uavs]),
+        )
+
+
+class PayloadModel:
+    """The payload-UAV equations of motion for a given :class:`SystemParams`.
+
+    Parameters
+    ----------
+    params : SystemParams
+    lever_arm : {"corrected", "paper"}
+        ``"corrected"`` (default) puts each UAV at ``s_i = rho_i + l_i e_z``; ``"paper"``
+        uses ``rho_i`` as the paper's equations (v_0), (w_0) write (for comparison only:
+        it is physically wrong, see docs/model.md).
+    """
+
+    def __init__(self, params: SystemParams, lever_arm: str = "corrected") -> None:
+        if lever_arm not in ("corrected", "paper"):
+            raise ParameterError(f"lever_arm must be 'corrected' or 'paper', got {lever_arm!r}")
+        self.params = params
+        self.lever_arm_mode = lever_arm
+        n = params.n_uavs
+        self.n = n
+        if lever_arm == "corrected":
+            s = params.lever_arms
+        else:
+            s = np.array([u.attachment for u in params.uavs], dtype=float)
+        self.s = s  # (N, 3) payload frame
+        m = np.array([u.mass for u in params.uavs])
+        self.m_uav = m
+        self.m_total = float(params.total_mass)
+        self.c = (m[:, None] * s).sum(axis=0) / self.m_total  # composite CoM, payload frame
+        j0 = np.array(params.payload.inertia)
+        self.j_bar = j0 - sum(mi * hat(si) @ hat(si) for mi, si in zip(m, s, strict=True))
+        mt = self.m_total
+        self.mass_matrix = np.block([[mt * np.eye(3), -mt * hat(self.c)], [mt * hat(self.c), self.j_bar]])
+        self.mass_matrix_inv = np.linalg.inv(self.mass_matrix)
+        self.B = np.hstack([np.vstack([np.eye(3), hat(si)]) for si in s])  # (6, 3N)
+        self.g_world = np.array([0.0, 0.0, -params.gravity])
+        self.uav_inertia = np.array([u.inertia for u in params.uavs])
+        self.uav_inertia_inv = np.linalg.inv(self.uav_inertia)
+        # scalar copies for the hot path
+        self._c = tuple(float(v) for v in self.c)
+        self._jb = tuple(tuple(float(v) for v in row) for row in self.j_bar)
+        self._minv = tuple(tuple(float(v) for v in row) for row in self.mass_matrix_inv)
+        self._s = [tuple(float(v) for v in si) for si in s]
+        self._uj = [tuple(tuple(float(v) for v in row) for row in ji) for ji in self.uav_inertia]
+        self._ujinv = [tuple(tuple(float(v) for v in row) for row in ji) for ji in self.uav_inertia_inv]
+
+    # ---------------------------------------------------------------- kinematics
+    def uav_positions(self, state: PayloadState) -> np.ndarray:
+        """UAV centres of mass in the world frame, m, shape (N, 3): ``r0 + R0 s_i``."""
+        return state.position[None, :] + self.s @ state.rotation.T
+
+    def uav_velocities(self, state: PayloadState) -> np.ndarray:
+        """UAV CoM velocities, world, m/s, shape (N, 3): ``r0' + R0 (w x s_i)``."""
+        w_cross_s = np.cross(state.angular_velocity[None, :], self.s)
+        return state.velocity[None, :] + w_cross_s @ state.rotation.T
+
+    # ---------------------------------------------------------------- dynamics
+    def b0(self, state: PayloadState) -> np.ndarray:
+        """State-dependent part of ``M [a; w'] = b0 + B ubar``, shape (6,)."""
+        r, w = state.rotation, state.angular_velocity
+        g_b = r.T @ self.g_world
+        mt = self.m_total
+        top = mt * g_b - mt * np.cross(w, np.cross(w, self.c))
+        bottom = mt * np.cross(self.c, g_b) - np.cross(w, self.j_bar @ w)
+        return np.concatenate([top, bottom])
+
+    def accelerations(
+        self, state: PayloadState, uav_forces: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Payload ``(r0'' world m/s^2 (3,), w' body rad/s^2 (3,))`` under world forces (N, 3)."""
+        forces = np.asarray(uav_forces, dtype=float).reshape(self.n, 3)
+        ubar = (forces @ state.rotation).reshape(-1)  # R0^T F_i, stacked
+        acc = self.mass_matrix_inv @ (self.b0(state) + self.B @ ubar)
+        return state.rotation @ acc[:3], acc[3:]
+
+    def energy(self, state: PayloadState) -> float:
+        """Total mechanical energy, J: kinetic (payload, UAV masses, UAV spin) + potential."""
+        r, w = state.rotation, state.angular_velocity
+        v_b = r.T @ state.velocity
+        mt = self.m_total
+        kinetic = 0.5 * mt * v_b @ v_b + mt * v_b @ np.cross(w, self.c) + 0.5 * w @ self.j_bar @ w
+        for j, wi in zip(self.uav_inertia, state.uav_angular_velocities, strict=True):
+            kinetic += 0.5 * wi @ j @ wi
+        height = state.position[2] + (r @ self.c)[2]
+        return float(kinetic + mt * self.params.gravity * height)
+
+    def linear_momentum(self, state: PayloadState) -> np.ndarray:
+        """Linear momentum, world, kg m/s: ``m_T (r0' + R0 (w x c))``."""
+        return self.m_total * (state.velocity + state.rotation @ np.cross(state.angular_velocity, self.c))
+
+    def angular_momentum(self, state: PayloadState) -> np.ndarray:
+        """Angular momentum about the world origin, world frame, kg m^2/s."""
+        r, w = state.rotation, state.angular_velocity
+        h = r @ (self.j_bar @ w) + self.m_total * np.cross(r @ self.c, state.velocity)
+        h = h + np.cross(state.position, self.linear_momentum(state))
+        for ri, j, wi in zip(state.uav_rotations, self.uav_inertia, state.uav_angular_velocities, strict=True):
+            h = h + ri @ (j @ wi)
+        return h
+
+    # ---------------------------------------------------------------- integration
+    def step(
+        self, state: PayloadState, uav_forces: np.ndarray, uav_torques: np.ndarray, dt: float
+    ) -> PayloadState:
+        """One RK4 step of length ``dt`` (s) with forces and torques held constant.
+
+        Parameters
+        ----------
+        uav_forces : array (N, 3)
+            Force on each UAV's CoM, world frame, N (thrust only; gravity is added here).
+        uav_torques : array (N, 3)
+            Torque on each UAV, its body frame, N m.
+        """
+        forces = np.asarray(uav_forces, dtype=float).reshape(self.n, 3)
+        torques = np.asarray(uav_torques, dtype=float).reshape(self.n, 3)
+        payload, uavs = state.to_flat()
+        payload = self.step_payload_flat(payload, forces.tolist(), dt)
+        uavs = [self.step_uav_flat(k, u, torques[k].tolist(), dt) for k, u in enumerate(uavs)]
+        return PayloadState.from_flat(payload, uavs)
+
+    def force_moments(self, forces: Sequence[Sequence[float]]) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(sum F_i (3,), W (9,) with W[3c+k] = sum_i F_ic s_ik) for :meth:`step_payload_flat`."""
+        fx = fy = fz = 0.0
+        w = [0.0] * 9
+        for (f0, f1, f2), (s0, s1, s2) in zip(forces, self._s, strict=True):
+            fx += f0
+            fy += f1
+            fz += f2
+            w[0] += f0 * s0
+            w[1] += f0 * s1
+            w[2] += f0 * s2
+            w[3] += f1 * s0
+            w[4] += f1 * s1
+            w[5] += f1 * s2
+            w[6] += f2 * s0
+            w[7] += f2 * s1
+            w[8] += f2 * s2
+        return (fx, fy, fz), tuple(w)
+
+    def step_payload_flat(
+        self, x: list[float], forces: Sequence[Sequence[float]], dt: float
+    ) -> list[float]:
+        """RK4 step of the payload's 13 flat states under constant world UAV forces."""
+        fsum, wmom = self.force_moments(forces)
+        f = self._payload_derivative
+        k1 = f(x, fsum, wmom)
+        h = 0.5 * dt
+        k2 = f([a + h * b for a, b in zip(x, k1, strict=True)], fsum, wmom)
+        k3 = f([a + h * b for a, b in zip(x, k2, strict=True)], fsum, wmom)
+        k4 = f([a + dt * b for a, b in zip(x, k3, strict=True)], fsum, wmom)
+        d6 = dt / 6.0
+        out = [a + d6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
+        qn = 1.0 / math.sqrt(out[3] * out[3] + out[4] * out[4] + out[5] * out[5] + out[6] * out[6])
+        out[3] *= qn
+        out[4] *= qn
+        out[5] *= qn
+        out[6] *= qn
+        return out
+
+    def _payload_derivative(
+        self, x: Sequence[float], fsum: Sequence[float], w: Sequence[float]
+    ) -> list[float]:
+        qw, qx, qy, qz = x[3], x[4], x[5], x[6]
+        vx, vy, vz = x[7], x[8], x[9]
+        p, q, r = x[10], x[11], x[12]
+        # rotation matrix (body -> world) of the quaternion
+        xx, yy, zz = qx * qx, qy * qy, qz * qz
+        xy, xz, yz = qx * qy, qx * qz, qy * qz
+        wx, wy, wz = qw * qx, qw * qy, qw * qz
+        r00, r01, r02 = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
+        r10, r11, r12 = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
+        r20, r21, r22 = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
+        mt = self.m_total
+        g = self.params.gravity
+        cx, cy, cz = self._c
+        # gravity in body axes, and total UAV force in body axes
+        gbx, gby, gbz = -g * r20, -g * r21, -g * r22
+        fx, fy, fz = fsum
+        fbx = r00 * fx + r10 * fy + r20 * fz
+        fby = r01 * fx + r11 * fy + r21 * fz
+        fbz = r02 * fx + r12 * fy + r22 * fz
+        # torque of the UAV forces about the payload CoM: sum s_i x (R^T F_i)
+        tx = (r02 * w[1] + r12 * w[4] + r22 * w[7]) - (r01 * w[2] + r11 * w[5] + r21 * w[8])
+        ty = (r00 * w[2] + r10 * w[5] + r20 * w[8]) - (r02 * w[0] + r12 * w[3] + r22 * w[6])
+        tz = (r01 * w[0] + r11 * w[3] + r21 * w[6]) - (r00 * w[1] + r10 * w[4] + r20 * w[7])
+        # w x (w x c)
+        ucx, ucy, ucz = q * cz - r * cy, r * cx - p * cz, p * cy - q * cx
+        wwcx, wwcy, wwcz = q * ucz - r * ucy, r * ucx - p * ucz, p * ucy - q * ucx
+        # Jbar w and w x Jbar w
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._jb
+        jx = j00 * p + j01 * q + j02 * r
+        jy = j10 * p + j11 * q + j12 * r
+        jz = j20 * p + j21 * q + j22 * r
+        b0 = mt * gbx + fbx - mt * wwcx
+        b1 = mt * gby + fby - mt * wwcy
+        b2 = mt * gbz + fbz - mt * wwcz
+        b3 = tx + mt * (cy * gbz - cz * gby) - (q * jz - r * jy)
+        b4 = ty + mt * (cz * gbx - cx * gbz) - (r * jx - p * jz)
+        b5 = tz + mt * (cx * gby - cy * gbx) - (p * jy - q * jx)
+        m = self._minv
+        acc = [row[0] * b0 + row[1] * b1 + row[2] * b2 + row[3] * b3 + row[4] * b4 + row[5] * b5 for row in m]
+        ax, ay, az = acc[0], acc[1], acc[2]
+        return [
+            vx,
+            vy,
+            vz,
+            0.5 * (-qx * p - qy * q - qz * r),
+            0.5 * (qw * p + qy * r - qz * q),
+            0.5 * (qw * q + qz * p - qx * r),
+            0.5 * (qw * r + qx * q - qy * p),
+            r00 * ax + r01 * ay + r02 * az,
+            r10 * ax + r11 * ay + r12 * az,
+            r20 * ax + r21 * ay + r22 * az,
+            acc[3],
+            acc[4],
+            acc[5],
+        ]
+
+    def step_uav_flat(self, k: int, x: list[float], torque: Sequence[float], dt: float) -> list[float]:
+        """RK4 step of UAV k's attitude ``[q (4), w (3)]`` under a constant body torque."""
+        j = self._uj[k]
+        jinv = self._ujinv[k]
+        tx, ty, tz = torque
+
+        def f(s: Sequence[float]) -> list[float]:
+            qw, qx, qy, qz, p, q, r = s
+            hx = j[0][0] * p + j[0][1] * q + j[0][2] * r
+            hy = j[1][0] * p + j[1][1] * q + j[1][2] * r
+            hz = j[2][0] * p + j[2][1] * q + j[2][2] * r
+            ex = tx - (q * hz - r * hy)
+            ey = ty - (r * hx - p * hz)
+            ez = tz - (p * hy - q * hx)
+            return [
+                0.5 * (-qx * p - qy * q - qz * r),
+                0.5 * (qw * p + qy * r - qz * q),
+                0.5 * (qw * q + qz * p - qx * r),
+                0.5 * (qw * r + qx * q - qy * p),
+                jinv[0][0] * ex + jinv[0][1] * ey + jinv[0][2] * ez,
+                jinv[1][0] * ex + jinv[1][1] * ey + jinv[1][2] * ez,
+                jinv[2][0] * ex + jinv[2][1] * ey + jinv[2][2] * ez,
+            ]
+
+        k1 = f(x)
+        h = 0.5 * dt
+        k2 = f([a + h * b for a, b in zip(x, k1, strict=True)])
+        k3 = f([a + h * b for a, b in zip(x, k2, strict=True)])
+        k4 = f([a + dt * b for a, b in zip(x, k3, strict=True)])
+        d6 = dt / 6.0
+        out = [a + d6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
+        qn = 1.0 / math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2] + out[3] * out[3])
+        out[0] *= qn
+        out[1] *= qn
+        out[2] *= qn
+        out[3] *= qn
+        return out

@@ -1,0 +1,1 @@
+"""Simulators behind one :class:`~payloadstl.sim.backend.Backend` protocol."""
