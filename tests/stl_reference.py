@@ -69,9 +69,9 @@ def formulas(rtamt_safe: bool = True, step: float = 1.0) -> st.SearchStrategy:
     """Random STL formulas with nested temporal operators, until, implies."""
     cmp_ops = st.sampled_from(["<=", "<", ">=", ">"] if rtamt_safe else ["<=", "<", ">=", ">", "==", "!="])
     expr = expressions(rtamt_safe)
-    simple = st.tuples(
-        st.sampled_from(SIGNALS).map(Var), cmp_ops, st.integers(-6, 6).map(Const)
-    ).map(lambda a: Predicate(a[0], a[1], a[2]))
+    simple = st.tuples(st.sampled_from(SIGNALS).map(Var), cmp_ops, st.integers(-6, 6).map(Const)).map(
+        lambda a: Predicate(a[0], a[1], a[2])
+    )
     arithmetic = st.tuples(expr, cmp_ops, expr).map(lambda a: Predicate(a[0], a[1], a[2]))
     pred = st.one_of(simple, simple, arithmetic)
 
@@ -191,8 +191,14 @@ def ref_sat(f, trace, k):
     tol = 1e-9 * max(1.0, float(np.max(np.abs(t))))
     if isinstance(f, Predicate):
         lhs, rhs = ref_expr(f.lhs, trace, k), ref_expr(f.rhs, trace, k)
-        return {"<=": lhs <= rhs, "<": lhs < rhs, ">=": lhs >= rhs, ">": lhs > rhs,
-                "==": lhs == rhs, "!=": lhs != rhs}[f.op]
+        return {
+            "<=": lhs <= rhs,
+            "<": lhs < rhs,
+            ">=": lhs >= rhs,
+            ">": lhs > rhs,
+            "==": lhs == rhs,
+            "!=": lhs != rhs,
+        }[f.op]
     if isinstance(f, Not):
         return not ref_sat(f.arg, trace, k)
     if isinstance(f, And):
@@ -207,6 +213,5 @@ def ref_sat(f, trace, k):
     if isinstance(f, Eventually):
         return any(ref_sat(f.arg, trace, j) for j in window)
     return any(
-        ref_sat(f.right, trace, j) and all(ref_sat(f.left, trace, i) for i in range(k, j))
-        for j in window
+        ref_sat(f.right, trace, j) and all(ref_sat(f.left, trace, i) for i in range(k, j)) for j in window
     )

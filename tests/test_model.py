@@ -96,7 +96,9 @@ def test_momentum_conserved_without_forces():
     assert np.allclose(model.angular_momentum(state), h0, atol=1e-7)
 
 
-@pytest.mark.parametrize("params", [PAPER, SystemParams.regular(3), SystemParams.regular(6)], ids=["N4", "N3", "N6"])
+@pytest.mark.parametrize(
+    "params", [PAPER, SystemParams.regular(3), SystemParams.regular(6)], ids=["N4", "N3", "N6"]
+)
 def test_drift_and_gain_against_finite_differences(params):
     """r0'' = d + Delta ubar, with r0'' from a central difference of the integrated velocity."""
     model = PayloadModel(params)

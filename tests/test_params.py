@@ -59,5 +59,5 @@ def test_toml_errors_name_key(tmp_path):
     with pytest.raises(ParameterError, match=r"uavs\[0\]: uav.mass must be positive"):
         SystemParams.from_toml(path)
     path.write_text("[[uavs]\n")
-    with pytest.raises(ParameterError, match="bad.toml"):
+    with pytest.raises(ParameterError, match=r"bad\.toml"):
         SystemParams.from_toml(path)

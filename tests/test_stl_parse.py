@@ -74,15 +74,18 @@ def test_precedence():
 
 def test_arithmetic_precedence_and_unary_minus():
     p = parse("x - -1.5 * y + 2 / z <= -(3)")
-    assert p.lhs == BinOp("+", BinOp("-", Var("x"), BinOp("*", Const(-1.5), Var("y"))),
-                          BinOp("/", Const(2), Var("z")))
+    assert p.lhs == BinOp(
+        "+", BinOp("-", Var("x"), BinOp("*", Const(-1.5), Var("y"))), BinOp("/", Const(2), Var("z"))
+    )
     assert p.rhs == Neg(Const(3))
     assert parse("-x <= 1").lhs == Neg(Var("x"))
     assert parse("(x + 1) * 2 <= 1").lhs == BinOp("*", BinOp("+", Var("x"), Const(1)), Const(2))
 
 
-@pytest.mark.parametrize("text,value", [("1", 1.0), ("1.5", 1.5), (".5", 0.5), ("2.", 2.0),
-                                        ("1e3", 1000.0), ("1.5E-2", 0.015), ("7e+1", 70.0)])
+@pytest.mark.parametrize(
+    "text,value",
+    [("1", 1.0), ("1.5", 1.5), (".5", 0.5), ("2.", 2.0), ("1e3", 1000.0), ("1.5E-2", 0.015), ("7e+1", 70.0)],
+)
 def test_number_notations(text, value):
     assert parse(f"x <= {text}").rhs == Const(value)
 
@@ -185,9 +188,48 @@ def test_error_messages(text, fragment):
     assert fragment in _error(text)
 
 
-TOKENS = ["x", "y", "1", "-", "+", "*", "/", "(", ")", "[", "]", ":", ",", "<=", "<", ">=", ">",
-          "==", "and", "or", "not", "implies", "always", "eventually", "until", "G", "F", "U",
-          "abs", "dist", "sqrt", "inf", "&", "|", "!", "->", "#", "\n", "2.5e3", "."]
+TOKENS = [
+    "x",
+    "y",
+    "1",
+    "-",
+    "+",
+    "*",
+    "/",
+    "(",
+    ")",
+    "[",
+    "]",
+    ":",
+    ",",
+    "<=",
+    "<",
+    ">=",
+    ">",
+    "==",
+    "and",
+    "or",
+    "not",
+    "implies",
+    "always",
+    "eventually",
+    "until",
+    "G",
+    "F",
+    "U",
+    "abs",
+    "dist",
+    "sqrt",
+    "inf",
+    "&",
+    "|",
+    "!",
+    "->",
+    "#",
+    "\n",
+    "2.5e3",
+    ".",
+]
 
 
 @settings(max_examples=500, deadline=None)

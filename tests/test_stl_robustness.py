@@ -122,6 +122,14 @@ def test_unbounded_until_scan_equals_recursion(pairs):
     assert np.array_equal(_until_unbounded(phi, psi), want)
 
 
+def test_window_between_samples_is_empty():
+    """[1, 1] on a 1.5 s grid holds no sample: always is +inf, eventually -inf."""
+    trace = {"t": [0.0, 1.5, 3.0], "x": [0.0, 0.0, 0.0]}
+    assert list(robustness_signal("always[1:1](x <= 0)", trace)) == [math.inf] * 3
+    assert list(robustness_signal("eventually[1:1](x <= 0)", trace)) == [-math.inf] * 3
+    assert list(robustness_signal("x <= 0 until[1:1] x <= 0", trace)) == [-math.inf] * 3
+
+
 def test_known_values_by_hand():
     trace = {"t": [0, 1, 2, 3, 4], "x": [1.0, -2, 3, 0.5, 1]}
     assert robustness("always[1:2](x >= 2)", trace) == -4.0

@@ -46,8 +46,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(json.dumps(result.to_json(), indent=2))
         return EXIT_OK
     verdict = "SATISFIED" if result.satisfied else "VIOLATED"
-    print(f"trace: {args.trace} ({result.n_samples} samples, t = {result.t_start:g} .. "
-          f"{result.t_end:g} s)")
+    print(f"trace: {args.trace} ({result.n_samples} samples, t = {result.t_start:g} .. {result.t_end:g} s)")
     print(f"robustness at t = {result.t_start:g}: {_fmt(result.robustness)}  {verdict}")
     if len(result.conjuncts) > 1:
         print("conjuncts:")
@@ -58,16 +57,19 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    from payloadstl.bench.model import run_model_bench
     from payloadstl.bench.stl import run_stl_bench
 
-    sections = args.what or ["stl"]
+    runners = {
+        "stl": lambda: run_stl_bench(rtamt_repeat=0 if args.no_reference else 3, quick=args.quick),
+        "model": lambda: run_model_bench(quick=args.quick),
+    }
     results: dict[str, object] = {}
-    for name in sections:
-        if name == "stl":
-            res = run_stl_bench(rtamt_repeat=0 if args.no_reference else 3, quick=args.quick)
-            results["stl"] = res.to_json()
-            if not args.json:
-                print("\n".join(res.lines()))
+    for name in args.what or list(runners):
+        res = runners[name]()
+        results[name] = res.to_json()
+        if not args.json:
+            print("\n".join(res.lines()))
     if args.json:
         print(json.dumps(results, indent=2))
     return EXIT_OK
@@ -99,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("bench", help="benchmarks (medians and ratios against references)")
-    p.add_argument("what", nargs="*", choices=["stl"], help="sections to run (default: all)")
+    p.add_argument("what", nargs="*", choices=["stl", "model"], help="sections to run (default: all)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
     p.add_argument("--no-reference", action="store_true", help="skip slow reference tools")

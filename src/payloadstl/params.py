@@ -26,8 +26,8 @@ Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
 
 
-def _diag(a: float, b: float, c: float) -> Mat3:
-    return ((a, 0.0, 0.0), (0.0, b, 0.0), (0.0, 0.0, c))
+UAV_INERTIA: Mat3 = ((0.029, 0.0, 0.0), (0.0, 0.029, 0.0), (0.0, 0.0, 0.055))  # Table I, kg m^2
+PAYLOAD_INERTIA: Mat3 = ((0.556, 0.0, 0.0), (0.0, 0.556, 0.0), (0.0, 0.0, 0.556))  # Table I
 
 
 def _positive(where: str, value: float) -> float:
@@ -106,7 +106,7 @@ class UAVParams:
     """One UAV: mass (kg), inertia (kg m^2, its body frame), rod attachment and length."""
 
     mass: float = 0.68
-    inertia: Mat3 = _diag(0.029, 0.029, 0.055)
+    inertia: Mat3 = UAV_INERTIA
     attachment: Vec3 = (0.25, 0.25, -0.125)  # rho_i, payload frame, m
     rod_length: float = 3.2  # l_i, m
     rotor: RotorParams = field(default_factory=RotorParams)
@@ -135,7 +135,7 @@ class PayloadParams:
     """The payload (with its support frame): mass, kg; inertia about its CoM, kg m^2."""
 
     mass: float = 1.0
-    inertia: Mat3 = _diag(0.556, 0.556, 0.556)
+    inertia: Mat3 = PAYLOAD_INERTIA
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mass", _positive("payload.mass", self.mass))
@@ -182,8 +182,11 @@ class SystemParams:
             raise ParameterError(f"n must be >= 1, got {n}")
         uavs = tuple(
             UAVParams(
-                attachment=(radius * math.cos(2 * math.pi * k / n),
-                            radius * math.sin(2 * math.pi * k / n), -0.125),
+                attachment=(
+                    radius * math.cos(2 * math.pi * k / n),
+                    radius * math.sin(2 * math.pi * k / n),
+                    -0.125,
+                ),
                 **uav_kwargs,
             )
             for k in range(int(n))
@@ -217,6 +220,7 @@ class SystemParams:
     # ------------------------------------------------------------------ TOML
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (lists, floats) in the TOML layout."""
+
         def rotor(r: RotorParams) -> dict[str, float]:
             return {f.name: getattr(r, f.name) for f in fields(r)}
 
@@ -281,12 +285,23 @@ class SystemParams:
     def to_toml(self, path: str | Path) -> None:
         """Write parameters as TOML."""
         d = self.to_dict()
-        lines = [f"gravity = {d['gravity']!r}", "", "[payload]", f"mass = {d['payload']['mass']!r}",
-                 f"inertia = {d['payload']['inertia']!r}"]
+        lines = [
+            f"gravity = {d['gravity']!r}",
+            "",
+            "[payload]",
+            f"mass = {d['payload']['mass']!r}",
+            f"inertia = {d['payload']['inertia']!r}",
+        ]
         for u in d["uavs"]:
-            lines += ["", "[[uavs]]", f"mass = {u['mass']!r}", f"inertia = {u['inertia']!r}",
-                      f"attachment = {u['attachment']!r}", f"rod_length = {u['rod_length']!r}",
-                      "[uavs.rotor]"]
+            lines += [
+                "",
+                "[[uavs]]",
+                f"mass = {u['mass']!r}",
+                f"inertia = {u['inertia']!r}",
+                f"attachment = {u['attachment']!r}",
+                f"rod_length = {u['rod_length']!r}",
+                "[uavs.rotor]",
+            ]
             lines += [f"{k} = {v!r}" for k, v in u["rotor"].items()]
         Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
 
@@ -296,6 +311,4 @@ def _only(data: Any, allowed: set[str], where: str) -> None:
         raise ParameterError(f"{where} must be a table")
     unknown = sorted(set(data) - allowed)
     if unknown:
-        raise ParameterError(
-            f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})"
-        )
+        raise ParameterError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")

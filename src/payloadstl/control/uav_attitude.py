@@ -37,7 +37,9 @@ class InnerLoopGains:
     damping: float = 1.0
 
 
-def mix(rotor: RotorParams, thrust: float, tx: float, ty: float, tz: float) -> tuple[float, float, float, float]:
+def mix(
+    rotor: RotorParams, thrust: float, tx: float, ty: float, tz: float
+) -> tuple[float, float, float, float]:
     """Rotor thrusts (N) giving total thrust (N) and body torques (N m), "+" layout, unclipped."""
     a = 0.25 * thrust
     bx = tx / (2.0 * rotor.arm_length)
@@ -76,21 +78,14 @@ class InnerLoop:
         )
         self.f_max = uav.rotor.max_thrust
 
-    def rotor_thrusts(
-        self, x: Sequence[float], force: Sequence[float], yaw_ref: float
-    ) -> tuple[float, float, float, float]:
-        """Commanded rotor thrusts (N, clipped) for flat state ``x`` and world force ``force``."""
-        qw, qx, qy, qz, p, q, r = x
-        xx, yy, zz = qx * qx, qy * qy, qz * qz
-        xy, xz, yz = qx * qy, qx * qz, qy * qz
-        wx, wy, wz = qw * qx, qw * qy, qw * qz
-        r00, r01, r02 = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
-        r10, r11, r12 = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
-        r20, r21, r22 = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
-        fx, fy, fz = force
-        thrust = fx * r02 + fy * r12 + fz * r22
-        if thrust < 0.0:
-            thrust = 0.0
+    def target(self, force: Sequence[float], yaw_ref: float) -> tuple[float, ...]:
+        """Desired attitude for a world force: ``(fx, fy, fz, b1 (3), b2 (3), b3 (3))``.
+
+        Computed once per command (the command is held between mission-controller steps).
+        Body z along the force; body x toward the heading ``yaw_ref`` (rad) projected
+        off it; a force along the heading itself (degenerate) uses heading + 90 deg.
+        """
+        fx, fy, fz = (float(v) for v in force)
         norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         if norm > 1e-9:
             b3x, b3y, b3z = fx / norm, fy / norm, fz / norm
@@ -100,11 +95,35 @@ class InnerLoop:
         # b2 = b3 x b1c, normalised; b1 = b2 x b3
         b2x, b2y, b2z = -b3z * sy, b3z * cy, b3x * sy - b3y * cy
         n2 = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z)
-        if n2 < 1e-9:  # force along the yaw heading: keep the current body x
-            b2x, b2y, b2z = b3y * r20 - b3z * r10, b3z * r00 - b3x * r20, b3x * r10 - b3y * r00
+        if n2 < 1e-9:
+            cy, sy = -sy, cy
+            b2x, b2y, b2z = -b3z * sy, b3z * cy, b3x * sy - b3y * cy
             n2 = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z)
         b2x, b2y, b2z = b2x / n2, b2y / n2, b2z / n2
         b1x, b1y, b1z = b2y * b3z - b2z * b3y, b2z * b3x - b2x * b3z, b2x * b3y - b2y * b3x
+        return (fx, fy, fz, b1x, b1y, b1z, b2x, b2y, b2z, b3x, b3y, b3z)
+
+    def rotor_thrusts(
+        self, x: Sequence[float], force: Sequence[float], yaw_ref: float
+    ) -> tuple[float, float, float, float]:
+        """Commanded rotor thrusts (N, clipped) for flat state ``x`` and world force ``force``."""
+        return self.rotor_thrusts_to(x, self.target(force, yaw_ref))
+
+    def rotor_thrusts_to(
+        self, x: Sequence[float], target: Sequence[float]
+    ) -> tuple[float, float, float, float]:
+        """As :meth:`rotor_thrusts` with a precomputed :meth:`target`."""
+        qw, qx, qy, qz, p, q, r = x
+        fx, fy, fz, b1x, b1y, b1z, b2x, b2y, b2z, b3x, b3y, b3z = target
+        xx, yy, zz = qx * qx, qy * qy, qz * qz
+        xy, xz, yz = qx * qy, qx * qz, qy * qz
+        wx, wy, wz = qw * qx, qw * qy, qw * qz
+        r00, r01, r02 = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
+        r10, r11, r12 = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
+        r20, r21, r22 = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
+        thrust = fx * r02 + fy * r12 + fz * r22
+        if thrust < 0.0:
+            thrust = 0.0
         # M = Rd^T R; e_R = vee(M - M^T) / 2
         m01 = b1x * r01 + b1y * r11 + b1z * r21
         m02 = b1x * r02 + b1y * r12 + b1z * r22
@@ -122,8 +141,13 @@ class InnerLoop:
         ty = -kr[1] * ery - kw[1] * q + (r * hx - p * hz)
         tz = -kr[2] * erz - kw[2] * r + (p * hy - q * hx)
         fmax = self.f_max
-        out = mix(self.uav.rotor, thrust, tx, ty, tz)
-        return tuple(0.0 if f < 0.0 else fmax if f > fmax else f for f in out)  # type: ignore[return-value]
+        f0, f1, f2, f3 = mix(self.uav.rotor, thrust, tx, ty, tz)
+        return (
+            0.0 if f0 < 0.0 else fmax if f0 > fmax else f0,
+            0.0 if f1 < 0.0 else fmax if f1 > fmax else f1,
+            0.0 if f2 < 0.0 else fmax if f2 > fmax else f2,
+            0.0 if f3 < 0.0 else fmax if f3 > fmax else f3,
+        )
 
 
 class RotorBank:
@@ -140,7 +164,7 @@ class RotorBank:
         self.uavs = tuple(uavs)
         self.lag = lag
         self.speeds = [[0.0] * 4 for _ in self.uavs]
-        self._decay: tuple[float, float] | None = None
+        self._decay_table: list[tuple[float, float, float, float]] = []
         self._dt = -1.0
 
     def set_thrusts(self, thrusts: Sequence[Sequence[float]]) -> None:
@@ -151,19 +175,42 @@ class RotorBank:
 
     def thrusts(self) -> list[list[float]]:
         """Current rotor thrusts, N, (N, 4)."""
-        return [[u.rotor.thrust_constant * w * w for w in ws] for u, ws in zip(self.uavs, self.speeds, strict=True)]
+        return [
+            [u.rotor.thrust_constant * w * w for w in ws]
+            for u, ws in zip(self.uavs, self.speeds, strict=True)
+        ]
+
+    def factors(self, dt: float) -> list[tuple[float, float, float, float]]:
+        """Per UAV ``(k_f, w_max, up, down)``: lag gains ``1 - exp(-dt / tau)`` for a step dt."""
+        out = []
+        for uav in self.uavs:
+            rotor = uav.rotor
+            up = 1.0 - math.exp(-dt / rotor.time_constant_up) if self.lag else 1.0
+            down = 1.0 - math.exp(-dt / rotor.time_constant_down) if self.lag else 1.0
+            out.append((rotor.thrust_constant, rotor.max_rotor_speed, up, down))
+        return out
+
+    def lag_table(self, dt: float) -> list[tuple[float, float, float, float]]:
+        """:meth:`factors` for ``dt``, cached."""
+        if self._dt != dt:
+            self._decay_table = self.factors(dt)
+            self._dt = dt
+        return self._decay_table
 
     def step(self, commands: Sequence[Sequence[float]], dt: float) -> None:
         """Advance rotor speeds by ``dt`` (s) toward the speeds giving thrust ``commands`` (N)."""
-        for k, (uav, fs) in enumerate(zip(self.uavs, commands, strict=True)):
-            rotor = uav.rotor
-            kf, wmax = rotor.thrust_constant, rotor.max_rotor_speed
-            up = 1.0 - math.exp(-dt / rotor.time_constant_up) if self.lag else 1.0
-            down = 1.0 - math.exp(-dt / rotor.time_constant_down) if self.lag else 1.0
-            ws = self.speeds[k]
-            for j in range(4):
-                target = math.sqrt(max(0.0, fs[j]) / kf)
-                if target > wmax:
-                    target = wmax
-                w = ws[j]
-                ws[j] = w + (target - w) * (up if target > w else down)
+        for ws, fs, (kf, wmax, up, down) in zip(self.speeds, commands, self.lag_table(dt), strict=True):
+            advance_rotors(ws, fs, kf, wmax, up, down)
+
+
+def advance_rotors(
+    ws: list[float], fs: Sequence[float], kf: float, wmax: float, up: float, down: float
+) -> None:
+    """In place: rotor speeds ``ws`` (rad/s, 4) one lag step toward thrust commands ``fs`` (N)."""
+    for j in range(4):
+        f = fs[j]
+        target = math.sqrt(f / kf) if f > 0.0 else 0.0
+        if target > wmax:
+            target = wmax
+        w = ws[j]
+        ws[j] = w + (target - w) * (up if target > w else down)

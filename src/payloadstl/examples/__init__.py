@@ -49,8 +49,6 @@ def synthetic_delivery_trace(rate_hz: float = 10.0, duration: float = 90.0) -> d
         goal_arr = np.asarray(goal, dtype=float)
         pos += np.outer(_smoothstep((t - t0) / (t1 - t0)), goal_arr - start)
         start = goal_arr
-    wobble = 0.1 * np.column_stack(
-        (np.sin(0.7 * t), np.sin(0.9 * t + 1.0), 0.5 * np.sin(1.3 * t + 2.0))
-    )
+    wobble = 0.1 * np.column_stack((np.sin(0.7 * t), np.sin(0.9 * t + 1.0), 0.5 * np.sin(1.3 * t + 2.0)))
     pos += wobble * np.minimum(t, 1.0)[:, None]
     return {"t": t, "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2]}

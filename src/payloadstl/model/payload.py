@@ -232,9 +232,7 @@ class PayloadModel:
         bottom = mt * np.cross(self.c, g_b) - np.cross(w, self.j_bar @ w)
         return np.concatenate([top, bottom])
 
-    def accelerations(
-        self, state: PayloadState, uav_forces: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def accelerations(self, state: PayloadState, uav_forces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Payload ``(r0'' world m/s^2 (3,), w' body rad/s^2 (3,))`` under world forces (N, 3)."""
         forces = np.asarray(uav_forces, dtype=float).reshape(self.n, 3)
         ubar = (forces @ state.rotation).reshape(-1)  # R0^T F_i, stacked
@@ -261,7 +259,9 @@ class PayloadModel:
         r, w = state.rotation, state.angular_velocity
         h = r @ (self.j_bar @ w) + self.m_total * np.cross(r @ self.c, state.velocity)
         h = h + np.cross(state.position, self.linear_momentum(state))
-        for ri, j, wi in zip(state.uav_rotations, self.uav_inertia, state.uav_angular_velocities, strict=True):
+        for ri, j, wi in zip(
+            state.uav_rotations, self.uav_inertia, state.uav_angular_velocities, strict=True
+        ):
             h = h + ri @ (j @ wi)
         return h
 
@@ -305,18 +305,73 @@ class PayloadModel:
         return (fx, fy, fz), tuple(w)
 
     def step_payload_flat(
-        self, x: list[float], forces: Sequence[Sequence[float]], dt: float
+        self, x: Sequence[float], forces: Sequence[Sequence[float]], dt: float
     ) -> list[float]:
-        """RK4 step of the payload's 13 flat states under constant world UAV forces."""
-        fsum, wmom = self.force_moments(forces)
-        f = self._payload_derivative
-        k1 = f(x, fsum, wmom)
+        """RK4 step of the payload's 13 flat states ``[r, q, v, w]`` under constant world UAV forces."""
+        (fx, fy, fz), w = self.force_moments(forces)
+        w0, w1, w2, w3, w4, w5, w6, w7, w8 = w
+        mt = self.m_total
+        g = self.params.gravity
+        cx, cy, cz = self._c
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._jb
+        m0, m1, m2, m3, m4, m5 = self._minv
+        _, _, _, qw0, qx0, qy0, qz0, vx0, vy0, vz0, p0, q0, r0 = x
+        _, _, _, qw, qx, qy, qz, vx, vy, vz, p, q, r = x
         h = 0.5 * dt
-        k2 = f([a + h * b for a, b in zip(x, k1, strict=True)], fsum, wmom)
-        k3 = f([a + h * b for a, b in zip(x, k2, strict=True)], fsum, wmom)
-        k4 = f([a + dt * b for a, b in zip(x, k3, strict=True)], fsum, wmom)
-        d6 = dt / 6.0
-        out = [a + d6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
+        acc = [0.0] * 13
+        for stage in range(4):
+            xx, yy, zz = qx * qx, qy * qy, qz * qz
+            xy, xz, yz = qx * qy, qx * qz, qy * qz
+            wx, wy, wz = qw * qx, qw * qy, qw * qz
+            r00, r01, r02 = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
+            r10, r11, r12 = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
+            r20, r21, r22 = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
+            # gravity and the summed UAV force in payload axes
+            gbx, gby, gbz = -g * r20, -g * r21, -g * r22
+            fbx = r00 * fx + r10 * fy + r20 * fz
+            fby = r01 * fx + r11 * fy + r21 * fz
+            fbz = r02 * fx + r12 * fy + r22 * fz
+            # torque of the UAV forces about the payload CoM: sum s_i x (R^T F_i)
+            tx = (r02 * w1 + r12 * w4 + r22 * w7) - (r01 * w2 + r11 * w5 + r21 * w8)
+            ty = (r00 * w2 + r10 * w5 + r20 * w8) - (r02 * w0 + r12 * w3 + r22 * w6)
+            tz = (r01 * w0 + r11 * w3 + r21 * w6) - (r00 * w1 + r10 * w4 + r20 * w7)
+            ucx, ucy, ucz = q * cz - r * cy, r * cx - p * cz, p * cy - q * cx  # w x c
+            jx = j00 * p + j01 * q + j02 * r
+            jy = j10 * p + j11 * q + j12 * r
+            jz = j20 * p + j21 * q + j22 * r
+            b0 = mt * (gbx - (q * ucz - r * ucy)) + fbx
+            b1 = mt * (gby - (r * ucx - p * ucz)) + fby
+            b2 = mt * (gbz - (p * ucy - q * ucx)) + fbz
+            b3 = tx + mt * (cy * gbz - cz * gby) - (q * jz - r * jy)
+            b4 = ty + mt * (cz * gbx - cx * gbz) - (r * jx - p * jz)
+            b5 = tz + mt * (cx * gby - cy * gbx) - (p * jy - q * jx)
+            ax = m0[0] * b0 + m0[1] * b1 + m0[2] * b2 + m0[3] * b3 + m0[4] * b4 + m0[5] * b5
+            ay = m1[0] * b0 + m1[1] * b1 + m1[2] * b2 + m1[3] * b3 + m1[4] * b4 + m1[5] * b5
+            az = m2[0] * b0 + m2[1] * b1 + m2[2] * b2 + m2[3] * b3 + m2[4] * b4 + m2[5] * b5
+            d = (
+                vx,
+                vy,
+                vz,
+                0.5 * (-qx * p - qy * q - qz * r),
+                0.5 * (qw * p + qy * r - qz * q),
+                0.5 * (qw * q + qz * p - qx * r),
+                0.5 * (qw * r + qx * q - qy * p),
+                r00 * ax + r01 * ay + r02 * az,
+                r10 * ax + r11 * ay + r12 * az,
+                r20 * ax + r21 * ay + r22 * az,
+                m3[0] * b0 + m3[1] * b1 + m3[2] * b2 + m3[3] * b3 + m3[4] * b4 + m3[5] * b5,
+                m4[0] * b0 + m4[1] * b1 + m4[2] * b2 + m4[3] * b3 + m4[4] * b4 + m4[5] * b5,
+                m5[0] * b0 + m5[1] * b1 + m5[2] * b2 + m5[3] * b3 + m5[4] * b4 + m5[5] * b5,
+            )
+            wgt = 1.0 if stage in (0, 3) else 2.0
+            for i in range(13):
+                acc[i] += wgt * d[i]
+            step = h if stage < 2 else dt
+            qw, qx, qy, qz = qw0 + step * d[3], qx0 + step * d[4], qy0 + step * d[5], qz0 + step * d[6]
+            vx, vy, vz = vx0 + step * d[7], vy0 + step * d[8], vz0 + step * d[9]
+            p, q, r = p0 + step * d[10], q0 + step * d[11], r0 + step * d[12]
+        c = dt / 6.0
+        out = [a + c * b for a, b in zip(x, acc, strict=True)]
         qn = 1.0 / math.sqrt(out[3] * out[3] + out[4] * out[4] + out[5] * out[5] + out[6] * out[6])
         out[3] *= qn
         out[4] *= qn
@@ -324,99 +379,43 @@ class PayloadModel:
         out[6] *= qn
         return out
 
-    def _payload_derivative(
-        self, x: Sequence[float], fsum: Sequence[float], w: Sequence[float]
-    ) -> list[float]:
-        qw, qx, qy, qz = x[3], x[4], x[5], x[6]
-        vx, vy, vz = x[7], x[8], x[9]
-        p, q, r = x[10], x[11], x[12]
-        # rotation matrix (body -> world) of the quaternion
-        xx, yy, zz = qx * qx, qy * qy, qz * qz
-        xy, xz, yz = qx * qy, qx * qz, qy * qz
-        wx, wy, wz = qw * qx, qw * qy, qw * qz
-        r00, r01, r02 = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
-        r10, r11, r12 = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
-        r20, r21, r22 = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
-        mt = self.m_total
-        g = self.params.gravity
-        cx, cy, cz = self._c
-        # gravity in body axes, and total UAV force in body axes
-        gbx, gby, gbz = -g * r20, -g * r21, -g * r22
-        fx, fy, fz = fsum
-        fbx = r00 * fx + r10 * fy + r20 * fz
-        fby = r01 * fx + r11 * fy + r21 * fz
-        fbz = r02 * fx + r12 * fy + r22 * fz
-        # torque of the UAV forces about the payload CoM: sum s_i x (R^T F_i)
-        tx = (r02 * w[1] + r12 * w[4] + r22 * w[7]) - (r01 * w[2] + r11 * w[5] + r21 * w[8])
-        ty = (r00 * w[2] + r10 * w[5] + r20 * w[8]) - (r02 * w[0] + r12 * w[3] + r22 * w[6])
-        tz = (r01 * w[0] + r11 * w[3] + r21 * w[6]) - (r00 * w[1] + r10 * w[4] + r20 * w[7])
-        # w x (w x c)
-        ucx, ucy, ucz = q * cz - r * cy, r * cx - p * cz, p * cy - q * cx
-        wwcx, wwcy, wwcz = q * ucz - r * ucy, r * ucx - p * ucz, p * ucy - q * ucx
-        # Jbar w and w x Jbar w
-        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._jb
-        jx = j00 * p + j01 * q + j02 * r
-        jy = j10 * p + j11 * q + j12 * r
-        jz = j20 * p + j21 * q + j22 * r
-        b0 = mt * gbx + fbx - mt * wwcx
-        b1 = mt * gby + fby - mt * wwcy
-        b2 = mt * gbz + fbz - mt * wwcz
-        b3 = tx + mt * (cy * gbz - cz * gby) - (q * jz - r * jy)
-        b4 = ty + mt * (cz * gbx - cx * gbz) - (r * jx - p * jz)
-        b5 = tz + mt * (cx * gby - cy * gbx) - (p * jy - q * jx)
-        m = self._minv
-        acc = [row[0] * b0 + row[1] * b1 + row[2] * b2 + row[3] * b3 + row[4] * b4 + row[5] * b5 for row in m]
-        ax, ay, az = acc[0], acc[1], acc[2]
-        return [
-            vx,
-            vy,
-            vz,
-            0.5 * (-qx * p - qy * q - qz * r),
-            0.5 * (qw * p + qy * r - qz * q),
-            0.5 * (qw * q + qz * p - qx * r),
-            0.5 * (qw * r + qx * q - qy * p),
-            r00 * ax + r01 * ay + r02 * az,
-            r10 * ax + r11 * ay + r12 * az,
-            r20 * ax + r21 * ay + r22 * az,
-            acc[3],
-            acc[4],
-            acc[5],
-        ]
-
-    def step_uav_flat(self, k: int, x: list[float], torque: Sequence[float], dt: float) -> list[float]:
+    def step_uav_flat(self, k: int, x: Sequence[float], torque: Sequence[float], dt: float) -> list[float]:
         """RK4 step of UAV k's attitude ``[q (4), w (3)]`` under a constant body torque."""
-        j = self._uj[k]
-        jinv = self._ujinv[k]
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._uj[k]
+        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self._ujinv[k]
         tx, ty, tz = torque
-
-        def f(s: Sequence[float]) -> list[float]:
-            qw, qx, qy, qz, p, q, r = s
-            hx = j[0][0] * p + j[0][1] * q + j[0][2] * r
-            hy = j[1][0] * p + j[1][1] * q + j[1][2] * r
-            hz = j[2][0] * p + j[2][1] * q + j[2][2] * r
+        qw0, qx0, qy0, qz0, p0, q0, r0 = x
+        h = 0.5 * dt
+        # four stages written out: a nested function and list comprehensions cost more
+        # than the arithmetic here (this runs N times per millisecond of simulation)
+        qw, qx, qy, qz, p, q, r = qw0, qx0, qy0, qz0, p0, q0, r0
+        acc = [0.0] * 7
+        for stage in range(4):
+            hx = j00 * p + j01 * q + j02 * r
+            hy = j10 * p + j11 * q + j12 * r
+            hz = j20 * p + j21 * q + j22 * r
             ex = tx - (q * hz - r * hy)
             ey = ty - (r * hx - p * hz)
             ez = tz - (p * hy - q * hx)
-            return [
-                0.5 * (-qx * p - qy * q - qz * r),
-                0.5 * (qw * p + qy * r - qz * q),
-                0.5 * (qw * q + qz * p - qx * r),
-                0.5 * (qw * r + qx * q - qy * p),
-                jinv[0][0] * ex + jinv[0][1] * ey + jinv[0][2] * ez,
-                jinv[1][0] * ex + jinv[1][1] * ey + jinv[1][2] * ez,
-                jinv[2][0] * ex + jinv[2][1] * ey + jinv[2][2] * ez,
-            ]
-
-        k1 = f(x)
-        h = 0.5 * dt
-        k2 = f([a + h * b for a, b in zip(x, k1, strict=True)])
-        k3 = f([a + h * b for a, b in zip(x, k2, strict=True)])
-        k4 = f([a + dt * b for a, b in zip(x, k3, strict=True)])
-        d6 = dt / 6.0
-        out = [a + d6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
-        qn = 1.0 / math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2] + out[3] * out[3])
-        out[0] *= qn
-        out[1] *= qn
-        out[2] *= qn
-        out[3] *= qn
-        return out
+            d0 = 0.5 * (-qx * p - qy * q - qz * r)
+            d1 = 0.5 * (qw * p + qy * r - qz * q)
+            d2 = 0.5 * (qw * q + qz * p - qx * r)
+            d3 = 0.5 * (qw * r + qx * q - qy * p)
+            d4 = i00 * ex + i01 * ey + i02 * ez
+            d5 = i10 * ex + i11 * ey + i12 * ez
+            d6 = i20 * ex + i21 * ey + i22 * ez
+            wgt = 1.0 if stage in (0, 3) else 2.0
+            acc[0] += wgt * d0
+            acc[1] += wgt * d1
+            acc[2] += wgt * d2
+            acc[3] += wgt * d3
+            acc[4] += wgt * d4
+            acc[5] += wgt * d5
+            acc[6] += wgt * d6
+            step = h if stage < 2 else dt
+            qw, qx, qy, qz = qw0 + step * d0, qx0 + step * d1, qy0 + step * d2, qz0 + step * d3
+            p, q, r = p0 + step * d4, q0 + step * d5, r0 + step * d6
+        c = dt / 6.0
+        qw, qx, qy, qz = qw0 + c * acc[0], qx0 + c * acc[1], qy0 + c * acc[2], qz0 + c * acc[3]
+        qn = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        return [qw * qn, qx * qn, qy * qn, qz * qn, p0 + c * acc[4], q0 + c * acc[5], r0 + c * acc[6]]

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains, RotorBank, unmix
+from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains, RotorBank, advance_rotors
 from payloadstl.errors import ParameterError
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.params import SystemParams
@@ -72,17 +72,36 @@ class AnalyticBackend:
         forces = np.asarray(command.forces, dtype=float).reshape(self.params.n_uavs, 3).tolist()
         yaws = [float(y) for y in np.broadcast_to(command.yaw, (self.params.n_uavs,))]
         dt = self.dt
-        model, loops, rotors = self.model, self.loops, self.rotors
-        uav_params = self.params.uavs
+        model, rotors = self.model, self.rotors
+        targets = [loop.target(f, y) for loop, f, y in zip(self.loops, forces, yaws, strict=True)]
+        per_uav = list(
+            zip(
+                range(self.params.n_uavs),
+                self.loops,
+                targets,
+                rotors.speeds,
+                rotors.lag_table(dt),
+                [(u.rotor.arm_length, u.rotor.moment_constant) for u in self.params.uavs],
+                strict=True,
+            )
+        )
+        step_uav = model.step_uav_flat
         for _ in range(n_steps):
             uavs = self._uavs
-            cmds = [loop.rotor_thrusts(x, f, y) for loop, x, f, y in zip(loops, uavs, forces, yaws, strict=True)]
             world_forces = []
-            torques = []
-            for u, x, fs in zip(uav_params, uavs, rotors.thrusts(), strict=True):
-                thrust, tx, ty, tz = unmix(u.rotor, fs)
+            new_uavs = []
+            for k, loop, target, ws, (kf, wmax, up, down), (arm, km) in per_uav:
+                x = uavs[k]
+                cmd = loop.rotor_thrusts_to(x, target)
+                # wrench of the rotors' current thrusts, held over the step
+                f0, f1, f2, f3 = (
+                    kf * ws[0] * ws[0],
+                    kf * ws[1] * ws[1],
+                    kf * ws[2] * ws[2],
+                    kf * ws[3] * ws[3],
+                )
+                thrust = f0 + f1 + f2 + f3
                 qw, qx, qy, qz = x[0], x[1], x[2], x[3]
-                # body z axis in world = third column of R(q)
                 world_forces.append(
                     (
                         thrust * 2 * (qx * qz + qw * qy),
@@ -90,10 +109,11 @@ class AnalyticBackend:
                         thrust * (1 - 2 * (qx * qx + qy * qy)),
                     )
                 )
-                torques.append((tx, ty, tz))
+                torque = (arm * (f1 - f3), arm * (f2 - f0), km * (f0 - f1 + f2 - f3))
+                new_uavs.append(step_uav(k, x, torque, dt))
+                advance_rotors(ws, cmd, kf, wmax, up, down)
             self._payload = model.step_payload_flat(self._payload, world_forces, dt)
-            self._uavs = [model.step_uav_flat(k, x, torques[k], dt) for k, x in enumerate(uavs)]
-            rotors.step(cmds, dt)
+            self._uavs = new_uavs
             self.t += dt
         if not all(math.isfinite(v) for v in self._payload):
             raise FloatingPointError(f"analytic simulation diverged at t = {self.t:.3f} s")

@@ -78,8 +78,8 @@ class Token:
 def _error(source: str, origin: str, token: Token, message: str) -> SpecError:
     lines = source.split("\n")
     line_text = lines[token.line - 1] if token.line - 1 < len(lines) else ""
-    where = f"{origin}:{token.line}:{token.column}" if origin else (
-        f"line {token.line}, column {token.column}"
+    where = (
+        f"{origin}:{token.line}:{token.column}" if origin else (f"line {token.line}, column {token.column}")
     )
     caret = " " * (token.column - 1) + "^" * max(1, len(token.text))
     err = SpecError(f"{where}: {message}\n  {line_text}\n  {caret}")
@@ -131,8 +131,7 @@ class _Parser:
     def fail(self, expected: str, token: Token | None = None) -> SpecError:
         token = token or self.tok
         index = self.tokens.index(token) if token is not self.tok else self.i
-        err = _error(self.source, self.origin, token,
-                     f"expected {expected}, found {token.describe()}")
+        err = _error(self.source, self.origin, token, f"expected {expected}, found {token.describe()}")
         if index > self.furthest_index:
             self.furthest, self.furthest_index = err, index
         return err
@@ -233,8 +232,12 @@ class _Parser:
         b = self.bound(allow_inf=True)
         self.expect("]", "']' to close the interval")
         if b < a:
-            raise _error(self.source, self.origin, open_tok,
-                         f"interval [{a:g}:{b:g}] has its lower bound above its upper bound")
+            raise _error(
+                self.source,
+                self.origin,
+                open_tok,
+                f"interval [{a:g}:{b:g}] has its lower bound above its upper bound",
+            )
         return a, b
 
     def bound(self, allow_inf: bool) -> float:

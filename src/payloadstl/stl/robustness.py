@@ -72,9 +72,7 @@ def _range_query(values: np.ndarray, a: np.ndarray, b: np.ndarray, op: np.ufunc)
         k += 1
 
 
-def window_reduce(
-    x: np.ndarray, lo: np.ndarray, hi: np.ndarray, op: np.ufunc, identity: float
-) -> np.ndarray:
+def window_reduce(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, op: np.ufunc, identity: float) -> np.ndarray:
     """``out[i] = op.reduce(x[lo[i]:hi[i]])`` (``identity`` for empty ranges).
 
     Parameters
@@ -129,12 +127,12 @@ def sliding_reduce(x: np.ndarray, ka: int, kb: int, op: np.ufunc, identity: floa
     ----------
     x : ndarray, shape (n,)
     ka, kb : int
-        Window offsets in samples, ``0 <= ka <= kb``.
+        Window offsets in samples, ``ka >= 0``; ``kb < ka`` is an empty window.
     """
     n = x.shape[0]
     out = np.full(n, identity)
     m = n - ka  # samples whose window holds at least one sample
-    if m <= 0:
+    if m <= 0 or kb < ka:  # past the end, or no sample falls in [t+a, t+b]
         return out
     if kb >= n - 1:  # every window runs to the end of the trace
         out[:m] = op.accumulate(x[::-1])[::-1][ka:]
@@ -170,8 +168,8 @@ def _until_unbounded(phi: np.ndarray, psi: np.ndarray) -> np.ndarray:
         l1, h1 = lo[:-d], hi[:-d]
         new_lo = np.minimum(h1, np.maximum(l1, l2))
         new_hi = np.minimum(h1, np.maximum(l1, h2))
-        lo = np.concatenate((new_lo, lo[n - d:]))
-        hi = np.concatenate((new_hi, hi[n - d:]))
+        lo = np.concatenate((new_lo, lo[n - d :]))
+        hi = np.concatenate((new_hi, hi[n - d :]))
         d *= 2
     return np.append(lo, -np.inf)
 
@@ -278,8 +276,7 @@ class _Evaluator:
             bad = np.flatnonzero(~finite)
             k = int(bad[0])
             raise SpecError(
-                f"expression '{e}' is undefined ({values_arr[k]}) at t = {self.t[k]:g} "
-                f"(sample {k})"
+                f"expression '{e}' is undefined ({values_arr[k]}) at t = {self.t[k]:g} (sample {k})"
             )
         return values
 
@@ -339,9 +336,7 @@ class _Evaluator:
         if self.dt is not None:
             ka, kb = self.offsets(f.a, f.b)
             start = np.minimum(np.arange(n) + ka, n)
-            hold = (
-                sliding_reduce(phi, 0, ka - 1, np.minimum, np.inf) if ka > 0 else np.full(n, np.inf)
-            )
+            hold = sliding_reduce(phi, 0, ka - 1, np.minimum, np.inf) if ka > 0 else np.full(n, np.inf)
             reach = sliding_reduce(psi, ka, kb, np.maximum, -np.inf)
             empty = start >= n
         else:
@@ -365,9 +360,7 @@ def _prepare(formula: Formula | str, trace: Mapping[str, object]) -> tuple[Formu
     return formula, Trace.coerce(trace)
 
 
-def robustness_signals(
-    formula: Formula | str, trace: Mapping[str, object]
-) -> dict[Formula, np.ndarray]:
+def robustness_signals(formula: Formula | str, trace: Mapping[str, object]) -> dict[Formula, np.ndarray]:
     """Robustness signal of every subformula of ``formula`` on ``trace``.
 
     Returns

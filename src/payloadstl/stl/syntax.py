@@ -29,6 +29,7 @@ def _cached_hash(self: object) -> int:
         object.__setattr__(self, "_hash", cached)
     return cached
 
+
 # --------------------------------------------------------------------------- numbers
 
 
@@ -431,8 +432,7 @@ class Until(Formula):
 
     def __str__(self) -> str:
         return (
-            f"{self._child(self.left, 5)} until{_interval_text(self.a, self.b)} "
-            f"{self._child(self.right, 5)}"
+            f"{self._child(self.left, 5)} until{_interval_text(self.a, self.b)} {self._child(self.right, 5)}"
         )
 
 

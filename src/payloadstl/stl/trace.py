@@ -45,14 +45,11 @@ class Trace(Mapping[str, np.ndarray]):
             if length is None:
                 length = arr.shape[0]
             elif arr.shape[0] != length:
-                raise TraceError(
-                    f"{where}: column {name!r} has {arr.shape[0]} samples, expected {length}"
-                )
+                raise TraceError(f"{where}: column {name!r} has {arr.shape[0]} samples, expected {length}")
             bad = np.flatnonzero(~np.isfinite(arr))
             if bad.size:
                 raise TraceError(
-                    f"{where}: column {name!r} has a non-finite value ({arr[bad[0]]}) "
-                    f"at sample {bad[0]}"
+                    f"{where}: column {name!r} has a non-finite value ({arr[bad[0]]}) at sample {bad[0]}"
                 )
             arr.setflags(write=False)
             cols[str(name)] = arr
@@ -160,8 +157,7 @@ class Trace(Mapping[str, np.ndarray]):
         if bad.size:
             line = data[int(bad[0]) + 1][0]
             raise TraceError(
-                f"{path}:{line}: column 't': time does not increase "
-                f"({t[bad[0]]!r} then {t[bad[0] + 1]!r})"
+                f"{path}:{line}: column 't': time does not increase ({t[bad[0]]!r} then {t[bad[0] + 1]!r})"
             )
         return cls(cols, source=str(path))
 
@@ -172,6 +168,7 @@ class Trace(Mapping[str, np.ndarray]):
         with Path(path).open("w", encoding="utf-8", newline="") as handle:
             handle.write(",".join(names) + "\n")
             handle.writelines(",".join(map(repr, row)) + "\n" for row in stacked)
+
 
 def _names(columns: Mapping[str, object]) -> str:
     return ", ".join(str(c) for c in columns) or "none"
