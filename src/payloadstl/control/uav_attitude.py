@@ -7,7 +7,8 @@ Runs at the physics rate, like an onboard autopilot. For UAV i with desired forc
 - desired attitude ``R_d`` with body z along F and yaw held at ``yaw_ref``;
 - geometric control on SO(3) (Lee, Leok, McClamroch 2010):
   ``tau = -k_R e_R - k_w w + w x J w`` with ``e_R = vee(R_d^T R - R^T R_d) / 2``;
-- "+" mixing to four rotor thrusts, clipped to ``[0, k_f w_max^2]``.
+- "+" mixing to four rotor thrusts in ``[0, k_f w_max^2]``, desaturated with priorities
+  roll/pitch > thrust > yaw when a rotor would leave that range.
 
 :class:`RotorBank` is the physics side: first-order lag of rotor speed with the RotorS
 time constants (faster up than down), thrust ``k_f w^2`` and yaw moment
@@ -46,6 +47,40 @@ def mix(
     by = ty / (2.0 * rotor.arm_length)
     c = tz / (4.0 * rotor.moment_constant)
     return (a - by + c, a + bx - c, a + by + c, a - bx - c)
+
+
+def mix_saturated(
+    rotor: RotorParams, thrust: float, tx: float, ty: float, tz: float, f_max: float
+) -> tuple[float, float, float, float]:
+    """Rotor thrusts in ``[0, f_max]`` with priorities roll/pitch > thrust > yaw.
+
+    Plain clipping of :func:`mix` changes both the torque and the total thrust when a
+    rotor saturates. Here the roll/pitch torque is kept (scaled down only if even the
+    full rotor range cannot produce it), the collective thrust is shifted to fit, and
+    the yaw torque gets what room is left, as multicopter autopilots desaturate.
+    """
+    arm, km = rotor.arm_length, rotor.moment_constant
+    bx, by = tx / (2.0 * arm), ty / (2.0 * arm)
+    rp = (-by, bx, by, -bx)  # roll/pitch share of each rotor
+    c = tz / (4.0 * km)
+    yw = (c, -c, c, -c)
+    spread = max(rp) - min(rp)
+    if spread > f_max:
+        scale = f_max / spread
+        rp = tuple(v * scale for v in rp)
+    lo, hi = -min(rp), f_max - max(rp)  # range of the collective share that fits
+    base = min(max(0.25 * thrust, lo), hi)
+    # yaw: the largest fraction in [0, 1] that keeps every rotor inside [0, f_max]
+    frac = 1.0
+    for r_, y_ in zip(rp, yw, strict=True):
+        f = base + r_
+        if y_ > 0.0 and f + y_ > f_max:
+            frac = min(frac, (f_max - f) / y_)
+        elif y_ < 0.0 and f + y_ < 0.0:
+            frac = min(frac, -f / y_)
+    frac = max(0.0, frac)
+    out = [base + r_ + frac * y_ for r_, y_ in zip(rp, yw, strict=True)]
+    return tuple(0.0 if f < 0.0 else f_max if f > f_max else f for f in out)  # type: ignore[return-value]
 
 
 def unmix(rotor: RotorParams, f: Sequence[float]) -> tuple[float, float, float, float]:
@@ -140,14 +175,11 @@ class InnerLoop:
         tx = -kr[0] * erx - kw[0] * p + (q * hz - r * hy)
         ty = -kr[1] * ery - kw[1] * q + (r * hx - p * hz)
         tz = -kr[2] * erz - kw[2] * r + (p * hy - q * hx)
-        fmax = self.f_max
         f0, f1, f2, f3 = mix(self.uav.rotor, thrust, tx, ty, tz)
-        return (
-            0.0 if f0 < 0.0 else fmax if f0 > fmax else f0,
-            0.0 if f1 < 0.0 else fmax if f1 > fmax else f1,
-            0.0 if f2 < 0.0 else fmax if f2 > fmax else f2,
-            0.0 if f3 < 0.0 else fmax if f3 > fmax else f3,
-        )
+        fmax = self.f_max
+        if 0.0 <= f0 <= fmax and 0.0 <= f1 <= fmax and 0.0 <= f2 <= fmax and 0.0 <= f3 <= fmax:
+            return f0, f1, f2, f3
+        return mix_saturated(self.uav.rotor, thrust, tx, ty, tz, fmax)
 
 
 class RotorBank:

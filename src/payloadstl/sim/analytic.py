@@ -31,6 +31,9 @@ class AnalyticBackend:
         Model the rotor-speed lag (default True).
     gains : InnerLoopGains, optional
     lever_arm : {"corrected", "paper"}
+    ideal_actuators : bool
+        Apply the commanded UAV forces directly (no inner loops, rotors or UAV attitude):
+        the feedback-linearised plant with perfect actuators, for verification.
     """
 
     name = "analytic"
@@ -42,6 +45,7 @@ class AnalyticBackend:
         rotor_lag: bool = True,
         gains: InnerLoopGains | None = None,
         lever_arm: str = "corrected",
+        ideal_actuators: bool = False,
     ) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ParameterError(f"physics dt must be positive, got {dt!r}")
@@ -50,6 +54,9 @@ class AnalyticBackend:
         self.model = PayloadModel(params, lever_arm=lever_arm)
         self.loops = [InnerLoop(u, gains) for u in params.uavs]
         self.rotors = RotorBank(params.uavs, lag=rotor_lag)
+        self.ideal = ideal_actuators
+        if ideal_actuators:
+            self.name = "ideal"
         self.t = 0.0
         self._payload: list[float] = []
         self._uavs: list[list[float]] = []
@@ -86,6 +93,11 @@ class AnalyticBackend:
             )
         )
         step_uav = model.step_uav_flat
+        if self.ideal:
+            for _ in range(n_steps):
+                self._payload = model.step_payload_flat(self._payload, forces, dt)
+                self.t += dt
+            return self._observe()
         for _ in range(n_steps):
             uavs = self._uavs
             world_forces = []

@@ -1,0 +1,119 @@
+"""Barrier terms b_j(r, t) = Gamma_j(t) + phi_j(r) over the payload position r (world, m).
+
+Every term returns its value, gradient and Hessian in r, and its time derivatives (the
+spatial and temporal parts separate, so the mixed derivative is zero for one term; the
+composition in :mod:`payloadstl.barriers.compose` makes it non-zero).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from payloadstl.barriers.temporal import TemporalFunction
+
+#: Distances below this are treated as this (NaN guard at a ball centre only).
+EPS = 1e-9
+
+
+class Term(Protocol):
+    """One barrier term with an activity window."""
+
+    label: str
+    t_on: float  # fades in from here (s)
+    t_off: float  # fades out from here (s); inf = never
+    fade_in: float  # s; 0 = switches on at once
+    fade_out: float
+
+    def eval(self, r: tuple[float, float, float], t: float) -> tuple[float, tuple, tuple, float, float]:
+        """``(b, grad (3,), hess (6,) packed xx yy zz xy xz yz, db/dt, d2b/dt2)``."""
+        ...
+
+
+@dataclass(frozen=True)
+class BallTerm:
+    """``b = Gamma(t) - sqrt(||r - center||^2 + eps^2)``: stay inside a ball of radius Gamma(t).
+
+    ``eps`` (m) regularises the distance at the centre, where the gradient of the plain
+    norm is singular and its Hessian unbounded; since ``sqrt(d^2 + eps^2) >= d``, b >= 0
+    still implies ``d <= Gamma``. 0 is the paper's plain norm (with a NaN guard).
+    """
+
+    center: tuple[float, float, float]
+    gamma: TemporalFunction
+    eps: float = 0.0
+    label: str = ""
+    t_on: float = 0.0
+    t_off: float = math.inf
+    fade_in: float = 0.0
+    fade_out: float = 0.0
+    target: bool = field(default=True)  # a waypoint a nominal PD may steer to
+
+    def eval(self, r: tuple[float, float, float], t: float) -> tuple[float, tuple, tuple, float, float]:
+        dx, dy, dz = r[0] - self.center[0], r[1] - self.center[1], r[2] - self.center[2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz + self.eps * self.eps)
+        if d < EPS:
+            d = EPS
+        ux, uy, uz = dx / d, dy / d, dz / d
+        g, dg, ddg = self.gamma.eval(t)
+        inv = 1.0 / d
+        # Hessian of -sqrt(|r - c|^2 + eps^2) = -(I - u u^T) / d with u = (r - c) / d
+        hess = (
+            -(1.0 - ux * ux) * inv,
+            -(1.0 - uy * uy) * inv,
+            -(1.0 - uz * uz) * inv,
+            ux * uy * inv,
+            ux * uz * inv,
+            uy * uz * inv,
+        )
+        return g - d, (-ux, -uy, -uz), hess, dg, ddg
+
+
+@dataclass(frozen=True)
+class OutsideBallTerm:
+    """``b = ||r - center|| - radius``: stay outside a ball (a negated ball predicate)."""
+
+    center: tuple[float, float, float]
+    radius: float
+    label: str = ""
+    t_on: float = 0.0
+    t_off: float = math.inf
+    fade_in: float = 0.0
+    fade_out: float = 0.0
+    target: bool = field(default=False)
+
+    def eval(self, r: tuple[float, float, float], t: float) -> tuple[float, tuple, tuple, float, float]:
+        dx, dy, dz = r[0] - self.center[0], r[1] - self.center[1], r[2] - self.center[2]
+        d = max(math.sqrt(dx * dx + dy * dy + dz * dz), EPS)
+        ux, uy, uz = dx / d, dy / d, dz / d
+        inv = 1.0 / d
+        hess = (
+            (1.0 - ux * ux) * inv,
+            (1.0 - uy * uy) * inv,
+            (1.0 - uz * uz) * inv,
+            -ux * uy * inv,
+            -ux * uz * inv,
+            -uy * uz * inv,
+        )
+        return d - self.radius, (ux, uy, uz), hess, 0.0, 0.0
+
+
+@dataclass(frozen=True)
+class HalfSpaceTerm:
+    """``b = Gamma(t) - normal . r`` with a unit normal: stay on one side of a moving plane."""
+
+    normal: tuple[float, float, float]
+    gamma: TemporalFunction
+    label: str = ""
+    t_on: float = 0.0
+    t_off: float = math.inf
+    fade_in: float = 0.0
+    fade_out: float = 0.0
+    target: bool = field(default=False)
+
+    def eval(self, r: tuple[float, float, float], t: float) -> tuple[float, tuple, tuple, float, float]:
+        nx, ny, nz = self.normal
+        g, dg, ddg = self.gamma.eval(t)
+        b = g - (nx * r[0] + ny * r[1] + nz * r[2])
+        return b, (-nx, -ny, -nz), (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), dg, ddg

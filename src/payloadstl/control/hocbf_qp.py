@@ -1,0 +1,196 @@
+"""The HOCBF quadratic program for the double integrator ``r'' = v`` (relative degree 2).
+
+With ``b(r, t)`` the mission barrier, ``b' = grad b . r' + b_t`` and
+``b'' = r'^T H r' + grad b . v + 2 r' . grad b_t + b_tt`` (every term exact; the paper
+drops the mixed ``2 r' . grad b_t``, kept here unless ``mixed_terms = False``),
+the HOCBF with class-K functions alpha_1, alpha_2 is::
+
+    psi_1 = b' + alpha_1(b),      psi_1' + alpha_2(psi_1) >= delta
+
+which is linear in v. The CQP is::
+
+    min_{v, s}  (v - v_nom)^T Q (v - v_nom) + rho s^2 + rho_1 s
+    s.t.        grad b . v + s >= delta - r'^T H r' - 2 r' . grad b_t - b_tt
+                                  - alpha_1'(b) b' - alpha_2(psi_1)
+                -a_max <= v_i <= a_max,    s >= 0
+
+solved with daqp (model set up once, data updated each step, exit flag checked). The
+linear slack weight ``rho_1`` makes the penalty exact: the slack is 0 whenever the row
+can be met inside the acceleration box, so a positive slack marks a truly infeasible
+step (counted in the run summary), not a soft trade-off.
+``alpha = "linear"`` (default) uses ``alpha_i(s) = k_i s``; ``"square"`` is the paper's
+``alpha_i(s) = s^2``, which gives no push back once b < 0 (docs/controller.md).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from payloadstl.barriers.compose import BarrierValue
+from payloadstl.errors import BackendUnavailable, ScenarioError
+
+BIG = 1e30
+
+
+@dataclass(frozen=True)
+class HOCBFOptions:
+    """Constraint and cost settings (k in 1/s, delta in m/s^2, rho dimensionless weight)."""
+
+    alpha: str = "linear"
+    k1: float = 2.0
+    k2: float = 2.0
+    margin: float = 0.2
+    slack_weight: float = 1e5
+    slack_weight_linear: float = 1e4
+    mixed_terms: bool = True
+    jerk_limit: float = 0.0  # m/s^3 on v between steps (0 = off)
+    rate_hz: float = 50.0
+
+    def __post_init__(self) -> None:
+        if self.alpha not in ("linear", "square"):
+            raise ScenarioError(f"controller.alpha must be 'linear' or 'square', got {self.alpha!r}")
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """Solution of one control step.
+
+    ``status``: daqp's exit flag (1 optimal; 2 soft-optimal; < 0 failure, then ``v`` is
+    the clipped nominal); ``slack`` >= 0 m/s^2 is how much the HOCBF row was relaxed.
+    """
+
+    v: tuple[float, float, float]
+    slack: float
+    status: int
+    solve_us: float
+    psi1: float
+    row: tuple[float, float, float, float]  # (grad b, rhs)
+
+
+def class_k(alpha: str, k: float, s: float) -> tuple[float, float]:
+    """(alpha(s), alpha'(s)) for a linear (k s) or the paper's square (s^2) class-K function."""
+    if alpha == "linear":
+        return k * s, k
+    return s * s, 2.0 * s
+
+
+def hocbf_row(
+    bv: BarrierValue, rdot: tuple[float, float, float], opts: HOCBFOptions
+) -> tuple[tuple, float, float]:
+    """(grad b (3,), rhs, psi_1): the constraint ``grad b . v >= rhs`` before slack."""
+    vx, vy, vz = rdot
+    gx, gy, gz = bv.grad
+    hxx, hyy, hzz, hxy, hxz, hyz = bv.hess
+    quad = (
+        hxx * vx * vx + hyy * vy * vy + hzz * vz * vz + 2.0 * (hxy * vx * vy + hxz * vx * vz + hyz * vy * vz)
+    )
+    mixed = 2.0 * (vx * bv.grad_t[0] + vy * bv.grad_t[1] + vz * bv.grad_t[2]) if opts.mixed_terms else 0.0
+    bdot = gx * vx + gy * vy + gz * vz + bv.b_t
+    a1, da1 = class_k(opts.alpha, opts.k1, bv.b)
+    psi1 = bdot + a1
+    a2, _ = class_k(opts.alpha, opts.k2, psi1)
+    rhs = opts.margin - quad - mixed - bv.b_tt - da1 * bdot - a2
+    return (gx, gy, gz), rhs, psi1
+
+
+class HOCBFQP:
+    """The per-step CQP with a persistent daqp workspace.
+
+    Parameters
+    ----------
+    options : HOCBFOptions
+    accel_limit : float
+        Box on each component of v, m/s^2.
+    weights : (3,) floats, optional
+        Diagonal of Q.
+    """
+
+    def __init__(
+        self, options: HOCBFOptions, accel_limit: float, weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    ) -> None:
+        try:
+            import daqp
+        except ImportError:
+            raise BackendUnavailable("the QP solver daqp is not installed: pip install daqp") from None
+        if not (accel_limit > 0 and math.isfinite(accel_limit)):
+            raise ScenarioError(f"acceleration limit must be positive, got {accel_limit!r}")
+        self.options = options
+        self.accel_limit = float(accel_limit)
+        self.q = np.asarray(weights, dtype=float)
+        self._h = np.diag(np.concatenate([2.0 * self.q, [2.0 * options.slack_weight]]))
+        self._f = np.array([0.0, 0.0, 0.0, options.slack_weight_linear])
+        self._a = np.zeros((1, 4))
+        a = self.accel_limit
+        self._bu = np.array([a, a, a, BIG, BIG])
+        self._bl = np.array([-a, -a, -a, 0.0, -BIG])
+        self._v_prev = [0.0, 0.0, 0.0]
+        self._model = daqp.Model()
+        flag, _ = self._model.setup(self._h, self._f, self._a, self._bu, self._bl)
+        if flag < 0:
+            raise ScenarioError(f"daqp setup failed with exit flag {flag}")
+
+    def solve(
+        self, bv: BarrierValue, rdot: tuple[float, float, float], v_nom: tuple[float, float, float]
+    ) -> QPResult:
+        """Minimum-deviation v (world, m/s^2) that keeps the HOCBF row, with slack if needed."""
+        t0 = time.perf_counter()
+        f = self._f
+        q = self.q
+        f[0], f[1], f[2] = -2.0 * q[0] * v_nom[0], -2.0 * q[1] * v_nom[1], -2.0 * q[2] * v_nom[2]
+        if bv.active:
+            grad, rhs, psi1 = hocbf_row(bv, rdot, self.options)
+            self._a[0, 0], self._a[0, 1], self._a[0, 2], self._a[0, 3] = grad[0], grad[1], grad[2], 1.0
+            self._bl[4] = rhs
+        else:
+            grad, rhs, psi1 = (0.0, 0.0, 0.0), -BIG, math.inf
+            self._a[0, :] = 0.0
+            self._bl[4] = -BIG
+        jerk = self.options.jerk_limit
+        if jerk > 0.0:
+            step = jerk / self.options.rate_hz
+            a = self.accel_limit
+            for i in range(3):
+                self._bu[i] = min(a, self._v_prev[i] + step)
+                self._bl[i] = max(-a, self._v_prev[i] - step)
+            self._model.update(f=f, A=self._a, bupper=self._bu, blower=self._bl)
+        else:
+            self._model.update(f=f, A=self._a, blower=self._bl)
+        x, _, flag, _ = self._model.solve()
+        solve_us = (time.perf_counter() - t0) * 1e6
+        if flag < 0 or not np.all(np.isfinite(x)):
+            a = self.accel_limit
+            v = tuple(min(a, max(-a, float(c))) for c in v_nom)
+            return QPResult(v, math.nan, int(flag), solve_us, psi1, (*grad, rhs))  # type: ignore[arg-type]
+        self._v_prev = [float(x[0]), float(x[1]), float(x[2])]
+        return QPResult(
+            (float(x[0]), float(x[1]), float(x[2])),
+            max(0.0, float(x[3])),
+            int(flag),
+            solve_us,
+            psi1,
+            (*grad, rhs),
+        )
+
+
+def acceleration_limit(
+    total_max_thrust: float, total_mass: float, gravity: float, authority: float = 0.6
+) -> float:
+    """Per-axis box on the payload acceleration that the rotors can always deliver, m/s^2.
+
+    Keeps ``m_T |g + a| <= authority * T_max`` at every corner of the box
+    (``|a_i| <= a``), leaving ``1 - authority`` of the thrust for the attitude loops,
+    and at least 30 % of g of thrust when accelerating down.
+    """
+    k = authority * total_max_thrust / total_mass
+    disc = 3.0 * k * k - 2.0 * gravity * gravity
+    if disc <= 0 or k <= gravity:
+        raise ScenarioError(
+            f"the rotors cannot lift the system with margin: {authority:.0%} of {total_max_thrust:.1f} N "
+            f"is below the weight {total_mass * gravity:.1f} N"
+        )
+    up = (-gravity + math.sqrt(disc)) / 3.0
+    return min(up, 0.7 * gravity)
