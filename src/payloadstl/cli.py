@@ -1,4 +1,4 @@
-"""Command line: ``payloadstl check | bench | demo``.
+"""Command line: ``payloadstl run | list | report | check | bench | demo``.
 
 Thin by design: each command parses its arguments, calls one library function and
 prints. Errors caused by input (:class:`~payloadstl.errors.PayloadSTLError`) print as
@@ -75,15 +75,77 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
-    from payloadstl.examples import example_path
+class _Progress:
+    """A one-line progress bar on stderr (only when stderr is a terminal)."""
 
-    spec = example_path("delivery.stl")
-    trace = example_path("delivery_trace.csv")
-    print(f"payloadstl {__version__} demo: the paper's delivery spec on a shipped example trace")
-    print(f"  spec:  {spec}")
-    ns = argparse.Namespace(spec=f"@{spec}", trace=str(trace), json=False)
-    return cmd_check(ns)
+    def __init__(self, label: str, enabled: bool) -> None:
+        self.label = label
+        self.enabled = enabled
+
+    def __call__(self, t: float, total: float) -> None:
+        if not self.enabled:
+            return
+        frac = min(1.0, t / total) if total > 0 else 1.0
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {t:5.1f}/{total:.0f} s")
+        sys.stderr.flush()
+        if frac >= 1.0:
+            sys.stderr.write("\n")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from datetime import UTC, datetime
+
+    from payloadstl.report import write_run
+    from payloadstl.scenario import load_scenario
+    from payloadstl.sim.run import make_backend, simulate
+
+    overrides = list(args.set or [])
+    if args.seed is not None:
+        overrides.append(f"seed={args.seed}")
+    sc = load_scenario(args.scenario, overrides)
+    backend = make_backend(sc, args.backend)
+    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
+    progress = _Progress(f"{sc.name} ({backend.name})", sys.stderr.isatty() and not args.quiet)
+    result = simulate(sc, backend=backend, progress=progress)
+    path = write_run(result, out, figures=not args.no_figures)
+    from payloadstl.report.output import load_run
+
+    _, summary = load_run(path)
+    verdict = "SATISFIED" if summary["satisfied"] else "VIOLATED"
+    rho = summary["robustness"]
+    print(
+        f"{sc.name} on {summary['backend']}: {verdict}, robustness "
+        f"{'inf' if rho is None else f'{rho:+.3f}'} m; "
+        f"min b {summary['min_b']:.3f}; infeasible steps {summary['infeasible_steps']}; "
+        f"{summary['real_time_factor']:.1f}x real time"
+    )
+    if not result.completed:
+        print(f"warning: {result.message}; the partial trace is in {path}", file=sys.stderr)
+    print(f"report: {path / 'report.html'}")
+    return EXIT_OK
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from payloadstl.scenario import list_scenarios
+
+    for name, description in list_scenarios():
+        print(f"{name:<16} {description}")
+    return EXIT_OK
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from payloadstl.report.output import rebuild_report
+
+    print(f"report: {rebuild_report(args.run_dir)}")
+    return EXIT_OK
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    ns = argparse.Namespace(
+        scenario="delivery", backend=None, out=args.out, seed=None, set=[], quiet=False, no_figures=False
+    )
+    return cmd_run(ns)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -107,7 +169,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-reference", action="store_true", help="skip slow reference tools")
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("demo", help="run the most complete example there is")
+    p = sub.add_parser("run", help="fly a scenario and write its run folder")
+    p.add_argument("scenario", help="shipped scenario name (payloadstl list) or a .toml file")
+    p.add_argument(
+        "--backend", choices=["analytic", "ideal", "mujoco"], help="simulator (default: the scenario's)"
+    )
+    p.add_argument("--out", help="run folder (default runs/<scenario>-<UTC time>)")
+    p.add_argument("--seed", type=int, help="random seed (sensor noise, wind)")
+    p.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a scenario key, e.g. controller.k1=3"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("list", help="list the shipped scenarios")
+    p.set_defaults(func=cmd_list)
+
+    p = sub.add_parser("report", help="rebuild the figures and report.html of a run folder")
+    p.add_argument("run_dir")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("demo", help="fly the delivery mission (as make demo does)")
+    p.add_argument("--out", default="runs/demo-delivery", help="run folder (default runs/demo-delivery)")
     p.set_defaults(func=cmd_demo)
     return parser
 

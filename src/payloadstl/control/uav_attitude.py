@@ -52,24 +52,28 @@ def mix(
 def mix_saturated(
     rotor: RotorParams, thrust: float, tx: float, ty: float, tz: float, f_max: float
 ) -> tuple[float, float, float, float]:
-    """Rotor thrusts in ``[0, f_max]`` with priorities roll/pitch > thrust > yaw.
+    """Rotor thrusts in ``[0, f_max]`` with priorities thrust > roll/pitch > yaw.
 
     Plain clipping of :func:`mix` changes both the torque and the total thrust when a
-    rotor saturates. Here the roll/pitch torque is kept (scaled down only if even the
-    full rotor range cannot produce it), the collective thrust is shifted to fit, and
-    the yaw torque gets what room is left, as multicopter autopilots desaturate.
+    rotor saturates. Here the collective thrust is kept, the roll/pitch torque is scaled
+    down (direction kept) until every rotor fits, and the yaw torque gets what room is
+    left. (Raising the collective to keep the torque, "air mode", made the payload climb
+    by over a metre whenever a lightly loaded UAV had to tilt far: docs/model.md.)
     """
     arm, km = rotor.arm_length, rotor.moment_constant
     bx, by = tx / (2.0 * arm), ty / (2.0 * arm)
     rp = (-by, bx, by, -bx)  # roll/pitch share of each rotor
     c = tz / (4.0 * km)
     yw = (c, -c, c, -c)
-    spread = max(rp) - min(rp)
-    if spread > f_max:
-        scale = f_max / spread
-        rp = tuple(v * scale for v in rp)
-    lo, hi = -min(rp), f_max - max(rp)  # range of the collective share that fits
-    base = min(max(0.25 * thrust, lo), hi)
+    base = min(max(0.25 * thrust, 0.0), f_max)
+    # scale roll/pitch down until every rotor fits around the commanded collective
+    scale = 1.0
+    for r_ in rp:
+        if base + r_ > f_max:
+            scale = min(scale, (f_max - base) / r_)
+        elif base + r_ < 0.0:
+            scale = min(scale, -base / r_)
+    rp = tuple(v * scale for v in rp)
     # yaw: the largest fraction in [0, 1] that keeps every rotor inside [0, f_max]
     frac = 1.0
     for r_, y_ in zip(rp, yw, strict=True):

@@ -120,7 +120,7 @@ def simulate(
     state0 = PayloadState.hover(params, sc.initial_position, yaw=sc.initial_yaw)
     obs = backend.reset(state0, seed=sc.seed)
     dt = 1.0 / sc.rate_hz
-    n_steps = int(round(sc.duration * sc.rate_hz)) + 1
+    n_steps = round(sc.duration * sc.rate_hz) + 1
     rows: list[list[float]] = []
     thrusts: list[np.ndarray] = []
     completed, message = True, "completed"
@@ -129,7 +129,7 @@ def simulate(
     for k in range(n_steps):
         t = k * dt
         truth = obs.truth
-        cmd, rec, res = controller.step(t, obs.estimate)
+        cmd, rec, _ = controller.step(t, obs.estimate)
         roll, pitch, yaw = truth.euler
         p, v = truth.position, truth.velocity
         rows.append([

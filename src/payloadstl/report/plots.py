@@ -1,0 +1,141 @@
+"""Figures of a run, like the paper's: trajectory with Gamma envelopes, b(x, t), 3-D path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from payloadstl.errors import BackendUnavailable
+
+
+def _pyplot() -> Any:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise BackendUnavailable(
+            "figures need matplotlib: pip install matplotlib (or pip install 'payloadstl[plot]')"
+        ) from None
+    return plt
+
+
+def envelopes(
+    terms: list[dict[str, Any]], t: np.ndarray
+) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, str]]:
+    """Per ball term and axis: (axis, times, lower, upper, label) of ``center +- Gamma(t)``."""
+    from payloadstl.barriers.temporal import make_temporal
+
+    out = []
+    for term in terms:
+        if term.get("kind") != "ball":
+            continue
+        gamma = make_temporal(term["gamma"])
+        t_on, t_off = term["t_on"], min(term["t_end"], float(t[-1]))
+        sel = (t >= t_on) & (t <= t_off)
+        if not sel.any():
+            continue
+        ts = t[sel]
+        g = np.array([gamma.eval(float(x))[0] for x in ts])
+        for axis in range(3):
+            c = term["center"][axis]
+            out.append((axis, ts, c - g, c + g, term["label"]))
+    return out
+
+
+def plot_run(run_dir: Path, trace: dict[str, np.ndarray], summary: dict[str, Any]) -> list[str]:
+    """Write trajectory.png, barrier.png, path3d.png into ``run_dir``; returns the file names."""
+    plt = _pyplot()
+    t = trace["t"]
+    terms = summary.get("barrier_terms", [])
+    names = []
+    # trajectory with envelopes (paper Fig. 3)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), dpi=110)
+    env = envelopes(terms, t)
+    for axis, (ax, col) in enumerate(zip(axes, ("x", "y", "z"), strict=True)):
+        for a, ts, lo, hi, _ in env:
+            if a == axis:
+                span = hi - lo
+                ax.fill_between(
+                    ts,
+                    np.maximum(lo, trace[col].min() - 0.3 * (span.min() + 5)),
+                    np.minimum(hi, trace[col].max() + 0.3 * (span.min() + 5)),
+                    color="0.6",
+                    alpha=0.35,
+                    lw=0,
+                )
+        for w in summary.get("waypoints", []):
+            ax.plot([w["t_from"], w["t_to"]], [w["center"][axis]] * 2, color="tab:green", lw=1, ls="--")
+        ax.plot(t, trace[col], color="tab:blue", lw=1.4, label=f"{col} (truth)")
+        if f"{col}_est" in trace:
+            ax.plot(t, trace[f"{col}_est"], color="tab:orange", lw=0.8, ls=":", label=f"{col} (estimate)")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"{col} [m]")
+        ax.grid(alpha=0.3)
+        ax.set_xlim(t[0], t[-1])
+    axes[0].legend(loc="best", fontsize=8)
+    fig.suptitle(
+        f"{summary['scenario']}: payload position; grey = Gamma envelopes (centre +- Gamma(t))", fontsize=10
+    )
+    fig.tight_layout()
+    fig.savefig(run_dir / "trajectory.png")
+    plt.close(fig)
+    names.append("trajectory.png")
+    # barrier (paper Fig. 4)
+    fig, ax = plt.subplots(figsize=(7, 3.4), dpi=110)
+    b = np.where(np.isfinite(trace["b"]), trace["b"], np.nan)
+    ax.plot(t, b, lw=1.2, color="tab:purple", label="b(x, t)")
+    ax.axhline(0.0, color="k", lw=0.6)
+    infeasible = trace["slack"] > 1e-6
+    if infeasible.any():
+        ax.plot(t[infeasible], b[infeasible], "rx", ms=3, label="slack used (infeasible step)")
+    finite = b[np.isfinite(b)]
+    if finite.size:
+        top = np.percentile(finite, 99)
+        ax.set_ylim(
+            min(-0.2, float(finite.min()) - 0.1), max(1.0, min(float(finite.max()), 3 * top + 0.1)) * 1.05
+        )
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("b(x, t)")
+    ax.set_title(f"time-varying barrier; min b = {summary['min_b']:.3f}", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(run_dir / "barrier.png")
+    plt.close(fig)
+    names.append("barrier.png")
+    # 3-D path
+    fig = plt.figure(figsize=(6.5, 5.2), dpi=110)
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(trace["x"], trace["y"], trace["z"], color="tab:blue", lw=1.4, label="payload path")
+    u, v = np.mgrid[0 : 2 * np.pi : 24j, 0 : np.pi : 12j]
+    for w in summary.get("waypoints", []):
+        c, r = w["center"], w["radius"]
+        ax.plot_wireframe(
+            c[0] + r * np.cos(u) * np.sin(v),
+            c[1] + r * np.sin(u) * np.sin(v),
+            c[2] + r * np.cos(v),
+            color="tab:green",
+            lw=0.3,
+            alpha=0.6,
+        )
+        ax.scatter(*c, color="tab:green", s=12)
+    box = summary.get("safe_box")
+    if box:
+        lo, hi = np.array(box[0]), np.array(box[1])
+        ax.set_title(
+            f"path, waypoints (tolerance spheres); safe box {lo.tolist()} .. {hi.tolist()} m", fontsize=9
+        )
+    ax.scatter(trace["x"][0], trace["y"][0], trace["z"][0], color="k", s=15, label="start")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(run_dir / "path3d.png")
+    plt.close(fig)
+    names.append("path3d.png")
+    return names
