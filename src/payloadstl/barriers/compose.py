@@ -45,6 +45,9 @@ class BarrierValue:
     dominant: int  # index of the waypoint (target) term with the largest weight p_j, -1 if none
 
 
+#: Terms whose weight exp(-(b_j - ln w_j - min)) is below this add nothing in double precision.
+NEGLIGIBLE = 1e-16
+
 INACTIVE = BarrierValue(math.inf, (0.0, 0.0, 0.0), (0.0,) * 6, 0.0, 0.0, (0.0, 0.0, 0.0), False, -1)
 
 
@@ -77,6 +80,11 @@ class CompositeBarrier:
 
     def __init__(self, terms: Sequence[Term]) -> None:
         self.terms = tuple(terms)
+        # (index, term, fully-on interval start, end, is a waypoint) for a cheap weight test
+        self._plan = tuple(
+            (k, term, term.t_on + term.fade_in, term.t_off, getattr(term, "target", False))
+            for k, term in enumerate(self.terms)
+        )
 
     def __len__(self) -> int:
         return len(self.terms)
@@ -85,12 +93,16 @@ class CompositeBarrier:
         """Value and derivatives at position ``r`` (3,) and time ``t``."""
         rr = (float(r[0]), float(r[1]), float(r[2]))
         vals = []
-        for k, term in enumerate(self.terms):
+        for k, term, full_from, full_to, target in self._plan:
+            if full_from <= t <= full_to:  # fully on: w = 1, no fade derivatives
+                ev = term.eval(rr, t)
+                vals.append((k, 1.0, 0.0, 0.0, ev, ev[0], target))
+                continue
             w, dw, ddw = fade_weight(term, t)
             if w <= 1e-300:
                 continue
             ev = term.eval(rr, t)
-            vals.append((k, w, dw, ddw, ev, ev[0] - math.log(w), getattr(term, "target", False)))
+            vals.append((k, w, dw, ddw, ev, ev[0] - math.log(w), target))
         if not vals:
             return INACTIVE
         # shift by the smallest effective term b_j - ln w_j (log-sum-exp)
@@ -104,6 +116,8 @@ class CompositeBarrier:
         qgx = qgy = qgz = 0.0
         best, best_p = -1, -1.0
         for (k, w, dw, ddw, (_, gj, hj, btj, bttj), _, target), e in zip(vals, exps, strict=True):
+            if e < NEGLIGIBLE:
+                continue  # p_j < 1e-16: below double precision next to the dominant term (p ~ 1)
             p = e / s_sum
             if target and p > best_p:
                 best, best_p = k, p

@@ -14,7 +14,9 @@ which is linear in v. The CQP is::
                                   - alpha_1'(b) b' - alpha_2(psi_1)
                 -a_max <= v_i <= a_max,    s >= 0
 
-solved with daqp (model set up once, data updated each step, exit flag checked). The
+solved with daqp (model set up once, data updated each step, exit flag checked); when
+the box-clipped nominal already meets the row the solver is skipped (that point is then
+the exact optimum: the cost is diagonal, so clipping minimises it over the box). The
 linear slack weight ``rho_1`` makes the penalty exact: the slack is 0 whenever the row
 can be met inside the acceleration box, so a positive slack marks a truly infeasible
 step (counted in the run summary), not a soft trade-off.
@@ -141,8 +143,18 @@ class HOCBFQP:
         f = self._f
         q = self.q
         f[0], f[1], f[2] = -2.0 * q[0] * v_nom[0], -2.0 * q[1] * v_nom[1], -2.0 * q[2] * v_nom[2]
+        a = self.accel_limit
         if bv.active:
             grad, rhs, psi1 = hocbf_row(bv, rdot, self.options)
+            # fast path, exact: the box-clipped nominal minimises the (diagonal) cost over the
+            # box; if it also meets the row with zero slack, it is the QP's solution
+            cx = min(a, max(-a, v_nom[0]))
+            cy = min(a, max(-a, v_nom[1]))
+            cz = min(a, max(-a, v_nom[2]))
+            if self.options.jerk_limit <= 0.0 and grad[0] * cx + grad[1] * cy + grad[2] * cz >= rhs:
+                solve_us = (time.perf_counter() - t0) * 1e6
+                self._v_prev = [cx, cy, cz]
+                return QPResult((cx, cy, cz), 0.0, 1, solve_us, psi1, (*grad, rhs))
             self._a[0, 0], self._a[0, 1], self._a[0, 2], self._a[0, 3] = grad[0], grad[1], grad[2], 1.0
             self._bl[4] = rhs
         else:
@@ -152,7 +164,6 @@ class HOCBFQP:
         jerk = self.options.jerk_limit
         if jerk > 0.0:
             step = jerk / self.options.rate_hz
-            a = self.accel_limit
             for i in range(3):
                 self._bu[i] = min(a, self._v_prev[i] + step)
                 self._bl[i] = max(-a, self._v_prev[i] - step)
@@ -162,7 +173,6 @@ class HOCBFQP:
         x, _, flag, _ = self._model.solve()
         solve_us = (time.perf_counter() - t0) * 1e6
         if flag < 0 or not np.all(np.isfinite(x)):
-            a = self.accel_limit
             v = tuple(min(a, max(-a, float(c))) for c in v_nom)
             return QPResult(v, math.nan, int(flag), solve_us, psi1, (*grad, rhs))  # type: ignore[arg-type]
         self._v_prev = [float(x[0]), float(x[1]), float(x[2])]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,31 +84,31 @@ class MissionController:
     def nominal_accel(self, state: PayloadState, dominant: int) -> tuple[float, float, float]:
         """v_nom (world, m/s^2) for the current state."""
         n = self.nominal
-        vel = state.velocity
         if n.kind == "zero":
             return (0.0, 0.0, 0.0)
-        damp = (-n.kd * vel[0], -n.kd * vel[1], -n.kd * vel[2])
+        vx, vy, vz = state.velocity.tolist()
+        damp = (-n.kd * vx, -n.kd * vy, -n.kd * vz)
         term = self.barrier.terms[dominant] if dominant >= 0 else None
         if n.kind == "damped" or not isinstance(term, BallTerm):
             return damp
-        e = np.asarray(term.center) - state.position
-        pull = n.kp * e
-        norm = float(np.linalg.norm(pull))
+        rx, ry, rz = state.position.tolist()
+        cx, cy, cz = term.center
+        px, py, pz = n.kp * (cx - rx), n.kp * (cy - ry), n.kp * (cz - rz)
+        norm = math.sqrt(px * px + py * py + pz * pz)
         if norm > n.max_accel:
-            pull *= n.max_accel / norm
-        return (damp[0] + pull[0], damp[1] + pull[1], damp[2] + pull[2])
+            f = n.max_accel / norm
+            px, py, pz = px * f, py * f, pz * f
+        return (damp[0] + px, damp[1] + py, damp[2] + pz)
 
     def step(self, t: float, state: PayloadState) -> tuple[UAVCommand, ControlRecord, QPResult]:
         """Barrier, QP and allocation at time ``t`` (s) for the estimated ``state``."""
-        import time
-
         t0 = time.perf_counter()
-        r = state.position
-        bv = self.barrier.eval((r[0], r[1], r[2]), t)
+        rx, ry, rz = state.position.tolist()
+        bv = self.barrier.eval((rx, ry, rz), t)
+        vel = state.velocity.tolist()
         v_nom = self.nominal_accel(state, bv.dominant)
-        vel = state.velocity
-        res = self.qp.solve(bv, (float(vel[0]), float(vel[1]), float(vel[2])), v_nom)
-        forces = self.allocation.forces(state, np.asarray(res.v))
+        res = self.qp.solve(bv, (vel[0], vel[1], vel[2]), v_nom)
+        forces = self.allocation.forces(state, res.v)
         step_us = (time.perf_counter() - t0) * 1e6
         rec = ControlRecord(t, bv.b, res.psi1, res.v, v_nom, res.slack, res.status, res.solve_us, step_us)
         return UAVCommand(forces, self.yaw), rec, res

@@ -86,6 +86,9 @@ class SixDofAllocation:
         PD toward the level attitude with yaw ``yaw_ref``.
     yaw_ref : float
         Payload yaw to hold, rad.
+
+    The 50 Hz hot path is scalar Python for the 3-vector algebra (numpy's per-call cost
+    on 3-vectors exceeds the arithmetic) and one numpy product with the constant pinv(B).
     """
 
     name = "6dof"
@@ -101,18 +104,64 @@ class SixDofAllocation:
         self.gains = gains or AttitudeGains()
         self.r_ref = euler_zyx_to_matrix(0.0, 0.0, yaw_ref)
         self._b_pinv = np.linalg.pinv(model.B)
+        self._m = tuple(tuple(float(v) for v in row) for row in model.mass_matrix)
+        self._jb = tuple(tuple(float(v) for v in row) for row in model.j_bar)
+        self._c = tuple(float(v) for v in model.c)
+        self._rref = tuple(tuple(float(v) for v in row) for row in self.r_ref)
 
     def angular_acceleration(self, state: PayloadState) -> np.ndarray:
         """Desired payload angular acceleration, body frame, rad/s^2 (3,)."""
         r = state.rotation
-        e_r = vee(self.r_ref.T @ r - r.T @ self.r_ref)
+        e_r = 0.5 * vee(self.r_ref.T @ r - r.T @ self.r_ref)  # = theta * axis for small angles
         return -self.gains.kp * e_r - self.gains.kd * state.angular_velocity
 
     def forces(self, state: PayloadState, v: np.ndarray) -> np.ndarray:
-        r = state.rotation
-        a_des = np.concatenate([r.T @ np.asarray(v, dtype=float), self.angular_acceleration(state)])
-        ubar = self._b_pinv @ (self.model.mass_matrix @ a_des - self.model.b0(state))
-        return ubar.reshape(-1, 3) @ r.T
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = state.rotation.tolist()
+        p, q, rr = state.angular_velocity.tolist()
+        vx, vy, vz = (float(c) for c in v)
+        # attitude error e_R = vee(Rref^T R - R^T Rref) / 2 (only the needed entries)
+        (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = self._rref
+        m01 = f00 * r01 + f10 * r11 + f20 * r21
+        m02 = f00 * r02 + f10 * r12 + f20 * r22
+        m10 = f01 * r00 + f11 * r10 + f21 * r20
+        m12 = f01 * r02 + f11 * r12 + f21 * r22
+        m20 = f02 * r00 + f12 * r10 + f22 * r20
+        m21 = f02 * r01 + f12 * r11 + f22 * r21
+        kp, kd = self.gains.kp, self.gains.kd
+        wdx = -kp * 0.5 * (m21 - m12) - kd * p
+        wdy = -kp * 0.5 * (m02 - m20) - kd * q
+        wdz = -kp * 0.5 * (m10 - m01) - kd * rr
+        # a_des in payload axes
+        ax = r00 * vx + r10 * vy + r20 * vz
+        ay = r01 * vx + r11 * vy + r21 * vz
+        az = r02 * vx + r12 * vy + r22 * vz
+        a = (ax, ay, az, wdx, wdy, wdz)
+        ma = [
+            row[0] * a[0] + row[1] * a[1] + row[2] * a[2] + row[3] * a[3] + row[4] * a[4] + row[5] * a[5]
+            for row in self._m
+        ]
+        # b0 = [m_T g_b - m_T w x (w x c);  m_T c x g_b - w x Jbar w]
+        mt = self.model.m_total
+        g = self.model.params.gravity
+        cx, cy, cz = self._c
+        gbx, gby, gbz = -g * r20, -g * r21, -g * r22
+        ucx, ucy, ucz = q * cz - rr * cy, rr * cx - p * cz, p * cy - q * cx
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._jb
+        jx = j00 * p + j01 * q + j02 * rr
+        jy = j10 * p + j11 * q + j12 * rr
+        jz = j20 * p + j21 * q + j22 * rr
+        rhs = np.array(
+            [
+                ma[0] - mt * (gbx - (q * ucz - rr * ucy)),
+                ma[1] - mt * (gby - (rr * ucx - p * ucz)),
+                ma[2] - mt * (gbz - (p * ucy - q * ucx)),
+                ma[3] - (mt * (cy * gbz - cz * gby) - (q * jz - rr * jy)),
+                ma[4] - (mt * (cz * gbx - cx * gbz) - (rr * jx - p * jz)),
+                ma[5] - (mt * (cx * gby - cy * gbx) - (p * jy - q * jx)),
+            ]
+        )
+        ubar = (self._b_pinv @ rhs).reshape(-1, 3)
+        return ubar @ state.rotation.T
 
 
 def make_allocation(model: PayloadModel, name: str = "6dof", **kwargs: float) -> Allocation:

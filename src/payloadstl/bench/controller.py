@@ -1,0 +1,181 @@
+"""Controller benchmark: one 50 Hz step (barrier + QP + allocation) against a cvxpy version.
+
+States come from the delivery mission flown on the ideal backend, so the barrier is
+timed where it is really active. The cvxpy reference solves the same QP (same row, box,
+slack and cost, built once with Parameters, the usual way to use cvxpy in a loop) with
+its default solver; barrier and allocation are shared, so the ratio isolates the QP path.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from payloadstl.barriers import BallTerm, CompositeBarrier, SmoothStep
+from payloadstl.control.hocbf_qp import HOCBFQP, acceleration_limit, hocbf_row
+from payloadstl.control.mission import MissionController
+from payloadstl.errors import BackendUnavailable
+from payloadstl.model.linearization import make_allocation
+from payloadstl.model.payload import PayloadModel, PayloadState
+from payloadstl.params import SystemParams
+from payloadstl.scenario import load_scenario
+from payloadstl.sim.run import build_barrier, simulate
+
+
+@dataclass(frozen=True)
+class ControllerBenchResult:
+    """Microseconds per controller step; ``speedup = cvxpy_p50_us / p50_us``."""
+
+    p50_us: float
+    p99_us: float
+    cvxpy_p50_us: float | None
+    cvxpy_p99_us: float | None
+    speedup: float | None
+    max_v_diff: float | None
+    by_n_uavs: dict[str, float]
+    by_terms: dict[str, float]
+
+    def to_json(self) -> dict[str, object]:
+        return asdict(self)
+
+    def lines(self) -> list[str]:
+        out = [
+            "Controller step at 50 Hz (barrier + QP + 6-DOF allocation), delivery spec, N = 4",
+            f"  payloadstl (daqp): p50 {self.p50_us:7.1f} us   p99 {self.p99_us:7.1f} us",
+        ]
+        if self.cvxpy_p50_us is not None:
+            out.append(
+                f"  cvxpy (same QP):   p50 {self.cvxpy_p50_us:7.1f} us   p99 {self.cvxpy_p99_us:7.1f} us   "
+                f"speedup x{self.speedup:.0f}   max |v diff| {self.max_v_diff:.1e} m/s^2"
+            )
+        else:
+            out.append("  cvxpy: not installed (pip install cvxpy)")
+        out.append("  p50 by N: " + ", ".join(f"N={k}: {v:.1f} us" for k, v in self.by_n_uavs.items()))
+        out.append(
+            "  p50 by barrier terms: " + ", ".join(f"{k}: {v:.1f} us" for k, v in self.by_terms.items())
+        )
+        return out
+
+
+def _states(quick: bool) -> list[tuple[float, PayloadState]]:
+    sc = load_scenario("delivery", ["backend.name=ideal"] + (["duration=30"] if quick else []))
+    result = simulate(sc)
+    tr = result.trace
+    params = sc.system
+    out = []
+    for k in range(0, tr["t"].size, 5):
+        state = PayloadState.hover(params, (tr["x"][k], tr["y"][k], tr["z"][k])).replace(
+            velocity=np.array([tr["vx"][k], tr["vy"][k], tr["vz"][k]])
+        )
+        out.append((float(tr["t"][k]), state))
+    return out
+
+
+def _percentiles(times: list[float]) -> tuple[float, float]:
+    arr = np.array(times) * 1e6
+    return float(np.percentile(arr, 50)), float(np.percentile(arr, 99))
+
+
+def _time_controller(
+    ctl: MissionController, states: list[tuple[float, PayloadState]], repeat: int
+) -> list[float]:
+    times = []
+    for _ in range(repeat):
+        for t, s in states:
+            t0 = time.perf_counter()
+            ctl.step(t, s)
+            times.append(time.perf_counter() - t0)
+    return times
+
+
+class _CvxpyQP:
+    """The same CQP in cvxpy, built once with Parameters."""
+
+    def __init__(self, qp: HOCBFQP) -> None:
+        try:
+            import cvxpy as cp
+        except ImportError:
+            raise BackendUnavailable("cvxpy is not installed: pip install cvxpy") from None
+        self.cp = cp
+        self.qp = qp
+        o = qp.options
+        self.v = cp.Variable(3)
+        self.s = cp.Variable(nonneg=True)
+        self.v_nom = cp.Parameter(3)
+        self.g = cp.Parameter(3)
+        self.rhs = cp.Parameter()
+        cost = cp.sum_squares(cp.multiply(np.sqrt(qp.q), self.v - self.v_nom))
+        cost = cost + o.slack_weight * cp.square(self.s) + o.slack_weight_linear * self.s
+        a = qp.accel_limit
+        cons = [self.g @ self.v + self.s >= self.rhs, self.v <= a, self.v >= -a]
+        self.problem = cp.Problem(cp.Minimize(cost), cons)
+
+    def solve(self, bv, rdot, v_nom):
+        if bv.active:
+            grad, rhs, _ = hocbf_row(bv, rdot, self.qp.options)
+        else:
+            grad, rhs = (0.0, 0.0, 0.0), -1e9
+        self.g.value = np.array(grad)
+        self.rhs.value = rhs
+        self.v_nom.value = np.array(v_nom)
+        self.problem.solve(warm_start=True)
+        return tuple(float(c) for c in self.v.value)
+
+
+def _controller(params: SystemParams, barrier: CompositeBarrier, sc, allocation: str) -> MissionController:
+    accel = acceleration_limit(sum(u.max_thrust for u in params.uavs), params.total_mass, params.gravity)
+    alloc = make_allocation(PayloadModel(params), allocation)
+    return MissionController(barrier, HOCBFQP(sc.hocbf, accel), alloc, sc.nominal, params.n_uavs)
+
+
+def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
+    """Time the controller step; cvxpy (if installed) on the same states and QPs."""
+    sc = load_scenario("delivery")
+    params = sc.system
+    accel = acceleration_limit(sum(u.max_thrust for u in params.uavs), params.total_mass, params.gravity)
+    barrier = build_barrier(sc, accel).barrier
+    states = _states(quick)
+    repeat = 1 if quick else 3
+    ctl = _controller(params, barrier, sc, "6dof")
+    p50, p99 = _percentiles(_time_controller(ctl, states, repeat))
+    cv50 = cv99 = speedup = vdiff = None
+    try:
+        ref = _CvxpyQP(ctl.qp)
+    except BackendUnavailable:
+        ref = None
+    if ref is not None:
+        times, diffs = [], []
+        for t, s in states[: 60 if quick else 200]:
+            t0 = time.perf_counter()
+            r = s.position
+            bv = barrier.eval((r[0], r[1], r[2]), t)
+            v_nom = ctl.nominal_accel(s, bv.dominant)
+            vel = tuple(s.velocity.tolist())
+            v = ref.solve(bv, vel, v_nom)
+            ctl.allocation.forces(s, v)
+            times.append(time.perf_counter() - t0)
+            ours = ctl.qp.solve(bv, vel, v_nom).v
+            diffs.append(max(abs(a - b) for a, b in zip(ours, v, strict=True)))
+        cv50, cv99 = _percentiles(times)
+        speedup = cv50 / p50
+        vdiff = float(np.max(diffs))
+    by_n = {}
+    for n in (2, 4, 8, 16, 32):
+        p = SystemParams.paper() if n == 4 else SystemParams.regular(n, radius=0.35 + 0.02 * n)
+        c = _controller(p, barrier, sc, "6dof" if n >= 3 else "translational")
+        by_n[str(n)] = _percentiles(_time_controller(c, states[:100], 1))[0]
+    by_terms = {}
+    rng = np.random.default_rng(0)
+    for m in (1, 10, 50, 100, 200):
+        terms = [
+            BallTerm(tuple(rng.uniform(0, 40, 3)), SmoothStep(60.0, 0.5, 0.0, 80.0), t_on=0.0, eps=0.25)
+            for _ in range(m)
+        ]
+        c = _controller(params, CompositeBarrier(terms), sc, "6dof")
+        by_terms[str(m)] = _percentiles(_time_controller(c, states[:100], 1))[0]
+    return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms)
+
+
+__all__ = ["ControllerBenchResult", "run_controller_bench"]
