@@ -251,3 +251,10 @@ def test_until_and_half_space_reach():
     bar = compiled.barrier
     assert bar.eval((0.0, 0.0, 3.3), 9.5).b > 0 > bar.eval((0.0, 0.0, 2.5), 9.5).b
     assert math.isfinite(bar.eval((0.0, 0.0, 0.0), 0.0).b)
+
+
+def test_mission_shorter_than_the_spec_still_compiles():
+    """Flying only the first 30 s of the delivery: later windows are kept, not clipped."""
+    compiled = compile_spec(DELIVERY, np.zeros(3), 30.0)
+    second = [p for p in compiled.plans if p.literal.kind == "ball"][1]
+    assert (second.t_on, second.t_star) == (30.0, 46.0)

@@ -60,12 +60,25 @@ def test_bad_input_exit_2_no_traceback(tmp_path, capsys, spec, trace_text, fragm
     assert len(err.strip().split("\n")) <= 3  # message, and for a spec the line with its caret
 
 
-def test_demo_runs(capsys):
-    assert main(["demo"]) == 0
-    assert "SATISFIED" in capsys.readouterr().out
+def test_demo_flies_the_delivery(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "SATISFIED" in text and f"report: {out / 'report.html'}" in text
+    assert (out / "trajectory.png").is_file()
 
 
 def test_bench_quick_json(capsys):
     assert main(["bench", "stl", "--quick", "--no-reference", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)["stl"]
     assert data["payloadstl_1khz_ms"] > 0 and data["rtamt_ms"] is None
+
+
+def test_bench_model_and_controller_quick(capsys):
+    assert main(["bench", "model", "controller", "--quick", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["model"]["n4_real_time_factor"] > 1.0
+    ctl = data["controller"]
+    assert ctl["p50_us"] > 0 and set(ctl["by_n_uavs"]) == {"2", "4", "8", "16", "32"}
+    if ctl["cvxpy_p50_us"] is not None:  # same QP, same answer
+        assert ctl["max_v_diff"] < 1e-6

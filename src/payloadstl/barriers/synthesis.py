@@ -267,12 +267,12 @@ def _requirements(formula: Formula, horizon: float) -> dict[Literal, _Group]:
                 top(a)
             return
         if isinstance(f, Always | Eventually):
-            b = min(f.b, horizon)
+            b = f.b if math.isfinite(f.b) else max(horizon, f.a)
             for lit in _psi_literals(f.arg, str(f)):
                 (group(lit).hold if isinstance(f, Always) else group(lit).reach).append((f.a, b, str(f)))
             return
         if isinstance(f, Until):
-            b = min(f.b, horizon)
+            b = f.b if math.isfinite(f.b) else max(horizon, f.a)
             right = tuple(_psi_literals(f.right, str(f)))
             for lit in right:
                 group(lit).reach.append((f.a, b, str(f)))
