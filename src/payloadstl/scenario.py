@@ -20,6 +20,8 @@ from payloadstl.control.hocbf_qp import HOCBFOptions
 from payloadstl.control.mission import NominalOptions
 from payloadstl.errors import ParameterError, ScenarioError, SpecError
 from payloadstl.params import SystemParams
+from payloadstl.sim.mujoco import AirOptions
+from payloadstl.sim.sensors import SensorOptions
 from payloadstl.stl import Formula, parse
 
 #: Allowed keys and their types, per section ("" is the top level).
@@ -56,6 +58,13 @@ SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
         "terms": list,
     },
     "backend": {"name": str, "dt": (int, float), "rotor_lag": bool},
+    "sensors": {
+        "ideal": bool,
+        "gps_rate": (int, float),
+        "gps_pos_sigma": (int, float),
+        "gps_vel_sigma": (int, float),
+    },
+    "air": {"rotor_drag": bool, "wind": list, "gust_sigma": (int, float), "gust_time_constant": (int, float)},
     "run": {"divergence_distance": (int, float)},
 }
 
@@ -97,6 +106,8 @@ class Scenario:
     physics_dt: float
     rotor_lag: bool
     divergence_distance: float
+    sensors: SensorOptions
+    air: AirOptions
     source: str
     raw: dict[str, Any]
 
@@ -290,6 +301,21 @@ def _validate(data: dict[str, Any], where: str) -> Scenario:
     if backend not in ("analytic", "ideal", "mujoco"):
         raise ScenarioError(f"{where}: backend.name must be 'analytic', 'ideal' or 'mujoco', got {backend!r}")
     _check_waypoints(spec, where)
+    sensors = SensorOptions(
+        ideal=_get(data, "sensors", "ideal", False, where),
+        gps_rate=num("sensors", "gps_rate", 10.0),
+        gps_pos_sigma=num("sensors", "gps_pos_sigma", 0.02),
+        gps_vel_sigma=num("sensors", "gps_vel_sigma", 0.05),
+    )
+    wind = _get(data, "air", "wind", [0.0, 0.0, 0.0], where)
+    if len(wind) != 3 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in wind):
+        raise ScenarioError(f"{where}: air.wind must be 3 numbers (m/s, world), got {wind!r}")
+    air = AirOptions(
+        rotor_drag=_get(data, "air", "rotor_drag", True, where),
+        wind=(float(wind[0]), float(wind[1]), float(wind[2])),
+        gust_sigma=num("air", "gust_sigma", 0.0, positive=False),
+        gust_time_constant=num("air", "gust_time_constant", 2.0),
+    )
     return Scenario(
         name=name,
         description=_get(data, "", "description", "", where),
@@ -314,6 +340,8 @@ def _validate(data: dict[str, Any], where: str) -> Scenario:
         physics_dt=num("backend", "dt", 1e-3),
         rotor_lag=_get(data, "backend", "rotor_lag", True, where),
         divergence_distance=num("run", "divergence_distance", 1000.0),
+        sensors=sensors,
+        air=air,
         source=where,
         raw=data,
     )

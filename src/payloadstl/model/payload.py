@@ -276,7 +276,8 @@ class PayloadModel:
         uav_forces : array (N, 3)
             Force on each UAV's CoM, world frame, N (thrust only; gravity is added here).
         uav_torques : array (N, 3)
-            Torque on each UAV, its body frame, N m.
+            Torque on each UAV, its body frame at the start of the step, N m; held
+            constant in the world frame over the step, as MuJoCo holds ``xfrc_applied``.
         """
         forces = np.asarray(uav_forces, dtype=float).reshape(self.n, 3)
         torques = np.asarray(uav_torques, dtype=float).reshape(self.n, 3)
@@ -380,17 +381,39 @@ class PayloadModel:
         return out
 
     def step_uav_flat(self, k: int, x: Sequence[float], torque: Sequence[float], dt: float) -> list[float]:
-        """RK4 step of UAV k's attitude ``[q (4), w (3)]`` under a constant body torque."""
+        """RK4 step of UAV k's attitude ``[q (4), w (3)]``.
+
+        ``torque`` is in the UAV body frame at the start of the step; like MuJoCo's
+        ``xfrc_applied`` it is held constant in the world frame over the step (so the
+        body-frame torque of each RK4 stage is ``R_stage^T R_start tau``).
+        """
         (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._uj[k]
         (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self._ujinv[k]
-        tx, ty, tz = torque
         qw0, qx0, qy0, qz0, p0, q0, r0 = x
+        bx, by, bz = torque
+        # world torque = R(q0) tau
+        xx, yy, zz = qx0 * qx0, qy0 * qy0, qz0 * qz0
+        xy, xz, yz = qx0 * qy0, qx0 * qz0, qy0 * qz0
+        wx, wy, wz = qw0 * qx0, qw0 * qy0, qw0 * qz0
+        twx = (1 - 2 * (yy + zz)) * bx + 2 * (xy - wz) * by + 2 * (xz + wy) * bz
+        twy = 2 * (xy + wz) * bx + (1 - 2 * (xx + zz)) * by + 2 * (yz - wx) * bz
+        twz = 2 * (xz - wy) * bx + 2 * (yz + wx) * by + (1 - 2 * (xx + yy)) * bz
         h = 0.5 * dt
         # four stages written out: a nested function and list comprehensions cost more
         # than the arithmetic here (this runs N times per millisecond of simulation)
         qw, qx, qy, qz, p, q, r = qw0, qx0, qy0, qz0, p0, q0, r0
         acc = [0.0] * 7
         for stage in range(4):
+            if stage == 0:
+                tx, ty, tz = bx, by, bz
+            else:  # R(q)^T tau_world (q not yet normalised: normalise the rotation)
+                n2 = qw * qw + qx * qx + qy * qy + qz * qz
+                xx, yy, zz = qx * qx / n2, qy * qy / n2, qz * qz / n2
+                xy, xz, yz = qx * qy / n2, qx * qz / n2, qy * qz / n2
+                wx, wy, wz = qw * qx / n2, qw * qy / n2, qw * qz / n2
+                tx = (1 - 2 * (yy + zz)) * twx + 2 * (xy + wz) * twy + 2 * (xz - wy) * twz
+                ty = 2 * (xy - wz) * twx + (1 - 2 * (xx + zz)) * twy + 2 * (yz + wx) * twz
+                tz = 2 * (xz + wy) * twx + 2 * (yz - wx) * twy + (1 - 2 * (xx + yy)) * twz
             hx = j00 * p + j01 * q + j02 * r
             hy = j10 * p + j11 * q + j12 * r
             hz = j20 * p + j21 * q + j22 * r

@@ -21,9 +21,9 @@ from payloadstl.barriers.temporal import make_temporal
 from payloadstl.barriers.terms import BallTerm
 from payloadstl.control.hocbf_qp import HOCBFQP, acceleration_limit
 from payloadstl.control.mission import MissionController
-from payloadstl.errors import BackendUnavailable, ScenarioError
+from payloadstl.errors import ScenarioError
 from payloadstl.model.linearization import make_allocation
-from payloadstl.model.payload import PayloadState
+from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.scenario import Scenario
 from payloadstl.sim.analytic import AnalyticBackend
 from payloadstl.sim.backend import Backend
@@ -33,6 +33,20 @@ TRACE_COLUMNS = (
     "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw",
     "b", "psi1", "qp_status", "slack", "ax_cmd", "ay_cmd", "az_cmd", "solve_us", "step_us",
 )  # fmt: skip
+
+
+#: Columns of the estimate (when the backend has sensors), after the per-UAV ones.
+ESTIMATE_COLUMNS = (
+    "x_est",
+    "y_est",
+    "z_est",
+    "vx_est",
+    "vy_est",
+    "vz_est",
+    "roll_est",
+    "pitch_est",
+    "yaw_est",
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,8 +104,27 @@ def make_backend(sc: Scenario, name: str | None = None) -> Backend:
     if name == "ideal":
         return AnalyticBackend(sc.system, dt=sc.physics_dt, ideal_actuators=True)
     if name == "mujoco":
-        raise BackendUnavailable("the MuJoCo backend is not implemented yet (use --backend analytic)")
+        from payloadstl.sim.mujoco import MuJoCoBackend, SceneObject
+        from payloadstl.sim.sensors import SensorSuite
+
+        scene = tuple(
+            SceneObject(
+                p.literal.center, p.literal.radius, "hub" if p.literal.center[2] <= 1.5 else "mailbox"
+            )
+            for p in _ball_plans(sc)
+        )
+        sensors = None if sc.sensors.ideal else SensorSuite(sc.sensors, sc.physics_dt)
+        return MuJoCoBackend(
+            sc.system, dt=sc.physics_dt, rotor_lag=sc.rotor_lag, air=sc.air, sensors=sensors, scene=scene
+        )
     raise ScenarioError(f"unknown backend {name!r} (analytic, ideal, mujoco)")
+
+
+def _ball_plans(sc: Scenario) -> list[TermPlan]:
+    try:
+        return [p for p in build_barrier(sc, 1e9).plans if p.literal.kind == "ball"]
+    except Exception:
+        return []
 
 
 def simulate(
@@ -108,11 +141,7 @@ def simulate(
     )
     compiled = build_barrier(sc, accel)
     qp = HOCBFQP(sc.hocbf, accel)
-    model = getattr(backend, "model", None)
-    if model is None:
-        from payloadstl.model.payload import PayloadModel
-
-        model = PayloadModel(params)
+    model = backend.model if isinstance(backend, AnalyticBackend) else PayloadModel(params)
     allocation = make_allocation(model, sc.allocation, yaw_ref=sc.initial_yaw)
     controller = MissionController(
         compiled.barrier, qp, allocation, sc.nominal, params.n_uavs, sc.initial_yaw
@@ -122,6 +151,7 @@ def simulate(
     dt = 1.0 / sc.rate_hz
     n_steps = round(sc.duration * sc.rate_hz) + 1
     rows: list[list[float]] = []
+    est_rows: list[list[float]] = []
     thrusts: list[np.ndarray] = []
     completed, message = True, "completed"
     t_wall = time.perf_counter()
@@ -137,6 +167,10 @@ def simulate(
             rec.b, rec.psi1, rec.status, rec.slack, rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us,
         ])  # fmt: skip
         thrusts.append(obs.rotor_thrusts.sum(axis=1))
+        if obs.estimate is not obs.truth:
+            est = obs.estimate
+            er, ep, ey = est.euler
+            est_rows.append([*est.position.tolist(), *est.velocity.tolist(), er, ep, ey])
         if not np.all(np.isfinite(p)) or float(np.linalg.norm(p)) > sc.divergence_distance:
             completed = False
             message = (
@@ -160,6 +194,10 @@ def simulate(
     thrust_arr = np.array(thrusts)
     for i in range(params.n_uavs):
         trace[f"uav{i + 1}_thrust"] = thrust_arr[:, i]
+    if est_rows and len(est_rows) == data.shape[0]:
+        est = np.array(est_rows)
+        for i, name in enumerate(ESTIMATE_COLUMNS):
+            trace[name] = est[:, i]
     if progress is not None:
         progress(float(trace["t"][-1]), sc.duration)
     return RunResult(

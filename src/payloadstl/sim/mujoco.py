@@ -1,0 +1,382 @@
+"""High-fidelity simulator in MuJoCo: the multibody model of the payload and its UAVs.
+
+The MJCF is generated from :class:`SystemParams`: the payload is a free body; each rod
+is a massless capsule fixed to it; each UAV is a child body with a ball joint at its CoM
+``s_i = rho_i + l_i e_z``. Inertias come from the parameters, never from geometry
+(``inertiafromgeom="false"``). RK4 at 1 ms, contacts off in flight. Around ``mj_step``
+this module adds what MuJoCo does not simulate: the UAV autopilots, rotor speed lag,
+thrust and yaw moments, RotorS rotor drag and rolling moment, wind (constant plus a
+seeded first-order gust), and, through :mod:`payloadstl.sim.sensors`, GPS/IMU noise and
+the estimator that the mission controller sees.
+
+MuJoCo conventions used (DESIGN.md): free joint ``qvel[0:3]`` world linear velocity,
+``qvel[3:6]`` body angular velocity; ball joints are relative to the parent,
+``q_rel = conj(q0) q_i`` and ``w_rel = w_i - R_rel^T w0``; ``xfrc_applied`` is a world
+wrench at the body CoM, held over the RK4 stages; quaternions (w, x, y, z).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains, RotorBank, advance_rotors
+from payloadstl.errors import BackendUnavailable, ParameterError
+from payloadstl.model.payload import PayloadState
+from payloadstl.model.rigid_body import quat_to_matrix
+from payloadstl.params import SystemParams
+from payloadstl.sim.backend import Observation, UAVCommand
+
+
+def import_mujoco() -> Any:
+    """The mujoco module, or a clear error saying how to install it."""
+    try:
+        import mujoco
+    except ImportError:
+        raise BackendUnavailable(
+            "the MuJoCo backend needs the mujoco package: pip install mujoco "
+            "(or pip install 'payloadstl[mujoco]'), or use --backend analytic"
+        ) from None
+    return mujoco
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """Decor of the scene: a waypoint with its tolerance radius (m), drawn like the paper's Fig. 2."""
+
+    center: tuple[float, float, float]
+    radius: float
+    kind: str = "mailbox"  # "mailbox" | "hub"
+
+
+def _fullinertia(j: tuple) -> str:
+    return f"{j[0][0]!r} {j[1][1]!r} {j[2][2]!r} {j[0][1]!r} {j[0][2]!r} {j[1][2]!r}"
+
+
+def _v(x: Any) -> str:
+    return " ".join(repr(float(c)) for c in x)
+
+
+def build_mjcf(
+    params: SystemParams,
+    timestep: float = 1e-3,
+    integrator: str = "RK4",
+    scene: tuple[SceneObject, ...] = (),
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> str:
+    """MJCF text of the payload system (and an optional scene) for ``params``."""
+    g = params.gravity
+    lines = [
+        '<mujoco model="payloadstl">',
+        '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
+        f'  <option timestep="{timestep!r}" integrator="{integrator}" gravity="0 0 {-g!r}">',
+        '    <flag contact="disable"/>',
+        "  </option>",
+        '  <visual><global offwidth="1280" offheight="720"/><quality shadowsize="0"/>'
+        '<headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5"/></visual>',
+        "  <asset>",
+        '    <texture name="grid" type="2d" builtin="checker" rgb1="0.32 0.42 0.30" rgb2="0.36 0.46 0.33" '
+        'width="512" height="512"/>',
+        '    <material name="ground" texture="grid" texrepeat="40 40"/>',
+        "  </asset>",
+        "  <worldbody>",
+        '    <light directional="true" pos="0 0 60" dir="0.3 0.2 -1" castshadow="false"/>',
+        '    <geom name="ground" type="plane" size="80 80 0.1" material="ground" contype="0" conaffinity="0"/>',
+    ]
+    for k, obj in enumerate(scene):
+        cx, cy, cz = obj.center
+        r = obj.radius
+        if obj.kind == "hub":
+            lines.append(
+                f'    <geom name="hub{k}" type="cylinder" pos="{cx!r} {cy!r} 0.05" size="{1.5 * r!r} 0.05" '
+                'rgba="0.95 0.95 0.95 1" contype="0" conaffinity="0"/>'
+            )
+        else:
+            post = max(cz - r - 0.3, 0.2)
+            lines.append(
+                f'    <geom name="post{k}" type="box" pos="{cx!r} {cy - 1.2 * r!r} {post / 2!r}" '
+                f'size="0.06 0.06 {post / 2!r}" rgba="0.3 0.3 0.3 1" contype="0" conaffinity="0"/>'
+            )
+            lines.append(
+                f'    <geom name="mailbox{k}" type="box" pos="{cx!r} {cy - 1.2 * r!r} {post + 0.2!r}" '
+                'size="0.25 0.35 0.2" rgba="0.15 0.25 0.6 1" contype="0" conaffinity="0"/>'
+            )
+        lines.append(
+            f'    <geom name="tolerance{k}" type="cylinder" pos="{cx!r} {cy!r} {cz!r}" size="{r!r} {r!r}" '
+            'rgba="0.1 0.9 0.2 0.18" contype="0" conaffinity="0"/>'
+        )
+    lines += [
+        f'    <body name="payload" pos="{_v(position)}">',
+        '      <freejoint name="payload"/>',
+        f'      <inertial pos="0 0 0" mass="{params.payload.mass!r}" fullinertia="{_fullinertia(params.payload.inertia)}"/>',
+        '      <geom name="frame" type="box" size="0.32 0.32 0.05" rgba="0.55 0.4 0.25 1" contype="0" conaffinity="0"/>',
+        '      <geom name="package1" type="box" pos="0.12 0 0.1" size="0.1 0.12 0.06" rgba="0.8 0.6 0.3 1" '
+        'contype="0" conaffinity="0"/>',
+        '      <geom name="package2" type="box" pos="-0.12 0 0.1" size="0.1 0.12 0.06" rgba="0.8 0.6 0.3 1" '
+        'contype="0" conaffinity="0"/>',
+        '      <camera name="follow" mode="track" pos="-7 -9 5" xyaxes="0.79 -0.61 0 0.25 0.33 0.91"/>',
+    ]
+    for i, u in enumerate(params.uavs):
+        rho = np.asarray(u.attachment)
+        s = u.lever_arm
+        arm = u.rotor.arm_length
+        lines += [
+            f'      <geom name="rod{i + 1}" type="capsule" fromto="{_v(rho)} {_v(s)}" size="0.012" '
+            'rgba="0.15 0.15 0.15 1" contype="0" conaffinity="0"/>',
+            f'      <body name="uav{i + 1}" pos="{_v(s)}">',
+            f'        <joint name="uav{i + 1}" type="ball"/>',
+            f'        <inertial pos="0 0 0" mass="{u.mass!r}" fullinertia="{_fullinertia(u.inertia)}"/>',
+            f'        <geom type="box" size="{arm!r} 0.012 0.008" rgba="0.2 0.2 0.2 1" contype="0" conaffinity="0"/>',
+            f'        <geom type="box" size="0.012 {arm!r} 0.008" rgba="0.2 0.2 0.2 1" contype="0" conaffinity="0"/>',
+            '        <geom type="box" size="0.05 0.05 0.03" rgba="0.1 0.1 0.12 1" contype="0" conaffinity="0"/>',
+        ]
+        for j, (px, py) in enumerate(((arm, 0.0), (0.0, arm), (-arm, 0.0), (0.0, -arm))):
+            color = "0.9 0.2 0.2 0.7" if j == 0 else "0.7 0.7 0.7 0.7"
+            lines.append(
+                f'        <geom type="cylinder" pos="{px!r} {py!r} 0.02" size="0.1 0.004" rgba="{color}" '
+                'contype="0" conaffinity="0"/>'
+            )
+            lines.append(f'        <site name="uav{i + 1}_rotor{j}" pos="{px!r} {py!r} 0.02" size="0.01"/>')
+        lines.append("      </body>")
+    lines += ["    </body>", "  </worldbody>", "</mujoco>"]
+    return "\n".join(lines)
+
+
+def _qmul(a: tuple, b: tuple) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _rotate_t(q: tuple, v: tuple) -> tuple[float, float, float]:
+    """R(q)^T v."""
+    w, x, y, z = q
+    r = quat_to_matrix(np.array([w, x, y, z]))
+    return tuple((r.T @ np.asarray(v)).tolist())  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class AirOptions:
+    """Rotor drag and wind: wind (m/s, world) constant plus a first-order gust per axis."""
+
+    rotor_drag: bool = True
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_sigma: float = 0.0  # m/s
+    gust_time_constant: float = 2.0  # s
+
+
+class MuJoCoBackend:
+    """MuJoCo multibody simulation with the same autopilots and rotor model as the analytic one.
+
+    Parameters
+    ----------
+    params : SystemParams
+    dt : float
+        MuJoCo timestep (s), RK4.
+    rotor_lag : bool
+    air : AirOptions
+    sensors : object, optional
+        A :class:`payloadstl.sim.sensors.SensorSuite`; None gives ideal sensors
+        (estimate = truth).
+    scene : tuple of SceneObject
+    """
+
+    name = "mujoco"
+
+    def __init__(
+        self,
+        params: SystemParams,
+        dt: float = 1e-3,
+        rotor_lag: bool = True,
+        air: AirOptions | None = None,
+        sensors: Any = None,
+        scene: tuple[SceneObject, ...] = (),
+        gains: InnerLoopGains | None = None,
+    ) -> None:
+        mujoco = import_mujoco()
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ParameterError(f"physics dt must be positive, got {dt!r}")
+        self.mujoco = mujoco
+        self.params = params
+        self.dt = float(dt)
+        self.air = air or AirOptions()
+        self.sensors = sensors
+        self.xml = build_mjcf(params, timestep=dt, scene=scene)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        self.uav_body = [
+            mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f"uav{i + 1}")
+            for i in range(params.n_uavs)
+        ]
+        self.payload_body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "payload")
+        self.loops = [InnerLoop(u, gains) for u in params.uavs]
+        self.rotors = RotorBank(params.uavs, lag=rotor_lag)
+        self.s = [tuple(float(c) for c in u.lever_arm) for u in params.uavs]
+        self.t = 0.0
+        self.rng = np.random.default_rng(0)
+        self.gust = np.zeros(3)
+        self.frame_hook: Any = None  # called as hook(t, data) after each physics step
+
+    # ------------------------------------------------------------------ state mapping
+    def set_state(self, state: PayloadState) -> None:
+        """Write a PayloadState into qpos/qvel."""
+        from payloadstl.model.rigid_body import matrix_to_quat
+
+        d = self.data
+        q0 = matrix_to_quat(state.rotation)
+        d.qpos[0:3] = state.position
+        d.qpos[3:7] = q0
+        d.qvel[0:3] = state.velocity
+        d.qvel[3:6] = state.angular_velocity
+        conj0 = (q0[0], -q0[1], -q0[2], -q0[3])
+        for i in range(self.params.n_uavs):
+            qi = matrix_to_quat(state.uav_rotations[i])
+            qrel = _qmul(conj0, tuple(qi))
+            d.qpos[7 + 4 * i : 11 + 4 * i] = qrel
+            r_rel = quat_to_matrix(np.array(qrel))
+            d.qvel[6 + 3 * i : 9 + 3 * i] = state.uav_angular_velocities[i] - r_rel.T @ state.angular_velocity
+        self.mujoco.mj_forward(self.model, d)
+
+    def flat_state(self) -> tuple[list[float], list[list[float]]]:
+        """(payload [r, q, v, w], per-UAV [q_world, w_body]) from qpos/qvel."""
+        qp = self.data.qpos.tolist()
+        qv = self.data.qvel.tolist()
+        q0 = (qp[3], qp[4], qp[5], qp[6])
+        w0 = (qv[3], qv[4], qv[5])
+        payload = qp[0:7] + qv[0:6]
+        uavs = []
+        for i in range(self.params.n_uavs):
+            qrel = tuple(qp[7 + 4 * i : 11 + 4 * i])
+            qi = _qmul(q0, qrel)
+            w_in_child = _rotate_t(qrel, w0)
+            wr = qv[6 + 3 * i : 9 + 3 * i]
+            uavs.append([*qi, wr[0] + w_in_child[0], wr[1] + w_in_child[1], wr[2] + w_in_child[2]])
+        return payload, uavs
+
+    def truth(self) -> PayloadState:
+        """Ground truth as a PayloadState."""
+        payload, uavs = self.flat_state()
+        return PayloadState.from_flat(payload, uavs)
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self, state: PayloadState, seed: int | None = None) -> Observation:
+        if state.n_uavs != self.params.n_uavs:
+            raise ParameterError(f"state has {state.n_uavs} UAVs, params have {self.params.n_uavs}")
+        self.mujoco.mj_resetData(self.model, self.data)
+        self.t = 0.0
+        self.rng = np.random.default_rng(seed)
+        self.gust = np.zeros(3)
+        self.set_state(state)
+        share = self.params.hover_thrust() / self.params.n_uavs / 4.0
+        self.rotors.set_thrusts([[share] * 4 for _ in self.params.uavs])
+        if self.sensors is not None:
+            self.sensors.reset(self.truth(), np.random.default_rng(None if seed is None else seed + 1))
+        return self._observe()
+
+    def _observe(self) -> Observation:
+        truth = self.truth()
+        estimate = truth if self.sensors is None else self.sensors.estimate(self.t, truth)
+        return Observation(self.t, truth, estimate, np.array(self.rotors.thrusts()))
+
+    def apply_wrench(
+        self, forces: list[tuple[float, float, float]], torques: list[tuple[float, float, float]]
+    ) -> None:
+        """Hold world forces (N) and world torques (N m) on the UAV bodies for the next step."""
+        xf = self.data.xfrc_applied
+        for body, f, tq in zip(self.uav_body, forces, torques, strict=True):
+            xf[body, 0], xf[body, 1], xf[body, 2] = f
+            xf[body, 3], xf[body, 4], xf[body, 5] = tq
+
+    def physics_step(self) -> None:
+        """One mj_step; raises FloatingPointError on NaN or a MuJoCo warning."""
+        d = self.data
+        self.mujoco.mj_step(self.model, d)
+        self.t += self.dt
+        warn = d.warning
+        for kind in (
+            self.mujoco.mjtWarning.mjWARN_BADQACC,
+            self.mujoco.mjtWarning.mjWARN_BADQPOS,
+            self.mujoco.mjtWarning.mjWARN_BADQVEL,
+        ):
+            if warn[kind].number > 0:
+                raise FloatingPointError(
+                    f"MuJoCo reported {kind.name} at t = {self.t:.3f} s (physics diverged)"
+                )
+        if self.frame_hook is not None:
+            self.frame_hook(self.t, d)
+
+    def step(self, command: UAVCommand, duration: float) -> Observation:
+        n_steps = max(1, round(duration / self.dt))
+        n = self.params.n_uavs
+        forces_cmd = np.asarray(command.forces, dtype=float).reshape(n, 3).tolist()
+        yaws = [float(y) for y in np.broadcast_to(command.yaw, (n,))]
+        targets = [loop.target(f, y) for loop, f, y in zip(self.loops, forces_cmd, yaws, strict=True)]
+        table = self.rotors.lag_table(self.dt)
+        air = self.air
+        drag = air.rotor_drag
+        wind0 = air.wind
+        decay = math.exp(-self.dt / air.gust_time_constant) if air.gust_sigma > 0 else 0.0
+        kick = air.gust_sigma * math.sqrt(1.0 - decay * decay) if air.gust_sigma > 0 else 0.0
+        for _ in range(n_steps):
+            payload, uavs = self.flat_state()
+            if kick > 0:
+                self.gust = self.gust * decay + kick * self.rng.standard_normal(3)
+            wind = (wind0[0] + self.gust[0], wind0[1] + self.gust[1], wind0[2] + self.gust[2])
+            world_forces, world_torques = [], []
+            q0 = payload[3:7]
+            r0 = quat_to_matrix(np.array(q0)) if drag else None
+            v0 = payload[7:10]
+            w0 = payload[10:13]
+            for k in range(n):
+                x = uavs[k]
+                cmd = self.loops[k].rotor_thrusts_to(x, targets[k])
+                kf, wmax, up, down = table[k]
+                ws = self.rotors.speeds[k]
+                rotor = self.params.uavs[k].rotor
+                f0, f1, f2, f3 = (kf * w * w for w in ws)
+                thrust = f0 + f1 + f2 + f3
+                qw, qx, qy, qz = x[0], x[1], x[2], x[3]
+                rot = quat_to_matrix(np.array(x[0:4]))
+                b3 = rot[:, 2]
+                fx, fy, fz = thrust * b3[0], thrust * b3[1], thrust * b3[2]
+                tb = np.array(
+                    [
+                        rotor.arm_length * (f1 - f3),
+                        rotor.arm_length * (f2 - f0),
+                        rotor.moment_constant * (f0 - f1 + f2 - f3),
+                    ]
+                )
+                tw = rot @ tb
+                if drag:
+                    # air-relative velocity of the UAV, its part in the rotor plane
+                    s = self.s[k]
+                    wxs = (
+                        w0[1] * s[2] - w0[2] * s[1],
+                        w0[2] * s[0] - w0[0] * s[2],
+                        w0[0] * s[1] - w0[1] * s[0],
+                    )
+                    vu = np.array(v0) + r0 @ np.array(wxs) - np.array(wind)
+                    vperp = vu - np.dot(vu, b3) * b3
+                    spin = abs(ws[0]) + abs(ws[1]) + abs(ws[2]) + abs(ws[3])
+                    fd = -spin * rotor.rotor_drag_coefficient * vperp
+                    fx, fy, fz = fx + fd[0], fy + fd[1], fz + fd[2]
+                    tw = tw - spin * rotor.rolling_moment_coefficient * vperp
+                world_forces.append((fx, fy, fz))
+                world_torques.append((float(tw[0]), float(tw[1]), float(tw[2])))
+                advance_rotors(ws, cmd, kf, wmax, up, down)
+                del qw, qx, qy, qz
+            self.apply_wrench(world_forces, world_torques)
+            self.physics_step()
+            if self.sensors is not None:
+                self.sensors.sense(self.t, self)
+        if not np.all(np.isfinite(self.data.qpos)):
+            raise FloatingPointError(f"MuJoCo state is not finite at t = {self.t:.3f} s")
+        return self._observe()

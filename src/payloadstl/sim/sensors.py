@@ -1,0 +1,181 @@
+"""GPS and IMU models and the estimator that the mission controller sees.
+
+- **IMU** on the payload, sampled at the physics rate, with the RotorS ADIS16448 noise
+  model: white noise (density), bias random walk, bias correlation time and turn-on bias.
+- **GPS**: position and velocity at ``gps_rate`` with white noise. The default is an
+  RTK-grade receiver (2 cm, 5 cm/s): RotorS's default GPS noise (metres) cannot meet a
+  1 m tolerance, whatever the controller does.
+- **Estimator**: a Kalman filter per world axis with state (position, velocity,
+  accelerometer bias), driven by the IMU specific force rotated to the world and
+  corrected by GPS position and velocity. Attitude and rates come from an AHRS model:
+  the true attitude with a slowly varying error (first-order Gauss-Markov, 0.2 deg roll
+  and pitch, 0.5 deg yaw, 5 s) and the gyro rates less a bias estimate that lags the
+  true bias. The UAV autopilots use their own attitude (modelled as exact).
+
+Ground truth is always logged; the controller gets the estimate unless ``ideal``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from payloadstl.model.payload import PayloadState
+from payloadstl.model.rigid_body import euler_zyx_to_matrix, matrix_to_euler_zyx, quat_to_matrix
+
+
+@dataclass(frozen=True)
+class SensorOptions:
+    """Sensor and estimator settings (SI units; densities per sqrt(Hz))."""
+
+    ideal: bool = False
+    gps_rate: float = 10.0
+    gps_pos_sigma: float = 0.02
+    gps_vel_sigma: float = 0.05
+    estimator_rate: float = 100.0
+    # ADIS16448 as in RotorS (rotors_gazebo_plugins/gazebo_imu_plugin.h)
+    gyro_noise_density: float = 2.0 * 35.0 / 3600.0 / 180.0 * math.pi  # 3.394e-4 rad/s/sqrt(Hz)
+    gyro_random_walk: float = 2.0 * 4.0 / 3600.0 / 180.0 * math.pi  # 3.879e-5 rad/s^2/sqrt(Hz)
+    gyro_bias_correlation_time: float = 1.0e3
+    gyro_turn_on_bias_sigma: float = 0.5 / 180.0 * math.pi
+    accel_noise_density: float = 2.0 * 2.0e-3  # m/s^2/sqrt(Hz)
+    accel_random_walk: float = 2.0 * 3.0e-3
+    accel_bias_correlation_time: float = 300.0
+    accel_turn_on_bias_sigma: float = 20.0e-3 * 9.8
+    attitude_error_sigma_deg: tuple[float, float, float] = (0.2, 0.2, 0.5)
+    attitude_error_time: float = 5.0
+    gyro_bias_residual: float = 0.05  # share of the gyro bias left after AHRS estimation
+
+
+class _Bias:
+    """Gauss-Markov bias with turn-on offset and random walk (per-axis, 3-vector)."""
+
+    def __init__(self, rng: np.random.Generator, turn_on: float, walk: float, tau: float) -> None:
+        self.value = rng.normal(0.0, turn_on, 3)
+        self.walk = walk
+        self.tau = tau
+
+    def step(self, rng: np.random.Generator, dt: float) -> np.ndarray:
+        decay = math.exp(-dt / self.tau)
+        sigma = self.walk * math.sqrt(self.tau / 2.0 * (1.0 - decay * decay))
+        self.value = self.value * decay + rng.normal(0.0, sigma, 3)
+        return self.value
+
+
+class SensorSuite:
+    """IMU + GPS + estimator, stepped by a backend at its physics rate.
+
+    Parameters
+    ----------
+    options : SensorOptions
+    dt : float
+        Physics step (the IMU sample period), s.
+    """
+
+    def __init__(self, options: SensorOptions, dt: float) -> None:
+        self.o = options
+        self.dt = dt
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, truth: PayloadState, rng: np.random.Generator) -> None:
+        o = self.o
+        self.rng = rng
+        self.gyro_bias = _Bias(
+            rng, o.gyro_turn_on_bias_sigma, o.gyro_random_walk, o.gyro_bias_correlation_time
+        )
+        self.accel_bias = _Bias(
+            rng, o.accel_turn_on_bias_sigma, o.accel_random_walk, o.accel_bias_correlation_time
+        )
+        self.att_err = np.zeros(3)
+        self.acc_sum = np.zeros(3)
+        self.gyro_sum = np.zeros(3)
+        self.n_sum = 0
+        self.t_last_est = 0.0
+        self.t_next_gps = 0.0
+        self.gyro_last = truth.angular_velocity.copy()
+        # Kalman filter: x = [p, v, b] per axis (world); start at the true state, uncertain bias
+        self.x = np.zeros((3, 3))
+        self.x[:, 0] = truth.position
+        self.x[:, 1] = truth.velocity
+        self.P = np.tile(
+            np.diag([o.gps_pos_sigma**2, o.gps_vel_sigma**2, o.accel_turn_on_bias_sigma**2]), (3, 1, 1)
+        )
+        self.last_truth = truth
+        self.est_rot = truth.rotation
+
+    def sense(self, t: float, backend: Any) -> None:
+        """Sample the IMU (every physics step); GPS and the filter at their rates."""
+        d = backend.data
+        o = self.o
+        q0 = d.qpos[3:7]
+        r = quat_to_matrix(np.asarray(q0))
+        acc_world = d.qacc[0:3]
+        g = np.array([0.0, 0.0, -backend.params.gravity])
+        rate = 1.0 / self.dt
+        f_body = r.T @ (acc_world - g)
+        ba = self.accel_bias.step(self.rng, self.dt)
+        bg = self.gyro_bias.step(self.rng, self.dt)
+        acc_m = f_body + ba + self.rng.normal(0.0, o.accel_noise_density * math.sqrt(rate), 3)
+        gyro_m = d.qvel[3:6] + bg + self.rng.normal(0.0, o.gyro_noise_density * math.sqrt(rate), 3)
+        self.acc_sum += acc_m
+        self.gyro_sum += gyro_m
+        self.n_sum += 1
+        if t - self.t_last_est >= 1.0 / o.estimator_rate - 1e-9:
+            self._estimate_step(t, r, d)
+
+    def _estimate_step(self, t: float, r_true: np.ndarray, d: Any) -> None:
+        o = self.o
+        dt = t - self.t_last_est
+        self.t_last_est = t
+        acc_m = self.acc_sum / max(1, self.n_sum)
+        gyro_m = self.gyro_sum / max(1, self.n_sum)
+        self.acc_sum[:] = 0.0
+        self.gyro_sum[:] = 0.0
+        self.n_sum = 0
+        # AHRS model: true attitude with a slowly varying error; rates less the estimated bias
+        decay = math.exp(-dt / o.attitude_error_time)
+        sig = np.radians(o.attitude_error_sigma_deg) * math.sqrt(1.0 - decay * decay)
+        self.att_err = self.att_err * decay + self.rng.normal(0.0, 1.0, 3) * sig
+        err = euler_zyx_to_matrix(*self.att_err)
+        self.est_rot = r_true @ err
+        self.gyro_last = gyro_m - (1.0 - o.gyro_bias_residual) * self.gyro_bias.value
+        # Kalman predict with the world specific force
+        a_world = self.est_rot @ acc_m + np.array([0.0, 0.0, -9.81])
+        f = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
+        bu = np.array([0.5 * dt * dt, dt, 0.0])
+        q_acc = (o.accel_noise_density**2) * dt + (0.02**2) * dt  # plus attitude-error leakage
+        qm = q_acc * np.array([[dt**2 / 4, dt / 2, 0.0], [dt / 2, 1.0, 0.0], [0.0, 0.0, 0.0]])
+        qm[2, 2] = o.accel_random_walk**2 * dt
+        for axis in range(3):
+            self.x[axis] = f @ self.x[axis] + bu * a_world[axis]
+            self.P[axis] = f @ self.P[axis] @ f.T + qm
+        if t >= self.t_next_gps - 1e-9:
+            self.t_next_gps = t + 1.0 / o.gps_rate
+            pos = d.qpos[0:3] + self.rng.normal(0.0, o.gps_pos_sigma, 3)
+            vel = d.qvel[0:3] + self.rng.normal(0.0, o.gps_vel_sigma, 3)
+            h = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+            rm = np.diag([o.gps_pos_sigma**2, o.gps_vel_sigma**2])
+            for axis in range(3):
+                p = self.P[axis]
+                s = h @ p @ h.T + rm
+                k = p @ h.T @ np.linalg.inv(s)
+                innov = np.array([pos[axis], vel[axis]]) - h @ self.x[axis]
+                self.x[axis] = self.x[axis] + k @ innov
+                self.P[axis] = (np.eye(3) - k @ h) @ p
+
+    def estimate(self, t: float, truth: PayloadState) -> PayloadState:
+        """The controller's view: estimated payload pose and rates; UAV attitudes exact."""
+        return truth.replace(
+            position=self.x[:, 0].copy(),
+            velocity=self.x[:, 1].copy(),
+            rotation=self.est_rot,
+            angular_velocity=self.gyro_last.copy(),
+        )
+
+
+def euler_of(state: PayloadState) -> tuple[float, float, float]:
+    """Convenience: (roll, pitch, yaw) of a state, rad."""
+    return matrix_to_euler_zyx(state.rotation)
