@@ -154,7 +154,7 @@ def test_toy_with_deactivation_satisfies_as_written_fails():
 
 @pytest.mark.slow
 def test_delivery_on_the_analytic_model_satisfies_with_margin():
-    result = simulate(load_scenario("delivery"))
+    result = simulate(load_scenario("delivery", ["backend.name=analytic"]))
     checked = _rho(result)
     assert result.completed
     assert checked.satisfied and checked.robustness >= 0.5

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from payloadstl import __version__
-from payloadstl.errors import PayloadSTLError, SpecError
+from payloadstl.errors import BackendUnavailable, PayloadSTLError, SpecError
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -106,11 +106,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.seed is not None:
         overrides.append(f"seed={args.seed}")
     sc = load_scenario(args.scenario, overrides)
+    if args.video:
+        from payloadstl.report.video import prepare_gl
+
+        prepare_gl()
     backend = make_backend(sc, args.backend)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
+    recorder = None
+    if args.video:
+        if backend.name != "mujoco":
+            raise BackendUnavailable(f"--video needs the MuJoCo backend (this run uses {backend.name!r})")
+        from payloadstl.report.video import VideoRecorder
+
+        out.parent.mkdir(parents=True, exist_ok=True)
+        recorder = VideoRecorder(backend, out.parent / f".{out.name}.video.mp4", fps=args.fps)
+        backend.frame_hook = recorder
     progress = _Progress(f"{sc.name} ({backend.name})", sys.stderr.isatty() and not args.quiet)
-    result = simulate(sc, backend=backend, progress=progress)
-    path = write_run(result, out, figures=not args.no_figures)
+    try:
+        result = simulate(sc, backend=backend, progress=progress)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    path = write_run(result, out, figures=not args.no_figures, video=recorder.path if recorder else None)
     from payloadstl.report.output import load_run
 
     _, summary = load_run(path)
@@ -145,7 +162,15 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     ns = argparse.Namespace(
-        scenario="delivery", backend=None, out=args.out, seed=None, set=[], quiet=False, no_figures=False
+        scenario="delivery",
+        backend=None,
+        out=args.out,
+        seed=None,
+        set=[],
+        quiet=False,
+        no_figures=False,
+        video=False,
+        fps=10.0,
     )
     return cmd_run(ns)
 
@@ -185,6 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--video", action="store_true", help="render video.mp4 offscreen (MuJoCo backend)")
+    p.add_argument("--fps", type=float, default=10.0, help="video frame rate (default 10)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("list", help="list the shipped scenarios")

@@ -139,7 +139,9 @@ def summarise(result: RunResult) -> dict[str, Any]:
     }
 
 
-def write_run(result: RunResult, out_dir: str | Path, figures: bool = True) -> Path:
+def write_run(
+    result: RunResult, out_dir: str | Path, figures: bool = True, video: Path | None = None
+) -> Path:
     """Write the run folder atomically; returns its path.
 
     The folder is built under a temporary name beside ``out_dir`` and renamed into place,
@@ -148,6 +150,9 @@ def write_run(result: RunResult, out_dir: str | Path, figures: bool = True) -> P
     out = Path(out_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; a run folder is not
     try:
         Trace(dict(result.trace)).to_csv(tmp / "trace.csv")
         summary = summarise(result)
@@ -156,6 +161,8 @@ def write_run(result: RunResult, out_dir: str | Path, figures: bool = True) -> P
             from payloadstl.report.plots import plot_run
 
             plot_run(tmp, result.trace, summary)
+        if video is not None and Path(video).is_file():
+            os.replace(video, tmp / "video.mp4")
         write_report(tmp, summary)
         if out.exists():
             old = out.with_name(f".{out.name}.old")

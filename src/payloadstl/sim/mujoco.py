@@ -117,7 +117,7 @@ def build_mjcf(
         'contype="0" conaffinity="0"/>',
         '      <geom name="package2" type="box" pos="-0.12 0 0.1" size="0.1 0.12 0.06" rgba="0.8 0.6 0.3 1" '
         'contype="0" conaffinity="0"/>',
-        '      <camera name="follow" mode="track" pos="-7 -9 5" xyaxes="0.79 -0.61 0 0.25 0.33 0.91"/>',
+        '      <camera name="follow" mode="track" pos="-5.5 -7 4.5" xyaxes="0.79 -0.61 0 0.3 0.39 0.87"/>',
     ]
     for i, u in enumerate(params.uavs):
         rho = np.asarray(u.attachment)
@@ -156,11 +156,26 @@ def _qmul(a: tuple, b: tuple) -> tuple[float, float, float, float]:
     )
 
 
+def _rot(q: tuple) -> tuple[float, ...]:
+    """Rotation matrix entries (r00, r01, r02, r10, ..., r22) of a unit quaternion."""
+    w, x, y, z = q
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return (
+        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
+    )  # fmt: skip
+
+
 def _rotate_t(q: tuple, v: tuple) -> tuple[float, float, float]:
     """R(q)^T v."""
-    w, x, y, z = q
-    r = quat_to_matrix(np.array([w, x, y, z]))
-    return tuple((r.T @ np.asarray(v)).tolist())  # type: ignore[return-value]
+    r = _rot(q)
+    return (
+        r[0] * v[0] + r[3] * v[1] + r[6] * v[2],
+        r[1] * v[0] + r[4] * v[1] + r[7] * v[2],
+        r[2] * v[0] + r[5] * v[1] + r[8] * v[2],
+    )
 
 
 @dataclass(frozen=True)
@@ -331,48 +346,47 @@ class MuJoCoBackend:
                 self.gust = self.gust * decay + kick * self.rng.standard_normal(3)
             wind = (wind0[0] + self.gust[0], wind0[1] + self.gust[1], wind0[2] + self.gust[2])
             world_forces, world_torques = [], []
-            q0 = payload[3:7]
-            r0 = quat_to_matrix(np.array(q0)) if drag else None
-            v0 = payload[7:10]
-            w0 = payload[10:13]
+            r0 = _rot(tuple(payload[3:7]))
+            vx0, vy0, vz0 = payload[7:10]
+            p0, q0, w0z = payload[10:13]
             for k in range(n):
                 x = uavs[k]
                 cmd = self.loops[k].rotor_thrusts_to(x, targets[k])
                 kf, wmax, up, down = table[k]
                 ws = self.rotors.speeds[k]
                 rotor = self.params.uavs[k].rotor
-                f0, f1, f2, f3 = (kf * w * w for w in ws)
-                thrust = f0 + f1 + f2 + f3
-                qw, qx, qy, qz = x[0], x[1], x[2], x[3]
-                rot = quat_to_matrix(np.array(x[0:4]))
-                b3 = rot[:, 2]
-                fx, fy, fz = thrust * b3[0], thrust * b3[1], thrust * b3[2]
-                tb = np.array(
-                    [
-                        rotor.arm_length * (f1 - f3),
-                        rotor.arm_length * (f2 - f0),
-                        rotor.moment_constant * (f0 - f1 + f2 - f3),
-                    ]
+                f0, f1, f2, f3 = (
+                    kf * ws[0] * ws[0],
+                    kf * ws[1] * ws[1],
+                    kf * ws[2] * ws[2],
+                    kf * ws[3] * ws[3],
                 )
-                tw = rot @ tb
+                thrust = f0 + f1 + f2 + f3
+                r = _rot((x[0], x[1], x[2], x[3]))
+                b3x, b3y, b3z = r[2], r[5], r[8]
+                fx, fy, fz = thrust * b3x, thrust * b3y, thrust * b3z
+                arm, km = rotor.arm_length, rotor.moment_constant
+                tbx, tby, tbz = arm * (f1 - f3), arm * (f2 - f0), km * (f0 - f1 + f2 - f3)
+                twx = r[0] * tbx + r[1] * tby + r[2] * tbz
+                twy = r[3] * tbx + r[4] * tby + r[5] * tbz
+                twz = r[6] * tbx + r[7] * tby + r[8] * tbz
                 if drag:
-                    # air-relative velocity of the UAV, its part in the rotor plane
-                    s = self.s[k]
-                    wxs = (
-                        w0[1] * s[2] - w0[2] * s[1],
-                        w0[2] * s[0] - w0[0] * s[2],
-                        w0[0] * s[1] - w0[1] * s[0],
-                    )
-                    vu = np.array(v0) + r0 @ np.array(wxs) - np.array(wind)
-                    vperp = vu - np.dot(vu, b3) * b3
+                    # air-relative velocity of the UAV CoM, and its part in the rotor plane
+                    sx, sy, sz = self.s[k]
+                    cx, cy, cz = q0 * sz - w0z * sy, w0z * sx - p0 * sz, p0 * sy - q0 * sx  # w0 x s
+                    ux = vx0 + r0[0] * cx + r0[1] * cy + r0[2] * cz - wind[0]
+                    uy = vy0 + r0[3] * cx + r0[4] * cy + r0[5] * cz - wind[1]
+                    uz = vz0 + r0[6] * cx + r0[7] * cy + r0[8] * cz - wind[2]
+                    along = ux * b3x + uy * b3y + uz * b3z
+                    px, py, pz = ux - along * b3x, uy - along * b3y, uz - along * b3z
                     spin = abs(ws[0]) + abs(ws[1]) + abs(ws[2]) + abs(ws[3])
-                    fd = -spin * rotor.rotor_drag_coefficient * vperp
-                    fx, fy, fz = fx + fd[0], fy + fd[1], fz + fd[2]
-                    tw = tw - spin * rotor.rolling_moment_coefficient * vperp
+                    cd = spin * rotor.rotor_drag_coefficient
+                    cm = spin * rotor.rolling_moment_coefficient
+                    fx, fy, fz = fx - cd * px, fy - cd * py, fz - cd * pz
+                    twx, twy, twz = twx - cm * px, twy - cm * py, twz - cm * pz
                 world_forces.append((fx, fy, fz))
-                world_torques.append((float(tw[0]), float(tw[1]), float(tw[2])))
+                world_torques.append((twx, twy, twz))
                 advance_rotors(ws, cmd, kf, wmax, up, down)
-                del qw, qx, qy, qz
             self.apply_wrench(world_forces, world_torques)
             self.physics_step()
             if self.sensors is not None:

@@ -107,31 +107,36 @@ class SensorSuite:
         self.est_rot = truth.rotation
 
     def sense(self, t: float, backend: Any) -> None:
-        """Sample the IMU (every physics step); GPS and the filter at their rates."""
-        d = backend.data
-        o = self.o
-        q0 = d.qpos[3:7]
-        r = quat_to_matrix(np.asarray(q0))
-        acc_world = d.qacc[0:3]
-        g = np.array([0.0, 0.0, -backend.params.gravity])
-        rate = 1.0 / self.dt
-        f_body = r.T @ (acc_world - g)
-        ba = self.accel_bias.step(self.rng, self.dt)
-        bg = self.gyro_bias.step(self.rng, self.dt)
-        acc_m = f_body + ba + self.rng.normal(0.0, o.accel_noise_density * math.sqrt(rate), 3)
-        gyro_m = d.qvel[3:6] + bg + self.rng.normal(0.0, o.gyro_noise_density * math.sqrt(rate), 3)
-        self.acc_sum += acc_m
-        self.gyro_sum += gyro_m
-        self.n_sum += 1
-        if t - self.t_last_est >= 1.0 / o.estimator_rate - 1e-9:
-            self._estimate_step(t, r, d)
+        """Sample the IMU (every physics step); GPS and the filter at their rates.
 
-    def _estimate_step(self, t: float, r_true: np.ndarray, d: Any) -> None:
+        The filter consumes the mean of the IMU samples over its period, so the noise of
+        that mean is drawn directly (white noise of density n averaged at rate f has
+        sigma n sqrt(f)) and the biases are stepped at the filter rate.
+        """
+        d = backend.data
+        self.acc_sum += d.qacc[0:3]
+        self.gyro_sum += d.qvel[3:6]
+        self.n_sum += 1
+        if t - self.t_last_est >= 1.0 / self.o.estimator_rate - 1e-9:
+            self._estimate_step(t, backend)
+
+    def _estimate_step(self, t: float, backend: Any) -> None:
         o = self.o
+        d = backend.data
         dt = t - self.t_last_est
         self.t_last_est = t
-        acc_m = self.acc_sum / max(1, self.n_sum)
-        gyro_m = self.gyro_sum / max(1, self.n_sum)
+        n = max(1, self.n_sum)
+        r_true = quat_to_matrix(np.asarray(d.qpos[3:7]))
+        g = np.array([0.0, 0.0, -backend.params.gravity])
+        ba = self.accel_bias.step(self.rng, dt)
+        bg = self.gyro_bias.step(self.rng, dt)
+        rate = 1.0 / dt
+        acc_m = (
+            r_true.T @ (self.acc_sum / n - g)
+            + ba
+            + self.rng.normal(0.0, o.accel_noise_density * math.sqrt(rate), 3)
+        )
+        gyro_m = self.gyro_sum / n + bg + self.rng.normal(0.0, o.gyro_noise_density * math.sqrt(rate), 3)
         self.acc_sum[:] = 0.0
         self.gyro_sum[:] = 0.0
         self.n_sum = 0
@@ -139,32 +144,28 @@ class SensorSuite:
         decay = math.exp(-dt / o.attitude_error_time)
         sig = np.radians(o.attitude_error_sigma_deg) * math.sqrt(1.0 - decay * decay)
         self.att_err = self.att_err * decay + self.rng.normal(0.0, 1.0, 3) * sig
-        err = euler_zyx_to_matrix(*self.att_err)
-        self.est_rot = r_true @ err
+        self.est_rot = r_true @ euler_zyx_to_matrix(*self.att_err)
         self.gyro_last = gyro_m - (1.0 - o.gyro_bias_residual) * self.gyro_bias.value
         # Kalman predict with the world specific force
-        a_world = self.est_rot @ acc_m + np.array([0.0, 0.0, -9.81])
+        a_world = self.est_rot @ acc_m + g
         f = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
         bu = np.array([0.5 * dt * dt, dt, 0.0])
         q_acc = (o.accel_noise_density**2) * dt + (0.02**2) * dt  # plus attitude-error leakage
         qm = q_acc * np.array([[dt**2 / 4, dt / 2, 0.0], [dt / 2, 1.0, 0.0], [0.0, 0.0, 0.0]])
         qm[2, 2] = o.accel_random_walk**2 * dt
-        for axis in range(3):
-            self.x[axis] = f @ self.x[axis] + bu * a_world[axis]
-            self.P[axis] = f @ self.P[axis] @ f.T + qm
+        self.x = self.x @ f.T + np.outer(a_world, bu)
+        self.P = f @ self.P @ f.T + qm
         if t >= self.t_next_gps - 1e-9:
             self.t_next_gps = t + 1.0 / o.gps_rate
             pos = d.qpos[0:3] + self.rng.normal(0.0, o.gps_pos_sigma, 3)
             vel = d.qvel[0:3] + self.rng.normal(0.0, o.gps_vel_sigma, 3)
             h = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
             rm = np.diag([o.gps_pos_sigma**2, o.gps_vel_sigma**2])
-            for axis in range(3):
-                p = self.P[axis]
-                s = h @ p @ h.T + rm
-                k = p @ h.T @ np.linalg.inv(s)
-                innov = np.array([pos[axis], vel[axis]]) - h @ self.x[axis]
-                self.x[axis] = self.x[axis] + k @ innov
-                self.P[axis] = (np.eye(3) - k @ h) @ p
+            s = h @ self.P @ h.T + rm  # (3, 2, 2)
+            k = self.P @ h.T @ np.linalg.inv(s)  # (3, 3, 2)
+            innov = np.column_stack([pos, vel]) - self.x @ h.T  # (3, 2)
+            self.x = self.x + np.einsum("aij,aj->ai", k, innov)
+            self.P = (np.eye(3) - k @ h) @ self.P
 
     def estimate(self, t: float, truth: PayloadState) -> PayloadState:
         """The controller's view: estimated payload pose and rates; UAV attitudes exact."""
