@@ -59,12 +59,14 @@ def cmd_check(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from payloadstl.bench.controller import run_controller_bench
     from payloadstl.bench.model import run_model_bench
+    from payloadstl.bench.mujoco import run_mujoco_bench
     from payloadstl.bench.stl import run_stl_bench
 
     runners = {
         "stl": lambda: run_stl_bench(rtamt_repeat=0 if args.no_reference else 3, quick=args.quick),
         "model": lambda: run_model_bench(quick=args.quick),
         "controller": lambda: run_controller_bench(quick=args.quick),
+        "mujoco": lambda: run_mujoco_bench(quick=args.quick),
     }
     results: dict[str, object] = {}
     for name in args.what or list(runners):
@@ -191,7 +193,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks (medians and ratios against references)")
     p.add_argument(
-        "what", nargs="*", choices=["stl", "model", "controller"], help="sections to run (default: all)"
+        "what",
+        nargs="*",
+        choices=["stl", "model", "controller", "mujoco"],
+        help="sections to run (default: all)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repetitions")

@@ -30,7 +30,6 @@ from payloadstl.errors import ParameterError
 from payloadstl.model.rigid_body import (
     euler_zyx_to_matrix,
     hat,
-    is_rotation,
     matrix_to_euler_zyx,
     matrix_to_quat,
     quat_to_matrix,
@@ -94,11 +93,14 @@ class PayloadState:
         )
         if n < 1:
             raise ValueError("uav_rotations must have shape (N, 3, 3) with N >= 1")
-        if not is_rotation(self.rotation, 1e-6):
-            raise ValueError("rotation is not a rotation matrix")
-        for k in range(n):
-            if not is_rotation(self.uav_rotations[k], 1e-6):
-                raise ValueError(f"uav_rotations[{k}] is not a rotation matrix")
+        # all rotations at once: R^T R = I and det R = +1 (one vectorised check, 50 Hz path)
+        stack = np.concatenate([self.rotation[None], self.uav_rotations])
+        gram = np.einsum("kji,kjl->kil", stack, stack) - np.eye(3)
+        bad = np.flatnonzero((np.abs(gram).max(axis=(1, 2)) > 1e-6) | (np.linalg.det(stack) < 0))
+        if bad.size:
+            k = int(bad[0])
+            which = "rotation" if k == 0 else f"uav_rotations[{k - 1}]"
+            raise ValueError(f"{which} is not a rotation matrix")
 
     @classmethod
     def hover(

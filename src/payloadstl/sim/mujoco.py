@@ -239,6 +239,9 @@ class MuJoCoBackend:
         self.rng = np.random.default_rng(0)
         self.gust = np.zeros(3)
         self.frame_hook: Any = None  # called as hook(t, data) after each physics step
+        mj = mujoco.mjtWarning
+        self._warning_kinds = (mj.mjWARN_BADQACC, mj.mjWARN_BADQPOS, mj.mjWARN_BADQVEL)
+        self._warned_before = 0
 
     # ------------------------------------------------------------------ state mapping
     def set_state(self, state: PayloadState) -> None:
@@ -286,6 +289,7 @@ class MuJoCoBackend:
         if state.n_uavs != self.params.n_uavs:
             raise ParameterError(f"state has {state.n_uavs} UAVs, params have {self.params.n_uavs}")
         self.mujoco.mj_resetData(self.model, self.data)
+        self._warned_before = 0
         self.t = 0.0
         self.rng = np.random.default_rng(seed)
         self.gust = np.zeros(3)
@@ -305,13 +309,21 @@ class MuJoCoBackend:
         self, forces: list[tuple[float, float, float]], torques: list[tuple[float, float, float]]
     ) -> None:
         """Hold world forces (N) and world torques (N m) on the UAV bodies for the next step."""
-        xf = self.data.xfrc_applied
-        for body, f, tq in zip(self.uav_body, forces, torques, strict=True):
-            xf[body, 0], xf[body, 1], xf[body, 2] = f
-            xf[body, 3], xf[body, 4], xf[body, 5] = tq
+        self.data.xfrc_applied[self.uav_body] = [(*f, *tq) for f, tq in zip(forces, torques, strict=True)]
+
+    def _warnings(self) -> int:
+        return sum(int(self.data.warning[k].number) for k in self._warning_kinds)
+
+    def check_warnings(self) -> None:
+        """Raise FloatingPointError if MuJoCo flagged a bad qacc/qpos/qvel since reset."""
+        if self._warnings() > self._warned_before:
+            kinds = [k.name for k in self._warning_kinds if self.data.warning[k].number > 0]
+            raise FloatingPointError(
+                f"MuJoCo reported {', '.join(kinds)} at t = {self.t:.3f} s (the physics diverged)"
+            )
 
     def physics_step(self) -> None:
-        """One mj_step; raises FloatingPointError on NaN or a MuJoCo warning."""
+        """One mj_step (warnings are checked once per :meth:`step`, by :meth:`check_warnings`)."""
         d = self.data
         self.mujoco.mj_step(self.model, d)
         self.t += self.dt
@@ -391,6 +403,7 @@ class MuJoCoBackend:
             self.physics_step()
             if self.sensors is not None:
                 self.sensors.sense(self.t, self)
+        self.check_warnings()
         if not np.all(np.isfinite(self.data.qpos)):
             raise FloatingPointError(f"MuJoCo state is not finite at t = {self.t:.3f} s")
         return self._observe()
