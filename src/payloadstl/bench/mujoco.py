@@ -40,7 +40,8 @@ class MuJoCoBenchResult:
             ),
             f"  physics only (mj_step, RK4 1 ms, 18 DoF): {self.physics_steps_per_s:,.0f} steps/s "
             f"({self.physics_steps_per_s / 1000:.1f}x real time)",
-            f"  physics + autopilots + rotor model:      {self.physics_with_autopilots_steps_per_s:,.0f} steps/s",
+            "  physics + autopilots + rotor model:      "
+            f"{self.physics_with_autopilots_steps_per_s:,.0f} steps/s",
         ]
 
 
