@@ -18,11 +18,11 @@ demo: $(STAMP)
 	$(BIN)/payloadstl demo
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests bench
+	$(BIN)/ruff check src tests bench docs
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests bench
+	$(BIN)/ruff check src tests bench docs
 
 bench: $(STAMP)
 	$(BIN)/payloadstl bench

@@ -33,7 +33,8 @@ def main() -> None:
         for ax, col in zip(axes[:3], "xyz", strict=True):
             ax.plot(tr["t"], tr[col], lw=1.1, label=f"{label}: rho = {rho:+.3f} m")
         centres = np.array([[10, 10, 5], [25, 10, 5], [40, 20, 1]])
-        d = np.min(np.linalg.norm(np.column_stack([tr["x"], tr["y"], tr["z"]])[:, None, :] - centres, axis=2), axis=1)
+        pos = np.column_stack([tr["x"], tr["y"], tr["z"]])
+        d = np.min(np.linalg.norm(pos[:, None, :] - centres, axis=2), axis=1)
         axes[3].plot(tr["t"], d, lw=1.0)
     for ax, col in zip(axes[:3], "xyz", strict=True):
         ax.set_xlabel("t [s]")
