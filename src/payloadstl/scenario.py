@@ -38,7 +38,6 @@ SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
         "margin": (int, float),
         "slack_weight": (int, float),
         "mixed_terms": bool,
-        "jerk_limit": (int, float),
         "nominal": str,
         "kp": (int, float),
         "kd": (int, float),
@@ -264,8 +263,6 @@ def _validate(data: dict[str, Any], where: str) -> Scenario:
             margin=num(c, "margin", 0.2, positive=False),
             slack_weight=num(c, "slack_weight", 1e5),
             mixed_terms=_get(data, c, "mixed_terms", True, where),
-            jerk_limit=num(c, "jerk_limit", 0.0, positive=False),
-            rate_hz=num(c, "rate_hz", 50.0),
         )
         nominal = NominalOptions(
             kind=_get(data, c, "nominal", "pd", where),

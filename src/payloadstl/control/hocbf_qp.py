@@ -49,8 +49,6 @@ class HOCBFOptions:
     slack_weight: float = 1e5
     slack_weight_linear: float = 1e4
     mixed_terms: bool = True
-    jerk_limit: float = 0.0  # m/s^3 on v between steps (0 = off)
-    rate_hz: float = 50.0
 
     def __post_init__(self) -> None:
         if self.alpha not in ("linear", "square"):
@@ -129,7 +127,6 @@ class HOCBFQP:
         a = self.accel_limit
         self._bu = np.array([a, a, a, BIG, BIG])
         self._bl = np.array([-a, -a, -a, 0.0, -BIG])
-        self._v_prev = [0.0, 0.0, 0.0]
         self._model = daqp.Model()
         flag, _ = self._model.setup(self._h, self._f, self._a, self._bu, self._bl)
         if flag < 0:
@@ -140,42 +137,28 @@ class HOCBFQP:
     ) -> QPResult:
         """Minimum-deviation v (world, m/s^2) that keeps the HOCBF row, with slack if needed."""
         t0 = time.perf_counter()
-        f = self._f
-        q = self.q
-        f[0], f[1], f[2] = -2.0 * q[0] * v_nom[0], -2.0 * q[1] * v_nom[1], -2.0 * q[2] * v_nom[2]
         a = self.accel_limit
-        if bv.active:
-            grad, rhs, psi1 = hocbf_row(bv, rdot, self.options)
-            # fast path, exact: the box-clipped nominal minimises the (diagonal) cost over the
-            # box; if it also meets the row with zero slack, it is the QP's solution
-            cx = min(a, max(-a, v_nom[0]))
-            cy = min(a, max(-a, v_nom[1]))
-            cz = min(a, max(-a, v_nom[2]))
-            if self.options.jerk_limit <= 0.0 and grad[0] * cx + grad[1] * cy + grad[2] * cz >= rhs:
-                solve_us = (time.perf_counter() - t0) * 1e6
-                self._v_prev = [cx, cy, cz]
-                return QPResult((cx, cy, cz), 0.0, 1, solve_us, psi1, (*grad, rhs))
-            self._a[0, 0], self._a[0, 1], self._a[0, 2], self._a[0, 3] = grad[0], grad[1], grad[2], 1.0
-            self._bl[4] = rhs
-        else:
-            grad, rhs, psi1 = (0.0, 0.0, 0.0), -BIG, math.inf
-            self._a[0, :] = 0.0
-            self._bl[4] = -BIG
-        jerk = self.options.jerk_limit
-        if jerk > 0.0:
-            step = jerk / self.options.rate_hz
-            for i in range(3):
-                self._bu[i] = min(a, self._v_prev[i] + step)
-                self._bl[i] = max(-a, self._v_prev[i] - step)
-            self._model.update(f=f, A=self._a, bupper=self._bu, blower=self._bl)
-        else:
-            self._model.update(f=f, A=self._a, blower=self._bl)
+        # the box-clipped nominal minimises the (diagonal) cost over the box; with no active
+        # barrier, or when it also meets the row with zero slack, it is the exact solution
+        cx = min(a, max(-a, v_nom[0]))
+        cy = min(a, max(-a, v_nom[1]))
+        cz = min(a, max(-a, v_nom[2]))
+        if not bv.active:
+            return QPResult(
+                (cx, cy, cz), 0.0, 1, (time.perf_counter() - t0) * 1e6, math.inf, (0.0, 0.0, 0.0, -BIG)
+            )
+        grad, rhs, psi1 = hocbf_row(bv, rdot, self.options)
+        if grad[0] * cx + grad[1] * cy + grad[2] * cz >= rhs:
+            return QPResult((cx, cy, cz), 0.0, 1, (time.perf_counter() - t0) * 1e6, psi1, (*grad, rhs))
+        f, q = self._f, self.q
+        f[0], f[1], f[2] = -2.0 * q[0] * v_nom[0], -2.0 * q[1] * v_nom[1], -2.0 * q[2] * v_nom[2]
+        self._a[0, 0], self._a[0, 1], self._a[0, 2], self._a[0, 3] = grad[0], grad[1], grad[2], 1.0
+        self._bl[4] = rhs
+        self._model.update(f=f, A=self._a, blower=self._bl)
         x, _, flag, _ = self._model.solve()
         solve_us = (time.perf_counter() - t0) * 1e6
         if flag < 0 or not np.all(np.isfinite(x)):
-            v = tuple(min(a, max(-a, float(c))) for c in v_nom)
-            return QPResult(v, math.nan, int(flag), solve_us, psi1, (*grad, rhs))  # type: ignore[arg-type]
-        self._v_prev = [float(x[0]), float(x[1]), float(x[2])]
+            return QPResult((cx, cy, cz), math.nan, int(flag), solve_us, psi1, (*grad, rhs))
         return QPResult(
             (float(x[0]), float(x[1]), float(x[2])),
             max(0.0, float(x[3])),
