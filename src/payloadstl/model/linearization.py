@@ -105,8 +105,6 @@ class SixDofAllocation:
         self.r_ref = euler_zyx_to_matrix(0.0, 0.0, yaw_ref)
         self._b_pinv = np.linalg.pinv(model.B)
         self._m = tuple(tuple(float(v) for v in row) for row in model.mass_matrix)
-        self._jb = tuple(tuple(float(v) for v in row) for row in model.j_bar)
-        self._c = tuple(float(v) for v in model.c)
         self._rref = tuple(tuple(float(v) for v in row) for row in self.r_ref)
 
     def angular_acceleration(self, state: PayloadState) -> np.ndarray:
@@ -140,26 +138,8 @@ class SixDofAllocation:
             row[0] * a[0] + row[1] * a[1] + row[2] * a[2] + row[3] * a[3] + row[4] * a[4] + row[5] * a[5]
             for row in self._m
         ]
-        # b0 = [m_T g_b - m_T w x (w x c);  m_T c x g_b - w x Jbar w]
-        mt = self.model.m_total
-        g = self.model.params.gravity
-        cx, cy, cz = self._c
-        gbx, gby, gbz = -g * r20, -g * r21, -g * r22
-        ucx, ucy, ucz = q * cz - rr * cy, rr * cx - p * cz, p * cy - q * cx
-        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._jb
-        jx = j00 * p + j01 * q + j02 * rr
-        jy = j10 * p + j11 * q + j12 * rr
-        jz = j20 * p + j21 * q + j22 * rr
-        rhs = np.array(
-            [
-                ma[0] - mt * (gbx - (q * ucz - rr * ucy)),
-                ma[1] - mt * (gby - (rr * ucx - p * ucz)),
-                ma[2] - mt * (gbz - (p * ucy - q * ucx)),
-                ma[3] - (mt * (cy * gbz - cz * gby) - (q * jz - rr * jy)),
-                ma[4] - (mt * (cz * gbx - cx * gbz) - (rr * jx - p * jz)),
-                ma[5] - (mt * (cx * gby - cy * gbx) - (p * jy - q * jx)),
-            ]
-        )
+        b0 = self.model.b0_terms(r20, r21, r22, p, q, rr)
+        rhs = np.array([ma[k] - b0[k] for k in range(6)])
         ubar = (self._b_pinv @ rhs).reshape(-1, 3)
         return ubar @ state.rotation.T
 

@@ -227,12 +227,35 @@ class PayloadModel:
     # ---------------------------------------------------------------- dynamics
     def b0(self, state: PayloadState) -> np.ndarray:
         """State-dependent part of ``M [a; w'] = b0 + B ubar``, shape (6,)."""
-        r, w = state.rotation, state.angular_velocity
-        g_b = r.T @ self.g_world
+        r20, r21, r22 = state.rotation[2].tolist()
+        return np.array(self.b0_terms(r20, r21, r22, *state.angular_velocity.tolist()))
+
+    def b0_terms(
+        self, r20: float, r21: float, r22: float, p: float, q: float, r: float
+    ) -> tuple[float, float, float, float, float, float]:
+        """``b0 = [m_T g_b - m_T w x (w x c); m_T c x g_b - w x Jbar w]`` from scalars.
+
+        Needs only the bottom row of R0 (``g_b = R0^T g = -g (r20, r21, r22)``) and the
+        body rates ``w = (p, q, r)``; scalar code for the 50 Hz allocation. (The 1 kHz RK4
+        of :meth:`step_payload_flat` has the same terms written inline.)
+        """
         mt = self.m_total
-        top = mt * g_b - mt * np.cross(w, np.cross(w, self.c))
-        bottom = mt * np.cross(self.c, g_b) - np.cross(w, self.j_bar @ w)
-        return np.concatenate([top, bottom])
+        g = self.params.gravity
+        cx, cy, cz = self._c
+        gbx, gby, gbz = -g * r20, -g * r21, -g * r22
+        ucx, ucy, ucz = q * cz - r * cy, r * cx - p * cz, p * cy - q * cx  # w x c
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._jb
+        jx = j00 * p + j01 * q + j02 * r
+        jy = j10 * p + j11 * q + j12 * r
+        jz = j20 * p + j21 * q + j22 * r
+        return (
+            mt * (gbx - (q * ucz - r * ucy)),
+            mt * (gby - (r * ucx - p * ucz)),
+            mt * (gbz - (p * ucy - q * ucx)),
+            mt * (cy * gbz - cz * gby) - (q * jz - r * jy),
+            mt * (cz * gbx - cx * gbz) - (r * jx - p * jz),
+            mt * (cx * gby - cy * gbx) - (p * jy - q * jx),
+        )
 
     def accelerations(self, state: PayloadState, uav_forces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Payload ``(r0'' world m/s^2 (3,), w' body rad/s^2 (3,))`` under world forces (N, 3)."""
