@@ -87,6 +87,15 @@ def mix_saturated(
     return tuple(0.0 if f < 0.0 else f_max if f > f_max else f for f in out)  # type: ignore[return-value]
 
 
+def speed_wrench(ws: Sequence[float], kf: float, arm: float, km: float) -> tuple[float, float, float, float]:
+    """(thrust N, tau_x, tau_y, tau_z N m, UAV body) of rotor speeds ``ws`` (rad/s, 4), "+" layout.
+
+    Thrust ``k_f w^2`` per rotor; the physics step of both simulators uses this.
+    """
+    f0, f1, f2, f3 = kf * ws[0] * ws[0], kf * ws[1] * ws[1], kf * ws[2] * ws[2], kf * ws[3] * ws[3]
+    return f0 + f1 + f2 + f3, arm * (f1 - f3), arm * (f2 - f0), km * (f0 - f1 + f2 - f3)
+
+
 def unmix(rotor: RotorParams, f: Sequence[float]) -> tuple[float, float, float, float]:
     """(thrust N, tau_x, tau_y, tau_z N m) of rotor thrusts ``f`` (4,), "+" layout."""
     f0, f1, f2, f3 = f

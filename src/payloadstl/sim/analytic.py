@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains, RotorBank, advance_rotors
+from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains, RotorBank, advance_rotors, speed_wrench
 from payloadstl.errors import ParameterError
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.params import SystemParams
@@ -105,14 +105,8 @@ class AnalyticBackend:
             for k, loop, target, ws, (kf, wmax, up, down), (arm, km) in per_uav:
                 x = uavs[k]
                 cmd = loop.rotor_thrusts_to(x, target)
-                # wrench of the rotors' current thrusts, held over the step
-                f0, f1, f2, f3 = (
-                    kf * ws[0] * ws[0],
-                    kf * ws[1] * ws[1],
-                    kf * ws[2] * ws[2],
-                    kf * ws[3] * ws[3],
-                )
-                thrust = f0 + f1 + f2 + f3
+                # wrench of the rotors' current speeds, held over the step
+                thrust, tx, ty, tz = speed_wrench(ws, kf, arm, km)
                 qw, qx, qy, qz = x[0], x[1], x[2], x[3]
                 world_forces.append(
                     (
@@ -121,8 +115,7 @@ class AnalyticBackend:
                         thrust * (1 - 2 * (qx * qx + qy * qy)),
                     )
                 )
-                torque = (arm * (f1 - f3), arm * (f2 - f0), km * (f0 - f1 + f2 - f3))
-                new_uavs.append(step_uav(k, x, torque, dt))
+                new_uavs.append(step_uav(k, x, (tx, ty, tz), dt))
                 advance_rotors(ws, cmd, kf, wmax, up, down)
             self._payload = model.step_payload_flat(self._payload, world_forces, dt)
             self._uavs = new_uavs

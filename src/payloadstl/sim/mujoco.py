@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains, RotorBank, advance_rotors
+from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains, RotorBank, advance_rotors, speed_wrench
 from payloadstl.errors import BackendUnavailable, ParameterError
 from payloadstl.model.payload import PayloadState
 from payloadstl.model.rigid_body import quat_to_matrix
@@ -367,18 +367,10 @@ class MuJoCoBackend:
                 kf, wmax, up, down = table[k]
                 ws = self.rotors.speeds[k]
                 rotor = self.params.uavs[k].rotor
-                f0, f1, f2, f3 = (
-                    kf * ws[0] * ws[0],
-                    kf * ws[1] * ws[1],
-                    kf * ws[2] * ws[2],
-                    kf * ws[3] * ws[3],
-                )
-                thrust = f0 + f1 + f2 + f3
+                thrust, tbx, tby, tbz = speed_wrench(ws, kf, rotor.arm_length, rotor.moment_constant)
                 r = _rot((x[0], x[1], x[2], x[3]))
                 b3x, b3y, b3z = r[2], r[5], r[8]
                 fx, fy, fz = thrust * b3x, thrust * b3y, thrust * b3z
-                arm, km = rotor.arm_length, rotor.moment_constant
-                tbx, tby, tbz = arm * (f1 - f3), arm * (f2 - f0), km * (f0 - f1 + f2 - f3)
                 twx = r[0] * tbx + r[1] * tby + r[2] * tbz
                 twy = r[3] * tbx + r[4] * tby + r[5] * tbz
                 twz = r[6] * tbx + r[7] * tby + r[8] * tbz
