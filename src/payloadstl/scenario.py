@@ -386,19 +386,13 @@ def _explicit_terms(items: Any, where: str) -> list[ExplicitTerm]:
 
 def _check_waypoints(spec: Formula, where: str) -> None:
     """Waypoint balls must lie inside the safe box(es) of the spec, if it has any."""
-    from payloadstl.barriers.synthesis import FragmentError, _requirements
+    from payloadstl.barriers.synthesis import FragmentError, waypoints_and_safe_set
 
     try:
-        groups = _requirements(spec, math.inf)
+        balls, halves = waypoints_and_safe_set(spec)
     except FragmentError:
         return  # reported when the barrier is compiled (or monitored only)
-    halves = [
-        g.literal for g in groups.values() if g.literal.kind == "half" and any(a == 0 for a, _, _ in g.hold)
-    ]
-    for g in groups.values():
-        lit = g.literal
-        if lit.kind != "ball":
-            continue
+    for lit in balls:
         for h in halves:
             if h.offset - sum(n * c for n, c in zip(h.normal, lit.center, strict=True)) < 0:
                 raise ScenarioError(f"{where}: waypoint {lit.text} lies outside the safe region {h.text}")

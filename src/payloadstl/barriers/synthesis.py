@@ -288,6 +288,19 @@ def _requirements(formula: Formula, horizon: float) -> dict[Literal, _Group]:
     return groups
 
 
+def waypoints_and_safe_set(formula: Formula) -> tuple[list[Literal], list[Literal]]:
+    """(ball literals of the spec, half-spaces that must hold from t = 0).
+
+    For scene decor and scenario checks; raises :class:`FragmentError` outside the fragment.
+    """
+    groups = _requirements(formula, math.inf)
+    balls = [g.literal for g in groups.values() if g.literal.kind == "ball"]
+    halves = [
+        g.literal for g in groups.values() if g.literal.kind == "half" and any(a == 0 for a, _, _ in g.hold)
+    ]
+    return balls, halves
+
+
 # ------------------------------------------------------------------ synthesis
 
 

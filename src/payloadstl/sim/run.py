@@ -16,7 +16,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from payloadstl.barriers.compose import CompositeBarrier
-from payloadstl.barriers.synthesis import CompiledBarrier, SynthesisOptions, TermPlan, compile_spec
+from payloadstl.barriers.synthesis import (
+    CompiledBarrier,
+    FragmentError,
+    SynthesisOptions,
+    TermPlan,
+    compile_spec,
+    waypoints_and_safe_set,
+)
 from payloadstl.barriers.temporal import make_temporal
 from payloadstl.barriers.terms import BallTerm
 from payloadstl.control.hocbf_qp import HOCBFQP, acceleration_limit
@@ -107,24 +114,18 @@ def make_backend(sc: Scenario, name: str | None = None) -> Backend:
         from payloadstl.sim.mujoco import MuJoCoBackend, SceneObject
         from payloadstl.sim.sensors import SensorSuite
 
+        try:
+            balls, _ = waypoints_and_safe_set(sc.spec)
+        except FragmentError:
+            balls = []  # explicit-Gamma scenarios may use any spec: no decor then
         scene = tuple(
-            SceneObject(
-                p.literal.center, p.literal.radius, "hub" if p.literal.center[2] <= 1.5 else "mailbox"
-            )
-            for p in _ball_plans(sc)
+            SceneObject(lit.center, lit.radius, "hub" if lit.center[2] <= 1.5 else "mailbox") for lit in balls
         )
         sensors = None if sc.sensors.ideal else SensorSuite(sc.sensors, sc.physics_dt)
         return MuJoCoBackend(
             sc.system, dt=sc.physics_dt, rotor_lag=sc.rotor_lag, air=sc.air, sensors=sensors, scene=scene
         )
     raise ScenarioError(f"unknown backend {name!r} (analytic, ideal, mujoco)")
-
-
-def _ball_plans(sc: Scenario) -> list[TermPlan]:
-    try:
-        return [p for p in build_barrier(sc, 1e9).plans if p.literal.kind == "ball"]
-    except Exception:
-        return []
 
 
 def simulate(
