@@ -76,14 +76,3 @@ def matrix_to_euler_zyx(r: np.ndarray) -> tuple[float, float, float]:
     roll = math.atan2(float(r[2, 1]), float(r[2, 2]))
     yaw = math.atan2(float(r[1, 0]), float(r[0, 0]))
     return roll, pitch, yaw
-
-
-def is_rotation(r: np.ndarray, tol: float = 1e-6) -> bool:
-    """True if ``r`` is a 3x3 proper rotation to ``tol``."""
-    r = np.asarray(r, dtype=float)
-    return (
-        r.shape == (3, 3)
-        and bool(np.all(np.isfinite(r)))
-        and np.allclose(r.T @ r, np.eye(3), atol=tol)
-        and abs(np.linalg.det(r) - 1.0) < tol
-    )

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from payloadstl.model.payload import PayloadState
-from payloadstl.model.rigid_body import euler_zyx_to_matrix, matrix_to_euler_zyx, quat_to_matrix
+from payloadstl.model.rigid_body import euler_zyx_to_matrix, quat_to_matrix
 
 
 @dataclass(frozen=True)
@@ -103,7 +103,6 @@ class SensorSuite:
         self.P = np.tile(
             np.diag([o.gps_pos_sigma**2, o.gps_vel_sigma**2, o.accel_turn_on_bias_sigma**2]), (3, 1, 1)
         )
-        self.last_truth = truth
         self.est_rot = truth.rotation
 
     def sense(self, t: float, backend: Any) -> None:
@@ -175,8 +174,3 @@ class SensorSuite:
             rotation=self.est_rot,
             angular_velocity=self.gyro_last.copy(),
         )
-
-
-def euler_of(state: PayloadState) -> tuple[float, float, float]:
-    """Convenience: (roll, pitch, yaw) of a state, rad."""
-    return matrix_to_euler_zyx(state.rotation)

@@ -199,8 +199,7 @@ class _Evaluator:
 
     def offsets(self, a: float, b: float) -> tuple[int, int]:
         """Window ``[t+a, t+b]`` as sample offsets ``[i+ka, i+kb]`` (uniform sampling)."""
-        dt = self.dt
-        assert dt is not None  # noqa: S101 -- internal invariant, not input checking
+        dt = float(self.dt)  # type: ignore[arg-type]  # only called for uniformly sampled traces
         ka = math.ceil(a / dt - 1e-6)
         kb = self.n if math.isinf(b) else math.floor(b / dt + 1e-6)
         return ka, kb
