@@ -19,6 +19,7 @@ from payloadstl.barriers import (
     compile_spec,
 )
 from payloadstl.barriers.compose import fade_weight
+from payloadstl.barriers.fragment import Ball, HalfSpace
 from payloadstl.barriers.synthesis import DeadlineError, FragmentError
 from payloadstl.barriers.terms import OutsideBallTerm
 from payloadstl.control.hocbf_qp import HOCBFOptions, hocbf_row
@@ -200,8 +201,8 @@ DELIVERY = parse(
 
 def test_delivery_synthesis_plan():
     compiled = compile_spec(DELIVERY, np.zeros(3), 90.0, SynthesisOptions(accel_limit=4.0))
-    balls = [p for p in compiled.plans if p.literal.kind == "ball"]
-    halves = [p for p in compiled.plans if p.literal.kind == "half"]
+    balls = [p for p in compiled.plans if isinstance(p.literal, Ball)]
+    halves = [p for p in compiled.plans if isinstance(p.literal, HalfSpace)]
     assert len(balls) == 2 and len(halves) == 6
     first, second = balls
     assert (first.t_on, first.t_star, first.t_end, first.target) == (0.0, 16.0, 30.0, 0.5)
@@ -256,5 +257,5 @@ def test_until_and_half_space_reach():
 def test_mission_shorter_than_the_spec_still_compiles():
     """Flying only the first 30 s of the delivery: later windows are kept, not clipped."""
     compiled = compile_spec(DELIVERY, np.zeros(3), 30.0)
-    second = [p for p in compiled.plans if p.literal.kind == "ball"][1]
+    second = [p for p in compiled.plans if isinstance(p.literal, Ball)][1]
     assert (second.t_on, second.t_star) == (30.0, 46.0)

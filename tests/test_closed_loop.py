@@ -7,13 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from payloadstl.control.uav_attitude import InnerLoop, RotorBank, mix, unmix
+from payloadstl.control.allocation import make_allocation
+from payloadstl.control.command import UAVCommand
+from payloadstl.control.uav_attitude import InnerLoop, mix
 from payloadstl.model import PayloadState
-from payloadstl.model.linearization import make_allocation, tilt_deg
+from payloadstl.model.linearization import tilt_deg
 from payloadstl.model.rigid_body import euler_zyx_to_matrix, quat_to_matrix
+from payloadstl.model.rotors import RotorBank, unmix
 from payloadstl.params import SystemParams
 from payloadstl.sim.analytic import AnalyticBackend
-from payloadstl.sim.backend import UAVCommand
 
 PAPER = SystemParams.paper()
 

@@ -12,10 +12,10 @@ from payloadstl.barriers import BallTerm, CompositeBarrier, Constant, SmoothStep
 from payloadstl.cli import main
 from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, acceleration_limit, hocbf_row
 from payloadstl.errors import ScenarioError
+from payloadstl.flight import TRACE_COLUMNS, fly
 from payloadstl.report import write_run
 from payloadstl.report.output import load_run, rebuild_report
 from payloadstl.scenario import list_scenarios, load_scenario
-from payloadstl.sim.run import TRACE_COLUMNS, simulate
 from payloadstl.stl import Trace, check
 
 
@@ -93,7 +93,7 @@ BASE = 'duration = 5.0\n[spec]\ntext = "always[0:5](norminf(x, y, z) <= 50)"\n'
 @pytest.mark.parametrize(
     "extra,pattern",
     [
-        ("[controller]\nkk = 1\n", r"s\.toml: unknown key controller\.kk"),
+        ("[controller]\nkk = 1\n", r"s\.toml:\d+: unknown key controller\.kk"),
         ('[controller]\nk1 = "two"\n', r"controller\.k1 must be"),
         ("[controller]\nmixed_terms = 1\n", r"controller\.mixed_terms must be bool"),
         ("[wind]\nspeed = 3\n", r"unknown section \[wind\]"),
@@ -130,7 +130,7 @@ def test_waypoint_outside_safe_box(tmp_path):
 
 def test_overrides():
     sc = load_scenario("delivery", ["controller.k1=3", "controller.nominal=damped", 'backend.name="ideal"'])
-    assert sc.hocbf.k1 == 3.0 and sc.nominal.kind == "damped" and sc.backend == "ideal"
+    assert sc.controller.k1 == 3.0 and sc.controller.nominal == "damped" and sc.backend.name == "ideal"
     with pytest.raises(ScenarioError, match="expected key=value"):
         load_scenario("delivery", ["controller.k1"])
     with pytest.raises(ScenarioError, match="unknown scenario"):
@@ -141,12 +141,12 @@ def test_overrides():
 
 
 def _rho(result):
-    return check(result.scenario.spec, Trace(dict(result.trace)))
+    return check(result.scenario.formula, result.trace)
 
 
 def test_toy_with_deactivation_satisfies_as_written_fails():
-    good = simulate(load_scenario("toy"))
-    bad = simulate(load_scenario("toy-as-written"))
+    good = fly(load_scenario("toy"))
+    bad = fly(load_scenario("toy-as-written"))
     assert _rho(good).robustness > 0.0
     assert _rho(bad).robustness < -10.0
     assert _rho(bad).conjuncts[0].robustness > 0  # the eventually part holds; the always part fails
@@ -154,7 +154,7 @@ def test_toy_with_deactivation_satisfies_as_written_fails():
 
 @pytest.mark.slow
 def test_delivery_on_the_analytic_model_satisfies_with_margin():
-    result = simulate(load_scenario("delivery", ["backend.name=analytic"]))
+    result = fly(load_scenario("delivery", ["backend.name=analytic"]))
     checked = _rho(result)
     assert result.completed
     assert checked.satisfied and checked.robustness >= 0.5
@@ -166,21 +166,22 @@ def test_delivery_on_the_analytic_model_satisfies_with_margin():
 
 def test_divergence_stops_with_partial_trace(tmp_path):
     sc = load_scenario("toy-as-written", ["run.divergence_distance=10"])
-    result = simulate(sc)
+    result = fly(sc)
     assert not result.completed and "diverged" in result.message
     assert result.trace["t"][-1] < sc.duration
-    out = write_run(result, tmp_path / "run", figures=False)
+    out, _ = write_run(result, tmp_path / "run", figures=False)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] is False and "diverged" in summary["message"]
     assert Trace.from_csv(out / "trace.csv").n_samples == result.trace["t"].size
 
 
 def test_run_folder_schema(tmp_path):
-    result = simulate(load_scenario("toy"))
-    out = write_run(result, tmp_path / "toy")
+    result = fly(load_scenario("toy"))
+    out, _ = write_run(result, tmp_path / "toy")
     for name in ("trace.csv", "summary.json", "trajectory.png", "barrier.png", "path3d.png", "report.html"):
         assert (out / name).is_file(), name
-    trace, summary = load_run(out)
+    trace, _ = load_run(out)
+    summary = json.loads((out / "summary.json").read_text())
     assert list(trace)[: len(TRACE_COLUMNS)] == list(TRACE_COLUMNS)
     assert "uav1_thrust" in trace and "uav4_thrust" in trace
     for key in (
@@ -201,7 +202,7 @@ def test_run_folder_schema(tmp_path):
         assert key in summary, key
     # summary robustness is payloadstl.stl on the written trace
     assert summary["robustness"] == pytest.approx(
-        check(result.scenario.spec, Trace.from_csv(out / "trace.csv")).robustness
+        check(result.scenario.formula, Trace.from_csv(out / "trace.csv")).robustness
     )
     assert not list(tmp_path.glob(".toy.*"))  # no temporary folder left behind
     # rewrite in place, and rebuild the report

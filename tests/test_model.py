@@ -7,14 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from payloadstl.control.allocation import SixDofAllocation, TranslationalAllocation, make_allocation
 from payloadstl.errors import ParameterError
 from payloadstl.model import PayloadModel, PayloadState
-from payloadstl.model.linearization import (
-    SixDofAllocation,
-    TranslationalAllocation,
-    drift_and_gain,
-    make_allocation,
-)
+from payloadstl.model.linearization import drift_and_gain
 from payloadstl.model.rigid_body import euler_zyx_to_matrix, matrix_to_quat, quat_to_matrix
 from payloadstl.params import SystemParams
 

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from payloadstl.errors import BackendUnavailable
+from payloadstl.flight import fly
 from payloadstl.model import PayloadModel, PayloadState
 from payloadstl.model.rigid_body import quat_to_matrix
 from payloadstl.params import SystemParams, UAVParams
 from payloadstl.scenario import load_scenario
-from payloadstl.sim.run import simulate
-from payloadstl.stl import Trace, check
+from payloadstl.stl import check
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -119,9 +119,9 @@ def test_mujoco_agrees_with_the_analytic_model(params):
 @pytest.mark.slow
 def test_delivery_in_mujoco_with_sensors():
     sc = load_scenario("delivery", ["seed=3"])
-    assert sc.backend == "mujoco"
-    result = simulate(sc)
-    checked = check(sc.spec, Trace(dict(result.trace)))
+    assert sc.backend.name == "mujoco"
+    result = fly(sc)
+    checked = check(sc.formula, result.trace)
     assert result.completed and checked.satisfied and checked.robustness >= 0.3
     assert int(np.sum(result.trace["slack"] > 1e-6)) == 0
     err = np.abs(result.trace["x_est"] - result.trace["x"])
@@ -129,21 +129,21 @@ def test_delivery_in_mujoco_with_sensors():
 
 
 def test_same_seed_same_trace():
-    runs = [simulate(load_scenario("delivery", ["duration=6", "seed=4"])) for _ in range(2)]
+    runs = [fly(load_scenario("delivery", ["duration=6", "seed=4"])) for _ in range(2)]
     for name in ("x", "y", "z", "x_est", "b"):
         assert np.array_equal(runs[0].trace[name], runs[1].trace[name]), name
-    other = simulate(load_scenario("delivery", ["duration=6", "seed=5"]))
+    other = fly(load_scenario("delivery", ["duration=6", "seed=5"]))
     assert not np.array_equal(other.trace["x_est"], runs[0].trace["x_est"])
 
 
 def test_ideal_sensors_feed_the_truth():
-    result = simulate(load_scenario("delivery", ["duration=3", "sensors.ideal=true"]))
+    result = fly(load_scenario("delivery", ["duration=3", "sensors.ideal=true"]))
     assert "x_est" not in result.trace
 
 
 def test_divergence_in_mujoco_stops_cleanly():
     sc = load_scenario("toy-as-written", ["backend.name=mujoco", "run.divergence_distance=8"])
-    result = simulate(sc)
+    result = fly(sc)
     assert not result.completed and "diverged" in result.message
 
 

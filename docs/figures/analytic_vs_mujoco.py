@@ -13,9 +13,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from payloadstl.flight import fly
 from payloadstl.scenario import load_scenario
-from payloadstl.sim.run import simulate
-from payloadstl.stl import Trace, check
+from payloadstl.stl import check
 
 
 def main() -> None:
@@ -27,9 +27,9 @@ def main() -> None:
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.6), dpi=110)
     for label, overrides in runs.items():
         sc = load_scenario("delivery", overrides)
-        result = simulate(sc)
+        result = fly(sc)
         tr = result.trace
-        rho = check(sc.spec, Trace(dict(tr))).robustness
+        rho = check(sc.formula, tr).robustness
         for ax, col in zip(axes[:3], "xyz", strict=True):
             ax.plot(tr["t"], tr[col], lw=1.1, label=f"{label}: rho = {rho:+.3f} m")
         centres = np.array([[10, 10, 5], [25, 10, 5], [40, 20, 1]])

@@ -17,12 +17,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from payloadstl.control.allocation import make_allocation
+from payloadstl.control.command import UAVCommand
 from payloadstl.model import PayloadState
-from payloadstl.model.linearization import make_allocation
 from payloadstl.model.rigid_body import euler_zyx_to_matrix
 from payloadstl.params import SystemParams
 from payloadstl.sim.analytic import AnalyticBackend
-from payloadstl.sim.backend import UAVCommand
 
 
 def roll_history(name: str, seconds: float = 30.0) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""Command line: ``payloadstl run | list | report | check | bench | demo``.
+"""Command line: ``payloadstl run | show | list | report | check | bench | demo``.
 
 Thin by design: each command parses its arguments, calls one library function and
 prints. Errors caused by input (:class:`~payloadstl.errors.PayloadSTLError`) print as
@@ -15,6 +15,7 @@ from pathlib import Path
 
 from payloadstl import __version__
 from payloadstl.errors import BackendUnavailable, PayloadSTLError, SpecError
+from payloadstl.sim.backend import BACKENDS
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -100,9 +101,9 @@ class _Progress:
 def cmd_run(args: argparse.Namespace) -> int:
     from datetime import UTC, datetime
 
+    from payloadstl.flight import backend_for, fly
     from payloadstl.report import write_run
     from payloadstl.scenario import load_scenario
-    from payloadstl.sim.run import make_backend, simulate
 
     overrides = list(args.set or [])
     if args.seed is not None:
@@ -112,12 +113,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         from payloadstl.report.video import prepare_gl
 
         prepare_gl()
-    backend = make_backend(sc, args.backend)
+    backend = backend_for(sc, args.backend)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
     recorder = None
     if args.video:
-        if backend.name != "mujoco":
-            raise BackendUnavailable(f"--video needs the MuJoCo backend (this run uses {backend.name!r})")
+        if not backend.renders:
+            raise BackendUnavailable(
+                f"--video needs a backend that renders, such as mujoco (this run uses {backend.name!r})"
+            )
         from payloadstl.report.video import VideoRecorder
 
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -125,25 +128,33 @@ def cmd_run(args: argparse.Namespace) -> int:
         backend.frame_hook = recorder
     progress = _Progress(f"{sc.name} ({backend.name})", sys.stderr.isatty() and not args.quiet)
     try:
-        result = simulate(sc, backend=backend, progress=progress)
+        flight = fly(sc, backend=backend, progress=progress)
     finally:
         if recorder is not None:
             recorder.close()
-    path = write_run(result, out, figures=not args.no_figures, video=recorder.path if recorder else None)
-    from payloadstl.report.output import load_run
-
-    _, summary = load_run(path)
-    verdict = "SATISFIED" if summary["satisfied"] else "VIOLATED"
-    rho = summary["robustness"]
-    print(
-        f"{sc.name} on {summary['backend']}: {verdict}, robustness "
-        f"{'inf' if rho is None else f'{rho:+.3f}'} m; "
-        f"min b {summary['min_b']:.3f}; infeasible steps {summary['infeasible_steps']}; "
-        f"{summary['real_time_factor']:.1f}x real time"
+    path, summary = write_run(
+        flight, out, figures=not args.no_figures, video=recorder.path if recorder else None
     )
-    if not result.completed:
-        print(f"warning: {result.message}; the partial trace is in {path}", file=sys.stderr)
+    verdict = "SATISFIED" if summary.satisfied else "VIOLATED"
+    print(
+        f"{sc.name} on {summary.backend}: {verdict}, robustness {summary.robustness:+.3f} m; "
+        f"min b {_fmt_opt(summary.min_b)}; infeasible steps {summary.infeasible_steps}; "
+        f"{summary.real_time_factor or 0.0:.1f}x real time"
+    )
+    if not flight.completed:
+        print(f"warning: {flight.reason}; the partial trace is in {path}", file=sys.stderr)
     print(f"report: {path / 'report.html'}")
+    return EXIT_OK
+
+
+def _fmt_opt(value: float | None) -> str:
+    return "none active" if value is None else f"{value:.3f}"
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from payloadstl.scenario import dump_scenario, load_scenario
+
+    print(dump_scenario(load_scenario(args.scenario, list(args.set or []))), end="")
     return EXIT_OK
 
 
@@ -205,9 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="fly a scenario and write its run folder")
     p.add_argument("scenario", help="shipped scenario name (payloadstl list) or a .toml file")
-    p.add_argument(
-        "--backend", choices=["analytic", "ideal", "mujoco"], help="simulator (default: the scenario's)"
-    )
+    p.add_argument("--backend", choices=BACKENDS.names(), help="simulator (default: the scenario's)")
     p.add_argument("--out", help="run folder (default runs/<scenario>-<UTC time>)")
     p.add_argument("--seed", type=int, help="random seed (sensor noise, wind)")
     p.add_argument(
@@ -218,6 +227,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", action="store_true", help="render video.mp4 offscreen (MuJoCo backend)")
     p.add_argument("--fps", type=float, default=10.0, help="video frame rate (default 10)")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("show", help="print a scenario fully resolved (every key, defaults included) as TOML")
+    p.add_argument("scenario", help="shipped scenario name (payloadstl list) or a .toml file")
+    p.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a scenario key, e.g. controller.k1=3"
+    )
+    p.set_defaults(func=cmd_show)
 
     p = sub.add_parser("list", help="list the shipped scenarios")
     p.set_defaults(func=cmd_list)

@@ -1,15 +1,21 @@
 """Temporal functions Gamma(t) with exact first and second derivatives.
 
 Each template is a frozen dataclass with ``eval(t) -> (Gamma, Gamma', Gamma'')`` (m,
-m/s, m/s^2 for distance barriers). ``smoothstep`` is the quintic
-``sigma(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` (C^2, flat at both ends).
+m/s, m/s^2 for distance barriers), registered in :data:`TEMPORALS` under the ``kind`` a
+scenario writes (``gamma = {kind = "linear", offset = 50.1, slope = -3.57}``); the
+dataclass fields are the table's keys, so :func:`temporal_from_dict` and
+:func:`temporal_to_dict` work for every registered template. ``smoothstep`` is the
+quintic ``sigma(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` (C^2, flat at both ends).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
+
+from payloadstl.registry import Registry
 
 #: max |sigma''| of the quintic smoothstep on [0, 1] (at tau = 1/2 +- sqrt(3)/6)
 SMOOTHSTEP_MAX_ACCEL = 10.0 / math.sqrt(3.0)
@@ -93,14 +99,55 @@ class SmoothStep:
         return self.start + delta * s, delta * ds / span, delta * dds / (span * span)
 
 
-def make_temporal(spec: dict[str, float]) -> TemporalFunction:
-    """Build a template from a table such as ``{kind = "linear", offset = 50.1, slope = -3.57}``."""
-    kinds = {"constant": Constant, "linear": Linear, "exponential": Exponential, "smoothstep": SmoothStep}
+#: Temporal templates by kind; each is a frozen dataclass of float fields.
+TEMPORALS: Registry[type] = Registry("gamma kind")
+TEMPORALS.register("constant", Constant, "Gamma = value")
+TEMPORALS.register("linear", Linear, "Gamma = offset + slope t")
+TEMPORALS.register("exponential", Exponential, "Gamma = amplitude exp(-rate t) + offset")
+TEMPORALS.register("smoothstep", SmoothStep, "from start to end along the quintic smoothstep over [t0, t1]")
+
+
+def temporal_kind(g: TemporalFunction) -> str:
+    """The registered kind of a template instance."""
+    for name in TEMPORALS:
+        if type(g) is TEMPORALS.get(name):
+            return name
+    raise ValueError(f"{type(g).__name__} is not a registered temporal template")
+
+
+def temporal_to_dict(g: TemporalFunction) -> dict[str, Any]:
+    """``{"kind": ..., field: value, ...}``; :func:`temporal_from_dict` reads it back."""
+    return {"kind": temporal_kind(g), **dataclasses.asdict(g)}  # type: ignore[call-overload]
+
+
+def temporal_from_dict(spec: dict[str, Any]) -> TemporalFunction:
+    """Build a template from a table such as ``{kind = "linear", offset = 50.1, slope = -3.57}``.
+
+    Raises
+    ------
+    ValueError
+        Naming the unknown kind, a missing or unknown key, or a value that is not a
+        finite number.
+    """
     data = dict(spec)
     kind = data.pop("kind", None)
-    if kind not in kinds:
-        raise ValueError(f"gamma kind must be one of {', '.join(kinds)}, got {kind!r}")
-    try:
-        return kinds[kind](**{k: float(v) for k, v in data.items()})  # type: ignore[arg-type]
-    except TypeError as exc:
-        raise ValueError(f"gamma of kind {kind!r}: {exc}") from None
+    if not isinstance(kind, str) or kind not in TEMPORALS:
+        raise ValueError(f"gamma kind must be one of {', '.join(TEMPORALS)}, got {kind!r}")
+    cls = TEMPORALS.get(kind)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ValueError(f"gamma of kind {kind!r}: unknown key {unknown[0]!r} (keys: {', '.join(names)})")
+    missing = [n for n in names if n not in data]
+    if missing:
+        raise ValueError(f"gamma of kind {kind!r}: missing {', '.join(missing)} (keys: {', '.join(names)})")
+    values = {}
+    for k, v in data.items():
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"gamma of kind {kind!r}: {k} must be a finite number, got {v!r}")
+        values[k] = float(v)
+    return cls(**values)  # type: ignore[no-any-return]
+
+
+#: Former name of :func:`temporal_from_dict`.
+make_temporal = temporal_from_dict

@@ -9,26 +9,73 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, NamedTuple, Protocol
 
-from payloadstl.barriers.temporal import TemporalFunction
+from payloadstl.barriers.temporal import TemporalFunction, temporal_to_dict
 
 #: Distances below this are treated as this (NaN guard at a ball centre only).
 EPS = 1e-9
 
 
+Vec3 = tuple[float, float, float]
+#: A symmetric 3x3 matrix packed as (xx, yy, zz, xy, xz, yz).
+Hess6 = tuple[float, float, float, float, float, float]
+
+
+class TermValue(NamedTuple):
+    """One term's value and derivatives at (r, t): m, 1, 1/m, m/s, m/s^2."""
+
+    b: float
+    grad: Vec3
+    hess: Hess6
+    b_t: float
+    b_tt: float
+
+
 class Term(Protocol):
-    """One barrier term with an activity window."""
+    """One barrier term with an activity window (read-only attributes, times in s)."""
 
-    label: str
-    t_on: float  # fades in from here (s)
-    t_off: float  # fades out from here (s); inf = never
-    fade_in: float  # s; 0 = switches on at once
-    fade_out: float
-
-    def eval(self, r: tuple[float, float, float], t: float) -> tuple[float, tuple, tuple, float, float]:
-        """``(b, grad (3,), hess (6,) packed xx yy zz xy xz yz, db/dt, d2b/dt2)``."""
+    @property
+    def label(self) -> str: ...
+    @property
+    def t_on(self) -> float:
+        """Fades in from here."""
         ...
+
+    @property
+    def t_off(self) -> float:
+        """Fades out from here; inf = never."""
+        ...
+
+    @property
+    def fade_in(self) -> float:
+        """Fade-in time; 0 = switches on at once."""
+        ...
+
+    @property
+    def fade_out(self) -> float: ...
+    @property
+    def target(self) -> bool:
+        """A waypoint a nominal PD may steer to."""
+        ...
+
+    def eval(self, r: Vec3, t: float) -> TermValue:
+        """Value, gradient, Hessian in r and time derivatives at position r, time t."""
+        ...
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready description (kind, geometry, Gamma, window)."""
+        ...
+
+
+def _window(term: Term) -> dict[str, Any]:
+    return {
+        "label": term.label,
+        "t_on": term.t_on,
+        "t_off": term.t_off,
+        "fade_in": term.fade_in,
+        "fade_out": term.fade_out,
+    }
 
 
 @dataclass(frozen=True)
@@ -50,7 +97,7 @@ class BallTerm:
     fade_out: float = 0.0
     target: bool = field(default=True)  # a waypoint a nominal PD may steer to
 
-    def eval(self, r: tuple[float, float, float], t: float) -> tuple[float, tuple, tuple, float, float]:
+    def eval(self, r: Vec3, t: float) -> TermValue:
         dx, dy, dz = r[0] - self.center[0], r[1] - self.center[1], r[2] - self.center[2]
         d = math.sqrt(dx * dx + dy * dy + dz * dz + self.eps * self.eps)
         if d < EPS:
@@ -67,7 +114,16 @@ class BallTerm:
             ux * uz * inv,
             uy * uz * inv,
         )
-        return g - d, (-ux, -uy, -uz), hess, dg, ddg
+        return TermValue(g - d, (-ux, -uy, -uz), hess, dg, ddg)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": "ball",
+            "center": list(self.center),
+            "gamma": temporal_to_dict(self.gamma),
+            "eps": self.eps,
+            **_window(self),
+        }
 
 
 @dataclass(frozen=True)
@@ -83,7 +139,7 @@ class OutsideBallTerm:
     fade_out: float = 0.0
     target: bool = field(default=False)
 
-    def eval(self, r: tuple[float, float, float], t: float) -> tuple[float, tuple, tuple, float, float]:
+    def eval(self, r: Vec3, t: float) -> TermValue:
         dx, dy, dz = r[0] - self.center[0], r[1] - self.center[1], r[2] - self.center[2]
         d = max(math.sqrt(dx * dx + dy * dy + dz * dz), EPS)
         ux, uy, uz = dx / d, dy / d, dz / d
@@ -96,7 +152,10 @@ class OutsideBallTerm:
             -ux * uz * inv,
             -uy * uz * inv,
         )
-        return d - self.radius, (ux, uy, uz), hess, 0.0, 0.0
+        return TermValue(d - self.radius, (ux, uy, uz), hess, 0.0, 0.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "outside", "center": list(self.center), "radius": self.radius, **_window(self)}
 
 
 @dataclass(frozen=True)
@@ -112,8 +171,16 @@ class HalfSpaceTerm:
     fade_out: float = 0.0
     target: bool = field(default=False)
 
-    def eval(self, r: tuple[float, float, float], t: float) -> tuple[float, tuple, tuple, float, float]:
+    def eval(self, r: Vec3, t: float) -> TermValue:
         nx, ny, nz = self.normal
         g, dg, ddg = self.gamma.eval(t)
         b = g - (nx * r[0] + ny * r[1] + nz * r[2])
-        return b, (-nx, -ny, -nz), (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), dg, ddg
+        return TermValue(b, (-nx, -ny, -nz), (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), dg, ddg)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": "half",
+            "normal": list(self.normal),
+            "gamma": temporal_to_dict(self.gamma),
+            **_window(self),
+        }

@@ -14,14 +14,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from payloadstl.barriers import BallTerm, CompositeBarrier, SmoothStep
+from payloadstl.control.allocation import make_allocation
 from payloadstl.control.hocbf_qp import HOCBFQP, acceleration_limit, hocbf_row
 from payloadstl.control.mission import MissionController
 from payloadstl.errors import BackendUnavailable
-from payloadstl.model.linearization import make_allocation
+from payloadstl.flight import build_barrier, fly
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.params import SystemParams
 from payloadstl.scenario import load_scenario
-from payloadstl.sim.run import build_barrier, simulate
 
 
 @dataclass(frozen=True)
@@ -61,9 +61,9 @@ class ControllerBenchResult:
 
 def _states(quick: bool) -> list[tuple[float, PayloadState]]:
     sc = load_scenario("delivery", ["backend.name=ideal"] + (["duration=30"] if quick else []))
-    result = simulate(sc)
+    result = fly(sc)
     tr = result.trace
-    params = sc.system
+    params = sc.params
     out = []
     for k in range(0, tr["t"].size, 5):
         state = PayloadState.hover(params, (tr["x"][k], tr["y"][k], tr["z"][k])).replace(
@@ -127,13 +127,15 @@ class _CvxpyQP:
 def _controller(params: SystemParams, barrier: CompositeBarrier, sc, allocation: str) -> MissionController:
     accel = acceleration_limit(sum(u.max_thrust for u in params.uavs), params.total_mass, params.gravity)
     alloc = make_allocation(PayloadModel(params), allocation)
-    return MissionController(barrier, HOCBFQP(sc.hocbf, accel), alloc, sc.nominal, params.n_uavs)
+    return MissionController(
+        barrier, HOCBFQP(sc.controller.hocbf(), accel), alloc, sc.controller.nominal_options(), params.n_uavs
+    )
 
 
 def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
     """Time the controller step; cvxpy (if installed) on the same states and QPs."""
     sc = load_scenario("delivery")
-    params = sc.system
+    params = sc.params
     accel = acceleration_limit(sum(u.max_thrust for u in params.uavs), params.total_mass, params.gravity)
     barrier = build_barrier(sc, accel).barrier
     states = _states(quick)

@@ -7,11 +7,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from payloadstl.control.allocation import make_allocation
+from payloadstl.control.command import UAVCommand
 from payloadstl.model import PayloadState
-from payloadstl.model.linearization import make_allocation
 from payloadstl.params import SystemParams
 from payloadstl.sim.analytic import AnalyticBackend
-from payloadstl.sim.backend import UAVCommand
 
 
 @dataclass(frozen=True)

@@ -7,12 +7,12 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from payloadstl.control.command import UAVCommand
+from payloadstl.flight import fly
 from payloadstl.model import PayloadState
 from payloadstl.params import SystemParams
 from payloadstl.scenario import load_scenario
-from payloadstl.sim.backend import UAVCommand
 from payloadstl.sim.mujoco import MuJoCoBackend
-from payloadstl.sim.run import simulate
 
 
 @dataclass(frozen=True)
@@ -47,11 +47,11 @@ class MuJoCoBenchResult:
 
 def run_mujoco_bench(quick: bool = False) -> MuJoCoBenchResult:
     """Fly the delivery once (``quick``: 20 s) and time raw physics."""
-    from payloadstl.stl import Trace, check
+    from payloadstl.stl import check
 
     sc = load_scenario("delivery", ["duration=20"] if quick else [])
-    result = simulate(sc)
-    rho = check(sc.spec, Trace(dict(result.trace))).robustness
+    result = fly(sc)
+    rho = check(sc.formula, result.trace).robustness
     params = SystemParams.paper()
     backend = MuJoCoBackend(params)
     backend.reset(PayloadState.hover(params, (0.0, 0.0, 1.0)))

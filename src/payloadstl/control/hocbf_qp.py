@@ -28,12 +28,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from payloadstl.barriers.compose import BarrierValue
 from payloadstl.errors import BackendUnavailable, ScenarioError
+from payloadstl.registry import Registry
 
 BIG = 1e30
 
@@ -51,8 +53,8 @@ class HOCBFOptions:
     mixed_terms: bool = True
 
     def __post_init__(self) -> None:
-        if self.alpha not in ("linear", "square"):
-            raise ScenarioError(f"controller.alpha must be 'linear' or 'square', got {self.alpha!r}")
+        if self.alpha not in CLASS_K:
+            raise ScenarioError(f"controller.alpha must be {CLASS_K.describe()}, got {self.alpha!r}")
 
 
 @dataclass(frozen=True)
@@ -71,11 +73,27 @@ class QPResult:
     row: tuple[float, float, float, float]  # (grad b, rhs)
 
 
-def class_k(alpha: str, k: float, s: float) -> tuple[float, float]:
-    """(alpha(s), alpha'(s)) for a linear (k s) or the paper's square (s^2) class-K function."""
-    if alpha == "linear":
-        return k * s, k
+ClassK = Callable[[float, float], tuple[float, float]]
+
+#: Class-K functions ``(k, s) -> (alpha(s), alpha'(s))`` by the name ``controller.alpha`` takes.
+CLASS_K: Registry[ClassK] = Registry("class-K function")
+
+
+def _linear(k: float, s: float) -> tuple[float, float]:
+    return k * s, k
+
+
+def _square(k: float, s: float) -> tuple[float, float]:
     return s * s, 2.0 * s
+
+
+CLASS_K.register("linear", _linear, "alpha(s) = k s (k = controller.k1, k2)")
+CLASS_K.register("square", _square, "alpha(s) = s^2, the paper's (no push back once b < 0)")
+
+
+def class_k(alpha: str, k: float, s: float) -> tuple[float, float]:
+    """(alpha(s), alpha'(s)) of the registered class-K function ``alpha`` with gain k."""
+    return CLASS_K.get(alpha)(k, s)
 
 
 def hocbf_row(
@@ -90,9 +108,10 @@ def hocbf_row(
     )
     mixed = 2.0 * (vx * bv.grad_t[0] + vy * bv.grad_t[1] + vz * bv.grad_t[2]) if opts.mixed_terms else 0.0
     bdot = gx * vx + gy * vy + gz * vz + bv.b_t
-    a1, da1 = class_k(opts.alpha, opts.k1, bv.b)
+    alpha = CLASS_K.get(opts.alpha)
+    a1, da1 = alpha(opts.k1, bv.b)
     psi1 = bdot + a1
-    a2, _ = class_k(opts.alpha, opts.k2, psi1)
+    a2, _ = alpha(opts.k2, psi1)
     rhs = opts.margin - quad - mixed - bv.b_tt - da1 * bdot - a2
     return (gx, gy, gz), rhs, psi1
 

@@ -32,6 +32,8 @@ from payloadstl.model.rigid_body import (
     hat,
     matrix_to_euler_zyx,
     matrix_to_quat,
+    quat_entries,
+    quat_entries_unnormalised,
     quat_to_matrix,
 )
 from payloadstl.params import SystemParams
@@ -346,12 +348,7 @@ class PayloadModel:
         h = 0.5 * dt
         acc = [0.0] * 13
         for stage in range(4):
-            xx, yy, zz = qx * qx, qy * qy, qz * qz
-            xy, xz, yz = qx * qy, qx * qz, qy * qz
-            wx, wy, wz = qw * qx, qw * qy, qw * qz
-            r00, r01, r02 = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
-            r10, r11, r12 = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
-            r20, r21, r22 = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_entries(qw, qx, qy, qz)
             # gravity and the summed UAV force in payload axes
             gbx, gby, gbz = -g * r20, -g * r21, -g * r22
             fbx = r00 * fx + r10 * fy + r20 * fz
@@ -417,12 +414,10 @@ class PayloadModel:
         qw0, qx0, qy0, qz0, p0, q0, r0 = x
         bx, by, bz = torque
         # world torque = R(q0) tau
-        xx, yy, zz = qx0 * qx0, qy0 * qy0, qz0 * qz0
-        xy, xz, yz = qx0 * qy0, qx0 * qz0, qy0 * qz0
-        wx, wy, wz = qw0 * qx0, qw0 * qy0, qw0 * qz0
-        twx = (1 - 2 * (yy + zz)) * bx + 2 * (xy - wz) * by + 2 * (xz + wy) * bz
-        twy = 2 * (xy + wz) * bx + (1 - 2 * (xx + zz)) * by + 2 * (yz - wx) * bz
-        twz = 2 * (xz - wy) * bx + 2 * (yz + wx) * by + (1 - 2 * (xx + yy)) * bz
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = quat_entries(qw0, qx0, qy0, qz0)
+        twx = a00 * bx + a01 * by + a02 * bz
+        twy = a10 * bx + a11 * by + a12 * bz
+        twz = a20 * bx + a21 * by + a22 * bz
         h = 0.5 * dt
         # four stages written out: a nested function and list comprehensions cost more
         # than the arithmetic here (this runs N times per millisecond of simulation)
@@ -432,13 +427,10 @@ class PayloadModel:
             if stage == 0:
                 tx, ty, tz = bx, by, bz
             else:  # R(q)^T tau_world (q not yet normalised: normalise the rotation)
-                n2 = qw * qw + qx * qx + qy * qy + qz * qz
-                xx, yy, zz = qx * qx / n2, qy * qy / n2, qz * qz / n2
-                xy, xz, yz = qx * qy / n2, qx * qz / n2, qy * qz / n2
-                wx, wy, wz = qw * qx / n2, qw * qy / n2, qw * qz / n2
-                tx = (1 - 2 * (yy + zz)) * twx + 2 * (xy + wz) * twy + 2 * (xz - wy) * twz
-                ty = 2 * (xy - wz) * twx + (1 - 2 * (xx + zz)) * twy + 2 * (yz + wx) * twz
-                tz = 2 * (xz + wy) * twx + 2 * (yz - wx) * twy + (1 - 2 * (xx + yy)) * twz
+                a00, a01, a02, a10, a11, a12, a20, a21, a22 = quat_entries_unnormalised(qw, qx, qy, qz)
+                tx = a00 * twx + a10 * twy + a20 * twz
+                ty = a01 * twx + a11 * twy + a21 * twz
+                tz = a02 * twx + a12 * twy + a22 * twz
             hx = j00 * p + j01 * q + j02 * r
             hy = j10 * p + j11 * q + j12 * r
             hz = j20 * p + j21 * q + j22 * r

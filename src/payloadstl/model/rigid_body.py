@@ -23,16 +23,41 @@ def vee(m: np.ndarray) -> np.ndarray:
     return 0.5 * np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
 
 
+def quat_entries(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    """Entries ``(r00, r01, r02, r10, ..., r22)`` of the rotation matrix of a unit quaternion.
+
+    The one expansion of a quaternion (w, x, y, z) into a rotation matrix (body -> world);
+    the hot paths of both simulators and the autopilot call it with plain floats.
+    """
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return (
+        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
+    )  # fmt: skip
+
+
+def quat_entries_unnormalised(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    """As :func:`quat_entries` for a quaternion that is not of unit norm (its rotation).
+
+    Used inside RK4 stages, where the quaternion drifts off the unit sphere by O(dt).
+    """
+    n2 = w * w + x * x + y * y + z * z
+    xx, yy, zz = x * x / n2, y * y / n2, z * z / n2
+    xy, xz, yz = x * y / n2, x * z / n2, y * z / n2
+    wx, wy, wz = w * x / n2, w * y / n2, w * z / n2
+    return (
+        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
+    )  # fmt: skip
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion (w, x, y, z), shape (3, 3)."""
     w, x, y, z = (float(c) for c in q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return np.array(quat_entries(w, x, y, z)).reshape(3, 3)
 
 
 def matrix_to_quat(r: np.ndarray) -> np.ndarray:

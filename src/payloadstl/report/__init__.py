@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
-from payloadstl.report.output import load_run, summarise, write_run
+from payloadstl.report.output import load_run, write_run
+from payloadstl.report.summary import RunSummary, summarise
 
-__all__ = ["load_run", "summarise", "write_run"]
+__all__ = ["RunSummary", "load_run", "summarise", "write_run"]

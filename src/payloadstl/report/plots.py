@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from payloadstl.barriers.temporal import temporal_from_dict
 from payloadstl.errors import BackendUnavailable
+from payloadstl.report.summary import RunSummary
 
 
 def _pyplot() -> Any:
@@ -18,7 +21,7 @@ def _pyplot() -> Any:
         import matplotlib.pyplot as plt
     except ImportError:
         raise BackendUnavailable(
-            "figures need matplotlib: pip install matplotlib (or pip install 'payloadstl[plot]')"
+            "figures need matplotlib: pip install matplotlib (or run with --no-figures)"
         ) from None
     return plt
 
@@ -27,13 +30,11 @@ def envelopes(
     terms: list[dict[str, Any]], t: np.ndarray
 ) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, str]]:
     """Per ball term and axis: (axis, times, lower, upper, label) of ``center +- Gamma(t)``."""
-    from payloadstl.barriers.temporal import make_temporal
-
     out = []
     for term in terms:
         if term.get("kind") != "ball":
             continue
-        gamma = make_temporal(term["gamma"])
+        gamma = temporal_from_dict(term["gamma"])
         t_on, t_off = term["t_on"], min(term["t_end"], float(t[-1]))
         sel = (t >= t_on) & (t <= t_off)
         if not sel.any():
@@ -46,11 +47,11 @@ def envelopes(
     return out
 
 
-def plot_run(run_dir: Path, trace: dict[str, np.ndarray], summary: dict[str, Any]) -> list[str]:
+def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary) -> list[str]:
     """Write trajectory.png, barrier.png, path3d.png into ``run_dir``; returns the file names."""
     plt = _pyplot()
     t = trace["t"]
-    terms = summary.get("barrier_terms", [])
+    terms = list(summary.barrier_terms)
     names = []
     # trajectory with envelopes (paper Fig. 3)
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), dpi=110)
@@ -67,8 +68,8 @@ def plot_run(run_dir: Path, trace: dict[str, np.ndarray], summary: dict[str, Any
                     alpha=0.35,
                     lw=0,
                 )
-        for w in summary.get("waypoints", []):
-            ax.plot([w["t_from"], w["t_to"]], [w["center"][axis]] * 2, color="tab:green", lw=1, ls="--")
+        for w in summary.waypoints:
+            ax.plot([w.t_from, w.t_to], [w.center[axis]] * 2, color="tab:green", lw=1, ls="--")
         ax.plot(t, trace[col], color="tab:blue", lw=1.4, label=f"{col} (truth)")
         if f"{col}_est" in trace:
             ax.plot(t, trace[f"{col}_est"], color="tab:orange", lw=0.8, ls=":", label=f"{col} (estimate)")
@@ -78,7 +79,7 @@ def plot_run(run_dir: Path, trace: dict[str, np.ndarray], summary: dict[str, Any
         ax.set_xlim(t[0], t[-1])
     axes[0].legend(loc="best", fontsize=8)
     fig.suptitle(
-        f"{summary['scenario']}: payload position; grey = Gamma envelopes (centre +- Gamma(t))", fontsize=10
+        f"{summary.scenario}: payload position; grey = Gamma envelopes (centre +- Gamma(t))", fontsize=10
     )
     fig.tight_layout()
     fig.savefig(run_dir / "trajectory.png")
@@ -100,7 +101,8 @@ def plot_run(run_dir: Path, trace: dict[str, np.ndarray], summary: dict[str, Any
         )
     ax.set_xlabel("t [s]")
     ax.set_ylabel("b(x, t)")
-    ax.set_title(f"time-varying barrier; min b = {summary['min_b']:.3f}", fontsize=10)
+    min_b = "none active" if summary.min_b is None else f"{summary.min_b:.3f}"
+    ax.set_title(f"time-varying barrier; min b = {min_b}", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -112,8 +114,8 @@ def plot_run(run_dir: Path, trace: dict[str, np.ndarray], summary: dict[str, Any
     ax = fig.add_subplot(projection="3d")
     ax.plot(trace["x"], trace["y"], trace["z"], color="tab:blue", lw=1.4, label="payload path")
     u, v = np.mgrid[0 : 2 * np.pi : 24j, 0 : np.pi : 12j]
-    for w in summary.get("waypoints", []):
-        c, r = w["center"], w["radius"]
+    for w in summary.waypoints:
+        c, r = w.center, w.radius
         ax.plot_wireframe(
             c[0] + r * np.cos(u) * np.sin(v),
             c[1] + r * np.sin(u) * np.sin(v),
@@ -123,7 +125,7 @@ def plot_run(run_dir: Path, trace: dict[str, np.ndarray], summary: dict[str, Any
             alpha=0.6,
         )
         ax.scatter(*c, color="tab:green", s=12)
-    box = summary.get("safe_box")
+    box = summary.safe_box
     if box:
         lo, hi = np.array(box[0]), np.array(box[1])
         ax.set_title(

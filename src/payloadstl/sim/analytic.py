@@ -12,11 +12,13 @@ import math
 
 import numpy as np
 
-from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains, RotorBank, advance_rotors, speed_wrench
+from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains
 from payloadstl.errors import ParameterError
 from payloadstl.model.payload import PayloadModel, PayloadState
+from payloadstl.model.rigid_body import quat_entries
+from payloadstl.model.rotors import RotorBank, advance_rotors, speed_wrench
 from payloadstl.params import SystemParams
-from payloadstl.sim.backend import Observation, UAVCommand
+from payloadstl.sim.backend import BackendSetup, FrameHook, Observation, UAVCommand
 
 
 class AnalyticBackend:
@@ -37,6 +39,7 @@ class AnalyticBackend:
     """
 
     name = "analytic"
+    renders = False
 
     def __init__(
         self,
@@ -58,6 +61,7 @@ class AnalyticBackend:
         if ideal_actuators:
             self.name = "ideal"
         self.t = 0.0
+        self.frame_hook: FrameHook | None = None  # never called: nothing to render
         self._payload: list[float] = []
         self._uavs: list[list[float]] = []
 
@@ -107,14 +111,8 @@ class AnalyticBackend:
                 cmd = loop.rotor_thrusts_to(x, target)
                 # wrench of the rotors' current speeds, held over the step
                 thrust, tx, ty, tz = speed_wrench(ws, kf, arm, km)
-                qw, qx, qy, qz = x[0], x[1], x[2], x[3]
-                world_forces.append(
-                    (
-                        thrust * 2 * (qx * qz + qw * qy),
-                        thrust * 2 * (qy * qz - qw * qx),
-                        thrust * (1 - 2 * (qx * qx + qy * qy)),
-                    )
-                )
+                r = quat_entries(x[0], x[1], x[2], x[3])
+                world_forces.append((thrust * r[2], thrust * r[5], thrust * r[8]))
                 new_uavs.append(step_uav(k, x, (tx, ty, tz), dt))
                 advance_rotors(ws, cmd, kf, wmax, up, down)
             self._payload = model.step_payload_flat(self._payload, world_forces, dt)
@@ -123,3 +121,13 @@ class AnalyticBackend:
         if not all(math.isfinite(v) for v in self._payload):
             raise FloatingPointError(f"analytic simulation diverged at t = {self.t:.3f} s")
         return self._observe()
+
+
+def build_analytic(setup: BackendSetup) -> AnalyticBackend:
+    """The analytic backend for a flight (registered as ``"analytic"``)."""
+    return AnalyticBackend(setup.system, dt=setup.backend.dt, rotor_lag=setup.backend.rotor_lag)
+
+
+def build_ideal(setup: BackendSetup) -> AnalyticBackend:
+    """The ideal plant ``r0'' = v`` (registered as ``"ideal"``)."""
+    return AnalyticBackend(setup.system, dt=setup.backend.dt, ideal_actuators=True)

@@ -1,30 +1,28 @@
-"""The protocol every simulator implements, so that one run loop drives them all."""
+"""The protocol every simulator implements, so that one flight loop drives them all.
+
+A backend is built from a :class:`BackendSetup` by the builder registered for its name in
+:data:`BACKENDS` (``"module:function"``, imported only when chosen, so MuJoCo stays an
+optional dependency). Adding a simulator is one file with a builder and one
+``BACKENDS.register`` line below (docs/architecture.md).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from payloadstl.control.command import UAVCommand
 from payloadstl.model.payload import PayloadState
 from payloadstl.params import SystemParams
+from payloadstl.registry import Registry
 
+if TYPE_CHECKING:
+    from payloadstl.sim.options import AirOptions, BackendSection, SceneObject, SensorOptions
 
-@dataclass(frozen=True, eq=False)
-class UAVCommand:
-    """What the mission controller sends to the UAV autopilots (held until the next one).
-
-    Attributes
-    ----------
-    forces : ndarray (N, 3)
-        Desired force of each UAV on the payload system, world frame, N.
-    yaw : ndarray (N,)
-        Yaw each UAV holds, rad.
-    """
-
-    forces: np.ndarray
-    yaw: np.ndarray
+__all__ = ["BACKENDS", "Backend", "BackendSetup", "FrameHook", "Observation", "UAVCommand", "make_backend"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,16 +47,77 @@ class Observation:
     rotor_thrusts: np.ndarray
 
 
+#: Called as ``hook(t, data)`` after each physics step (video frames); ``data`` is the
+#: backend's own state object (MuJoCo's MjData).
+FrameHook = Callable[[float, Any], None]
+
+
 class Backend(Protocol):
     """A simulator of the payload system with UAV autopilots inside."""
 
     params: SystemParams
     name: str
+    #: physics step, s
+    dt: float
+    #: True when the backend can render (``frame_hook`` is then called per physics step)
+    renders: bool
+    frame_hook: FrameHook | None
 
     def reset(self, state: PayloadState, seed: int | None = None) -> Observation:
         """Start at ``state`` (rotors at the hover thrust share) at t = 0."""
         ...
 
     def step(self, command: UAVCommand, duration: float) -> Observation:
-        """Hold ``command`` for ``duration`` seconds of simulated time."""
+        """Hold ``command`` for ``duration`` seconds of simulated time.
+
+        Raises ``FloatingPointError`` when the simulated state stops being finite.
+        """
         ...
+
+
+@dataclass(frozen=True, eq=False)
+class BackendSetup:
+    """Everything a backend builder may use (no scenario, flight or report types).
+
+    Attributes
+    ----------
+    system : SystemParams
+    backend : BackendSection
+        Name, physics step (s), rotor lag.
+    sensors : SensorOptions
+    air : AirOptions
+    scene : tuple of SceneObject
+        Decor (waypoints) for rendering.
+    """
+
+    system: SystemParams
+    backend: BackendSection
+    sensors: SensorOptions
+    air: AirOptions
+    scene: tuple[SceneObject, ...] = ()
+
+
+BackendBuilder = Callable[[BackendSetup], Backend]
+
+#: Backend builders by name, in the order the CLI lists them.
+BACKENDS: Registry[BackendBuilder] = Registry("backend")
+BACKENDS.register(
+    "analytic",
+    "payloadstl.sim.analytic:build_analytic",
+    "the paper's equations (corrected), UAV autopilots, rotor limits and lag",
+)
+BACKENDS.register(
+    "ideal",
+    "payloadstl.sim.analytic:build_ideal",
+    "the feedback-linearised plant r0'' = v with perfect actuators",
+)
+BACKENDS.register(
+    "mujoco",
+    "payloadstl.sim.mujoco:build_mujoco",
+    "MuJoCo multibody physics, rotor drag, wind, GPS/IMU and an estimator",
+)
+
+
+def make_backend(setup: BackendSetup) -> Backend:
+    """Build the backend named in ``setup.backend.name``."""
+    return BACKENDS.get(setup.backend.name)(setup)

@@ -18,17 +18,18 @@ wrench at the body CoM, held over the RK4 stages; quaternions (w, x, y, z).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains, RotorBank, advance_rotors, speed_wrench
+from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains
 from payloadstl.errors import BackendUnavailable, ParameterError
 from payloadstl.model.payload import PayloadState
-from payloadstl.model.rigid_body import quat_to_matrix
+from payloadstl.model.rigid_body import matrix_to_quat, quat_entries, quat_to_matrix
+from payloadstl.model.rotors import RotorBank, advance_rotors, speed_wrench
 from payloadstl.params import SystemParams
-from payloadstl.sim.backend import Observation, UAVCommand
+from payloadstl.sim.backend import BackendSetup, FrameHook, Observation, UAVCommand
+from payloadstl.sim.options import AirOptions, SceneObject
 
 
 def import_mujoco() -> Any:
@@ -41,15 +42,6 @@ def import_mujoco() -> Any:
             "(or pip install 'payloadstl[mujoco]'), or use --backend analytic"
         ) from None
     return mujoco
-
-
-@dataclass(frozen=True)
-class SceneObject:
-    """Decor of the scene: a waypoint with its tolerance radius (m), drawn like the paper's Fig. 2."""
-
-    center: tuple[float, float, float]
-    radius: float
-    kind: str = "mailbox"  # "mailbox" | "hub"
 
 
 def _fullinertia(j: tuple) -> str:
@@ -156,36 +148,14 @@ def _qmul(a: tuple, b: tuple) -> tuple[float, float, float, float]:
     )
 
 
-def _rot(q: tuple) -> tuple[float, ...]:
-    """Rotation matrix entries (r00, r01, r02, r10, ..., r22) of a unit quaternion."""
-    w, x, y, z = q
-    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    return (
-        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
-        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
-        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
-    )  # fmt: skip
-
-
 def _rotate_t(q: tuple, v: tuple) -> tuple[float, float, float]:
     """R(q)^T v."""
-    r = _rot(q)
+    r = quat_entries(q[0], q[1], q[2], q[3])
     return (
         r[0] * v[0] + r[3] * v[1] + r[6] * v[2],
         r[1] * v[0] + r[4] * v[1] + r[7] * v[2],
         r[2] * v[0] + r[5] * v[1] + r[8] * v[2],
     )
-
-
-@dataclass(frozen=True)
-class AirOptions:
-    """Rotor drag and wind: wind (m/s, world) constant plus a first-order gust per axis."""
-
-    rotor_drag: bool = True
-    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_sigma: float = 0.0  # m/s
-    gust_time_constant: float = 2.0  # s
 
 
 class MuJoCoBackend:
@@ -205,6 +175,7 @@ class MuJoCoBackend:
     """
 
     name = "mujoco"
+    renders = True
 
     def __init__(
         self,
@@ -238,7 +209,7 @@ class MuJoCoBackend:
         self.t = 0.0
         self.rng = np.random.default_rng(0)
         self.gust = np.zeros(3)
-        self.frame_hook: Any = None  # called as hook(t, data) after each physics step
+        self.frame_hook: FrameHook | None = None  # called as hook(t, data) after each physics step
         mj = mujoco.mjtWarning
         self._warning_kinds = (mj.mjWARN_BADQACC, mj.mjWARN_BADQPOS, mj.mjWARN_BADQVEL)
         self._warned_before = 0
@@ -246,8 +217,6 @@ class MuJoCoBackend:
     # ------------------------------------------------------------------ state mapping
     def set_state(self, state: PayloadState) -> None:
         """Write a PayloadState into qpos/qvel."""
-        from payloadstl.model.rigid_body import matrix_to_quat
-
         d = self.data
         q0 = matrix_to_quat(state.rotation)
         d.qpos[0:3] = state.position
@@ -358,7 +327,7 @@ class MuJoCoBackend:
                 self.gust = self.gust * decay + kick * self.rng.standard_normal(3)
             wind = (wind0[0] + self.gust[0], wind0[1] + self.gust[1], wind0[2] + self.gust[2])
             world_forces, world_torques = [], []
-            r0 = _rot(tuple(payload[3:7]))
+            r0 = quat_entries(payload[3], payload[4], payload[5], payload[6])
             vx0, vy0, vz0 = payload[7:10]
             p0, q0, w0z = payload[10:13]
             for k in range(n):
@@ -368,7 +337,7 @@ class MuJoCoBackend:
                 ws = self.rotors.speeds[k]
                 rotor = self.params.uavs[k].rotor
                 thrust, tbx, tby, tbz = speed_wrench(ws, kf, rotor.arm_length, rotor.moment_constant)
-                r = _rot((x[0], x[1], x[2], x[3]))
+                r = quat_entries(x[0], x[1], x[2], x[3])
                 b3x, b3y, b3z = r[2], r[5], r[8]
                 fx, fy, fz = thrust * b3x, thrust * b3y, thrust * b3z
                 twx = r[0] * tbx + r[1] * tby + r[2] * tbz
@@ -399,3 +368,14 @@ class MuJoCoBackend:
         if not np.all(np.isfinite(self.data.qpos)):
             raise FloatingPointError(f"MuJoCo state is not finite at t = {self.t:.3f} s")
         return self._observe()
+
+
+def build_mujoco(setup: BackendSetup) -> MuJoCoBackend:
+    """The MuJoCo backend for a flight (registered as ``"mujoco"``), with sensors unless ideal."""
+    from payloadstl.sim.sensors import SensorSuite
+
+    opts = setup.backend
+    sensors = None if setup.sensors.ideal else SensorSuite(setup.sensors, opts.dt)
+    return MuJoCoBackend(
+        setup.system, dt=opts.dt, rotor_lag=opts.rotor_lag, air=setup.air, sensors=sensors, scene=setup.scene
+    )

@@ -18,36 +18,13 @@ Ground truth is always logged; the controller gets the estimate unless ``ideal``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from payloadstl.model.payload import PayloadState
 from payloadstl.model.rigid_body import euler_zyx_to_matrix, quat_to_matrix
-
-
-@dataclass(frozen=True)
-class SensorOptions:
-    """Sensor and estimator settings (SI units; densities per sqrt(Hz))."""
-
-    ideal: bool = False
-    gps_rate: float = 10.0
-    gps_pos_sigma: float = 0.02
-    gps_vel_sigma: float = 0.05
-    estimator_rate: float = 100.0
-    # ADIS16448 as in RotorS (rotors_gazebo_plugins/gazebo_imu_plugin.h)
-    gyro_noise_density: float = 2.0 * 35.0 / 3600.0 / 180.0 * math.pi  # 3.394e-4 rad/s/sqrt(Hz)
-    gyro_random_walk: float = 2.0 * 4.0 / 3600.0 / 180.0 * math.pi  # 3.879e-5 rad/s^2/sqrt(Hz)
-    gyro_bias_correlation_time: float = 1.0e3
-    gyro_turn_on_bias_sigma: float = 0.5 / 180.0 * math.pi
-    accel_noise_density: float = 2.0 * 2.0e-3  # m/s^2/sqrt(Hz)
-    accel_random_walk: float = 2.0 * 3.0e-3
-    accel_bias_correlation_time: float = 300.0
-    accel_turn_on_bias_sigma: float = 20.0e-3 * 9.8
-    attitude_error_sigma_deg: tuple[float, float, float] = (0.2, 0.2, 0.5)
-    attitude_error_time: float = 5.0
-    gyro_bias_residual: float = 0.05  # share of the gyro bias left after AHRS estimation
+from payloadstl.sim.options import SensorOptions
 
 
 class _Bias:

@@ -1,0 +1,327 @@
+"""STL -> typed literals: the fragment of the paper that barriers can enforce.
+
+The fragment (paper, eqs. psi and phi)::
+
+    psi ::= mu | not mu | psi and psi
+    phi ::= always[a:b] psi | eventually[a:b] psi | psi until[a:b] psi | phi and phi
+
+with predicates ``mu`` on the payload position ``x, y, z`` (world, m):
+
+- ``dist(x, y, z, cx, cy, cz) <= R`` (a :class:`Ball`; ``>=`` or ``not`` gives an
+  :class:`OutsideBall`),
+- ``norminf(...) <= L`` and ``abs(...) <= L`` over affine arguments (a box: six
+  :class:`HalfSpace` literals),
+- any comparison affine in ``x, y, z`` (a :class:`HalfSpace`).
+
+:func:`analyse` runs once per spec; its :class:`Fragment` lists every literal with the
+windows in which the spec requires it (to reach, to hold, or as the left side of an
+until). :mod:`payloadstl.barriers.synthesis` plans the temporal functions from it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from payloadstl.errors import SpecError
+from payloadstl.stl.syntax import (
+    Always,
+    And,
+    BinOp,
+    Call,
+    Const,
+    Eventually,
+    Expr,
+    Formula,
+    Neg,
+    Not,
+    Predicate,
+    Until,
+    Var,
+)
+
+POSITION = ("x", "y", "z")
+Vec3 = tuple[float, float, float]
+
+
+class FragmentError(SpecError):
+    """A formula outside the fragment that barriers can enforce (it can still be monitored)."""
+
+
+@dataclass(frozen=True)
+class Ball:
+    """Inside the ball ``||r - center|| <= radius`` (m, world)."""
+
+    center: Vec3
+    radius: float
+    text: str = field(default="", compare=False)
+
+    @property
+    def bound(self) -> float:
+        """The constant of the predicate (the radius), m."""
+        return self.radius
+
+    def value(self, r: np.ndarray) -> float:
+        """Signed satisfaction at position r (>= 0 inside), m."""
+        return self.radius - float(np.linalg.norm(np.asarray(r) - np.asarray(self.center)))
+
+    def negated(self) -> OutsideBall:
+        return OutsideBall(self.center, self.radius, f"not {self.text}")
+
+
+@dataclass(frozen=True)
+class OutsideBall:
+    """Outside the ball ``||r - center|| >= radius`` (an obstacle), m, world."""
+
+    center: Vec3
+    radius: float
+    text: str = field(default="", compare=False)
+
+    @property
+    def bound(self) -> float:
+        return self.radius
+
+    def value(self, r: np.ndarray) -> float:
+        return float(np.linalg.norm(np.asarray(r) - np.asarray(self.center))) - self.radius
+
+    def negated(self) -> Ball:
+        return Ball(self.center, self.radius, f"not {self.text}")
+
+
+@dataclass(frozen=True)
+class HalfSpace:
+    """``normal . r <= offset`` with a unit normal (m, world)."""
+
+    normal: Vec3
+    offset: float
+    text: str = field(default="", compare=False)
+
+    @property
+    def bound(self) -> float:
+        return self.offset
+
+    def value(self, r: np.ndarray) -> float:
+        return self.offset - float(np.dot(self.normal, r))
+
+    def negated(self) -> HalfSpace:
+        n = (-self.normal[0], -self.normal[1], -self.normal[2])
+        return HalfSpace(n, -self.offset, f"not {self.text}")
+
+
+Literal = Ball | OutsideBall | HalfSpace
+
+#: A window ``(a, b, source text)`` in seconds; ``b`` may be inf (resolved by the synthesis).
+Window = tuple[float, float, str]
+
+
+@dataclass(frozen=True)
+class Requirement:
+    """Everything the spec asks of one literal.
+
+    Attributes
+    ----------
+    literal : Literal
+    reach : tuple of Window
+        Windows in which it must be reached (``eventually``, right side of ``until``).
+    hold : tuple of Window
+        Windows over which it must hold (``always``).
+    until_left_of : tuple of tuple of Literal
+        For each ``until`` it is the left side of: the literals of its right side.
+    """
+
+    literal: Literal
+    reach: tuple[Window, ...] = ()
+    hold: tuple[Window, ...] = ()
+    until_left_of: tuple[tuple[Literal, ...], ...] = ()
+
+
+@dataclass(frozen=True)
+class Fragment:
+    """The literals of a spec in the barrier fragment, in the order the spec names them."""
+
+    requirements: tuple[Requirement, ...]
+
+    def waypoints(self) -> tuple[Ball, ...]:
+        """Every ball literal (places the payload must reach or stay in)."""
+        return tuple(q.literal for q in self.requirements if isinstance(q.literal, Ball))
+
+    def safe_halfspaces(self) -> tuple[HalfSpace, ...]:
+        """Half-spaces that must hold from t = 0 (the safe region's walls)."""
+        return tuple(
+            q.literal
+            for q in self.requirements
+            if isinstance(q.literal, HalfSpace) and any(a == 0 for a, _, _ in q.hold)
+        )
+
+
+# ------------------------------------------------------------------ predicates -> literals
+
+
+def _affine(e: Expr, where: str) -> tuple[np.ndarray, float] | None:
+    """(coefficients on x, y, z, constant) if ``e`` is affine in the position, else None."""
+    if isinstance(e, Const):
+        return np.zeros(3), e.value
+    if isinstance(e, Var):
+        if e.name not in POSITION:
+            raise FragmentError(
+                f"{where}: signal {e.name!r} cannot be enforced by a barrier "
+                "(barriers act on the payload position x, y, z); it can still be monitored"
+            )
+        c = np.zeros(3)
+        c[POSITION.index(e.name)] = 1.0
+        return c, 0.0
+    if isinstance(e, Neg):
+        inner = _affine(e.arg, where)
+        return None if inner is None else (-inner[0], -inner[1])
+    if isinstance(e, BinOp):
+        left, right = _affine(e.left, where), _affine(e.right, where)
+        if left is None or right is None:
+            return None
+        if e.op == "+":
+            return left[0] + right[0], left[1] + right[1]
+        if e.op == "-":
+            return left[0] - right[0], left[1] - right[1]
+        if e.op == "*":
+            if not left[0].any():
+                return right[0] * left[1], right[1] * left[1]
+            if not right[0].any():
+                return left[0] * right[1], left[1] * right[1]
+            return None
+        if not right[0].any() and right[1] != 0:  # division by a constant
+            return left[0] / right[1], left[1] / right[1]
+        return None
+    return None
+
+
+def _const(e: Expr) -> float | None:
+    if isinstance(e, Const):
+        return e.value
+    if isinstance(e, Neg) and isinstance(e.arg, Const):
+        return -e.arg.value
+    return None
+
+
+def _vec3(values: np.ndarray | list[float]) -> Vec3:
+    return (float(values[0]), float(values[1]), float(values[2]))
+
+
+def literals_of_predicate(p: Predicate) -> list[Literal]:
+    """The literal(s) of one predicate (a box gives six half-spaces)."""
+    text = str(p)
+    if p.op in ("==", "!="):
+        raise FragmentError(f"predicate '{text}': equality cannot be enforced by a barrier")
+    # normalise to  big <= small  (the side that must stay small on the left)
+    small, big = (p.lhs, p.rhs) if p.op in ("<=", "<") else (p.rhs, p.lhs)
+    for inner, outer, inside in ((small, big, True), (big, small, False)):
+        bound = _const(outer)
+        if isinstance(inner, Call) and bound is not None:
+            if inner.name == "dist" and len(inner.args) == 6:
+                point = inner.args[:3]
+                centre = [_const(a) for a in inner.args[3:]]
+                if [getattr(a, "name", None) for a in point] == list(POSITION) and None not in centre:
+                    if bound <= 0:
+                        raise FragmentError(f"predicate '{text}': the radius must be positive")
+                    ball = Ball(_vec3(centre), float(bound), text)  # type: ignore[arg-type]
+                    return [ball if inside else ball.negated()]
+            if inside and inner.name in ("norminf", "abs"):
+                out: list[Literal] = []
+                for arg in inner.args:
+                    aff = _affine(arg, f"predicate '{text}'")
+                    if aff is None or not aff[0].any():
+                        break
+                    coef, c0 = aff
+                    norm = float(np.linalg.norm(coef))
+                    for sign in (1.0, -1.0):  # +-(coef . r + c0) <= bound
+                        out.append(HalfSpace(_vec3(sign * coef / norm), (bound - sign * c0) / norm, text))
+                else:
+                    return out
+    lhs = _affine(small, f"predicate '{text}'")
+    rhs = _affine(big, f"predicate '{text}'")
+    if lhs is not None and rhs is not None:
+        coef, c0 = lhs[0] - rhs[0], lhs[1] - rhs[1]  # coef . r + c0 <= 0
+        norm = float(np.linalg.norm(coef))
+        if norm == 0:
+            raise FragmentError(f"predicate '{text}' does not depend on the position x, y, z")
+        return [HalfSpace(_vec3(coef / norm), -c0 / norm, text)]
+    raise FragmentError(
+        f"predicate '{text}' is not in the barrier fragment: use dist(x, y, z, cx, cy, cz) <= R, "
+        "norminf(...) <= L, abs(...) <= L or a comparison affine in x, y, z "
+        "(any formula can still be monitored with payloadstl check)"
+    )
+
+
+def _psi_literals(f: Formula, context: str) -> list[Literal]:
+    if isinstance(f, Predicate):
+        return literals_of_predicate(f)
+    if isinstance(f, Not) and isinstance(f.arg, Predicate):
+        lits = literals_of_predicate(f.arg)
+        if len(lits) != 1:
+            raise FragmentError(f"'{f}' (the outside of a box) is not convex: not in the fragment")
+        return [lits[0].negated()]
+    if isinstance(f, And):
+        return [lit for a in f.args for lit in _psi_literals(a, context)]
+    raise FragmentError(
+        f"subformula '{f}' inside '{context}' is outside the barrier fragment "
+        "(under a temporal operator only predicates, their negations and 'and' are allowed)"
+    )
+
+
+def analyse(formula: Formula) -> Fragment:
+    """The literals of ``formula`` and what the spec requires of each.
+
+    Raises
+    ------
+    FragmentError
+        For a subformula outside the fragment (named in the message); such a spec can
+        still be monitored.
+    """
+    reach: dict[Literal, list[Window]] = {}
+    hold: dict[Literal, list[Window]] = {}
+    left_of: dict[Literal, list[tuple[Literal, ...]]] = {}
+    order: dict[Literal, None] = {}
+
+    def touch(lit: Literal) -> Literal:
+        order.setdefault(lit, None)
+        return lit
+
+    def top(f: Formula) -> None:
+        if isinstance(f, And):
+            for a in f.args:
+                top(a)
+            return
+        if isinstance(f, Always | Eventually):
+            table = hold if isinstance(f, Always) else reach
+            for lit in _psi_literals(f.arg, str(f)):
+                table.setdefault(touch(lit), []).append((f.a, f.b, str(f)))
+            return
+        if isinstance(f, Until):
+            right = tuple(_psi_literals(f.right, str(f)))
+            for lit in right:
+                reach.setdefault(touch(lit), []).append((f.a, f.b, str(f)))
+            for lit in _psi_literals(f.left, str(f)):
+                left_of.setdefault(touch(lit), []).append(right)
+            return
+        raise FragmentError(
+            f"'{f}' is outside the barrier fragment: the mission must be a conjunction of "
+            "always/eventually/until over conjunctions of predicates (it can still be monitored)"
+        )
+
+    top(formula)
+    return Fragment(
+        tuple(
+            Requirement(
+                lit,
+                tuple(reach.get(lit, ())),
+                tuple(hold.get(lit, ())),
+                tuple(left_of.get(lit, ())),
+            )
+            for lit in order
+        )
+    )
+
+
+def resolve_end(a: float, b: float, horizon: float) -> float:
+    """The end of a window ``[a, b]`` with an unbounded ``b`` cut at the mission horizon."""
+    return b if math.isfinite(b) else max(horizon, a)

@@ -1,0 +1,157 @@
+"""Allocations: a desired payload acceleration ``v`` (world, m/s^2) -> UAV forces (world, N).
+
+Both implement :class:`Allocation` and are registered in :data:`ALLOCATIONS`:
+
+- ``"translational"`` (:class:`TranslationalAllocation`), the paper's:
+  ``ubar = pinv(Delta) (v - d)`` (the paper prints ``pinv(Delta) v - d``, a slip). The
+  payload attitude is then zero dynamics, undamped.
+- ``"6dof"`` (:class:`SixDofAllocation`), the default:
+  ``ubar = pinv(B) (M [R0^T v; w'_des] - b0)``, which also tracks an angular acceleration
+  from an attitude PD (level, yaw hold). Needs rank B = 6 (N >= 3 attachments not on one
+  line).
+
+``ubar_i = R0^T F_i`` are the UAV forces in payload axes; ``d``, ``Delta``, ``M``, ``B``
+and ``b0`` come from :mod:`payloadstl.model` (docs/model.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from payloadstl.errors import ParameterError
+from payloadstl.model.payload import PayloadModel, PayloadState
+from payloadstl.model.rigid_body import euler_zyx_to_matrix, vee
+from payloadstl.registry import Registry
+
+
+class Allocation(Protocol):
+    """Maps a desired payload acceleration to UAV forces."""
+
+    name: str
+
+    def forces(self, state: PayloadState, v: np.ndarray) -> np.ndarray:
+        """UAV forces, world frame, N, shape (N, 3), for desired ``r0'' = v`` (world, (3,))."""
+        ...
+
+
+class TranslationalAllocation:
+    """The paper's allocation ``ubar = pinv(Delta(x)) (v - d(x))``: min-norm forces."""
+
+    name = "translational"
+
+    def __init__(self, model: PayloadModel) -> None:
+        self.model = model
+        minv_top = model.mass_matrix_inv[:3]
+        self._d0 = minv_top @ model.B  # Delta = R0 D0, pinv(Delta) = pinv(D0) R0^T
+        self._d0_pinv = np.linalg.pinv(self._d0)
+        self._minv_top = minv_top
+
+    def forces(self, state: PayloadState, v: np.ndarray) -> np.ndarray:
+        r = state.rotation
+        d_body = self._minv_top @ self.model.b0(state)
+        ubar = self._d0_pinv @ (r.T @ np.asarray(v, dtype=float) - d_body)
+        return ubar.reshape(-1, 3) @ r.T
+
+
+@dataclass(frozen=True)
+class AttitudeGains:
+    """Payload attitude PD of the 6-DOF allocation: ``w'_des = -kp e_R - kd w`` (1/s^2, 1/s)."""
+
+    kp: float = 4.0
+    kd: float = 4.0
+
+
+class SixDofAllocation:
+    """``ubar = pinv(B) (M [R0^T v; w'_des] - b0(x))``: tracks v and levels the payload.
+
+    Parameters
+    ----------
+    model : PayloadModel
+    gains : AttitudeGains
+        PD toward the level attitude with yaw ``yaw_ref``.
+    yaw_ref : float
+        Payload yaw to hold, rad.
+
+    The 50 Hz hot path is scalar Python for the 3-vector algebra (numpy's per-call cost
+    on 3-vectors exceeds the arithmetic) and one numpy product with the constant pinv(B).
+    """
+
+    name = "6dof"
+
+    def __init__(self, model: PayloadModel, gains: AttitudeGains | None = None, yaw_ref: float = 0.0) -> None:
+        rank = np.linalg.matrix_rank(model.B)
+        if rank < 6:
+            raise ParameterError(
+                f"6-DOF allocation needs rank(B) = 6 but the {model.n} attachment(s) give "
+                f"rank {rank}: use N >= 3 UAVs not on one line, or allocation = 'translational'"
+            )
+        self.model = model
+        self.gains = gains or AttitudeGains()
+        self.r_ref = euler_zyx_to_matrix(0.0, 0.0, yaw_ref)
+        self._b_pinv = np.linalg.pinv(model.B)
+        self._m = tuple(tuple(float(v) for v in row) for row in model.mass_matrix)
+        self._rref = tuple(tuple(float(v) for v in row) for row in self.r_ref)
+
+    def angular_acceleration(self, state: PayloadState) -> np.ndarray:
+        """Desired payload angular acceleration, body frame, rad/s^2 (3,)."""
+        r = state.rotation
+        e_r = 0.5 * vee(self.r_ref.T @ r - r.T @ self.r_ref)  # = theta * axis for small angles
+        return -self.gains.kp * e_r - self.gains.kd * state.angular_velocity
+
+    def forces(self, state: PayloadState, v: np.ndarray) -> np.ndarray:
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = state.rotation.tolist()
+        p, q, rr = state.angular_velocity.tolist()
+        vx, vy, vz = (float(c) for c in v)
+        # attitude error e_R = vee(Rref^T R - R^T Rref) / 2 (only the needed entries)
+        (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = self._rref
+        m01 = f00 * r01 + f10 * r11 + f20 * r21
+        m02 = f00 * r02 + f10 * r12 + f20 * r22
+        m10 = f01 * r00 + f11 * r10 + f21 * r20
+        m12 = f01 * r02 + f11 * r12 + f21 * r22
+        m20 = f02 * r00 + f12 * r10 + f22 * r20
+        m21 = f02 * r01 + f12 * r11 + f22 * r21
+        kp, kd = self.gains.kp, self.gains.kd
+        wdx = -kp * 0.5 * (m21 - m12) - kd * p
+        wdy = -kp * 0.5 * (m02 - m20) - kd * q
+        wdz = -kp * 0.5 * (m10 - m01) - kd * rr
+        # a_des in payload axes
+        ax = r00 * vx + r10 * vy + r20 * vz
+        ay = r01 * vx + r11 * vy + r21 * vz
+        az = r02 * vx + r12 * vy + r22 * vz
+        a = (ax, ay, az, wdx, wdy, wdz)
+        ma = [
+            row[0] * a[0] + row[1] * a[1] + row[2] * a[2] + row[3] * a[3] + row[4] * a[4] + row[5] * a[5]
+            for row in self._m
+        ]
+        b0 = self.model.b0_terms(r20, r21, r22, p, q, rr)
+        rhs = np.array([ma[k] - b0[k] for k in range(6)])
+        ubar = (self._b_pinv @ rhs).reshape(-1, 3)
+        return ubar @ state.rotation.T
+
+
+#: Allocation builders ``(model, yaw_ref=..., kp=..., kd=...) -> Allocation`` by name.
+ALLOCATIONS: Registry[Callable[..., Allocation]] = Registry("allocation")
+
+
+def _six_dof(model: PayloadModel, **kwargs: float) -> SixDofAllocation:
+    gains = AttitudeGains(**{k: kwargs[k] for k in ("kp", "kd") if k in kwargs})
+    return SixDofAllocation(model, gains, yaw_ref=kwargs.get("yaw_ref", 0.0))
+
+
+def _translational(model: PayloadModel, **kwargs: float) -> TranslationalAllocation:
+    return TranslationalAllocation(model)
+
+
+ALLOCATIONS.register("6dof", _six_dof, "tracks v and levels the payload (attitude PD, yaw hold)")
+ALLOCATIONS.register("translational", _translational, "the paper's min-norm pinv(Delta) (v - d)")
+
+
+def make_allocation(model: PayloadModel, name: str = "6dof", **kwargs: float) -> Allocation:
+    """Allocation by registered name (:data:`ALLOCATIONS`): ``"6dof"`` or ``"translational"``."""
+    if name not in ALLOCATIONS:
+        raise ParameterError(f"allocation must be {ALLOCATIONS.describe()}, got {name!r}")
+    return ALLOCATIONS.get(name)(model, **kwargs)

@@ -1,0 +1,202 @@
+"""One flight: ``fly(scenario) -> Flight``, the one place that wires a mission together.
+
+Compile the spec (or the scenario's explicit terms) to a barrier, build the QP, the
+allocation and the mission controller, build the backend from the registry, then run
+the loop. At the controller rate (50 Hz, zero-order hold): take the estimate, evaluate
+the barrier, solve the QP, allocate, command the UAV autopilots, step the backend.
+Records one row per control step. A divergence (NaN, or the payload far outside the
+mission) stops the run with its reason; the partial trace is kept.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from payloadstl.barriers.explicit import explicit_barrier
+from payloadstl.barriers.synthesis import CompiledBarrier, TermPlan, compile_spec
+from payloadstl.control.allocation import make_allocation
+from payloadstl.control.hocbf_qp import HOCBFQP, acceleration_limit
+from payloadstl.control.mission import MissionController
+from payloadstl.model.payload import PayloadModel, PayloadState
+from payloadstl.scenario import Scenario
+from payloadstl.sim.backend import Backend, BackendSetup, make_backend
+from payloadstl.sim.options import SceneObject
+from payloadstl.stl import Trace
+
+#: Columns of trace.csv before the per-UAV ones.
+TRACE_COLUMNS = (
+    "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw",
+    "b", "psi1", "qp_status", "slack", "ax_cmd", "ay_cmd", "az_cmd", "solve_us", "step_us",
+)  # fmt: skip
+
+#: Columns of the estimate (when the backend has sensors), after the per-UAV ones.
+ESTIMATE_COLUMNS = (
+    "x_est", "y_est", "z_est", "vx_est", "vy_est", "vz_est", "roll_est", "pitch_est", "yaw_est",
+)  # fmt: skip
+
+Progress = Callable[[float, float], None]
+
+
+class FlightStatus(enum.Enum):
+    """How a flight ended."""
+
+    COMPLETED = "completed"  #: flew the whole duration
+    DIVERGED = "diverged"  #: stopped: the state left the mission region or is not finite
+    STOPPED = "stopped"  #: stopped by the user (Ctrl-C, SIGTERM)
+    ERROR = "error"  #: stopped by a simulator error
+
+
+@dataclass(frozen=True, eq=False)
+class Flight:
+    """A finished (or stopped) flight.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    backend : str
+        Name of the backend that flew it.
+    trace : Trace
+        One row per control step (true state; columns :data:`TRACE_COLUMNS`, per-UAV
+        thrusts, then the estimate with sensors).
+    status : FlightStatus
+    reason : str
+        One line: why it ended.
+    wall_s : float
+        Wall time of the loop, s.
+    accel_limit : float
+        Box on each component of v, m/s^2.
+    compiled : CompiledBarrier
+        The mission barrier and, when synthesised, how each term was planned.
+    """
+
+    scenario: Scenario
+    backend: str
+    trace: Trace
+    status: FlightStatus
+    reason: str
+    wall_s: float
+    accel_limit: float
+    compiled: CompiledBarrier
+
+    @property
+    def completed(self) -> bool:
+        """True when the whole duration was flown."""
+        return self.status is FlightStatus.COMPLETED
+
+    @property
+    def message(self) -> str:
+        return self.reason
+
+    @property
+    def plans(self) -> tuple[TermPlan, ...]:
+        return self.compiled.plans
+
+
+def flight_accel_limit(sc: Scenario) -> float:
+    """The acceleration box of a scenario, m/s^2 (given, or derived from the rotor limits)."""
+    params = sc.params
+    if sc.controller.accel_limit:
+        return sc.controller.accel_limit
+    total_thrust = sum(u.max_thrust for u in params.uavs)
+    return acceleration_limit(total_thrust, params.total_mass, params.gravity, sc.controller.authority)
+
+
+def build_barrier(sc: Scenario, accel_limit: float) -> CompiledBarrier:
+    """The mission barrier: synthesised from the spec, or the scenario's explicit terms."""
+    if sc.gamma.mode == "explicit":
+        return CompiledBarrier(explicit_barrier(sc.gamma.terms), ())
+    target = sc.fragment if sc.fragment is not None else sc.formula  # the latter raises the reason
+    return compile_spec(target, np.asarray(sc.initial.position), sc.duration, sc.gamma.synthesis(accel_limit))
+
+
+def scene_of(sc: Scenario) -> tuple[SceneObject, ...]:
+    """Scene decor: the spec's waypoints (a hub when low, else a mailbox); none outside the fragment."""
+    if sc.fragment is None:
+        return ()
+    return tuple(
+        SceneObject(b.center, b.radius, "hub" if b.center[2] <= 1.5 else "mailbox")
+        for b in sc.fragment.waypoints()
+    )
+
+
+def backend_for(sc: Scenario, name: str | None = None) -> Backend:
+    """The simulator named by ``name`` (default: the scenario's), built from the registry."""
+    section = sc.backend if name is None else replace(sc.backend, name=name)
+    return make_backend(BackendSetup(sc.params, section, sc.sensors, sc.air, scene_of(sc)))
+
+
+def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | None = None) -> Flight:
+    """Fly the scenario; ``progress(t, duration)`` is called about once per simulated second."""
+    backend = backend or backend_for(sc)
+    params = sc.params
+    accel = flight_accel_limit(sc)
+    compiled = build_barrier(sc, accel)
+    qp = HOCBFQP(sc.controller.hocbf(), accel)
+    model = PayloadModel(params)  # the controller's model of the plant
+    yaw0 = sc.initial.yaw
+    allocation = make_allocation(model, sc.controller.allocation, yaw_ref=yaw0)
+    controller = MissionController(
+        compiled.barrier, qp, allocation, sc.controller.nominal_options(), params.n_uavs, yaw0
+    )
+    state0 = PayloadState.hover(params, sc.initial.position, yaw=yaw0)
+    obs = backend.reset(state0, seed=sc.seed)
+    rate = sc.controller.rate_hz
+    dt = 1.0 / rate
+    n_steps = round(sc.duration * rate) + 1
+    limit = sc.run.divergence_distance
+    rows: list[list[float]] = []
+    est_rows: list[list[float]] = []
+    thrusts: list[np.ndarray] = []
+    status, reason = FlightStatus.COMPLETED, "completed"
+    t_wall = time.perf_counter()
+    next_report = 0.0
+    for k in range(n_steps):
+        t = k * dt
+        truth = obs.truth
+        cmd, rec, _ = controller.step(t, obs.estimate)
+        roll, pitch, yaw = truth.euler
+        p, v = truth.position, truth.velocity
+        rows.append([
+            t, p[0], p[1], p[2], v[0], v[1], v[2], roll, pitch, yaw,
+            rec.b, rec.psi1, rec.status, rec.slack, rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us,
+        ])  # fmt: skip
+        thrusts.append(obs.rotor_thrusts.sum(axis=1))
+        if obs.estimate is not obs.truth:
+            est = obs.estimate
+            er, ep, ey = est.euler
+            est_rows.append([*est.position.tolist(), *est.velocity.tolist(), er, ep, ey])
+        if not np.all(np.isfinite(p)) or float(np.linalg.norm(p)) > limit:
+            status = FlightStatus.DIVERGED
+            reason = (
+                f"stopped at t = {t:.2f} s: the payload diverged (position {np.round(p, 2).tolist()} m, "
+                f"beyond {limit:g} m or not finite)"
+            )
+            break
+        if k == n_steps - 1:
+            break
+        try:
+            obs = backend.step(cmd, dt)
+        except FloatingPointError as exc:
+            status, reason = FlightStatus.DIVERGED, f"stopped at t = {t:.2f} s: {exc}"
+            break
+        if progress is not None and t >= next_report:
+            progress(t, sc.duration)
+            next_report += 1.0
+    wall = time.perf_counter() - t_wall
+    data = np.array(rows, dtype=float)
+    columns = {name: data[:, i] for i, name in enumerate(TRACE_COLUMNS)}
+    thrust_arr = np.array(thrusts)
+    for i in range(params.n_uavs):
+        columns[f"uav{i + 1}_thrust"] = thrust_arr[:, i]
+    if est_rows and len(est_rows) == data.shape[0]:
+        est_arr = np.array(est_rows)
+        for i, name in enumerate(ESTIMATE_COLUMNS):
+            columns[name] = est_arr[:, i]
+    if progress is not None:
+        progress(float(columns["t"][-1]), sc.duration)
+    return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled)

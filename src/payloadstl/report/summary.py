@@ -1,0 +1,240 @@
+"""The typed summary of a flight (summary.json): :class:`RunSummary`.
+
+``summarise(flight)`` computes it (robustness by payloadstl.stl on the flown trace, QP
+statistics, timing); ``to_json``/``from_json`` write and read summary.json. The report,
+the figures and the CLI render a RunSummary; nothing re-reads the disk to print.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from payloadstl import __version__
+from payloadstl.barriers.fragment import Ball, HalfSpace
+from payloadstl.barriers.synthesis import TermPlan
+from payloadstl.errors import PayloadSTLError
+from payloadstl.stl import check
+from payloadstl.stl.check import json_float
+
+if TYPE_CHECKING:
+    from payloadstl.flight import Flight
+
+
+class SummaryError(PayloadSTLError):
+    """A summary.json that is not a payloadstl run summary (names the file and key)."""
+
+
+@dataclass(frozen=True)
+class Conjunct:
+    """Robustness (m) and verdict of one top-level conjunct of the spec."""
+
+    spec: str
+    robustness: float
+    satisfied: bool
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A ball the spec requires, with the window its synthesised term holds it (s)."""
+
+    center: tuple[float, float, float]
+    radius: float
+    t_from: float
+    t_to: float
+    spec: str
+    needed_accel: float
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """Everything summary.json holds (units: m, s, m/s^2, us)."""
+
+    scenario: str
+    description: str
+    backend: str
+    seed: int
+    version: str
+    completed: bool
+    status: str
+    message: str
+    spec: str
+    robustness: float
+    satisfied: bool
+    conjuncts: tuple[Conjunct, ...]
+    min_b: float | None
+    control_steps: int
+    infeasible_steps: int
+    solver_failures: int
+    max_slack: float
+    qp_solve_us_p50: float
+    qp_solve_us_p99: float
+    control_step_us_p50: float
+    control_step_us_p99: float
+    accel_limit: float
+    max_accel_cmd: float
+    simulated_s: float
+    wall_s: float
+    real_time_factor: float | None
+    controller: dict[str, Any]
+    barrier_terms: tuple[dict[str, Any], ...]
+    waypoints: tuple[Waypoint, ...]
+    safe_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of summary.json (an infinite robustness is null)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "robustness":
+                value = json_float(value)
+            elif f.name == "conjuncts":
+                value = [
+                    {"spec": c.spec, "robustness": json_float(c.robustness), "satisfied": c.satisfied}
+                    for c in value
+                ]
+            elif f.name == "waypoints":
+                value = [{**w.__dict__, "center": list(w.center)} for w in value]
+            elif f.name == "barrier_terms":
+                value = list(value)
+            elif f.name == "safe_box" and value is not None:
+                value = [list(value[0]), list(value[1])]
+            elif f.name in ("min_b", "max_slack") and value is not None:
+                value = json_float(value)
+            out[f.name] = value
+        return out
+
+    @classmethod
+    def from_json(cls, data: Any, source: str = "summary.json") -> RunSummary:
+        """Read a summary.json object back; raises :class:`SummaryError` naming what is wrong."""
+        if not isinstance(data, dict):
+            raise SummaryError(
+                f"{source}: not a run summary (expected a JSON object, got {type(data).__name__})"
+            )
+        missing = [f.name for f in fields(cls) if f.name not in data and f.name != "status"]
+        if missing:
+            raise SummaryError(f"{source}: not a run summary (missing key {missing[0]!r})")
+        try:
+            kw = dict(data)
+            kw = {f.name: kw.get(f.name) for f in fields(cls)}
+            if kw["status"] is None:
+                kw["status"] = "completed" if kw["completed"] else "stopped"
+            kw["robustness"] = _float_or_inf(kw["robustness"])
+            kw["conjuncts"] = tuple(
+                Conjunct(str(c["spec"]), _float_or_inf(c["robustness"]), bool(c["satisfied"]))
+                for c in kw["conjuncts"]
+            )
+            kw["waypoints"] = tuple(
+                Waypoint(
+                    tuple(float(v) for v in w["center"]),  # type: ignore[arg-type]
+                    float(w["radius"]),
+                    float(w["t_from"]),
+                    float(w["t_to"]),
+                    str(w["spec"]),
+                    float(w["needed_accel"]),
+                )
+                for w in kw["waypoints"]
+            )
+            kw["barrier_terms"] = tuple(dict(t) for t in kw["barrier_terms"])
+            box = kw["safe_box"]
+            kw["safe_box"] = None if box is None else (tuple(map(float, box[0])), tuple(map(float, box[1])))
+            kw["controller"] = dict(kw["controller"])
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise SummaryError(f"{source}: malformed run summary ({type(exc).__name__}: {exc})") from None
+        return cls(**kw)
+
+
+def _float_or_inf(v: Any) -> float:
+    """JSON robustness back to a float (null was an infinite value)."""
+    return math.inf if v is None else float(v)
+
+
+def _waypoints(plans: tuple[TermPlan, ...]) -> tuple[Waypoint, ...]:
+    return tuple(
+        Waypoint(p.literal.center, p.literal.radius, p.t_star, p.t_end, p.literal.text, p.needed_accel)
+        for p in plans
+        if isinstance(p.literal, Ball)
+    )
+
+
+def _safe_box(plans: tuple[TermPlan, ...]) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+    lo, hi = [-math.inf] * 3, [math.inf] * 3
+    found = False
+    for p in plans:
+        lit = p.literal
+        if not isinstance(lit, HalfSpace):
+            continue
+        n = np.asarray(lit.normal)
+        axis = int(np.argmax(np.abs(n)))
+        if abs(abs(n[axis]) - 1.0) > 1e-12:
+            continue
+        found = True
+        if n[axis] > 0:
+            hi[axis] = min(hi[axis], lit.offset)
+        else:
+            lo[axis] = max(lo[axis], -lit.offset)
+    return (tuple(lo), tuple(hi)) if found else None
+
+
+def _term_entry(term: Any, duration: float) -> dict[str, Any]:
+    d = term.to_dict()
+    d.pop("t_off")  # t_end below, finite (strict JSON has no infinity)
+    end = term.t_off if math.isfinite(term.t_off) else duration
+    return {"label": d.pop("label"), "t_on": d.pop("t_on"), "t_end": end, **d}
+
+
+def summarise(flight: Flight) -> RunSummary:
+    """The summary of a flight: robustness (payloadstl.stl on the trace), QP stats, timing."""
+    sc = flight.scenario
+    tr = flight.trace
+    checked = check(sc.formula, tr)
+    slack = tr["slack"]
+    finite_b = tr["b"][np.isfinite(tr["b"])]
+    sim_time = float(tr["t"][-1] - tr["t"][0]) if tr["t"].size > 1 else 0.0
+    solve = tr["solve_us"]
+    c = sc.controller
+    return RunSummary(
+        scenario=sc.name,
+        description=sc.description,
+        backend=flight.backend,
+        seed=sc.seed,
+        version=__version__,
+        completed=flight.completed,
+        status=flight.status.value,
+        message=flight.reason,
+        spec=sc.spec.text.strip(),
+        robustness=checked.robustness,
+        satisfied=checked.satisfied,
+        conjuncts=tuple(Conjunct(x.spec, x.robustness, x.satisfied) for x in checked.conjuncts),
+        min_b=float(finite_b.min()) if finite_b.size else None,
+        control_steps=int(tr["t"].size),
+        infeasible_steps=int(np.sum(slack > 1e-6)),
+        solver_failures=int(np.sum(tr["qp_status"] < 0)),
+        max_slack=float(np.nanmax(slack)) if slack.size else 0.0,
+        qp_solve_us_p50=float(np.percentile(solve, 50)),
+        qp_solve_us_p99=float(np.percentile(solve, 99)),
+        control_step_us_p50=float(np.percentile(tr["step_us"], 50)),
+        control_step_us_p99=float(np.percentile(tr["step_us"], 99)),
+        accel_limit=flight.accel_limit,
+        max_accel_cmd=float(np.max(np.abs(np.column_stack([tr["ax_cmd"], tr["ay_cmd"], tr["az_cmd"]])))),
+        simulated_s=sim_time,
+        wall_s=flight.wall_s,
+        real_time_factor=sim_time / flight.wall_s if flight.wall_s > 0 else None,
+        controller={
+            "rate_hz": c.rate_hz,
+            "alpha": c.alpha,
+            "k1": c.k1,
+            "k2": c.k2,
+            "margin": c.margin,
+            "nominal": c.nominal,
+            "allocation": c.allocation,
+            "mixed_terms": c.mixed_terms,
+            "gamma": sc.gamma.mode,
+        },
+        barrier_terms=tuple(_term_entry(t, sc.duration) for t in flight.compiled.barrier.terms),
+        waypoints=_waypoints(flight.plans),
+        safe_box=_safe_box(flight.plans),  # type: ignore[arg-type]
+    )

@@ -1,0 +1,77 @@
+"""The simulator sections of a scenario: ``[backend]``, ``[sensors]``, ``[air]``, and scene decor."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from payloadstl.schema import setting
+from payloadstl.sim.backend import BACKENDS
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class BackendSection:
+    """``[backend]``: which simulator, its physics step and rotor model."""
+
+    name: str = setting("analytic", "simulator", choices=BACKENDS.names)
+    dt: float = setting(1e-3, "physics step (RK4)", unit="s", gt=0)
+    rotor_lag: bool = setting(True, "rotor-speed lag (RotorS time constants)")
+
+
+@dataclass(frozen=True)
+class SensorOptions:
+    """``[sensors]``: GPS, IMU (ADIS16448 as in RotorS) and the Kalman estimator (MuJoCo backend).
+
+    Noise densities are per sqrt(Hz); biases follow RotorS
+    (rotors_gazebo_plugins/gazebo_imu_plugin.h).
+    """
+
+    ideal: bool = setting(False, "feed the controller the ground truth")
+    gps_rate: float = setting(10.0, "GPS rate", unit="Hz", gt=0)
+    gps_pos_sigma: float = setting(
+        0.02, "GPS position noise (an RTK receiver; RotorS's metres cannot meet R = 1 m)", unit="m", gt=0
+    )
+    gps_vel_sigma: float = setting(0.05, "GPS velocity noise", unit="m/s", gt=0)
+    estimator_rate: float = setting(100.0, "Kalman filter rate", unit="Hz", gt=0)
+    gyro_noise_density: float = setting(
+        2.0 * 35.0 / 3600.0 / 180.0 * math.pi, "gyro white noise", unit="rad/s/sqrt(Hz)", gt=0
+    )
+    gyro_random_walk: float = setting(
+        2.0 * 4.0 / 3600.0 / 180.0 * math.pi, "gyro bias random walk", unit="rad/s^2/sqrt(Hz)", gt=0
+    )
+    gyro_bias_correlation_time: float = setting(1.0e3, "gyro bias correlation time", unit="s", gt=0)
+    gyro_turn_on_bias_sigma: float = setting(0.5 / 180.0 * math.pi, "gyro turn-on bias", unit="rad/s", ge=0)
+    accel_noise_density: float = setting(
+        2.0 * 2.0e-3, "accelerometer white noise", unit="m/s^2/sqrt(Hz)", gt=0
+    )
+    accel_random_walk: float = setting(
+        2.0 * 3.0e-3, "accelerometer bias random walk", unit="m/s^3/sqrt(Hz)", gt=0
+    )
+    accel_bias_correlation_time: float = setting(300.0, "accelerometer bias correlation time", unit="s", gt=0)
+    accel_turn_on_bias_sigma: float = setting(20.0e-3 * 9.8, "accelerometer turn-on bias", unit="m/s^2", ge=0)
+    attitude_error_sigma_deg: tuple[float, float, float] = setting(
+        (0.2, 0.2, 0.5), "AHRS attitude error (roll, pitch, yaw)", unit="deg", ge=0
+    )
+    attitude_error_time: float = setting(5.0, "AHRS attitude error correlation time", unit="s", gt=0)
+    gyro_bias_residual: float = setting(0.05, "share of the gyro bias left after AHRS estimation", ge=0, le=1)
+
+
+@dataclass(frozen=True)
+class AirOptions:
+    """``[air]``: rotor drag and wind (MuJoCo backend): a constant wind plus a first-order gust per axis."""
+
+    rotor_drag: bool = setting(True, "RotorS rotor drag and rolling moment")
+    wind: Vec3 = setting((0.0, 0.0, 0.0), "mean wind, world frame", unit="m/s")
+    gust_sigma: float = setting(0.0, "first-order gusts per axis, standard deviation", unit="m/s", ge=0)
+    gust_time_constant: float = setting(2.0, "gust correlation time", unit="s", gt=0)
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """Decor of the scene: a waypoint with its tolerance radius (m), drawn like the paper's Fig. 2."""
+
+    center: Vec3
+    radius: float
+    kind: str = "mailbox"  # "mailbox" | "hub"
