@@ -10,8 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from payloadstl import __version__
 from payloadstl.errors import BackendUnavailable, PayloadSTLError, SpecError
@@ -63,7 +64,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from payloadstl.bench.mujoco import run_mujoco_bench
     from payloadstl.bench.stl import run_stl_bench
 
-    runners = {
+    runners: dict[str, Callable[[], Any]] = {
         "stl": lambda: run_stl_bench(rtamt_repeat=0 if args.no_reference else 3, quick=args.quick),
         "model": lambda: run_model_bench(quick=args.quick),
         "controller": lambda: run_controller_bench(quick=args.quick),

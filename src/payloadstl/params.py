@@ -3,7 +3,7 @@
 Frames: world z-up; the payload body frame has its origin at the payload's centre of
 mass, z up when level. ``attachment`` (the paper's rho_i) is the rod's attachment point
 in the payload frame; the rod of length ``rod_length`` points up (+z body) to the UAV's
-centre of mass, so the UAV sits at ``s_i = rho_i + l_i e_z`` (DESIGN.md: the paper's
+centre of mass, so the UAV sits at ``s_i = rho_i + l_i e_z`` (docs/model.md: the paper's
 equations write rho_i there, which is wrong).
 
 ``SystemParams.paper()`` is Table I of the paper (converted from NED: rho_z = +0.125 m

@@ -261,15 +261,13 @@ def _toml_value(v: Any) -> str:
 
 
 def _comment(s: Setting) -> str:
-    parts = [s.doc]
-    if s.unit:
-        parts.append(f"[{s.unit}]")
+    text = s.doc + (f" [{s.unit}]" if s.unit else "")
     allowed = s.allowed()
     if allowed is not None:
-        parts.append("one of: " + ", ".join(allowed))
+        text += "; one of: " + ", ".join(allowed)
     if s.zero_means:
-        parts.append(f"0 = {s.zero_means}")
-    return " ".join(p for p in parts if p)
+        text += f"; 0 = {s.zero_means}"
+    return text
 
 
 def dump_section(obj: Any, section: str = "") -> str:

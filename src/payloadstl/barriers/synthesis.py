@@ -4,7 +4,7 @@ The literals and what the spec requires of them come from
 :func:`payloadstl.barriers.fragment.analyse`. Each literal becomes one barrier term;
 requirements on the same literal are merged.
 For a literal that must be *reached* (``eventually``, the right side of ``until``, or an
-``always`` whose window opens later) the temporal function is synthesised (DESIGN.md):
+``always`` whose window opens later) the temporal function is synthesised (docs/controller.md):
 
 - activation ``t_on``: the start of its ``eventually`` window (0 if it has none); it
   fades in over ``fade`` seconds;
@@ -193,7 +193,7 @@ def _predicted_point(
             and (best is None or p.t_star > best.t_star)
         ):
             best = p
-    if best is None:
+    if best is None or not isinstance(best.literal, Ball):
         return start, 0.0
     return np.asarray(best.literal.center), best.target
 

@@ -146,7 +146,8 @@ def temporal_from_dict(spec: dict[str, Any]) -> TemporalFunction:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise ValueError(f"gamma of kind {kind!r}: {k} must be a finite number, got {v!r}")
         values[k] = float(v)
-    return cls(**values)  # type: ignore[no-any-return]
+    out: TemporalFunction = cls(**values)
+    return out
 
 
 #: Former name of :func:`temporal_from_dict`.

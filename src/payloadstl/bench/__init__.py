@@ -14,7 +14,7 @@ import numpy as np
 
 def median_ms(fn: Callable[[], object], repeat: int, min_time: float = 0.0) -> float:
     """Median wall time of ``fn()`` in milliseconds over ``repeat`` calls (at least one)."""
-    times = []
+    times: list[float] = []
     start = time.perf_counter()
     while len(times) < max(1, repeat) or (time.perf_counter() - start) < min_time:
         t0 = time.perf_counter()

@@ -27,13 +27,16 @@ from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.model.rigid_body import euler_zyx_to_matrix, vee
 from payloadstl.registry import Registry
 
+#: A desired payload acceleration, world frame, m/s^2: an array (3,) or a 3-tuple.
+Vector3 = np.ndarray | tuple[float, float, float]
+
 
 class Allocation(Protocol):
     """Maps a desired payload acceleration to UAV forces."""
 
     name: str
 
-    def forces(self, state: PayloadState, v: np.ndarray) -> np.ndarray:
+    def forces(self, state: PayloadState, v: Vector3) -> np.ndarray:
         """UAV forces, world frame, N, shape (N, 3), for desired ``r0'' = v`` (world, (3,))."""
         ...
 
@@ -50,7 +53,7 @@ class TranslationalAllocation:
         self._d0_pinv = np.linalg.pinv(self._d0)
         self._minv_top = minv_top
 
-    def forces(self, state: PayloadState, v: np.ndarray) -> np.ndarray:
+    def forces(self, state: PayloadState, v: Vector3) -> np.ndarray:
         r = state.rotation
         d_body = self._minv_top @ self.model.b0(state)
         ubar = self._d0_pinv @ (r.T @ np.asarray(v, dtype=float) - d_body)
@@ -102,7 +105,7 @@ class SixDofAllocation:
         e_r = 0.5 * vee(self.r_ref.T @ r - r.T @ self.r_ref)  # = theta * axis for small angles
         return -self.gains.kp * e_r - self.gains.kd * state.angular_velocity
 
-    def forces(self, state: PayloadState, v: np.ndarray) -> np.ndarray:
+    def forces(self, state: PayloadState, v: Vector3) -> np.ndarray:
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = state.rotation.tolist()
         p, q, rr = state.angular_velocity.tolist()
         vx, vy, vz = (float(c) for c in v)

@@ -73,7 +73,7 @@ def mix_saturated(
             scale = min(scale, (f_max - base) / r_)
         elif base + r_ < 0.0:
             scale = min(scale, -base / r_)
-    rp = tuple(v * scale for v in rp)
+    rp = (rp[0] * scale, rp[1] * scale, rp[2] * scale, rp[3] * scale)
     # yaw: the largest fraction in [0, 1] that keeps every rotor inside [0, f_max]
     frac = 1.0
     for r_, y_ in zip(rp, yw, strict=True):

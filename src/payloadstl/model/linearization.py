@@ -1,7 +1,7 @@
 """Feedback linearisation of the payload position and allocation to UAV forces.
 
 With ``ubar_i = R0^T F_i`` (UAV forces in payload axes) the payload's world acceleration
-is ``r0'' = d(x) + Delta(x) ubar`` with (DESIGN.md, paper eq. r_b_delta)::
+is ``r0'' = d(x) + Delta(x) ubar`` with (docs/model.md, paper eq. r_b_delta)::
 
     d(x)     = R0 (P11 b0_top + P12 b0_bottom),     Delta(x) = R0 (P11 S1 + P12 S2),
     [P11 P12] = first three rows of M^-1,  S1 = [I ... I],  S2 = [hat(s_1) ... hat(s_N)].

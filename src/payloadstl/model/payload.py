@@ -1,7 +1,7 @@
 """Rigid-body dynamics of N UAVs on rigid vertical rods carrying a payload.
 
 The paper's equations (v_0), (w_0), (w_i), in the z-up world frame, with the lever arm
-corrected to ``s_i = rho_i + l_i e_z`` (see DESIGN.md and docs/model.md). Each UAV is
+corrected to ``s_i = rho_i + l_i e_z`` (docs/model.md). Each UAV is
 joined to its rod by a ball joint at its centre of mass, so for the payload it is a
 point mass ``m_i`` rigidly at ``s_i`` whose force ``F_i`` (world frame) acts there; its
 attitude is decoupled: ``J_i w_i' + w_i x J_i w_i = tau_i``.
@@ -15,7 +15,7 @@ angular velocity, Newton-Euler about the payload CoM reads ::
     B  = [I ... I; hat(s_1) ... hat(s_N)],    Jbar = J0 - sum m_i hat(s_i)^2.
 
 M and B are constant. The hot path (RK4 at 1 kHz) is written in scalar Python: numpy's
-per-call overhead on 3-vectors costs more than the arithmetic (DESIGN.md).
+per-call overhead on 3-vectors costs more than the arithmetic (measured: docs/model.md).
 """
 
 from __future__ import annotations
@@ -132,7 +132,7 @@ class PayloadState:
 
     def replace(self, **changes: object) -> PayloadState:
         """Copy with some fields changed."""
-        fields_ = {
+        fields_: dict[str, object] = {
             "position": self.position,
             "rotation": self.rotation,
             "velocity": self.velocity,

@@ -3,7 +3,7 @@
 Needs an OpenGL backend for offscreen rendering: ``MUJOCO_GL=egl`` (Mesa, CPU) by
 default, ``osmesa`` as the fallback; and imageio with its ffmpeg plugin
 (``pip install 'payloadstl[mujoco]'``). Shadows are off in the generated scene, which
-is what makes CPU rendering fast enough (DESIGN.md).
+is what makes CPU rendering fast enough (docs/mujoco.md).
 """
 
 from __future__ import annotations

@@ -81,6 +81,8 @@ class AnalyticBackend:
     def step(self, command: UAVCommand, duration: float) -> Observation:
         n_steps = max(1, round(duration / self.dt))
         forces = np.asarray(command.forces, dtype=float).reshape(self.params.n_uavs, 3).tolist()
+        if not all(math.isfinite(c) for row in forces for c in row):
+            raise FloatingPointError(f"the UAV force command is not finite at t = {self.t:.3f} s")
         yaws = [float(y) for y in np.broadcast_to(command.yaw, (self.params.n_uavs,))]
         dt = self.dt
         model, rotors = self.model, self.rotors

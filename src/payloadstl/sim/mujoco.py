@@ -9,7 +9,7 @@ thrust and yaw moments, RotorS rotor drag and rolling moment, wind (constant plu
 seeded first-order gust), and, through :mod:`payloadstl.sim.sensors`, GPS/IMU noise and
 the estimator that the mission controller sees.
 
-MuJoCo conventions used (DESIGN.md): free joint ``qvel[0:3]`` world linear velocity,
+MuJoCo conventions used (docs/mujoco.md): free joint ``qvel[0:3]`` world linear velocity,
 ``qvel[3:6]`` body angular velocity; ball joints are relative to the parent,
 ``q_rel = conj(q0) q_i`` and ``w_rel = w_i - R_rel^T w0``; ``xfrc_applied`` is a world
 wrench at the body CoM, held over the RK4 stages; quaternions (w, x, y, z).
@@ -313,6 +313,8 @@ class MuJoCoBackend:
         n_steps = max(1, round(duration / self.dt))
         n = self.params.n_uavs
         forces_cmd = np.asarray(command.forces, dtype=float).reshape(n, 3).tolist()
+        if not all(math.isfinite(c) for row in forces_cmd for c in row):
+            raise FloatingPointError(f"the UAV force command is not finite at t = {self.t:.3f} s")
         yaws = [float(y) for y in np.broadcast_to(command.yaw, (n,))]
         targets = [loop.target(f, y) for loop, f, y in zip(self.loops, forces_cmd, yaws, strict=True)]
         table = self.rotors.lag_table(self.dt)

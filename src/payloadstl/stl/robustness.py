@@ -24,13 +24,13 @@ functions.
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Mapping
 
 import numpy as np
 
 from payloadstl.errors import SpecError
+from payloadstl.stl.functions import FUNCTIONS
 from payloadstl.stl.syntax import (
     Always,
     And,
@@ -249,23 +249,10 @@ class _Evaluator:
                 return self._finite(left / right, e)
         if isinstance(e, Call):
             args = [self.expr(a) for a in e.args]
+            fn = FUNCTIONS[e.name]
             with np.errstate(all="ignore"):
-                if e.name == "abs":
-                    return np.abs(args[0])
-                if e.name == "sqrt":
-                    return self._finite(np.sqrt(args[0]), e)
-                if e.name == "min":
-                    return functools.reduce(np.minimum, args)
-                if e.name == "max":
-                    return functools.reduce(np.maximum, args)
-                if e.name == "norminf":
-                    return functools.reduce(np.maximum, [np.abs(a) for a in args])
-                half = len(args) // 2  # dist
-                total = 0.0
-                for p, c in zip(args[:half], args[half:], strict=True):
-                    d = p - c
-                    total = total + d * d
-                return np.sqrt(total)
+                values = fn.evaluate(args)
+            return self._finite(values, e) if fn.may_be_undefined else values
         raise TypeError(f"not an expression: {e!r}")
 
     def _finite(self, values: np.ndarray | float, e: Expr | Formula) -> np.ndarray | float:
@@ -320,7 +307,7 @@ class _Evaluator:
                 rho = np.abs(lhs - rhs)
         if np.ndim(rho) == 0 or rho is lhs or rho is rhs:
             rho = np.array(np.broadcast_to(rho, (self.n,)), dtype=float)
-        rho = self._finite(rho, f)
+        rho = np.asarray(self._finite(rho, f))
         if not self.boolean:
             return rho
         truth = rho > 0 if f.op in ("<", ">", "!=") else rho >= 0

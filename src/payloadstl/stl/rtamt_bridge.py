@@ -13,6 +13,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from payloadstl.errors import BackendUnavailable, SpecError
+from payloadstl.stl.functions import FUNCTIONS
 from payloadstl.stl.syntax import (
     Always,
     And,
@@ -48,22 +49,7 @@ def rtamt_expr(e: Expr) -> str:
     if isinstance(e, BinOp):
         return f"({rtamt_expr(e.left)} {e.op} {rtamt_expr(e.right)})"
     if isinstance(e, Call):
-        args = [rtamt_expr(a) for a in e.args]
-        if e.name in ("abs", "sqrt"):
-            return f"{e.name}({args[0]})"
-        if e.name == "dist":
-            half = len(args) // 2
-            terms = " + ".join(
-                f"(({p} - {c}) * ({p} - {c}))" for p, c in zip(args[:half], args[half:], strict=True)
-            )
-            return f"sqrt({terms})"
-        if e.name == "norminf":
-            args = [f"abs({a})" for a in args]
-        sign = "-" if e.name in ("min",) else "+"
-        acc = args[0]
-        for nxt in args[1:]:  # min(a,b) = (a + b - |a - b|)/2, max with +
-            acc = f"((({acc}) + ({nxt}) {sign} abs(({acc}) - ({nxt}))) / 2)"
-        return acc
+        return FUNCTIONS[e.name].rtamt([rtamt_expr(a) for a in e.args])
     raise TypeError(f"not an expression: {e!r}")
 
 

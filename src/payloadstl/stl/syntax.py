@@ -16,8 +16,11 @@ unbounded window.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
-from typing import ClassVar
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, replace
+from typing import ClassVar, TypeVar
+
+from payloadstl.stl.functions import FUNCTIONS
 
 
 def _cached_hash(self: object) -> int:
@@ -44,29 +47,51 @@ def format_number(value: float) -> str:
 
 # --------------------------------------------------------------------------- expressions
 
-#: Functions allowed in predicates, with their arity (``None``: variadic, see checks).
-FUNCTIONS: dict[str, str] = {
-    "abs": "one argument",
-    "sqrt": "one argument",
-    "min": "two or more arguments",
-    "max": "two or more arguments",
-    "dist": "an even number of arguments (point coordinates, then the centre)",
-    "norminf": "one or more arguments",
-}
+N = TypeVar("N", "Formula", "Expr")
+R = TypeVar("R")
+
+
+def _map_fields(node: N, kind: type, fn: Callable[[N], N]) -> N:
+    changes: dict[str, object] = {}
+    for f in fields(node):  # type: ignore[arg-type]
+        v = getattr(node, f.name)
+        if isinstance(v, kind):
+            changes[f.name] = fn(v)  # type: ignore[arg-type]
+        elif isinstance(v, tuple) and v and all(isinstance(x, kind) for x in v):
+            changes[f.name] = tuple(fn(x) for x in v)
+    return replace(node, **changes) if changes else node  # type: ignore[type-var]
+
+
+def fold(node: N, fn: Callable[[N, list[R]], R]) -> R:
+    """Bottom-up fold: ``fn(node, [fold(c, fn) for c in node.children()])``.
+
+    Works for formulas (over subformulas) and expressions (over subexpressions), e.g.
+    the depth of a formula is ``fold(f, lambda n, ds: 1 + max(ds, default=0))``.
+    """
+    return fn(node, [fold(c, fn) for c in node.children()])
 
 
 def _arity_ok(name: str, n: int) -> bool:
-    if name in ("abs", "sqrt"):
-        return n == 1
-    if name in ("min", "max"):
-        return n >= 2
-    if name == "dist":
-        return n >= 2 and n % 2 == 0
-    return n >= 1  # norminf
+    return FUNCTIONS[name].arity_ok(n)
 
 
 class Expr:
     """Base class of arithmetic expressions over trace signals."""
+
+    def children(self) -> tuple[Expr, ...]:
+        """Direct subexpressions."""
+        out: list[Expr] = []
+        for f in fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            if isinstance(v, Expr):
+                out.append(v)
+            elif isinstance(v, tuple):
+                out.extend(x for x in v if isinstance(x, Expr))
+        return tuple(out)
+
+    def map_children(self, fn: Callable[[Expr], Expr]) -> Expr:
+        """A copy with every direct subexpression ``c`` replaced by ``fn(c)``."""
+        return _map_fields(self, Expr, fn)
 
     precedence: ClassVar[int] = 4
 
@@ -171,7 +196,7 @@ class Call(Expr):
         if self.name not in FUNCTIONS:
             raise ValueError(f"unknown function {self.name!r}")
         if not _arity_ok(self.name, len(self.args)):
-            raise ValueError(f"{self.name} takes {FUNCTIONS[self.name]}, got {len(self.args)}")
+            raise ValueError(f"{self.name} takes {FUNCTIONS[self.name].arity}, got {len(self.args)}")
 
     def __str__(self) -> str:
         return f"{self.name}({', '.join(str(a) for a in self.args)})"
@@ -241,6 +266,10 @@ class Formula:
     def children(self) -> tuple[Formula, ...]:
         """Direct subformulas."""
         return ()
+
+    def map_children(self, fn: Callable[[Formula], Formula]) -> Formula:
+        """A copy with every direct subformula ``c`` replaced by ``fn(c)``."""
+        return _map_fields(self, Formula, fn)
 
     def _child(self, child: Formula, min_prec: int) -> str:
         text = str(child)

@@ -88,7 +88,7 @@ class Trace(Mapping[str, np.ndarray]):
     @classmethod
     def coerce(cls, trace: Mapping[str, object]) -> Trace:
         """Return ``trace`` as a :class:`Trace` (validating a plain mapping)."""
-        return trace if isinstance(trace, Trace) else cls(dict(trace))
+        return trace if isinstance(trace, Trace) else cls(dict(trace))  # type: ignore[arg-type]
 
     @classmethod
     def from_csv(cls, path: str | Path) -> Trace:
@@ -150,6 +150,8 @@ class Trace(Mapping[str, np.ndarray]):
                         ) from None
                     if not math.isfinite(value):
                         raise TraceError(f"{path}:{line}: column {name!r}: value is {cell!r}")
+            if arr is None:  # pragma: no cover - a bad cell was reported above
+                raise TraceError(f"{path}: column {name!r} is not numeric")
             cols[name] = arr
         t = cols["t"]
         steps = np.diff(t)

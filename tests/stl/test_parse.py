@@ -250,3 +250,36 @@ def test_deep_nesting_is_an_error_not_a_crash():
     with pytest.raises(SpecError):
         parse("(" * 2000 + "x <= 1" + ")" * 2000)
     assert parse("not " * 50 + "x <= 1") is not None
+
+
+def test_generic_fold_and_map_children():
+    from payloadstl.stl.syntax import Const, Predicate, fold
+
+    f = parse("always[0:5](x <= 1 and eventually[1:2](y >= 2)) or not z < 3")
+    assert fold(f, lambda n, ds: 1 + max(ds, default=0)) == 5
+    assert f.map_children(lambda c: c) == f
+
+    def shift(e):  # every constant + 1, through expressions
+        e = e.map_children(shift)
+        return Const(e.value + 1) if isinstance(e, Const) else e
+
+    def bump(g):
+        g = g.map_children(bump)
+        return Predicate(shift(g.lhs), g.op, shift(g.rhs)) if isinstance(g, Predicate) else g
+
+    assert str(bump(f)) == str(parse("always[0:5](x <= 2 and eventually[1:2](y >= 3)) or not z < 4"))
+    assert fold(parse("dist(x, y, z, 1, 2, 3) <= 1").lhs, lambda n, cs: 1 + sum(cs)) == 7
+
+
+def test_function_table_is_the_one_source():
+    from payloadstl.stl.functions import FUNCTIONS
+    from payloadstl.stl.rtamt_bridge import rtamt_expr
+
+    for name, fn in FUNCTIONS.items():
+        args = ", ".join(["x", "y"] if fn.arity_ok(2) else ["x"])
+        e = parse(f"{name}({args}) <= 1").lhs
+        assert rtamt_expr(e)  # every function translates
+        bad = next((n for n in (1, 2, 3) if not fn.arity_ok(n)), None)
+        if bad is not None:  # the parser's message is the table's arity text
+            with pytest.raises(SpecError, match=fn.arity.split()[0]):
+                parse(f"{name}({', '.join(['x'] * bad)}) <= 1")
