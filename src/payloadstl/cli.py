@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -18,8 +19,11 @@ from payloadstl import __version__
 from payloadstl.errors import BackendUnavailable, PayloadSTLError, SpecError
 from payloadstl.sim.backend import BACKENDS
 
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
+EXIT_OK = 0  # ran (a violated spec included) and the run folder is written
+EXIT_BAD_INPUT = 2  # bad input: one line on stderr, nothing flown or nothing changed
+EXIT_DIVERGED = 3  # the flight stopped as diverged; its partial trace is written
+EXIT_SIGINT = 130  # stopped by Ctrl-C; the partial trace is written
+EXIT_SIGTERM = 143  # stopped by SIGTERM; the partial trace is written
 
 
 def _read_spec(value: str) -> tuple[str, str]:
@@ -30,6 +34,8 @@ def _read_spec(value: str) -> tuple[str, str]:
             return path.read_text(encoding="utf-8"), str(path)
         except OSError as exc:
             raise SpecError(f"cannot read spec file {path}: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise SpecError(f"spec file {path} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     return value, ""
 
 
@@ -99,23 +105,61 @@ class _Progress:
             sys.stderr.write("\n")
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that a flight stops cleanly with its partial trace."""
+
+    what = "terminated (SIGTERM)"
+
+
+class _Signals:
+    """SIGINT/SIGTERM handling for a run: interrupt the flight, but never the writing of its folder."""
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self.deferring = False
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: object) -> None:
+        self.received = self.received or signum
+        if self.deferring:
+            return  # remembered; the run folder is finished first
+        raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+    def __enter__(self) -> _Signals:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+    def exit_code(self) -> int | None:
+        if self.received is None:
+            return None
+        return EXIT_SIGTERM if self.received == signal.SIGTERM else EXIT_SIGINT
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from datetime import UTC, datetime
 
-    from payloadstl.flight import backend_for, fly
+    from payloadstl.flight import FlightStatus, backend_for, fly
     from payloadstl.report import write_run
+    from payloadstl.report.output import check_output, safe_run_name
     from payloadstl.scenario import load_scenario
 
     overrides = list(args.set or [])
     if args.seed is not None:
         overrides.append(f"seed={args.seed}")
     sc = load_scenario(args.scenario, overrides)
+    stamp = f"{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
+    out = Path(args.out) if args.out else Path("runs") / f"{safe_run_name(sc.name)}-{stamp}"
+    check_output(out, args.force)  # before a flight is spent on it
     if args.video:
         from payloadstl.report.video import prepare_gl
 
         prepare_gl()
     backend = backend_for(sc, args.backend)
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
     recorder = None
     if args.video:
         if not backend.renders:
@@ -124,18 +168,27 @@ def cmd_run(args: argparse.Namespace) -> int:
             )
         from payloadstl.report.video import VideoRecorder
 
-        out.parent.mkdir(parents=True, exist_ok=True)
         recorder = VideoRecorder(backend, out.parent / f".{out.name}.video.mp4", fps=args.fps)
         backend.frame_hook = recorder
     progress = _Progress(f"{sc.name} ({backend.name})", sys.stderr.isatty() and not args.quiet)
-    try:
-        flight = fly(sc, backend=backend, progress=progress)
-    finally:
-        if recorder is not None:
-            recorder.close()
-    path, summary = write_run(
-        flight, out, figures=not args.no_figures, video=recorder.path if recorder else None
-    )
+    with _Signals() as signals:
+        try:
+            flight = fly(sc, backend=backend, progress=progress)
+        finally:
+            signals.deferring = True
+            if recorder is not None:
+                recorder.close()
+        try:
+            path, summary = write_run(
+                flight,
+                out,
+                figures=not args.no_figures,
+                video=recorder.path if recorder else None,
+                force=args.force,
+            )
+        finally:
+            if recorder is not None:
+                recorder.path.unlink(missing_ok=True)  # moved into the run folder unless writing failed
     verdict = "SATISFIED" if summary.satisfied else "VIOLATED"
     print(
         f"{sc.name} on {summary.backend}: {verdict}, robustness {summary.robustness:+.3f} m; "
@@ -143,9 +196,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"{summary.real_time_factor or 0.0:.1f}x real time"
     )
     if not flight.completed:
-        print(f"warning: {flight.reason}; the partial trace is in {path}", file=sys.stderr)
+        print(
+            f"warning: {flight.reason}; the partial trace is in {path}",
+            file=sys.stderr,
+        )
     print(f"report: {path / 'report.html'}")
-    return EXIT_OK
+    code = signals.exit_code()
+    if code is not None:
+        return code
+    return EXIT_DIVERGED if flight.status in (FlightStatus.DIVERGED, FlightStatus.ERROR) else EXIT_OK
 
 
 def _fmt_opt(value: float | None) -> str:
@@ -185,8 +244,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
         no_figures=False,
         video=False,
         fps=10.0,
+        force=True,  # the demo replaces its own earlier run (never a folder it did not write)
     )
     return cmd_run(ns)
+
+
+def _fps(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 1.0 <= value <= 120.0:
+        raise argparse.ArgumentTypeError(f"must be between 1 and 120 frames per second, got {text}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -226,7 +296,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--video", action="store_true", help="render video.mp4 offscreen (MuJoCo backend)")
-    p.add_argument("--fps", type=float, default=10.0, help="video frame rate (default 10)")
+    p.add_argument("--fps", type=_fps, default=10.0, help="video frame rate, 1-120 (default 10)")
+    p.add_argument("--force", action="store_true", help="replace an earlier run folder at --out")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("show", help="print a scenario fully resolved (every key, defaults included) as TOML")
@@ -258,9 +329,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PayloadSTLError as exc:
         print(f"payloadstl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print("payloadstl: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_SIGTERM if isinstance(exc, Terminated) else EXIT_SIGINT
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -11,6 +11,7 @@ mission) stops the run with its reason; the partial trace is kept.
 from __future__ import annotations
 
 import enum
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -22,16 +23,18 @@ from payloadstl.barriers.synthesis import CompiledBarrier, TermPlan, compile_spe
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.hocbf_qp import HOCBFQP, acceleration_limit
 from payloadstl.control.mission import MissionController
+from payloadstl.errors import PayloadSTLError
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
 from payloadstl.sim.options import SceneObject
 from payloadstl.stl import Trace
 
-#: Columns of trace.csv before the per-UAV ones.
+#: Columns of trace.csv before the per-UAV ones. ``b_active`` is 1 when a barrier term is
+#: active; when it is 0 there is no constraint and ``b``, ``psi1`` are written as 0.
 TRACE_COLUMNS = (
     "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw",
-    "b", "psi1", "qp_status", "slack", "ax_cmd", "ay_cmd", "az_cmd", "solve_us", "step_us",
+    "b", "psi1", "qp_status", "slack", "ax_cmd", "ay_cmd", "az_cmd", "solve_us", "step_us", "b_active",
 )  # fmt: skip
 
 #: Columns of the estimate (when the backend has sensors), after the per-UAV ones.
@@ -40,6 +43,10 @@ ESTIMATE_COLUMNS = (
 )  # fmt: skip
 
 Progress = Callable[[float, float], None]
+
+
+class FlightError(PayloadSTLError):
+    """A flight that ended before its first control step (nothing to record)."""
 
 
 class FlightStatus(enum.Enum):
@@ -97,6 +104,67 @@ class Flight:
         return self.compiled.plans
 
 
+@dataclass(frozen=True)
+class Limits:
+    """When a flight stops as diverged (world frame, m; angles as cosines)."""
+
+    max_distance: float
+    floor_z: float
+    walls: tuple[tuple[tuple[float, float, float], float, str], ...]  # (normal, offset + margin, text)
+    min_cos_tilt: float
+    min_cos_uav_tilt: float
+
+    def violation(self, state: PayloadState) -> str | None:
+        """Why ``state`` counts as diverged, or None."""
+        p = state.position
+        x, y, z = float(p[0]), float(p[1]), float(p[2])
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(state.velocity))):
+            return "the state is not finite"
+        dist = math.sqrt(x * x + y * y + z * z)
+        if dist > self.max_distance:
+            return f"the payload is {dist:.1f} m from the origin (limit {self.max_distance:g} m)"
+        if z < self.floor_z:
+            return f"the payload fell below the ground (z = {z:.2f} m, limit {self.floor_z:g} m)"
+        for (nx, ny, nz), bound, text in self.walls:
+            if nx * x + ny * y + nz * z > bound:
+                return f"the payload left the safe region {text} by more than the margin"
+        if float(state.rotation[2, 2]) < self.min_cos_tilt:
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(state.rotation[2, 2])))))
+            return f"the payload tilted {tilt:.0f} deg"
+        uav_cos = float(np.min(state.uav_rotations[:, 2, 2]))
+        if uav_cos < self.min_cos_uav_tilt:
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, uav_cos))))
+            return f"a UAV tilted {tilt:.0f} deg"
+        return None
+
+
+def limits_of(sc: Scenario) -> Limits:
+    """The divergence limits of a scenario (``[run]``, defaults derived from the mission)."""
+    run = sc.run
+    points = [np.asarray(sc.initial.position, dtype=float)]
+    reach = [0.0]
+    walls = []
+    if sc.fragment is not None:
+        for ball in sc.fragment.waypoints():
+            points.append(np.asarray(ball.center))
+            reach.append(ball.radius)
+        for h in sc.fragment.safe_halfspaces():
+            walls.append((h.normal, h.offset + run.outside_safe_set, h.text))
+    for term in sc.gamma.terms if sc.gamma.mode == "explicit" else ():
+        points.append(np.asarray(term.center))
+        reach.append(0.0)
+    extent = max(float(np.linalg.norm(p)) + r for p, r in zip(points, reach, strict=True))
+    distance = run.divergence_distance or extent + 50.0
+    floor = min(0.0, float(sc.initial.position[2])) - run.below_ground
+    return Limits(
+        distance,
+        floor,
+        tuple(walls),
+        math.cos(math.radians(run.max_tilt_deg)),
+        math.cos(math.radians(run.max_uav_tilt_deg)),
+    )
+
+
 def flight_accel_limit(sc: Scenario) -> float:
     """The acceleration box of a scenario, m/s^2 (given, or derived from the rotor limits)."""
     params = sc.params
@@ -148,45 +216,66 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
     rate = sc.controller.rate_hz
     dt = 1.0 / rate
     n_steps = round(sc.duration * rate) + 1
-    limit = sc.run.divergence_distance
+    limits = limits_of(sc)
     rows: list[list[float]] = []
     est_rows: list[list[float]] = []
     thrusts: list[np.ndarray] = []
     status, reason = FlightStatus.COMPLETED, "completed"
     t_wall = time.perf_counter()
     next_report = 0.0
-    for k in range(n_steps):
-        t = k * dt
-        truth = obs.truth
-        cmd, rec, _ = controller.step(t, obs.estimate)
-        roll, pitch, yaw = truth.euler
-        p, v = truth.position, truth.velocity
-        rows.append([
-            t, p[0], p[1], p[2], v[0], v[1], v[2], roll, pitch, yaw,
-            rec.b, rec.psi1, rec.status, rec.slack, rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us,
-        ])  # fmt: skip
-        thrusts.append(obs.rotor_thrusts.sum(axis=1))
-        if obs.estimate is not obs.truth:
+    t = 0.0
+    try:
+        for k in range(n_steps):
+            t = k * dt
+            truth = obs.truth
+            why = limits.violation(truth)
+            if why is not None and not np.all(np.isfinite(truth.position)):
+                status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}"
+                break  # a non-finite state is not recorded: the trace keeps every finite row
             est = obs.estimate
-            er, ep, ey = est.euler
-            est_rows.append([*est.position.tolist(), *est.velocity.tolist(), er, ep, ey])
-        if not np.all(np.isfinite(p)) or float(np.linalg.norm(p)) > limit:
-            status = FlightStatus.DIVERGED
-            reason = (
-                f"stopped at t = {t:.2f} s: the payload diverged (position {np.round(p, 2).tolist()} m, "
-                f"beyond {limit:g} m or not finite)"
-            )
-            break
-        if k == n_steps - 1:
-            break
-        try:
-            obs = backend.step(cmd, dt)
-        except FloatingPointError as exc:
-            status, reason = FlightStatus.DIVERGED, f"stopped at t = {t:.2f} s: {exc}"
-            break
-        if progress is not None and t >= next_report:
-            progress(t, sc.duration)
-            next_report += 1.0
+            est_row: list[float] = []
+            if est is not truth:
+                er, ep, ey = est.euler
+                est_row = [*est.position.tolist(), *est.velocity.tolist(), er, ep, ey]
+                if not all(math.isfinite(c) for c in est_row):
+                    status, reason = (
+                        FlightStatus.DIVERGED,
+                        f"stopped at t = {t:.2f} s: the estimate is not finite",
+                    )
+                    break
+            cmd, rec, _ = controller.step(t, est)
+            roll, pitch, yaw = truth.euler
+            p, v = truth.position, truth.velocity
+            active = math.isfinite(rec.b)
+            rows.append([
+                t, p[0], p[1], p[2], v[0], v[1], v[2], roll, pitch, yaw,
+                rec.b if active else 0.0, rec.psi1 if active else 0.0, rec.status,
+                rec.slack if math.isfinite(rec.slack) else 0.0,
+                rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us, 1.0 if active else 0.0,
+            ])  # fmt: skip
+            thrusts.append(obs.rotor_thrusts.sum(axis=1))
+            if est_row:
+                est_rows.append(est_row)
+            if why is not None:
+                status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}"
+                break
+            if k == n_steps - 1:
+                break
+            try:
+                obs = backend.step(cmd, dt)
+            except FloatingPointError as exc:
+                status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {exc}"
+                break
+            if progress is not None and t >= next_report:
+                progress(t, sc.duration)
+                next_report += 1.0
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM turned into an interrupt by the CLI
+        what = getattr(exc, "what", "interrupted (Ctrl-C)")
+        status, reason = FlightStatus.STOPPED, f"stopped at t = {t:.2f} s: {what}"
+    n_rows = min(len(rows), len(thrusts), len(est_rows) if est_rows else len(rows))
+    del rows[n_rows:], thrusts[n_rows:], est_rows[n_rows:]  # an interrupt may cut a row short
+    if not rows:
+        raise FlightError(f"{sc.name}: {reason}; nothing was flown") from None
     wall = time.perf_counter() - t_wall
     data = np.array(rows, dtype=float)
     columns = {name: data[:, i] for i, name in enumerate(TRACE_COLUMNS)}

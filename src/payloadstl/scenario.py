@@ -43,6 +43,13 @@ class SystemSection:
     radius: float = setting(0.35, "attachment radius (preset = 'regular')", unit="m", gt=0)
     file: str = setting("", "parameter TOML (SystemParams.from_toml), relative to the scenario; '' = preset")
 
+    def __post_init__(self) -> None:
+        if self.preset == "paper" and not self.file and (self.n_uavs != 4 or self.radius != 0.35):
+            raise ScenarioError(
+                "system.n_uavs and system.radius apply to preset = 'regular'; the 'paper' preset "
+                "is Table I's four UAVs (set preset = 'regular')"
+            )
+
     def build(self, base: Path) -> SystemParams:
         """The system parameters; ``base`` is the folder ``file`` is relative to."""
         if self.file:
@@ -69,10 +76,26 @@ class SpecSection:
 
 @dataclass(frozen=True)
 class RunSection:
-    """``[run]``: when a flight is stopped."""
+    """``[run]``: when a flight is stopped as diverged (docs/controller.md, "An honest end")."""
 
     divergence_distance: float = setting(
-        1000.0, "stop as diverged when the payload is this far from the origin", unit="m", gt=0
+        0.0,
+        "stop when the payload is this far from the origin",
+        unit="m",
+        gt=0,
+        zero_means="50 m beyond the farthest point of the mission (start, waypoints, explicit centres)",
+    )
+    below_ground: float = setting(
+        1.0, "stop when the payload is this far below the ground (z = 0) or its start", unit="m", gt=0
+    )
+    outside_safe_set: float = setting(
+        1.0, "stop when the payload is this far outside a wall of the spec's safe region", unit="m", gt=0
+    )
+    max_tilt_deg: float = setting(
+        60.0, "stop when the payload tilts more than this", unit="deg", gt=0, le=180
+    )
+    max_uav_tilt_deg: float = setting(
+        90.0, "stop when a UAV tilts more than this (90: no lift left)", unit="deg", gt=0, le=180
     )
 
 
@@ -86,7 +109,7 @@ class Scenario:
 
     name: str = setting("", "scenario name (default: the file name)")
     description: str = setting("", "one line for payloadstl list")
-    duration: float = setting(90.0, "mission length", unit="s", gt=0)
+    duration: float = setting(90.0, "mission length", unit="s", gt=0, le=86400)
     seed: int = setting(0, "random seed (sensor noise, wind)", ge=0)
     system: SystemSection = setting(default_factory=SystemSection)
     initial: InitialSection = setting(default_factory=InitialSection)
@@ -98,6 +121,9 @@ class Scenario:
     air: AirOptions = setting(default_factory=AirOptions)
     run: RunSection = setting(default_factory=RunSection)
     source: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        check_timing(self.controller.rate_hz, self.backend.dt, self.duration)
 
     @functools.cached_property
     def params(self) -> SystemParams:
@@ -135,6 +161,31 @@ class Scenario:
         return None
 
 
+def check_timing(rate_hz: float, dt: float, duration: float) -> None:
+    """Time is exact: the physics step divides the control period, with a step inside it.
+
+    Raises :class:`ScenarioError` with the nearest valid values otherwise.
+    """
+    period = 1.0 / rate_hz
+    ratio = period / dt
+    k = round(ratio)
+    if k < 1:
+        raise ScenarioError(
+            f"backend.dt = {dt:g} s is longer than the control period 1/rate_hz = {period:g} s "
+            f"(use backend.dt <= {period:g} s)"
+        )
+    if abs(ratio - k) > 1e-9 * ratio:
+        lo, hi = max(1, int(ratio)), int(ratio) + 1
+        raise ScenarioError(
+            f"backend.dt = {dt:g} s does not divide the control period 1/rate_hz = {period:g} s "
+            f"({ratio:.4g} steps), which would stretch simulated time against trace time: use "
+            f"backend.dt = {period / hi:.6g} or {period / lo:.6g} s, or controller.rate_hz = "
+            f"{1.0 / (lo * dt):.6g} or {1.0 / (hi * dt):.6g} Hz"
+        )
+    if duration < period:
+        raise ScenarioError(f"duration = {duration:g} s is shorter than one control period ({period:g} s)")
+
+
 def scenario_dir() -> Path:
     """Folder of the shipped scenarios."""
     return Path(str(resources.files("payloadstl").joinpath("scenarios")))
@@ -146,7 +197,7 @@ def list_scenarios() -> list[tuple[str, str]]:
     for path in sorted(scenario_dir().glob("*.toml")):
         try:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except tomllib.TOMLDecodeError:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError):
             continue
         out.append((path.stem, str(data.get("description", ""))))
     return out
@@ -170,6 +221,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     """``"controller.k1=3"`` -> (["controller", "k1"], 3); values in TOML syntax or bare strings."""
     if "=" not in text:
         raise ScenarioError(f"--set {text!r}: expected key=value")
+    if "\n" in text or "\r" in text:
+        raise ScenarioError(f"--set {text.splitlines()[0]!r}...: a value must be on one line")
     key, value = text.split("=", 1)
     parts = [p.strip() for p in key.strip().split(".") if p.strip()]
     if not parts:
@@ -197,9 +250,15 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario {path}: {exc.strerror}") from None
     data = copy.deepcopy(raw)
+    overridden = set()
     for override in overrides:
         parts, value = parse_override(override)
+        overridden.add(".".join(parts))
         node = data
         for p in parts[:-1]:
             node = node.setdefault(p, {})
@@ -208,7 +267,7 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()
         node[parts[-1]] = value
     where = str(path)
     data.setdefault("name", path.stem)
-    sc: Scenario = load_section(Scenario, data, Source(where, text))
+    sc: Scenario = load_section(Scenario, data, Source(where, text, frozenset(overridden)))
     object.__setattr__(sc, "source", where)
     _ = sc.params, sc.formula  # validate now: errors name the file
     if sc.fragment is not None:

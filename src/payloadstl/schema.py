@@ -92,6 +92,7 @@ class Source:
 
     name: str
     text: str = ""
+    overridden: frozenset[str] = frozenset()  # "section.key" set on the command line
 
     def line_of(self, section: str, key: str) -> int | None:
         """Line number (1-based) of ``key`` in ``[section]`` ("" is the top level), if found."""
@@ -110,6 +111,8 @@ class Source:
         return None
 
     def where(self, section: str, key: str) -> str:
+        if _full(section, key) in self.overridden:
+            return f"{self.name} (--set {_full(section, key)})"
         line = self.line_of(section, key)
         return f"{self.name}:{line}" if line else self.name
 
@@ -187,12 +190,12 @@ def _check_range(value: Any, tp: Any, s: Setting, full: str, where: str) -> None
         unit = f" {s.unit}" if s.unit else ""
         zero = f" (or 0: {s.zero_means})" if s.zero_means else ""
         if s.gt is not None and not v > s.gt:
-            what = "positive" if s.gt == 0 else f"above {s.gt:g}{unit}"
+            what = "positive" if s.gt == 0 else f"> {s.gt:g}{unit}"
             raise ScenarioError(f"{where}: {full} must be {what}{zero}, got {value!r}")
         if s.ge is not None and not v >= s.ge:
-            raise ScenarioError(f"{where}: {full} must be at least {s.ge:g}{unit}{zero}, got {value!r}")
+            raise ScenarioError(f"{where}: {full} must be >= {s.ge:g}{unit}{zero}, got {value!r}")
         if s.le is not None and not v <= s.le:
-            raise ScenarioError(f"{where}: {full} must be at most {s.le:g}{unit}, got {value!r}")
+            raise ScenarioError(f"{where}: {full} must be <= {s.le:g}{unit}, got {value!r}")
 
 
 def load_section(cls: type, table: Mapping[str, Any], source: Source, section: str = "") -> Any:

@@ -35,10 +35,15 @@ def test_violated_spec_still_exits_zero(capsys):
     assert data["satisfied"] is False and data["robustness"] < 0
 
 
-def test_infinite_robustness_is_null_in_json(capsys):
+def test_infinite_robustness_keeps_its_sign_in_json(capsys):
     assert main(["check", "--spec", "always[100:200](z <= 2)", "--trace", TRACE, "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert data["robustness"] is None and data["satisfied"] is True
+    assert data["robustness"] == "inf" and data["satisfied"] is True
+    assert main(["check", "--spec", "eventually[100:200](z <= 2)", "--trace", TRACE, "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["robustness"] == "-inf" and data["satisfied"] is False
+    assert main(["check", "--spec", "eventually[100:200](z <= 2)", "--trace", TRACE]) == 0
+    assert "-inf  VIOLATED" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(

@@ -11,7 +11,7 @@ import pytest
 from payloadstl.barriers import BallTerm, CompositeBarrier, Constant, SmoothStep
 from payloadstl.cli import main
 from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, acceleration_limit, hocbf_row
-from payloadstl.errors import ScenarioError
+from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.flight import TRACE_COLUMNS, fly
 from payloadstl.report import write_run
 from payloadstl.report.output import load_run, rebuild_report
@@ -206,7 +206,9 @@ def test_run_folder_schema(tmp_path):
     )
     assert not list(tmp_path.glob(".toy.*"))  # no temporary folder left behind
     # rewrite in place, and rebuild the report
-    write_run(result, out, figures=False)
+    with pytest.raises(PayloadSTLError, match="pass --force"):
+        write_run(result, out, figures=False)
+    write_run(result, out, figures=False, force=True)
     assert rebuild_report(out).name == "report.html"
 
 

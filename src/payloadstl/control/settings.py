@@ -17,22 +17,22 @@ _N = NominalOptions
 class ControllerSection:
     """``[controller]``: the 50 Hz mission controller (docs/controller.md)."""
 
-    rate_hz: float = setting(50.0, "control rate (zero-order hold between steps)", unit="Hz", gt=0)
+    rate_hz: float = setting(50.0, "control rate (zero-order hold between steps)", unit="Hz", ge=1, le=1000)
     alpha: str = setting(_H.alpha, "class-K functions alpha_1, alpha_2", choices=CLASS_K.names)
     k1: float = setting(_H.k1, "gain of alpha_1 (linear alpha)", unit="1/s", gt=0)
     k2: float = setting(_H.k2, "gain of alpha_2 (linear alpha)", unit="1/s", gt=0)
-    margin: float = setting(_H.margin, "delta, the HOCBF constraint margin", unit="m/s^2")
+    margin: float = setting(_H.margin, "delta, the HOCBF constraint margin", unit="m/s^2", ge=0)
     slack_weight: float = setting(_H.slack_weight, "rho, weight of the squared slack", gt=0)
     mixed_terms: bool = setting(_H.mixed_terms, "keep 2 r' . grad b_t (false drops it, as the paper's H)")
     nominal: str = setting(_N.kind, "nominal acceleration the QP stays closest to", choices=NOMINALS.names)
-    kp: float = setting(_N.kp, "PD nominal: position gain", unit="1/s^2")
-    kd: float = setting(_N.kd, "damped and PD nominal: velocity gain", unit="1/s")
+    kp: float = setting(_N.kp, "PD nominal: position gain", unit="1/s^2", ge=0)
+    kd: float = setting(_N.kd, "damped and PD nominal: velocity gain", unit="1/s", ge=0)
     max_nominal_accel: float = setting(_N.max_accel, "cap on the PD nominal's pull", unit="m/s^2", gt=0)
     allocation: str = setting("6dof", "payload acceleration -> UAV forces", choices=ALLOCATIONS.names)
     accel_limit: float = setting(
         0.0, "box on each component of v", unit="m/s^2", gt=0, zero_means="derived from the rotor limits"
     )
-    authority: float = setting(0.6, "share of the total thrust the acceleration box may use", gt=0)
+    authority: float = setting(0.6, "share of the total thrust the acceleration box may use", gt=0, le=1)
 
     def hocbf(self) -> HOCBFOptions:
         """The QP's constraint and cost settings."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import html
 import json
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -20,17 +21,78 @@ if TYPE_CHECKING:
     from payloadstl.flight import Flight
 
 
-def write_run(
-    flight: Flight, out_dir: str | Path, figures: bool = True, video: Path | None = None
-) -> tuple[Path, RunSummary]:
-    """Write the run folder atomically; returns its path.
+#: Every file a run folder may hold; a folder with anything else is not replaced.
+RUN_FILES = frozenset(
+    {"trace.csv", "summary.json", "report.html", "trajectory.png", "barrier.png", "path3d.png", "video.mp4"}
+)
 
-    The folder is built under a temporary name beside ``out_dir`` and renamed into place,
-    so a crash never leaves half a run; an existing ``out_dir`` is replaced. Returns the
-    folder and the summary written into it.
+
+class OutputError(PayloadSTLError):
+    """An output location that would lose a user's data, or that cannot be written."""
+
+
+def is_run_folder(path: Path) -> bool:
+    """True for a folder written by :func:`write_run` (summary.json, trace.csv, only run files)."""
+    if not path.is_dir() or path.is_symlink():
+        return False
+    names = {p.name for p in path.iterdir()}
+    return {"summary.json", "trace.csv"} <= names and names <= RUN_FILES
+
+
+def safe_run_name(name: str) -> str:
+    """A scenario name made safe as a folder name: ``../../x`` -> ``x`` (letters, digits, ``._-``)."""
+    cleaned = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._")
+    return cleaned[:80] or "run"
+
+
+def check_output(out_dir: str | Path, force: bool = False) -> Path:
+    """Refuse an output location that would replace what payloadstl did not write.
+
+    Allowed: a new path, an empty folder, or (with ``force``) an earlier run folder. The
+    parent folder is created and checked writable now, before a flight is spent on it.
+
+    Raises
+    ------
+    OutputError
+        For an existing file, a non-empty folder that is not a run folder, an earlier run
+        without ``force``, or a location that cannot be written.
     """
     out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise OutputError(
+            f"--out {out}: a file of that name exists; choose another folder (nothing was changed)"
+        )
+    if out.is_dir() and any(out.iterdir()):
+        if not is_run_folder(out):
+            raise OutputError(
+                f"--out {out}: the folder is not empty and is not a payloadstl run folder; "
+                "choose a new or empty folder (nothing was changed)"
+            )
+        if not force:
+            raise OutputError(f"--out {out}: holds an earlier run; pass --force to replace it")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        probe = Path(tempfile.mkdtemp(prefix=f".{out.name}.probe.", dir=out.parent))
+        probe.rmdir()
+    except OSError as exc:
+        raise OutputError(f"--out {out}: cannot write in {out.parent} ({exc.strerror})") from None
+    return out
+
+
+def write_run(
+    flight: Flight,
+    out_dir: str | Path,
+    figures: bool = True,
+    video: Path | None = None,
+    force: bool = False,
+) -> tuple[Path, RunSummary]:
+    """Write the run folder atomically; returns its path and the summary written into it.
+
+    The folder is built under a temporary name beside ``out_dir`` and renamed into place,
+    so a crash or a signal never leaves half a run or a temporary folder. ``out_dir``
+    must pass :func:`check_output`: an earlier run folder is replaced only with ``force``.
+    """
+    out = check_output(out_dir, force)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     umask = os.umask(0)
     os.umask(umask)
@@ -46,14 +108,23 @@ def write_run(
         if video is not None and Path(video).is_file():
             os.replace(video, tmp / "video.mp4")
         write_report(tmp, summary)
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            if old.exists():
-                shutil.rmtree(old)
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
+        if out.is_dir() and any(out.iterdir()):  # an earlier run folder (check_output: with force)
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
+            os.replace(out, old / "run")
+            try:
+                os.replace(tmp, out)
+            except BaseException:
+                os.replace(old / "run", out)  # put the earlier run back
+                old.rmdir()
+                raise
+            for f in (old / "run").iterdir():
+                if f.name in RUN_FILES:  # is_run_folder: nothing else is in it
+                    f.unlink()
+            (old / "run").rmdir()
+            old.rmdir()
         else:
+            if out.is_dir():
+                out.rmdir()  # empty: replaced by the new run
             os.replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

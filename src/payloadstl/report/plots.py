@@ -87,7 +87,8 @@ def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary
     names.append("trajectory.png")
     # barrier (paper Fig. 4)
     fig, ax = plt.subplots(figsize=(7, 3.4), dpi=110)
-    b = np.where(np.isfinite(trace["b"]), trace["b"], np.nan)
+    active = trace["b_active"] > 0 if "b_active" in trace else np.isfinite(trace["b"])
+    b = np.where(active, trace["b"], np.nan)  # no line where no term is active
     ax.plot(t, b, lw=1.2, color="tab:purple", label="b(x, t)")
     ax.axhline(0.0, color="k", lw=0.6)
     infeasible = trace["slack"] > 1e-6

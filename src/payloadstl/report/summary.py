@@ -148,8 +148,12 @@ class RunSummary:
 
 
 def _float_or_inf(v: Any) -> float:
-    """JSON robustness back to a float (null was an infinite value)."""
-    return math.inf if v is None else float(v)
+    """JSON robustness back to a float: a number, or "inf"/"-inf" (null, from versions <= 0.1, was +inf)."""
+    if v is None:
+        return math.inf
+    if isinstance(v, bool) or not isinstance(v, int | float | str):
+        raise ValueError(f"robustness must be a number or 'inf'/'-inf', got {v!r}")
+    return float(v)
 
 
 def _waypoints(plans: tuple[TermPlan, ...]) -> tuple[Waypoint, ...]:
@@ -192,7 +196,8 @@ def summarise(flight: Flight) -> RunSummary:
     tr = flight.trace
     checked = check(sc.formula, tr)
     slack = tr["slack"]
-    finite_b = tr["b"][np.isfinite(tr["b"])]
+    active = tr["b_active"] > 0 if "b_active" in tr else np.isfinite(tr["b"])
+    finite_b = tr["b"][active]
     sim_time = float(tr["t"][-1] - tr["t"][0]) if tr["t"].size > 1 else 0.0
     solve = tr["solve_us"]
     c = sc.controller

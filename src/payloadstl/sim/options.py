@@ -16,7 +16,7 @@ class BackendSection:
     """``[backend]``: which simulator, its physics step and rotor model."""
 
     name: str = setting("analytic", "simulator", choices=BACKENDS.names)
-    dt: float = setting(1e-3, "physics step (RK4)", unit="s", gt=0)
+    dt: float = setting(1e-3, "physics step (RK4), divides the control period", unit="s", ge=1e-5, le=0.02)
     rotor_lag: bool = setting(True, "rotor-speed lag (RotorS time constants)")
 
 

@@ -33,7 +33,7 @@ class CheckResult:
     t_end: float
 
     def to_json(self) -> dict[str, object]:
-        """JSON-ready dict; an infinite robustness (empty window) is written as null."""
+        """JSON-ready dict; an infinite robustness (empty window) is the string "inf" or "-inf"."""
         return {
             "spec": self.spec,
             "robustness": json_float(self.robustness),
@@ -48,9 +48,15 @@ class CheckResult:
         }
 
 
-def json_float(value: float) -> float | None:
-    """``value`` if finite, else None (strict JSON has no infinity)."""
-    return float(value) if math.isfinite(value) else None
+def json_float(value: float) -> float | str:
+    """``value`` if finite, else ``"inf"`` / ``"-inf"`` (strict JSON has no infinity; the sign stays).
+
+    NaN (never a robustness) is written as ``"nan"``. :func:`float` reads all three back.
+    """
+    v = float(value)
+    if math.isfinite(v):
+        return v
+    return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
 
 
 def check(formula: Formula, trace: Mapping[str, object]) -> CheckResult:

@@ -50,6 +50,10 @@ from payloadstl.stl.syntax import (
 
 KEYWORDS = frozenset({"always", "eventually", "until", "and", "or", "not", "implies"})
 
+#: Deepest nesting accepted (operators inside operators, chains of + or until included);
+#: every later stage (printing, hashing, monitoring, compiling) is safe below it.
+MAX_DEPTH = 100
+
 _TOKEN_RE = re.compile(
     r"""
     (?P<ws>[ \t\r\n]+|\#[^\n]*)
@@ -119,6 +123,7 @@ class _Parser:
         self.i = 0
         self.furthest: SpecError | None = None
         self.furthest_index = -1
+        self.depth = 0
 
     # -- helpers -----------------------------------------------------------------------
     @property
@@ -135,6 +140,22 @@ class _Parser:
         if index > self.furthest_index:
             self.furthest, self.furthest_index = err, index
         return err
+
+    def enter(self) -> None:
+        """One level deeper (unary operator, parenthesis, unary minus); refuses past MAX_DEPTH."""
+        self.depth += 1
+        if self.depth > MAX_DEPTH:
+            message = f"formula nested too deeply (more than {MAX_DEPTH} levels)"
+            raise _error(self.source, self.origin, self.tok, message)
+
+    def number(self, token: Token, sign: float = 1.0) -> float:
+        """The value of a number token; refuses one beyond the float range."""
+        value = sign * float(token.text)
+        if not math.isfinite(value):
+            raise _error(
+                self.source, self.origin, token, f"number {token.text} is out of range (at most 1.8e308)"
+            )
+        return value
 
     def at(self, *texts: str) -> bool:
         t = self.tok
@@ -195,18 +216,22 @@ class _Parser:
         return left
 
     def unary(self) -> Formula:
-        if self.at("not", "!"):
-            self.i += 1
-            return Not(self.unary())
-        if self.at_temporal("always", "G"):
-            self.i += 1
-            a, b = self.interval_opt()
-            return Always(self.unary(), a, b)
-        if self.at_temporal("eventually", "F"):
-            self.i += 1
-            a, b = self.interval_opt()
-            return Eventually(self.unary(), a, b)
-        return self.primary()
+        self.enter()
+        try:
+            if self.at("not", "!"):
+                self.i += 1
+                return Not(self.unary())
+            if self.at_temporal("always", "G"):
+                self.i += 1
+                a, b = self.interval_opt()
+                return Always(self.unary(), a, b)
+            if self.at_temporal("eventually", "F"):
+                self.i += 1
+                a, b = self.interval_opt()
+                return Eventually(self.unary(), a, b)
+            return self.primary()
+        finally:
+            self.depth -= 1
 
     def primary(self) -> Formula:
         start = self.i
@@ -244,7 +269,7 @@ class _Parser:
         t = self.tok
         if t.kind == "number":
             self.i += 1
-            return float(t.text)
+            return self.number(t)
         if allow_inf and t.kind == "name" and t.text == "inf":
             self.i += 1
             return math.inf
@@ -270,9 +295,12 @@ class _Parser:
     def term(self) -> Expr:
         left = self.factor()
         while self.tok.kind == "op" and self.tok.text in ("*", "/"):
-            op = self.tok.text
+            op_tok = self.tok
             self.i += 1
-            left = BinOp(op, left, self.factor())
+            right = self.factor()
+            if op_tok.text == "/" and isinstance(right, Const) and right.value == 0.0:
+                raise _error(self.source, self.origin, op_tok, "division by the constant 0")
+            left = BinOp(op_tok.text, left, right)
         return left
 
     def factor(self) -> Expr:
@@ -280,13 +308,17 @@ class _Parser:
         if t.kind == "op" and t.text == "-":
             self.i += 1
             if self.tok.kind == "number":
-                value = -float(self.tok.text)
+                value = self.number(self.tok, -1.0)
                 self.i += 1
                 return Const(value)
-            return Neg(self.factor())
+            self.enter()
+            try:
+                return Neg(self.factor())
+            finally:
+                self.depth -= 1
         if t.kind == "number":
             self.i += 1
-            return Const(float(t.text))
+            return Const(self.number(t))
         if t.kind == "name" and t.text in FUNCTIONS and self.peek().text == "(":
             return self.call()
         if t.kind == "name" and t.text not in KEYWORDS:
@@ -294,7 +326,11 @@ class _Parser:
             return Var(t.text, (t.line, t.column))
         if t.kind == "op" and t.text == "(":
             self.i += 1
-            inner = self.arith()
+            self.enter()
+            try:
+                inner = self.arith()
+            finally:
+                self.depth -= 1
             self.expect(")", "')' to close the parenthesis")
             return inner
         raise self.fail("a number, a signal name, a function or '('")
@@ -336,9 +372,32 @@ def parse(text: str, origin: str = "") -> Formula:
     if len(tokens_probe) == 1:
         raise _error(text, origin, tokens_probe[0], "expected a formula, found end of input")
     try:
-        return _Parser(text, origin).parse()
+        formula = _Parser(text, origin).parse()
     except RecursionError:
-        raise SpecError(f"{origin or 'spec'}: formula nested too deeply") from None
+        raise SpecError(
+            f"{origin or 'spec'}: formula nested too deeply (more than {MAX_DEPTH} levels)"
+        ) from None
+    depth = tree_depth(formula)
+    if depth > MAX_DEPTH:
+        raise SpecError(
+            f"{origin or 'spec'}: formula nested too deeply ({depth} levels, at most {MAX_DEPTH}; "
+            "a long chain of '+' or 'until' nests one level per operator)"
+        )
+    return formula
+
+
+def tree_depth(node: Formula | Expr) -> int:
+    """Depth of a syntax tree (formulas and their expressions), computed without recursion."""
+    deepest = 0
+    stack: list[tuple[Formula | Expr, int]] = [(node, 1)]
+    while stack:
+        item, d = stack.pop()
+        deepest = max(deepest, d)
+        kids: tuple[Formula | Expr, ...] = item.children()
+        if isinstance(item, Predicate):
+            kids = (item.lhs, item.rhs)
+        stack.extend((k, d + 1) for k in kids)
+    return deepest
 
 
 def parse_file(path: str) -> Formula:
@@ -348,4 +407,6 @@ def parse_file(path: str) -> Formula:
             text = handle.read()
     except OSError as exc:
         raise SpecError(f"cannot read spec file {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"spec file {path} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     return parse(text, origin=str(path))

@@ -183,7 +183,10 @@ class _Evaluator:
         self.boolean = boolean
         self.t = trace.t
         self.n = trace.n_samples
-        self.tol = 1e-9 * max(1.0, float(np.max(np.abs(self.t))))
+        steps = np.diff(self.t)
+        min_step = float(steps.min()) if steps.size else 1.0
+        # window-edge tolerance: absorbs rounding in t + a, never a sizeable part of a step
+        self.tol = min(1e-9 * max(1.0, float(np.max(np.abs(self.t)))), 1e-3 * min_step)
         self.memo: dict[Formula, np.ndarray] = {}
         self.windows: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
         self.dt = self._uniform_step()
@@ -195,13 +198,19 @@ class _Evaluator:
             return 1.0
         dt = (t[-1] - t[0]) / (self.n - 1)
         grid = t[0] + dt * np.arange(self.n)
-        return float(dt) if np.max(np.abs(t - grid)) <= self.tol else None
+        # evenly sampled: every sample within a millionth of a step of the grid (relative to
+        # the step, not to the time stamps: epoch-stamped traces are judged the same)
+        rounding = 4.0 * np.finfo(float).eps * float(np.max(np.abs(t)))
+        tol = max(1e-6 * dt, rounding)
+        return float(dt) if tol < 1e-3 * dt and np.max(np.abs(t - grid)) <= tol else None
 
     def offsets(self, a: float, b: float) -> tuple[int, int]:
         """Window ``[t+a, t+b]`` as sample offsets ``[i+ka, i+kb]`` (uniform sampling)."""
         dt = float(self.dt)  # type: ignore[arg-type]  # only called for uniformly sampled traces
-        ka = math.ceil(a / dt - 1e-6)
-        kb = self.n if math.isinf(b) else math.floor(b / dt + 1e-6)
+        n = self.n
+        qa, qb = a / dt, b / dt  # windows beyond the trace are clamped: no int overflow
+        ka = n if qa > n else math.ceil(qa - 1e-6)
+        kb = n if qb > n else math.floor(qb + 1e-6)
         return ka, kb
 
     def window(self, a: float, b: float) -> tuple[np.ndarray, np.ndarray]:

@@ -103,11 +103,13 @@ class Trace(Mapping[str, np.ndarray]):
         """
         path = Path(path)
         try:
-            with path.open(newline="", encoding="utf-8") as handle:
+            with path.open(newline="", encoding="utf-8-sig") as handle:  # a BOM is not a column name
                 rows = list(csv.reader(handle))
         except OSError as exc:
             raise TraceError(f"cannot read trace {path}: {exc.strerror}") from None
-        except (UnicodeDecodeError, csv.Error) as exc:
+        except UnicodeDecodeError as exc:
+            raise TraceError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+        except csv.Error as exc:
             raise TraceError(f"{path}: not a readable CSV file ({exc})") from None
         # drop blank lines but remember file line numbers (1-based, header is line 1)
         numbered = [(i + 1, row) for i, row in enumerate(rows) if row and any(c.strip() for c in row)]
@@ -139,10 +141,14 @@ class Trace(Mapping[str, np.ndarray]):
                 arr = np.array(cells, dtype=float)
             except ValueError:
                 arr = None
+            if arr is not None and any("_" in c for c in cells):
+                arr = None  # Python's float() reads 1_000 as 1000; a CSV number has no '_'
             if arr is None or not np.all(np.isfinite(arr)):
                 for line, row in data:
                     cell = row[k].strip()
                     try:
+                        if "_" in cell:
+                            raise ValueError(cell)
                         value = float(cell)
                     except ValueError:
                         raise TraceError(
