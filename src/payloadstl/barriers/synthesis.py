@@ -236,7 +236,8 @@ def _plan(
                 f"activates at t = {t_shrink:g} s"
             )
         gamma = SmoothStep(gamma0, target, t_shrink, t_star)
-        needed = SMOOTHSTEP_MAX_ACCEL * (gamma0 - target) / (t_star - t_shrink) ** 2
+        span = t_star - t_shrink  # may be ~1e308 for a window far past the mission: no ** overflow
+        needed = SMOOTHSTEP_MAX_ACCEL * (gamma0 - target) / span / span
         if opts.accel_limit is not None and needed > opts.accel_fraction * opts.accel_limit:
             raise DeadlineError(
                 f"'{sources[0]}': reaching {lit.text} from about {gamma0 - opts.gamma_margin:.1f} m away "

@@ -27,6 +27,10 @@ RUN_FILES = frozenset(
 )
 
 
+#: Columns the figures and report need in a run's trace.csv.
+REPORT_COLUMNS = ("t", "x", "y", "z", "b", "slack")
+
+
 class OutputError(PayloadSTLError):
     """An output location that would lose a user's data, or that cannot be written."""
 
@@ -142,8 +146,14 @@ def load_run(run_dir: str | Path) -> tuple[dict[str, np.ndarray], RunSummary]:
         summary = json.loads(summary_path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise PayloadSTLError(f"{summary_path}: not valid JSON ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise PayloadSTLError(f"{summary_path}: not UTF-8 text (byte {exc.start})") from None
+    parsed = RunSummary.from_json(summary, str(summary_path))
     trace = Trace.from_csv(run_dir / "trace.csv")
-    return {k: np.asarray(v) for k, v in trace.items()}, RunSummary.from_json(summary, str(summary_path))
+    missing = [c for c in REPORT_COLUMNS if c not in trace]
+    if missing:
+        raise PayloadSTLError(f"{run_dir / 'trace.csv'}: not a run trace (no column {missing[0]!r})")
+    return {k: np.asarray(v) for k, v in trace.items()}, parsed
 
 
 def rebuild_report(run_dir: str | Path, figures: bool = True) -> Path:

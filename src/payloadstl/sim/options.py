@@ -29,12 +29,16 @@ class SensorOptions:
     """
 
     ideal: bool = setting(False, "feed the controller the ground truth")
-    gps_rate: float = setting(10.0, "GPS rate", unit="Hz", gt=0)
+    gps_rate: float = setting(10.0, "GPS rate", unit="Hz", gt=0, le=1000)
     gps_pos_sigma: float = setting(
-        0.02, "GPS position noise (an RTK receiver; RotorS's metres cannot meet R = 1 m)", unit="m", gt=0
+        0.02,
+        "GPS position noise (an RTK receiver; RotorS's metres cannot meet R = 1 m)",
+        unit="m",
+        gt=0,
+        le=100,
     )
-    gps_vel_sigma: float = setting(0.05, "GPS velocity noise", unit="m/s", gt=0)
-    estimator_rate: float = setting(100.0, "Kalman filter rate", unit="Hz", gt=0)
+    gps_vel_sigma: float = setting(0.05, "GPS velocity noise", unit="m/s", gt=0, le=100)
+    estimator_rate: float = setting(100.0, "Kalman filter rate", unit="Hz", gt=0, le=1000)
     gyro_noise_density: float = setting(
         2.0 * 35.0 / 3600.0 / 180.0 * math.pi, "gyro white noise", unit="rad/s/sqrt(Hz)", gt=0
     )
@@ -63,8 +67,10 @@ class AirOptions:
     """``[air]``: rotor drag and wind (MuJoCo backend): a constant wind plus a first-order gust per axis."""
 
     rotor_drag: bool = setting(True, "RotorS rotor drag and rolling moment")
-    wind: Vec3 = setting((0.0, 0.0, 0.0), "mean wind, world frame", unit="m/s")
-    gust_sigma: float = setting(0.0, "first-order gusts per axis, standard deviation", unit="m/s", ge=0)
+    wind: Vec3 = setting((0.0, 0.0, 0.0), "mean wind, world frame", unit="m/s", ge=-100, le=100)
+    gust_sigma: float = setting(
+        0.0, "first-order gusts per axis, standard deviation", unit="m/s", ge=0, le=50
+    )
     gust_time_constant: float = setting(2.0, "gust correlation time", unit="s", gt=0)
 
 
