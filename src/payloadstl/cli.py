@@ -192,6 +192,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             if recorder is not None:
                 recorder.path.unlink(missing_ok=True)  # moved into the run folder unless writing failed
     verdict = "SATISFIED" if summary.satisfied else "VIOLATED"
+    if not flight.completed:  # robustness of a partial trace is not the mission's verdict
+        verdict = f"{flight.status.value.upper()} (partial trace)"
     print(
         f"{sc.name} on {summary.backend}: {verdict}, robustness {summary.robustness:+.3f} m; "
         f"min b {_fmt_opt(summary.min_b)}; infeasible steps {summary.infeasible_steps}; "

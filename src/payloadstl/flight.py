@@ -21,7 +21,7 @@ import numpy as np
 from payloadstl.barriers.explicit import explicit_barrier
 from payloadstl.barriers.synthesis import CompiledBarrier, TermPlan, compile_spec
 from payloadstl.control.allocation import make_allocation
-from payloadstl.control.hocbf_qp import HOCBFQP, acceleration_limit
+from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, acceleration_limit
 from payloadstl.control.mission import MissionController
 from payloadstl.errors import PayloadSTLError
 from payloadstl.model.payload import PayloadModel, PayloadState
@@ -79,6 +79,8 @@ class Flight:
         Box on each component of v, m/s^2.
     compiled : CompiledBarrier
         The mission barrier and, when synthesised, how each term was planned.
+    hocbf : HOCBFOptions
+        The constraint settings flown (margin made relative to the mission).
     """
 
     scenario: Scenario
@@ -89,6 +91,7 @@ class Flight:
     wall_s: float
     accel_limit: float
     compiled: CompiledBarrier
+    hocbf: HOCBFOptions
 
     @property
     def completed(self) -> bool:
@@ -182,6 +185,26 @@ def build_barrier(sc: Scenario, accel_limit: float) -> CompiledBarrier:
     return compile_spec(target, np.asarray(sc.initial.position), sc.duration, sc.gamma.synthesis(accel_limit))
 
 
+#: With a relative margin, the floor delta / (k1 k2) is at most this share of the smallest peak of b.
+MARGIN_SHARE = 0.2
+
+
+def controller_options(sc: Scenario, compiled: CompiledBarrier) -> HOCBFOptions:
+    """The HOCBF settings flown: the scenario's, with the margin made relative to the mission.
+
+    For synthesised Gamma and linear alpha, ``delta = min(margin, 0.2 k1 k2 b_peak)`` with
+    ``b_peak`` the smallest value a waypoint term reaches at its centre (``r* - eps``): the
+    equilibrium floor ``delta / (k1 k2)`` of the HOCBF is then at most a fifth of the
+    tightest tolerance's barrier (R = 1 m: 0.2, the paper-tuned value; R = 0.3 m: 0.06).
+    """
+    opts = sc.controller.hocbf()
+    peak = compiled.peak()
+    c = sc.controller
+    if c.relative_margin and sc.gamma.mode == "synthesised" and opts.alpha == "linear" and peak and peak > 0:
+        opts = replace(opts, margin=min(c.margin, MARGIN_SHARE * c.k1 * c.k2 * peak))
+    return opts
+
+
 def scene_of(sc: Scenario) -> tuple[SceneObject, ...]:
     """Scene decor: the spec's waypoints (a hub when low, else a mailbox); none outside the fragment."""
     if sc.fragment is None:
@@ -204,7 +227,10 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
     params = sc.params
     accel = flight_accel_limit(sc)
     compiled = build_barrier(sc, accel)
-    qp = HOCBFQP(sc.controller.hocbf(), accel)
+    hocbf = controller_options(sc, compiled)
+    if hocbf.alpha == "linear" and sc.gamma.mode == "synthesised":
+        compiled.check_floor(hocbf.margin / (hocbf.k1 * hocbf.k2))
+    qp = HOCBFQP(hocbf, accel)
     model = PayloadModel(params)  # the controller's model of the plant
     yaw0 = sc.initial.yaw
     allocation = make_allocation(model, sc.controller.allocation, yaw_ref=yaw0)
@@ -288,4 +314,4 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
             columns[name] = est_arr[:, i]
     if progress is not None:
         progress(float(columns["t"][-1]), sc.duration)
-    return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled)
+    return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled, hocbf)

@@ -12,6 +12,7 @@ section dataclasses (``[controller]`` is :class:`~payloadstl.control.settings.Co
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import tomllib
 from dataclasses import dataclass, field
@@ -42,6 +43,9 @@ class SystemSection:
     n_uavs: int = setting(4, "number of UAVs (preset = 'regular')", ge=1)
     radius: float = setting(0.35, "attachment radius (preset = 'regular')", unit="m", gt=0)
     file: str = setting("", "parameter TOML (SystemParams.from_toml), relative to the scenario; '' = preset")
+    payload_mass: float = setting(
+        0.0, "payload mass, inertia scaled with it", unit="kg", gt=0, le=100, zero_means="the preset's 1 kg"
+    )
 
     def __post_init__(self) -> None:
         if self.preset == "paper" and not self.file and (self.n_uavs != 4 or self.radius != 0.35):
@@ -53,10 +57,21 @@ class SystemSection:
     def build(self, base: Path) -> SystemParams:
         """The system parameters; ``base`` is the folder ``file`` is relative to."""
         if self.file:
-            return SystemParams.from_toml(base / self.file)
-        if self.preset == "regular":
-            return SystemParams.regular(self.n_uavs, self.radius)
-        return SystemParams.paper()
+            params = SystemParams.from_toml(base / self.file)
+        elif self.preset == "regular":
+            params = SystemParams.regular(self.n_uavs, self.radius)
+        else:
+            params = SystemParams.paper()
+        if self.payload_mass:
+            p = params.payload
+            scale = self.payload_mass / p.mass
+            (a, b, c), (d, e, f), (g, h, i) = p.inertia
+            s = scale
+            inertia = ((a * s, b * s, c * s), (d * s, e * s, f * s), (g * s, h * s, i * s))
+            params = dataclasses.replace(
+                params, payload=dataclasses.replace(p, mass=self.payload_mass, inertia=inertia)
+            )
+        return params
 
 
 @dataclass(frozen=True)

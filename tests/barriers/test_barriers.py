@@ -111,20 +111,22 @@ def test_term_derivatives(term):
         assert bt == pytest.approx(d1, abs=1e-6) and btt == pytest.approx(d2, abs=2e-3)
 
 
-def composite() -> CompositeBarrier:
+def composite(eta: float = 1.0) -> CompositeBarrier:
     return CompositeBarrier(
         [
             BallTerm((10, 10, 5), SmoothStep(16.0, 0.5, 0.0, 16.0), t_off=30.0, fade_out=1.0, eps=0.25),
             BallTerm((25, 10, 5), SmoothStep(16.5, 0.5, 31.0, 46.0), t_on=30.0, fade_in=1.0, eps=0.25),
             HalfSpaceTerm((1.0, 0.0, 0.0), Constant(50.0)),
             HalfSpaceTerm((0.0, 0.0, -1.0), Constant(3.0)),
-        ]
+        ],
+        eta=eta,
     )
 
 
+@pytest.mark.parametrize("eta", [1.0, 0.5, 6.0])
 @pytest.mark.parametrize("t", [5.0, 29.7, 30.3, 30.6, 31.2, 40.0])
-def test_composite_derivatives_including_mixed_terms(t):
-    bar = composite()
+def test_composite_derivatives_including_mixed_terms(t, eta):
+    bar = composite(eta)
     rng = np.random.default_rng(2)
     for _ in range(4):
         r = np.array([10.0, 10.0, 5.0]) + rng.normal(size=3) * 3
@@ -137,9 +139,19 @@ def test_composite_derivatives_including_mixed_terms(t):
         # mixed derivative d/dt grad b
         gt_fd = (np.array(bar.eval(r, t + H).grad) - np.array(bar.eval(r, t - H).grad)) / (2 * H)
         assert np.allclose(v.grad_t, gt_fd, atol=1e-5)
-    # during the hand-over the mixed term is really there
-    if 30.0 < t < 31.0:
+    # during the hand-over the mixed term is really there (with eta = 1 both terms count)
+    if 30.0 < t < 31.0 and eta == 1.0:
         assert np.linalg.norm(v.grad_t) > 1e-3
+
+
+def test_sharpness_bounds_the_smooth_min_gap():
+    r = (10.0, 10.0, 5.0)
+    for eta in (1.0, 4.0, 20.0):
+        bar = composite(eta)
+        vals = [term.eval(r, 5.0)[0] for term in bar.terms if fade_weight(term, 5.0)[0] >= 1.0]
+        b = bar.eval(r, 5.0).b
+        assert min(vals) - np.log(len(vals)) / eta <= b <= min(vals)
+    assert composite(20.0).eval(r, 5.0).b > composite(1.0).eval(r, 5.0).b
 
 
 def test_smooth_min_is_below_every_term_and_never_jumps_down():

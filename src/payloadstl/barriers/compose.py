@@ -1,18 +1,21 @@
 """Time-weighted smooth minimum of barrier terms, with exact derivatives.
 
-``b(r, t) = -ln sum_j w_j(t) exp(-b_j(r, t))`` where ``w_j`` fades term j in after
-``t_on`` and out after ``t_off`` with the quintic smoothstep (or switches at once when
-the fade time is 0). A term fading in lowers b continuously; one fading out raises it,
-so b never jumps down. ``b <= min_j b_j`` always (the smooth min is conservative).
+``b(r, t) = -(1/eta) ln sum_j w_j(t) exp(-eta b_j(r, t))`` where ``w_j`` fades term j in
+after ``t_on`` and out after ``t_off`` with the quintic smoothstep (or switches at once
+when the fade time is 0), and ``eta > 0`` is the sharpness (``eta = 1`` is the paper's
+``-ln sum exp(-b_j)``). A term fading in lowers b continuously; one fading out raises it,
+so b never jumps down. ``min_j b_j - ln(M)/eta <= b <= min_j b_j`` for M fully active
+terms (the smooth min is conservative, and the gap shrinks as eta grows).
 
-Derivatives (with ``p_j = w_j e^{-b_j} / S`` and ``g_j``, ``H_j`` the terms' gradient
-and Hessian in r)::
+Derivatives (with ``p_j = w_j e^{-eta b_j} / S``, ``rw_j = w_j'/w_j``, ``rww_j = w_j''/w_j``
+and ``g_j``, ``H_j`` the terms' gradient and Hessian in r)::
 
     grad b   = sum p_j g_j
-    H        = sum p_j (H_j - g_j g_j^T) + grad b grad b^T
-    b_t      = -sum q_j,          q_j = (w_j' - w_j b_j,t) e^{-b_j} / S
-    b_tt     = -sum (w_j'' - 2 w_j' b_j,t - w_j b_j,tt + w_j b_j,t^2) e^{-b_j} / S + b_t^2
-    grad b_t = sum q_j g_j + b_t grad b          (non-zero: the mixed term the paper drops)
+    H        = sum p_j (H_j - eta g_j g_j^T) + eta grad b grad b^T
+    b_t      = -sum q_j,          q_j = (rw_j / eta - b_j,t) p_j
+    b_tt     = -(1/eta) sum (rww_j - 2 eta rw_j b_j,t - eta b_j,tt + eta^2 b_j,t^2) p_j
+               + eta b_t^2
+    grad b_t = eta (sum q_j g_j + b_t grad b)    (non-zero: the mixed term the paper drops)
 
 Computed with the usual log-sum-exp shift by the smallest active term.
 """
@@ -76,10 +79,15 @@ class CompositeBarrier:
     Parameters
     ----------
     terms : sequence of Term
+    eta : float
+        Sharpness of the smooth min, 1/m (1: the paper's).
     """
 
-    def __init__(self, terms: Sequence[Term]) -> None:
+    def __init__(self, terms: Sequence[Term], eta: float = 1.0) -> None:
+        if not (eta > 0 and math.isfinite(eta)):
+            raise ValueError(f"smooth-min sharpness eta must be positive, got {eta!r}")
         self.terms = tuple(terms)
+        self.eta = float(eta)
         # (index, term, fully-on interval start, end, is a waypoint) for a cheap weight test
         self._plan = tuple(
             (k, term, term.t_on + term.fade_in, term.t_off, getattr(term, "target", False))
@@ -92,22 +100,23 @@ class CompositeBarrier:
     def eval(self, r: Sequence[float], t: float) -> BarrierValue:
         """Value and derivatives at position ``r`` (3,) and time ``t``."""
         rr = (float(r[0]), float(r[1]), float(r[2]))
+        eta = self.eta
         vals = []
         for k, term, full_from, full_to, target in self._plan:
             if full_from <= t <= full_to:  # fully on: w = 1, no fade derivatives
                 ev = term.eval(rr, t)
-                vals.append((k, 1.0, 0.0, 0.0, ev, ev[0], target))
+                vals.append((k, 1.0, 0.0, 0.0, ev, eta * ev[0], target))
                 continue
             w, dw, ddw = fade_weight(term, t)
             if w <= 1e-300:
                 continue
             ev = term.eval(rr, t)
-            vals.append((k, w, dw, ddw, ev, ev[0] - math.log(w), target))
+            vals.append((k, w, dw, ddw, ev, eta * ev[0] - math.log(w), target))
         if not vals:
             return INACTIVE
-        # shift by the smallest effective term b_j - ln w_j (log-sum-exp)
+        # shift by the smallest effective term eta b_j - ln w_j (log-sum-exp)
         m = min(v[5] for v in vals)
-        exps = [math.exp(-(v[5] - m)) for v in vals]  # = w_j exp(-(b_j - m))
+        exps = [math.exp(-(v[5] - m)) for v in vals]  # = w_j exp(-(eta b_j - m))
         s_sum = sum(exps)
         gx = gy = gz = 0.0
         hxx = hyy = hzz = hxy = hxz = hyz = 0.0
@@ -125,27 +134,29 @@ class CompositeBarrier:
             gx += p * g0
             gy += p * g1
             gz += p * g2
-            hxx += p * (hj[0] - g0 * g0)
-            hyy += p * (hj[1] - g1 * g1)
-            hzz += p * (hj[2] - g2 * g2)
-            hxy += p * (hj[3] - g0 * g1)
-            hxz += p * (hj[4] - g0 * g2)
-            hyz += p * (hj[5] - g1 * g2)
+            e0, e1, e2 = eta * g0, eta * g1, eta * g2
+            hxx += p * (hj[0] - e0 * g0)
+            hyy += p * (hj[1] - e1 * g1)
+            hzz += p * (hj[2] - e2 * g2)
+            hxy += p * (hj[3] - e0 * g1)
+            hxz += p * (hj[4] - e0 * g2)
+            hyz += p * (hj[5] - e1 * g2)
             rw, rww = dw / w, ddw / w
-            q = (rw - btj) * p
+            q = (rw / eta - btj) * p
             bt -= q
             qgx += q * g0
             qgy += q * g1
             qgz += q * g2
-            stt += (rww - 2.0 * rw * btj - bttj + btj * btj) * p
-        b = m - math.log(s_sum)
+            stt += (rww - 2.0 * eta * rw * btj - eta * bttj + eta * eta * btj * btj) * p
+        b = (m - math.log(s_sum)) / eta
+        ex, ey, ez = eta * gx, eta * gy, eta * gz
         return BarrierValue(
             b=b,
             grad=(gx, gy, gz),
-            hess=(hxx + gx * gx, hyy + gy * gy, hzz + gz * gz, hxy + gx * gy, hxz + gx * gz, hyz + gy * gz),
+            hess=(hxx + ex * gx, hyy + ey * gy, hzz + ez * gz, hxy + ex * gy, hxz + ex * gz, hyz + ey * gz),
             b_t=bt,
-            b_tt=-stt + bt * bt,
-            grad_t=(qgx + bt * gx, qgy + bt * gy, qgz + bt * gz),
+            b_tt=-stt / eta + eta * bt * bt,
+            grad_t=(eta * (qgx + bt * gx), eta * (qgy + bt * gy), eta * (qgz + bt * gz)),
             active=True,
             dominant=best,
         )

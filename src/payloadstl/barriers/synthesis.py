@@ -73,6 +73,29 @@ class SynthesisOptions:
     accel_fraction: float = 0.8
     deactivate: bool = True
     eps_fraction: float = 0.5
+    #: smooth-min sharpness eta (1/m); 0: the smallest of ETA_LADDER whose under-approximation
+    #: at every required point is at most ``gap_fraction`` of the hold's own barrier value
+    sharpness: float = 0.0
+    gap_fraction: float = 0.1
+    #: the controller's floor on b (m): refuse when b is below it at a required point; None: no check
+    floor: float | None = None
+
+
+#: Sharpness values tried when ``sharpness = 0`` (1 is the paper's smooth min).
+ETA_LADDER = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
+
+
+class InfeasibleSpecError(SpecError):
+    """The compiled safe set is empty (below the controller's floor) where the spec needs the payload."""
+
+
+@dataclass(frozen=True)
+class RequiredPoint:
+    """A place the spec requires the payload to be at a time: world m, s."""
+
+    point: tuple[float, float, float]
+    t: float
+    source: str
 
 
 @dataclass(frozen=True)
@@ -93,10 +116,35 @@ class TermPlan:
 
 @dataclass(frozen=True)
 class CompiledBarrier:
-    """Result of :func:`compile_spec`."""
+    """Result of :func:`compile_spec`.
+
+    ``slack`` is the compiled slack: min of b over the required points (m; None when there
+    are none or the barrier was written out); ``required`` those points.
+    """
 
     barrier: CompositeBarrier
     plans: tuple[TermPlan, ...]
+    slack: float | None = None
+    required: tuple[RequiredPoint, ...] = ()
+
+    def peak(self) -> float | None:
+        """Smallest barrier value a waypoint term reaches at its own centre (m), None if none."""
+        if len(self.plans) != len(self.barrier.terms):
+            return None  # written-out terms: no plan
+        vals = [
+            t.eval(t.center, max(p.t_star, t.t_on))[0]
+            for p, t in zip(self.plans, self.barrier.terms, strict=True)
+            if isinstance(t, BallTerm) and isinstance(p.literal, Ball)
+        ]
+        return min(vals) if vals else None
+
+    def check_floor(self, floor: float) -> None:
+        """Refuse (InfeasibleSpecError) when b is below ``floor`` (m) at a required point."""
+        if self.slack is None or self.slack >= floor:
+            return
+        values = [self.barrier.eval(q.point, q.t).b for q in self.required]
+        k = int(np.argmin(values))
+        raise InfeasibleSpecError(_conflict(self.barrier, self.required[k], values[k], floor))
 
 
 @dataclass
@@ -173,7 +221,83 @@ def compile_spec(
         if g.until_left_of:
             plans[g.literal] = _plan(g, start, plans, opts, horizon)
     terms = [_term(p, opts) for p in plans.values()]
-    return CompiledBarrier(CompositeBarrier(terms), tuple(plans.values()))
+    required = _required_points(plans, start)
+    eta = opts.sharpness or _choose_eta(terms, required, opts.gap_fraction)
+    barrier = CompositeBarrier(terms, eta)
+    slack = None
+    if required:
+        values = [barrier.eval(q.point, q.t).b for q in required]
+        k = int(np.argmin(values))
+        slack = float(values[k])
+        if opts.floor is not None and slack < opts.floor:
+            raise InfeasibleSpecError(_conflict(barrier, required[k], slack, opts.floor))
+    return CompiledBarrier(barrier, tuple(plans.values()), slack, tuple(required))
+
+
+def _required_points(plans: dict[Literal, TermPlan], start: np.ndarray) -> list[RequiredPoint]:
+    """The start at t = 0 and every ball's centre over the time its term holds it (every 0.5 s)."""
+    out = [RequiredPoint((float(start[0]), float(start[1]), float(start[2])), 0.0, "the start")]
+    for p in plans.values():
+        if not isinstance(p.literal, Ball) or not p.t_end > p.t_star:
+            continue
+        n = max(2, math.ceil((p.t_end - p.t_star) / 0.5) + 1)
+        if not math.isfinite(p.t_end) or n > 10_000:
+            continue  # a window far past any flight: nothing to check in it
+        for t in np.linspace(p.t_star, p.t_end, n):
+            out.append(RequiredPoint(p.literal.center, float(t), p.sources[0]))
+    return out
+
+
+def _own_and_min(barrier: CompositeBarrier, q: RequiredPoint) -> tuple[float, float]:
+    """(value of the required ball's own term, smallest fully active term) at a required point."""
+    from payloadstl.barriers.compose import fade_weight
+
+    own, low = math.inf, math.inf
+    for term in barrier.terms:
+        if fade_weight(term, q.t)[0] < 1e-9:
+            continue
+        b = term.eval(q.point, q.t)[0]
+        low = min(low, b)
+        if isinstance(term, BallTerm) and term.center == q.point:
+            own = min(own, b)
+    return own, low
+
+
+def _choose_eta(terms: list[BallTerm | OutsideBallTerm | HalfSpaceTerm], required: list[RequiredPoint],
+                gap_fraction: float) -> float:  # fmt: skip
+    """The smallest sharpness whose smooth-min gap is a small fraction of each hold's own value."""
+    if not required:
+        return 1.0
+    plain = CompositeBarrier(terms, 1.0)
+    refs = [_own_and_min(plain, q) for q in required]
+    for eta in ETA_LADDER:
+        bar = CompositeBarrier(terms, eta)
+        ok = True
+        for q, (own, low) in zip(required, refs, strict=True):
+            scale = abs(own) if math.isfinite(own) else abs(low)
+            if not math.isfinite(low):
+                continue
+            if bar.eval(q.point, q.t).b < low - gap_fraction * scale:
+                ok = False
+                break
+        if ok:
+            return eta
+    return ETA_LADDER[-1]
+
+
+def _conflict(barrier: CompositeBarrier, q: RequiredPoint, b: float, floor: float) -> str:
+    from payloadstl.barriers.compose import fade_weight
+
+    vals = sorted(
+        (term.eval(q.point, q.t)[0], term.label) for term in barrier.terms if fade_weight(term, q.t)[0] > 1e-9
+    )
+    parts = ", ".join(f"'{label}' (b = {v:.3f})" for v, label in vals[:3])
+    where = tuple(round(c, 3) for c in q.point)
+    return (
+        f"'{q.source}' needs the payload at {where} at t = {q.t:g} s, but the compiled barrier there is "
+        f"b = {b:.3f} m, below the controller's floor {floor:.3f} m (smooth-min sharpness "
+        f"{barrier.eta:g}): the safe set is empty there; the smallest terms: {parts}"
+    )
 
 
 def _need(g: _Group) -> float:

@@ -22,6 +22,9 @@ class ControllerSection:
     k1: float = setting(_H.k1, "gain of alpha_1 (linear alpha)", unit="1/s", gt=0)
     k2: float = setting(_H.k2, "gain of alpha_2 (linear alpha)", unit="1/s", gt=0)
     margin: float = setting(_H.margin, "delta, the HOCBF constraint margin", unit="m/s^2", ge=0)
+    relative_margin: bool = setting(
+        True, "synthesised Gamma, linear alpha: delta = min(margin, 0.2 k1 k2 b_peak) (docs/controller.md)"
+    )
     slack_weight: float = setting(_H.slack_weight, "rho, weight of the squared slack", gt=0)
     mixed_terms: bool = setting(_H.mixed_terms, "keep 2 r' . grad b_t (false drops it, as the paper's H)")
     nominal: str = setting(_N.kind, "nominal acceleration the QP stays closest to", choices=NOMINALS.names)

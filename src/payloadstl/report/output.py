@@ -178,6 +178,8 @@ def _fmt(v: Any) -> str:
 def write_report(run_dir: Path, summary: RunSummary) -> Path:
     """report.html: verdict, robustness per conjunct, QP statistics and the figures."""
     verdict = "SATISFIED" if summary.satisfied else "VIOLATED"
+    if summary.status != "completed":
+        verdict = f"{summary.status.upper()} (partial trace)"
     color = "#1a7f37" if summary.satisfied else "#cf222e"
     rows = "".join(
         f"<tr><td>{'ok' if c.satisfied else 'NO'}</td><td>{_fmt(c.robustness)}</td>"

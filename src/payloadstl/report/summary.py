@@ -83,6 +83,9 @@ class RunSummary:
     barrier_terms: tuple[dict[str, Any], ...]
     waypoints: tuple[Waypoint, ...]
     safe_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None
+    compiled_slack: float | None = None
+    sharpness: float = 1.0
+    trace_satisfied: bool | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of summary.json (an infinite robustness is null)."""
@@ -102,7 +105,7 @@ class RunSummary:
                 value = list(value)
             elif f.name == "safe_box" and value is not None:
                 value = [list(value[0]), list(value[1])]
-            elif f.name in ("min_b", "max_slack") and value is not None:
+            elif f.name in ("min_b", "max_slack", "compiled_slack") and value is not None:
                 value = json_float(value)
             out[f.name] = value
         return out
@@ -114,12 +117,13 @@ class RunSummary:
             raise SummaryError(
                 f"{source}: not a run summary (expected a JSON object, got {type(data).__name__})"
             )
-        missing = [f.name for f in fields(cls) if f.name not in data and f.name != "status"]
+        optional = {"status", "compiled_slack", "sharpness", "trace_satisfied"}  # newer than 0.1.0
+        missing = [f.name for f in fields(cls) if f.name not in data and f.name not in optional]
         if missing:
             raise SummaryError(f"{source}: not a run summary (missing key {missing[0]!r})")
         try:
-            kw = dict(data)
-            kw = {f.name: kw.get(f.name) for f in fields(cls)}
+            kw = {f.name: data[f.name] for f in fields(cls) if f.name in data}
+            kw.setdefault("status", None)
             if kw["status"] is None:
                 kw["status"] = "completed" if kw["completed"] else "stopped"
             kw["robustness"] = _float_or_inf(kw["robustness"])
@@ -212,7 +216,7 @@ def summarise(flight: Flight) -> RunSummary:
         message=flight.reason,
         spec=sc.spec.text.strip(),
         robustness=checked.robustness,
-        satisfied=checked.satisfied,
+        satisfied=checked.satisfied and flight.completed,  # a partial flight does not satisfy a mission
         conjuncts=tuple(Conjunct(x.spec, x.robustness, x.satisfied) for x in checked.conjuncts),
         min_b=float(finite_b.min()) if finite_b.size else None,
         control_steps=int(tr["t"].size),
@@ -233,7 +237,7 @@ def summarise(flight: Flight) -> RunSummary:
             "alpha": c.alpha,
             "k1": c.k1,
             "k2": c.k2,
-            "margin": c.margin,
+            "margin": flight.hocbf.margin,
             "nominal": c.nominal,
             "allocation": c.allocation,
             "mixed_terms": c.mixed_terms,
@@ -242,4 +246,7 @@ def summarise(flight: Flight) -> RunSummary:
         barrier_terms=tuple(_term_entry(t, sc.duration) for t in flight.compiled.barrier.terms),
         waypoints=_waypoints(flight.plans),
         safe_box=_safe_box(flight.plans),  # type: ignore[arg-type]
+        compiled_slack=flight.compiled.slack,
+        sharpness=flight.compiled.barrier.eta,
+        trace_satisfied=checked.satisfied,
     )
