@@ -197,6 +197,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(
         f"{sc.name} on {summary.backend}: {verdict}, robustness {summary.robustness:+.3f} m; "
         f"min b {_fmt_opt(summary.min_b)}; infeasible steps {summary.infeasible_steps}; "
+        f"recovery steps {summary.recovery_steps}; "
         f"{summary.real_time_factor or 0.0:.1f}x real time"
     )
     if not flight.completed:

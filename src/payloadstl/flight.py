@@ -35,6 +35,7 @@ from payloadstl.stl import Trace
 TRACE_COLUMNS = (
     "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw",
     "b", "psi1", "qp_status", "slack", "ax_cmd", "ay_cmd", "az_cmd", "solve_us", "step_us", "b_active",
+    "v_scale", "recovery",
 )  # fmt: skip
 
 #: Columns of the estimate (when the backend has sensors), after the per-UAV ones.
@@ -235,7 +236,16 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
     yaw0 = sc.initial.yaw
     allocation = make_allocation(model, sc.controller.allocation, yaw_ref=yaw0)
     controller = MissionController(
-        compiled.barrier, qp, allocation, sc.controller.nominal_options(), params.n_uavs, yaw0
+        compiled.barrier,
+        qp,
+        allocation,
+        sc.controller.nominal_options(),
+        params.n_uavs,
+        yaw0,
+        force_limits=[sc.controller.uav_authority * u.max_thrust for u in params.uavs]
+        if sc.controller.graceful
+        else None,
+        limits=sc.controller.command_limits(),
     )
     state0 = PayloadState.hover(params, sc.initial.position, yaw=yaw0)
     obs = backend.reset(state0, seed=sc.seed)
@@ -278,6 +288,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
                 rec.b if active else 0.0, rec.psi1 if active else 0.0, rec.status,
                 rec.slack if math.isfinite(rec.slack) else 0.0,
                 rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us, 1.0 if active else 0.0,
+                rec.v_scale, 1.0 if rec.recovery else 0.0,
             ])  # fmt: skip
             thrusts.append(obs.rotor_thrusts.sum(axis=1))
             if est_row:

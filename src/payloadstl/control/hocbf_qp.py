@@ -38,6 +38,10 @@ from payloadstl.errors import BackendUnavailable, ScenarioError
 from payloadstl.registry import Registry
 
 BIG = 1e30
+#: QPResult.status of a step whose row no v in the box can meet (least-violation direction).
+INFEASIBLE = 3
+#: Components of the row's gradient above this share of |g| saturate in the least-violation command.
+SAT = 0.2
 
 
 @dataclass(frozen=True)
@@ -51,6 +55,8 @@ class HOCBFOptions:
     slack_weight: float = 1e5
     slack_weight_linear: float = 1e4
     mixed_terms: bool = True
+    #: an infeasible row gives the continuous least-violation command (False: the QP's corner)
+    continuous_infeasible: bool = True
 
     def __post_init__(self) -> None:
         if self.alpha not in CLASS_K:
@@ -62,7 +68,9 @@ class QPResult:
     """Solution of one control step.
 
     ``status``: daqp's exit flag (1 optimal; 2 soft-optimal; < 0 failure, then ``v`` is
-    the clipped nominal); ``slack`` >= 0 m/s^2 is how much the HOCBF row was relaxed.
+    the clipped nominal), or :data:`INFEASIBLE` (3) when no v in the box meets the row and
+    ``v`` is the least-violation direction; ``slack`` >= 0 m/s^2 is how much the HOCBF row
+    was relaxed.
     """
 
     v: tuple[float, float, float]
@@ -169,6 +177,17 @@ class HOCBFQP:
         grad, rhs, psi1 = hocbf_row(bv, rdot, self.options)
         if grad[0] * cx + grad[1] * cy + grad[2] * cz >= rhs:
             return QPResult((cx, cy, cz), 0.0, 1, (time.perf_counter() - t0) * 1e6, psi1, (*grad, rhs))
+        gx, gy, gz = grad
+        gnorm = math.sqrt(gx * gx + gy * gy + gz * gz)
+        if self.options.continuous_infeasible and gnorm > 0.0 and a * (abs(gx) + abs(gy) + abs(gz)) < rhs:
+            # no v in the box meets the row. The least violation over the box is the corner
+            # a sign(g), which flips whenever a component of g crosses 0; this is its
+            # continuous version: components with |g_i| >= SAT |g| go to the box face,
+            # smaller ones in proportion (continuous in g, close to the corner's g . v)
+            k = a / (SAT * gnorm)
+            v = (min(a, max(-a, gx * k)), min(a, max(-a, gy * k)), min(a, max(-a, gz * k)))
+            slack = rhs - (gx * v[0] + gy * v[1] + gz * v[2])
+            return QPResult(v, slack, INFEASIBLE, (time.perf_counter() - t0) * 1e6, psi1, (*grad, rhs))
         f, q = self._f, self.q
         f[0], f[1], f[2] = -2.0 * q[0] * v_nom[0], -2.0 * q[1] * v_nom[1], -2.0 * q[2] * v_nom[2]
         self._a[0, 0], self._a[0, 1], self._a[0, 2], self._a[0, 3] = grad[0], grad[1], grad[2], 1.0

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,6 +15,24 @@ from payloadstl.control.command import UAVCommand
 from payloadstl.control.hocbf_qp import HOCBFQP, QPResult
 from payloadstl.control.nominal import NOMINALS, NominalOptions
 from payloadstl.model.payload import PayloadState
+
+
+@dataclass(frozen=True)
+class CommandLimits:
+    """What the UAVs can follow (docs/controller.md).
+
+    Attributes
+    ----------
+    max_jerk : float
+        Largest change of the commanded payload acceleration per second on infeasible and
+        recovery steps, m/s^3 (the UAV attitude loops tilt the thrust at a finite rate).
+    recovery_after : float
+        b negative for this long (s) starts recovery: a braking nominal until b >= 0.
+    """
+
+    max_jerk: float = 30.0
+    recovery_after: float = 0.5
+    enabled: bool = True  # False: the command is the QP's output as it is (the paper's)
 
 
 @dataclass(frozen=True)
@@ -28,6 +48,8 @@ class ControlRecord:
     status: int
     solve_us: float
     step_us: float
+    v_scale: float = 1.0  # share of v kept so that every UAV force stays within its limit
+    recovery: bool = False  # b has stayed negative: braking nominal, slew-limited command
 
 
 class MissionController:
@@ -52,6 +74,8 @@ class MissionController:
         nominal: NominalOptions,
         n_uavs: int,
         yaw: float = 0.0,
+        force_limits: Sequence[float] | None = None,
+        limits: CommandLimits | None = None,
     ) -> None:
         self.barrier = barrier
         self.qp = qp
@@ -59,20 +83,92 @@ class MissionController:
         self.nominal = nominal
         self._nominal = NOMINALS.get(nominal.kind)
         self.yaw = np.full(n_uavs, float(yaw))
+        self.force_limits = None if force_limits is None else np.asarray(force_limits, dtype=float)
+        self.limits = limits or CommandLimits()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous command (start of a flight)."""
+        self._v_prev: tuple[float, float, float] | None = None
+        self._t_prev = 0.0
+        self._negative_since: float | None = None
 
     def nominal_accel(self, state: PayloadState, dominant: int) -> tuple[float, float, float]:
         """v_nom (world, m/s^2) for the current state."""
         return self._nominal(self.nominal, state, self.barrier, dominant)
 
     def step(self, t: float, state: PayloadState) -> tuple[UAVCommand, ControlRecord, QPResult]:
-        """Barrier, QP and allocation at time ``t`` (s) for the estimated ``state``."""
+        """Barrier, QP and allocation at time ``t`` (s) for the estimated ``state``.
+
+        Graceful infeasibility (docs/controller.md): when the row cannot be met the QP gives
+        the continuous least-violation direction; such steps, and recovery (b negative for
+        longer than ``limits.recovery_after``, with a braking nominal), are slew-limited to
+        ``limits.max_jerk``; every UAV force is kept within its limit by scaling v down
+        (gravity compensation and attitude first).
+        """
         t0 = time.perf_counter()
         rx, ry, rz = state.position.tolist()
         bv = self.barrier.eval((rx, ry, rz), t)
         vel = state.velocity.tolist()
-        v_nom = self.nominal_accel(state, bv.dominant)
+        lim = self.limits
+        if bv.b < 0.0:
+            if self._negative_since is None:
+                self._negative_since = t
+        else:
+            self._negative_since = None
+        recovery = (
+            lim.enabled
+            and self._negative_since is not None
+            and t - self._negative_since >= lim.recovery_after
+        )
+        if recovery:  # back into the safe set: ascend b (capped), damped
+            kd = max(self.nominal.kd, 1.0)
+            gx, gy, gz = bv.grad
+            gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+            push = min(self.nominal.max_accel, 4.0 * self.nominal.kp * -bv.b) / gn if gn > 0 else 0.0
+            v_nom = (push * gx - kd * vel[0], push * gy - kd * vel[1], push * gz - kd * vel[2])
+        else:
+            v_nom = self.nominal_accel(state, bv.dominant)
         res = self.qp.solve(bv, (vel[0], vel[1], vel[2]), v_nom)
-        forces = self.allocation.forces(state, res.v)
+        v = res.v
+        prev = self._v_prev
+        if lim.enabled and prev is not None and (res.slack > 0.0 or recovery):
+            d = lim.max_jerk * max(t - self._t_prev, 0.0)
+            v = (
+                min(prev[0] + d, max(prev[0] - d, v[0])),
+                min(prev[1] + d, max(prev[1] - d, v[1])),
+                min(prev[2] + d, max(prev[2] - d, v[2])),
+            )
+        forces = self.allocation.forces(state, v)
+        scale = 1.0
+        if self.force_limits is not None:
+            norms = np.sqrt(np.einsum("ij,ij->i", forces, forces))
+            if np.any(norms > self.force_limits):
+                forces, scale = self._thrust_priority(state, forces, self.force_limits)
+                v = (v[0] * scale, v[1] * scale, v[2] * scale)
+        self._v_prev, self._t_prev = v, t
         step_us = (time.perf_counter() - t0) * 1e6
-        rec = ControlRecord(t, bv.b, res.psi1, res.v, v_nom, res.slack, res.status, res.solve_us, step_us)
+        rec = ControlRecord(
+            t, bv.b, res.psi1, v, v_nom, res.slack, res.status, res.solve_us, step_us, scale, recovery
+        )
         return UAVCommand(forces, self.yaw), rec, res
+
+    def _thrust_priority(
+        self, state: PayloadState, forces: np.ndarray, lim: np.ndarray
+    ) -> tuple[np.ndarray, float]:
+        """Scale the commanded acceleration so that every |F_i| <= lim_i (forces are affine in v)."""
+        f0 = self.allocation.forces(state, (0.0, 0.0, 0.0))  # gravity compensation and attitude
+        d = forces - f0
+        a = np.einsum("ij,ij->i", d, d)
+        b = 2.0 * np.einsum("ij,ij->i", f0, d)
+        c = np.einsum("ij,ij->i", f0, f0) - lim * lim
+        s = 1.0
+        for ai, bi, ci in zip(a.tolist(), b.tolist(), c.tolist(), strict=True):
+            if ci >= 0.0:
+                s = 0.0  # even hovering exceeds this UAV's limit: keep only gravity and attitude
+                break
+            if ai > 0.0:
+                root = (-bi + math.sqrt(bi * bi - 4.0 * ai * ci)) / (2.0 * ai)
+                s = min(s, root)
+        s = max(0.0, min(1.0, s))
+        return f0 + s * d, s

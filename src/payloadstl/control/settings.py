@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from payloadstl.control.allocation import ALLOCATIONS
 from payloadstl.control.hocbf_qp import CLASS_K, HOCBFOptions
+from payloadstl.control.mission import CommandLimits
 from payloadstl.control.nominal import NOMINALS, NominalOptions
 from payloadstl.schema import setting
 
@@ -36,6 +37,20 @@ class ControllerSection:
         0.0, "box on each component of v", unit="m/s^2", gt=0, zero_means="derived from the rotor limits"
     )
     authority: float = setting(0.6, "share of the total thrust the acceleration box may use", gt=0, le=1)
+    uav_authority: float = setting(
+        0.9, "share of each UAV's thrust its force may use (v is scaled down beyond)", gt=0, le=1
+    )
+    max_jerk: float = setting(
+        30.0, "slew limit of v on infeasible and recovery steps", unit="m/s^3", gt=0, le=10000
+    )
+    recovery_after: float = setting(
+        0.5, "b negative this long starts recovery (back into the safe set)", unit="s", gt=0
+    )
+    graceful: bool = setting(
+        True,
+        "graceful infeasibility: continuous least-violation, slew limit, recovery, thrust priority "
+        "(false: the paper's plain QP output)",
+    )
 
     def hocbf(self) -> HOCBFOptions:
         """The QP's constraint and cost settings."""
@@ -46,6 +61,13 @@ class ControllerSection:
             margin=self.margin,
             slack_weight=self.slack_weight,
             mixed_terms=self.mixed_terms,
+            continuous_infeasible=self.graceful,
+        )
+
+    def command_limits(self) -> CommandLimits:
+        """Slew limit and recovery timing of the command."""
+        return CommandLimits(
+            max_jerk=self.max_jerk, recovery_after=self.recovery_after, enabled=self.graceful
         )
 
     def nominal_options(self) -> NominalOptions:

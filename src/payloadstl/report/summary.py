@@ -86,6 +86,8 @@ class RunSummary:
     compiled_slack: float | None = None
     sharpness: float = 1.0
     trace_satisfied: bool | None = None
+    recovery_steps: int = 0
+    thrust_limited_steps: int = 0
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of summary.json (an infinite robustness is null)."""
@@ -118,6 +120,7 @@ class RunSummary:
                 f"{source}: not a run summary (expected a JSON object, got {type(data).__name__})"
             )
         optional = {"status", "compiled_slack", "sharpness", "trace_satisfied"}  # newer than 0.1.0
+        optional |= {"recovery_steps", "thrust_limited_steps"}
         missing = [f.name for f in fields(cls) if f.name not in data and f.name not in optional]
         if missing:
             raise SummaryError(f"{source}: not a run summary (missing key {missing[0]!r})")
@@ -249,4 +252,6 @@ def summarise(flight: Flight) -> RunSummary:
         compiled_slack=flight.compiled.slack,
         sharpness=flight.compiled.barrier.eta,
         trace_satisfied=checked.satisfied,
+        recovery_steps=int(np.sum(tr["recovery"] > 0)) if "recovery" in tr else 0,
+        thrust_limited_steps=int(np.sum(tr["v_scale"] < 1.0)) if "v_scale" in tr else 0,
     )
