@@ -9,11 +9,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from payloadstl.barriers.compose import CompositeBarrier
+from payloadstl.barriers.compose import CompositeBarrier, fade_weight
+from payloadstl.barriers.terms import OutsideBallTerm
 from payloadstl.control.allocation import Allocation
 from payloadstl.control.command import UAVCommand
 from payloadstl.control.hocbf_qp import HOCBFQP, QPResult
-from payloadstl.control.nominal import NOMINALS, NominalOptions
+from payloadstl.control.nominal import NOMINALS, NominalOptions, circulate
 from payloadstl.model.payload import PayloadState
 
 
@@ -33,6 +34,7 @@ class CommandLimits:
     max_jerk: float = 30.0
     recovery_after: float = 0.5
     enabled: bool = True  # False: the command is the QP's output as it is (the paper's)
+    circulation_reach: float = 2.0  # m from an obstacle's surface where the nominal circulates
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,9 @@ class MissionController:
         self.yaw = np.full(n_uavs, float(yaw))
         self.force_limits = None if force_limits is None else np.asarray(force_limits, dtype=float)
         self.limits = limits or CommandLimits()
+        self._obstacles = (
+            [t for t in barrier.terms if isinstance(t, OutsideBallTerm)] if self.limits.enabled else []
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -129,6 +134,12 @@ class MissionController:
             v_nom = (push * gx - kd * vel[0], push * gy - kd * vel[1], push * gz - kd * vel[2])
         else:
             v_nom = self.nominal_accel(state, bv.dominant)
+            if self._obstacles and self.nominal.kind != "zero":
+                active = [(o.center, o.radius) for o in self._obstacles if fade_weight(o, t)[0] > 0.0]
+                if active:
+                    v_nom = circulate(
+                        v_nom, (rx, ry, rz), active, lim.circulation_reach, self.nominal.max_accel
+                    )
         res = self.qp.solve(bv, (vel[0], vel[1], vel[2]), v_nom)
         v = res.v
         prev = self._v_prev

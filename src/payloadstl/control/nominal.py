@@ -72,6 +72,58 @@ def pd_nominal(n: NominalOptions, state: PayloadState, barrier: CompositeBarrier
     return (damp[0] + px, damp[1] + py, damp[2] + pz)
 
 
+def circulate(
+    v_nom: Vec3,
+    r: Vec3,
+    obstacles: list[tuple[Vec3, float]],
+    reach: float,
+    gain: float,
+) -> Vec3:
+    """Add a circulating component around obstacles the nominal pulls into (CBF-QP deadlock).
+
+    A nominal that pulls straight through an obstacle (an outside-ball term) stops on its
+    surface: an undesired equilibrium of the CBF-QP (Reis, Aguiar, Tabuada, IEEE L-CSS 2021).
+    As gyroscopic avoidance does (Chang, Marsden, 2003), a force tangent to the obstacle is
+    added within ``reach`` (m) of its surface, growing to ``gain`` (m/s^2) at the surface: along
+    the part of the pull tangent to the surface, plus a fixed turn about world z (about x if the
+    normal is vertical) so that a goal exactly behind the obstacle still has one side.
+
+    Parameters
+    ----------
+    v_nom : (3,) m/s^2
+    r : (3,) payload position, world m
+    obstacles : list of (centre (3,), radius m)
+    """
+    vx, vy, vz = v_nom
+    for (cx, cy, cz), radius in obstacles:
+        dx, dy, dz = r[0] - cx, r[1] - cy, r[2] - cz
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if dist <= 1e-9:
+            continue
+        gap = dist - radius
+        if gap >= reach:
+            continue
+        nx, ny, nz = dx / dist, dy / dist, dz / dist
+        into = vx * nx + vy * ny + vz * nz
+        if into >= 0.0:
+            continue  # not pulled into this obstacle
+        # tangent part of the pull, and the fixed turn n x e_z (n x e_x when n is vertical)
+        tx, ty, tz = vx - into * nx, vy - into * ny, vz - into * nz
+        if abs(nz) < 0.9:
+            ux, uy, uz = ny, -nx, 0.0
+        else:
+            ux, uy, uz = 0.0, nz, -ny
+        un = math.sqrt(ux * ux + uy * uy + uz * uz)
+        ref = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-9)  # tangent share of the pull, not normalised
+        sx = tx / ref + 0.5 * ux / un
+        sy = ty / ref + 0.5 * uy / un
+        sz = tz / ref + 0.5 * uz / un
+        sn = math.sqrt(sx * sx + sy * sy + sz * sz)
+        w = gain * min(1.0, max(0.0, 1.0 - gap / reach)) * min(1.0, -into / max(gain, 1e-9) + 0.5)
+        vx, vy, vz = vx + w * sx / sn, vy + w * sy / sn, vz + w * sz / sn
+    return (vx, vy, vz)
+
+
 NOMINALS.register("zero", zero_nominal, "v_nom = 0 (the paper's cost v^T Q v)")
 NOMINALS.register("damped", damped_nominal, "v_nom = -kd r'")
 NOMINALS.register("pd", pd_nominal, "PD toward the dominant active waypoint, capped at max_nominal_accel")
