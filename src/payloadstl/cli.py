@@ -69,6 +69,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from payloadstl.bench.fuzz import run_fuzz
     from payloadstl.bench.model import run_model_bench
     from payloadstl.bench.mujoco import run_mujoco_bench
+    from payloadstl.bench.speed import run_speed_bench
     from payloadstl.bench.stl import run_stl_bench
 
     runners: dict[str, Callable[[], Any]] = {
@@ -76,6 +77,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         "model": lambda: run_model_bench(quick=args.quick),
         "controller": lambda: run_controller_bench(quick=args.quick),
         "mujoco": lambda: run_mujoco_bench(quick=args.quick),
+        "speed": lambda: run_speed_bench(quick=args.quick),
         "fuzz": lambda: run_fuzz(10_000 if args.quick else 100_000, seed=0),
     }
     results: dict[str, object] = {}
@@ -282,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "what",
         nargs="*",
-        choices=["stl", "model", "controller", "mujoco", "fuzz"],
+        choices=["stl", "model", "controller", "mujoco", "speed", "fuzz"],
         help="sections to run (default: all)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -86,6 +86,7 @@ class MissionController:
         self._nominal = NOMINALS.get(nominal.kind)
         self.yaw = np.full(n_uavs, float(yaw))
         self.force_limits = None if force_limits is None else np.asarray(force_limits, dtype=float)
+        self._limits2 = [] if self.force_limits is None else [float(f) ** 2 for f in self.force_limits]
         self.limits = limits or CommandLimits()
         self._obstacles = (
             [t for t in barrier.terms if isinstance(t, OutsideBallTerm)] if self.limits.enabled else []
@@ -153,10 +154,12 @@ class MissionController:
         forces = self.allocation.forces(state, v)
         scale = 1.0
         if self.force_limits is not None:
-            norms = np.sqrt(np.einsum("ij,ij->i", forces, forces))
-            if np.any(norms > self.force_limits):
-                forces, scale = self._thrust_priority(state, forces, self.force_limits)
-                v = (v[0] * scale, v[1] * scale, v[2] * scale)
+            # scalar loop: numpy's per-call cost on (N, 3) exceeds the arithmetic here
+            for (fx, fy, fz), lim2 in zip(forces.tolist(), self._limits2, strict=True):
+                if fx * fx + fy * fy + fz * fz > lim2:
+                    forces, scale = self._thrust_priority(state, forces, self.force_limits)
+                    v = (v[0] * scale, v[1] * scale, v[2] * scale)
+                    break
         self._v_prev, self._t_prev = v, t
         step_us = (time.perf_counter() - t0) * 1e6
         rec = ControlRecord(

@@ -34,7 +34,6 @@ from payloadstl.model.rigid_body import (
     matrix_to_quat,
     quat_entries,
     quat_entries_unnormalised,
-    quat_to_matrix,
 )
 from payloadstl.params import SystemParams
 
@@ -47,6 +46,9 @@ def _readonly(a: object, shape: tuple[int, ...], name: str) -> np.ndarray:
         raise ValueError(f"{name} must be finite")
     arr.setflags(write=False)
     return arr
+
+
+_FIELDS = ("position", "rotation", "velocity", "angular_velocity", "uav_rotations", "uav_angular_velocities")
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,17 +160,44 @@ class PayloadState:
         ]
         return payload, uavs
 
+    def replace_trusted(self, **changes: np.ndarray) -> PayloadState:
+        """:meth:`replace` without validation, for simulator-made values (the 50 Hz path).
+
+        Each change must already have the field's shape and be finite, the rotations
+        orthonormal (the sensor models build them as products of rotations).
+        """
+        state = object.__new__(PayloadState)
+        for name in _FIELDS:
+            value = changes.get(name)
+            if value is None:
+                arr = getattr(self, name)
+            else:
+                arr = np.array(value, dtype=float)
+                arr.setflags(write=False)
+            object.__setattr__(state, name, arr)
+        return state
+
     @classmethod
     def from_flat(cls, payload: Sequence[float], uavs: Sequence[Sequence[float]]) -> PayloadState:
-        """Inverse of :meth:`to_flat`."""
-        return cls(
-            position=np.array(payload[0:3]),
-            rotation=quat_to_matrix(np.array(payload[3:7])),
-            velocity=np.array(payload[7:10]),
-            angular_velocity=np.array(payload[10:13]),
-            uav_rotations=np.array([quat_to_matrix(np.array(u[0:4])) for u in uavs]),
-            uav_angular_velocities=np.array([u[4:7] for u in uavs]),
+        """Inverse of :meth:`to_flat` (the simulators' hot path: no validation).
+
+        The rotations come from quaternions, so they are rotations by construction; the
+        backends check finiteness themselves. Use the constructor for untrusted input.
+        """
+        q = payload[3:7]
+        arrays = (
+            np.array(payload[0:3], dtype=float),
+            np.array(quat_entries(q[0], q[1], q[2], q[3]), dtype=float).reshape(3, 3),
+            np.array(payload[7:10], dtype=float),
+            np.array(payload[10:13], dtype=float),
+            np.array([quat_entries(u[0], u[1], u[2], u[3]) for u in uavs], dtype=float).reshape(-1, 3, 3),
+            np.array([u[4:7] for u in uavs], dtype=float).reshape(-1, 3),
         )
+        state = object.__new__(cls)
+        for name, arr in zip(_FIELDS, arrays, strict=True):
+            arr.setflags(write=False)
+            object.__setattr__(state, name, arr)
+        return state
 
 
 class PayloadModel:

@@ -18,6 +18,7 @@ from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.model.rigid_body import quat_entries
 from payloadstl.model.rotors import RotorBank, advance_rotors, speed_wrench
 from payloadstl.params import SystemParams
+from payloadstl.sim import kernels
 from payloadstl.sim.backend import BackendSetup, FrameHook, Observation, UAVCommand
 
 
@@ -49,6 +50,7 @@ class AnalyticBackend:
         gains: InnerLoopGains | None = None,
         lever_arm: str = "corrected",
         ideal_actuators: bool = False,
+        compiled: bool | None = None,
     ) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ParameterError(f"physics dt must be positive, got {dt!r}")
@@ -61,6 +63,8 @@ class AnalyticBackend:
         if ideal_actuators:
             self.name = "ideal"
         self.t = 0.0
+        self.compiled = kernels.AVAILABLE if compiled is None else bool(compiled and kernels.AVAILABLE)
+        self._arrays = kernels.AnalyticArrays.build(self.model, self.loops, self.rotors, self.dt)
         self.frame_hook: FrameHook | None = None  # never called: nothing to render
         self._payload: list[float] = []
         self._uavs: list[list[float]] = []
@@ -99,6 +103,16 @@ class AnalyticBackend:
             )
         )
         step_uav = model.step_uav_flat
+        if self.compiled and not self.ideal:
+            px, pu, pws = np.array(self._payload), np.array(self._uavs), np.array(rotors.speeds)
+            ok = self._arrays.run(px, pu, pws, np.array(targets), n_steps, dt)
+            self._payload, self._uavs = px.tolist(), pu.tolist()
+            rotors.speeds = pws.tolist()
+            for _ in range(n_steps):  # the same float sum of dt as the reference loop
+                self.t += dt
+            if not ok:
+                raise FloatingPointError(f"analytic simulation diverged at t = {self.t:.3f} s")
+            return self._observe()
         if self.ideal:
             for _ in range(n_steps):
                 self._payload = model.step_payload_flat(self._payload, forces, dt)

@@ -24,10 +24,11 @@ import numpy as np
 
 from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains
 from payloadstl.errors import BackendUnavailable, ParameterError
-from payloadstl.model.payload import PayloadState
+from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.model.rigid_body import matrix_to_quat, quat_entries, quat_to_matrix
 from payloadstl.model.rotors import RotorBank, advance_rotors, speed_wrench
 from payloadstl.params import SystemParams
+from payloadstl.sim import kernels
 from payloadstl.sim.backend import BackendSetup, FrameHook, Observation, UAVCommand
 from payloadstl.sim.options import AirOptions, SceneObject
 
@@ -186,6 +187,7 @@ class MuJoCoBackend:
         sensors: Any = None,
         scene: tuple[SceneObject, ...] = (),
         gains: InnerLoopGains | None = None,
+        compiled: bool | None = None,
     ) -> None:
         mujoco = import_mujoco()
         if not (dt > 0 and math.isfinite(dt)):
@@ -210,6 +212,12 @@ class MuJoCoBackend:
         self.rng = np.random.default_rng(0)
         self.gust = np.zeros(3)
         self.frame_hook: FrameHook | None = None  # called as hook(t, data) after each physics step
+        self.compiled = kernels.AVAILABLE if compiled is None else bool(compiled and kernels.AVAILABLE)
+        self._body_ids = np.array(self.uav_body, dtype=np.int64)
+        self._s_arr = np.array(self.s, dtype=float)
+        self._drag_cd = np.array([u.rotor.rotor_drag_coefficient for u in params.uavs], dtype=float)
+        self._drag_cm = np.array([u.rotor.rolling_moment_coefficient for u in params.uavs], dtype=float)
+        self._arrays = kernels.AnalyticArrays.build(PayloadModel(params), self.loops, self.rotors, self.dt)
         mj = mujoco.mjtWarning
         self._warning_kinds = (mj.mjWARN_BADQACC, mj.mjWARN_BADQPOS, mj.mjWARN_BADQVEL)
         self._warned_before = 0
@@ -296,16 +304,6 @@ class MuJoCoBackend:
         d = self.data
         self.mujoco.mj_step(self.model, d)
         self.t += self.dt
-        warn = d.warning
-        for kind in (
-            self.mujoco.mjtWarning.mjWARN_BADQACC,
-            self.mujoco.mjtWarning.mjWARN_BADQPOS,
-            self.mujoco.mjtWarning.mjWARN_BADQVEL,
-        ):
-            if warn[kind].number > 0:
-                raise FloatingPointError(
-                    f"MuJoCo reported {kind.name} at t = {self.t:.3f} s (physics diverged)"
-                )
         if self.frame_hook is not None:
             self.frame_hook(self.t, d)
 
@@ -323,6 +321,8 @@ class MuJoCoBackend:
         wind0 = air.wind
         decay = math.exp(-self.dt / air.gust_time_constant) if air.gust_sigma > 0 else 0.0
         kick = air.gust_sigma * math.sqrt(1.0 - decay * decay) if air.gust_sigma > 0 else 0.0
+        if self.compiled:
+            return self._step_compiled(targets, n_steps, decay, kick)
         for _ in range(n_steps):
             payload, uavs = self.flat_state()
             if kick > 0:
@@ -368,6 +368,34 @@ class MuJoCoBackend:
                 self.sensors.sense(self.t, self)
         self.check_warnings()
         if not np.all(np.isfinite(self.data.qpos)):
+            raise FloatingPointError(f"MuJoCo state is not finite at t = {self.t:.3f} s")
+        return self._observe()
+
+    def _step_compiled(self, targets: list, n_steps: int, decay: float, kick: float) -> Observation:
+        """:meth:`MuJoCoBackend.step` with the per-physics-step work in one compiled call."""
+        a = self._arrays
+        d = self.data
+        tg = np.array(targets, dtype=float)
+        ws = np.array(self.rotors.speeds, dtype=float)
+        wind0 = self.air.wind
+        drag = bool(self.air.rotor_drag)
+        qpos, qvel, xfrc = d.qpos, d.qvel, d.xfrc_applied
+        wrench = kernels.mujoco_wrench
+        for _ in range(n_steps):
+            if kick > 0:
+                self.gust = self.gust * decay + kick * self.rng.standard_normal(3)
+            g = self.gust
+            wrench(
+                qpos, qvel, ws, tg, xfrc, self._body_ids, self._s_arr, wind0[0] + g[0], wind0[1] + g[1],
+                wind0[2] + g[2], drag, self._drag_cd, self._drag_cm, a.uj, a.kr, a.kw, a.arm, a.km, a.fmax,
+                a.kf, a.wmax, a.up, a.down,
+            )  # fmt: skip
+            self.physics_step()
+            if self.sensors is not None:
+                self.sensors.sense(self.t, self)
+        self.rotors.speeds = ws.tolist()
+        self.check_warnings()
+        if not np.all(np.isfinite(d.qpos)):
             raise FloatingPointError(f"MuJoCo state is not finite at t = {self.t:.3f} s")
         return self._observe()
 

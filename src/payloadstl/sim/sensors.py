@@ -145,7 +145,7 @@ class SensorSuite:
 
     def estimate(self, t: float, truth: PayloadState) -> PayloadState:
         """The controller's view: estimated payload pose and rates; UAV attitudes exact."""
-        return truth.replace(
+        return truth.replace_trusted(
             position=self.x[:, 0].copy(),
             velocity=self.x[:, 1].copy(),
             rotation=self.est_rot,

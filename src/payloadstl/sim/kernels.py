@@ -1,0 +1,501 @@
+"""The 1 kHz path compiled with numba: autopilots, mixing, rotors and the analytic RK4 step.
+
+One call, :func:`analytic_period`, advances the analytic backend over a whole control
+period (``n_steps`` physics steps): per step and UAV the geometric attitude loop and "+"
+mixing with desaturation (:mod:`payloadstl.control.uav_attitude`), the rotor wrench of the
+current speeds and their lag (:mod:`payloadstl.model.rotors`), one RK4 step of each UAV's
+attitude and of the payload (:meth:`payloadstl.model.payload.PayloadModel.step_payload_flat`).
+Those Python functions are the readable reference; this file writes the same equations in
+the same order on plain arrays, so results agree to rounding (tested to 1e-12, N = 3, 4, 6).
+
+numba is optional (``pip install 'payloadstl[fast]'``): without it :data:`AVAILABLE` is
+False and the backends run the reference. Compiled code is cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+try:  # optional: the pure-Python reference runs without it
+    from numba import njit
+
+    AVAILABLE = True
+except ImportError:  # pragma: no cover - exercised on machines without numba
+    AVAILABLE = False
+
+    def njit(*args: Any, **kwargs: Any) -> Any:  # type: ignore[no-redef]
+        def deco(fn: Any) -> Any:
+            return fn
+
+        return deco if not args or not callable(args[0]) else args[0]
+
+
+@njit(cache=True, inline="always")
+def _quat(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return (
+        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _quat_unnormalised(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    n2 = w * w + x * x + y * y + z * z
+    xx, yy, zz = x * x / n2, y * y / n2, z * z / n2
+    xy, xz, yz = x * y / n2, x * z / n2, y * z / n2
+    wx, wy, wz = w * x / n2, w * y / n2, w * z / n2
+    return (
+        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _mix_saturated(arm: float, km: float, thrust: float, tx: float, ty: float, tz: float, f_max: float,
+                   out: np.ndarray) -> None:  # fmt: skip
+    bx, by = tx / (2.0 * arm), ty / (2.0 * arm)
+    rp = np.empty(4)
+    rp[0], rp[1], rp[2], rp[3] = -by, bx, by, -bx
+    c = tz / (4.0 * km)
+    yw = np.empty(4)
+    yw[0], yw[1], yw[2], yw[3] = c, -c, c, -c
+    base = min(max(0.25 * thrust, 0.0), f_max)
+    scale = 1.0
+    for j in range(4):
+        r_ = rp[j]
+        if base + r_ > f_max:
+            scale = min(scale, (f_max - base) / r_)
+        elif base + r_ < 0.0:
+            scale = min(scale, -base / r_)
+    for j in range(4):
+        rp[j] = rp[j] * scale
+    frac = 1.0
+    for j in range(4):
+        f = base + rp[j]
+        y_ = yw[j]
+        if y_ > 0.0 and f + y_ > f_max:
+            frac = min(frac, (f_max - f) / y_)
+        elif y_ < 0.0 and f + y_ < 0.0:
+            frac = min(frac, -f / y_)
+    frac = max(0.0, frac)
+    for j in range(4):
+        f = base + rp[j] + frac * yw[j]
+        out[j] = 0.0 if f < 0.0 else f_max if f > f_max else f
+
+
+@njit(cache=True)
+def _rotor_thrusts_to(x: np.ndarray, tg: np.ndarray, j: np.ndarray, kr: np.ndarray, kw: np.ndarray,
+                      arm: float, km: float, fmax: float, out: np.ndarray) -> None:  # fmt: skip
+    """InnerLoop.rotor_thrusts_to on arrays: commanded rotor thrusts (N) into ``out`` (4,)."""
+    qw, qx, qy, qz, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5], x[6]
+    fx, fy, fz = tg[0], tg[1], tg[2]
+    b1x, b1y, b1z, b2x, b2y, b2z, b3x, b3y, b3z = (
+        tg[3],
+        tg[4],
+        tg[5],
+        tg[6],
+        tg[7],
+        tg[8],
+        tg[9],
+        tg[10],
+        tg[11],
+    )
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _quat(qw, qx, qy, qz)
+    thrust = fx * r02 + fy * r12 + fz * r22
+    if thrust < 0.0:
+        thrust = 0.0
+    m01 = b1x * r01 + b1y * r11 + b1z * r21
+    m02 = b1x * r02 + b1y * r12 + b1z * r22
+    m10 = b2x * r00 + b2y * r10 + b2z * r20
+    m12 = b2x * r02 + b2y * r12 + b2z * r22
+    m20 = b3x * r00 + b3y * r10 + b3z * r20
+    m21 = b3x * r01 + b3y * r11 + b3z * r21
+    erx, ery, erz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
+    hx = j[0, 0] * p + j[0, 1] * q + j[0, 2] * r
+    hy = j[1, 0] * p + j[1, 1] * q + j[1, 2] * r
+    hz = j[2, 0] * p + j[2, 1] * q + j[2, 2] * r
+    tx = -kr[0] * erx - kw[0] * p + (q * hz - r * hy)
+    ty = -kr[1] * ery - kw[1] * q + (r * hx - p * hz)
+    tz = -kr[2] * erz - kw[2] * r + (p * hy - q * hx)
+    a = 0.25 * thrust
+    bx = tx / (2.0 * arm)
+    by = ty / (2.0 * arm)
+    c = tz / (4.0 * km)
+    f0, f1, f2, f3 = a - by + c, a + bx - c, a + by + c, a - bx - c
+    if 0.0 <= f0 <= fmax and 0.0 <= f1 <= fmax and 0.0 <= f2 <= fmax and 0.0 <= f3 <= fmax:
+        out[0], out[1], out[2], out[3] = f0, f1, f2, f3
+        return
+    _mix_saturated(arm, km, thrust, tx, ty, tz, fmax, out)
+
+
+@njit(cache=True)
+def _step_uav(x: np.ndarray, bx: float, by: float, bz: float, jm: np.ndarray, ji: np.ndarray, dt: float,
+              out: np.ndarray) -> None:  # fmt: skip
+    """PayloadModel.step_uav_flat on arrays (torque held constant in the world frame)."""
+    j00, j01, j02, j10, j11, j12, j20, j21, j22 = (
+        jm[0, 0], jm[0, 1], jm[0, 2], jm[1, 0], jm[1, 1], jm[1, 2], jm[2, 0], jm[2, 1], jm[2, 2]
+    )  # fmt: skip
+    i00, i01, i02, i10, i11, i12, i20, i21, i22 = (
+        ji[0, 0], ji[0, 1], ji[0, 2], ji[1, 0], ji[1, 1], ji[1, 2], ji[2, 0], ji[2, 1], ji[2, 2]
+    )  # fmt: skip
+    qw0, qx0, qy0, qz0, p0, q0, r0 = x[0], x[1], x[2], x[3], x[4], x[5], x[6]
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = _quat(qw0, qx0, qy0, qz0)
+    twx = a00 * bx + a01 * by + a02 * bz
+    twy = a10 * bx + a11 * by + a12 * bz
+    twz = a20 * bx + a21 * by + a22 * bz
+    h = 0.5 * dt
+    qw, qx, qy, qz, p, q, r = qw0, qx0, qy0, qz0, p0, q0, r0
+    c0 = c1 = c2 = c3 = c4 = c5 = c6 = 0.0
+    for stage in range(4):
+        if stage == 0:
+            tx, ty, tz = bx, by, bz
+        else:
+            a00, a01, a02, a10, a11, a12, a20, a21, a22 = _quat_unnormalised(qw, qx, qy, qz)
+            tx = a00 * twx + a10 * twy + a20 * twz
+            ty = a01 * twx + a11 * twy + a21 * twz
+            tz = a02 * twx + a12 * twy + a22 * twz
+        hx = j00 * p + j01 * q + j02 * r
+        hy = j10 * p + j11 * q + j12 * r
+        hz = j20 * p + j21 * q + j22 * r
+        ex = tx - (q * hz - r * hy)
+        ey = ty - (r * hx - p * hz)
+        ez = tz - (p * hy - q * hx)
+        d0 = 0.5 * (-qx * p - qy * q - qz * r)
+        d1 = 0.5 * (qw * p + qy * r - qz * q)
+        d2 = 0.5 * (qw * q + qz * p - qx * r)
+        d3 = 0.5 * (qw * r + qx * q - qy * p)
+        d4 = i00 * ex + i01 * ey + i02 * ez
+        d5 = i10 * ex + i11 * ey + i12 * ez
+        d6 = i20 * ex + i21 * ey + i22 * ez
+        wgt = 1.0 if stage == 0 or stage == 3 else 2.0
+        c0 += wgt * d0
+        c1 += wgt * d1
+        c2 += wgt * d2
+        c3 += wgt * d3
+        c4 += wgt * d4
+        c5 += wgt * d5
+        c6 += wgt * d6
+        step = h if stage < 2 else dt
+        qw, qx, qy, qz = qw0 + step * d0, qx0 + step * d1, qy0 + step * d2, qz0 + step * d3
+        p, q, r = p0 + step * d4, q0 + step * d5, r0 + step * d6
+    c = dt / 6.0
+    qw, qx, qy, qz = qw0 + c * c0, qx0 + c * c1, qy0 + c * c2, qz0 + c * c3
+    qn = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    out[0], out[1], out[2], out[3] = qw * qn, qx * qn, qy * qn, qz * qn
+    out[4], out[5], out[6] = p0 + c * c4, q0 + c * c5, r0 + c * c6
+
+
+@njit(cache=True)
+def _step_payload(x: np.ndarray, forces: np.ndarray, s: np.ndarray, mt: float, g: float, cc: np.ndarray,
+                  jb: np.ndarray, minv: np.ndarray, dt: float) -> None:  # fmt: skip
+    """PayloadModel.step_payload_flat on arrays, in place: ``x`` (13,) under UAV forces (N, 3)."""
+    fx = fy = fz = 0.0
+    w0 = w1 = w2 = w3 = w4 = w5 = w6 = w7 = w8 = 0.0
+    for k in range(forces.shape[0]):
+        f0, f1, f2 = forces[k, 0], forces[k, 1], forces[k, 2]
+        s0, s1, s2 = s[k, 0], s[k, 1], s[k, 2]
+        fx += f0
+        fy += f1
+        fz += f2
+        w0 += f0 * s0
+        w1 += f0 * s1
+        w2 += f0 * s2
+        w3 += f1 * s0
+        w4 += f1 * s1
+        w5 += f1 * s2
+        w6 += f2 * s0
+        w7 += f2 * s1
+        w8 += f2 * s2
+    cx, cy, cz = cc[0], cc[1], cc[2]
+    j00, j01, j02, j10, j11, j12, j20, j21, j22 = (
+        jb[0, 0], jb[0, 1], jb[0, 2], jb[1, 0], jb[1, 1], jb[1, 2], jb[2, 0], jb[2, 1], jb[2, 2]
+    )  # fmt: skip
+    qw0, qx0, qy0, qz0, vx0, vy0, vz0, p0, q0, r0 = (
+        x[3],
+        x[4],
+        x[5],
+        x[6],
+        x[7],
+        x[8],
+        x[9],
+        x[10],
+        x[11],
+        x[12],
+    )
+    qw, qx, qy, qz, vx, vy, vz, p, q, r = qw0, qx0, qy0, qz0, vx0, vy0, vz0, p0, q0, r0
+    h = 0.5 * dt
+    acc = np.zeros(13)
+    d = np.empty(13)
+    for stage in range(4):
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _quat(qw, qx, qy, qz)
+        gbx, gby, gbz = -g * r20, -g * r21, -g * r22
+        fbx = r00 * fx + r10 * fy + r20 * fz
+        fby = r01 * fx + r11 * fy + r21 * fz
+        fbz = r02 * fx + r12 * fy + r22 * fz
+        tx = (r02 * w1 + r12 * w4 + r22 * w7) - (r01 * w2 + r11 * w5 + r21 * w8)
+        ty = (r00 * w2 + r10 * w5 + r20 * w8) - (r02 * w0 + r12 * w3 + r22 * w6)
+        tz = (r01 * w0 + r11 * w3 + r21 * w6) - (r00 * w1 + r10 * w4 + r20 * w7)
+        ucx, ucy, ucz = q * cz - r * cy, r * cx - p * cz, p * cy - q * cx
+        jx = j00 * p + j01 * q + j02 * r
+        jy = j10 * p + j11 * q + j12 * r
+        jz = j20 * p + j21 * q + j22 * r
+        b0 = mt * (gbx - (q * ucz - r * ucy)) + fbx
+        b1 = mt * (gby - (r * ucx - p * ucz)) + fby
+        b2 = mt * (gbz - (p * ucy - q * ucx)) + fbz
+        b3 = tx + mt * (cy * gbz - cz * gby) - (q * jz - r * jy)
+        b4 = ty + mt * (cz * gbx - cx * gbz) - (r * jx - p * jz)
+        b5 = tz + mt * (cx * gby - cy * gbx) - (p * jy - q * jx)
+        ax = (
+            minv[0, 0] * b0
+            + minv[0, 1] * b1
+            + minv[0, 2] * b2
+            + minv[0, 3] * b3
+            + minv[0, 4] * b4
+            + minv[0, 5] * b5
+        )
+        ay = (
+            minv[1, 0] * b0
+            + minv[1, 1] * b1
+            + minv[1, 2] * b2
+            + minv[1, 3] * b3
+            + minv[1, 4] * b4
+            + minv[1, 5] * b5
+        )
+        az = (
+            minv[2, 0] * b0
+            + minv[2, 1] * b1
+            + minv[2, 2] * b2
+            + minv[2, 3] * b3
+            + minv[2, 4] * b4
+            + minv[2, 5] * b5
+        )
+        d[0], d[1], d[2] = vx, vy, vz
+        d[3] = 0.5 * (-qx * p - qy * q - qz * r)
+        d[4] = 0.5 * (qw * p + qy * r - qz * q)
+        d[5] = 0.5 * (qw * q + qz * p - qx * r)
+        d[6] = 0.5 * (qw * r + qx * q - qy * p)
+        d[7] = r00 * ax + r01 * ay + r02 * az
+        d[8] = r10 * ax + r11 * ay + r12 * az
+        d[9] = r20 * ax + r21 * ay + r22 * az
+        d[10] = (
+            minv[3, 0] * b0
+            + minv[3, 1] * b1
+            + minv[3, 2] * b2
+            + minv[3, 3] * b3
+            + minv[3, 4] * b4
+            + minv[3, 5] * b5
+        )
+        d[11] = (
+            minv[4, 0] * b0
+            + minv[4, 1] * b1
+            + minv[4, 2] * b2
+            + minv[4, 3] * b3
+            + minv[4, 4] * b4
+            + minv[4, 5] * b5
+        )
+        d[12] = (
+            minv[5, 0] * b0
+            + minv[5, 1] * b1
+            + minv[5, 2] * b2
+            + minv[5, 3] * b3
+            + minv[5, 4] * b4
+            + minv[5, 5] * b5
+        )
+        wgt = 1.0 if stage == 0 or stage == 3 else 2.0
+        for i in range(13):
+            acc[i] += wgt * d[i]
+        step = h if stage < 2 else dt
+        qw, qx, qy, qz = qw0 + step * d[3], qx0 + step * d[4], qy0 + step * d[5], qz0 + step * d[6]
+        vx, vy, vz = vx0 + step * d[7], vy0 + step * d[8], vz0 + step * d[9]
+        p, q, r = p0 + step * d[10], q0 + step * d[11], r0 + step * d[12]
+    c = dt / 6.0
+    for i in range(13):
+        x[i] = x[i] + c * acc[i]
+    qn = 1.0 / math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
+    x[3] *= qn
+    x[4] *= qn
+    x[5] *= qn
+    x[6] *= qn
+
+
+@njit(cache=True)
+def analytic_period(x: np.ndarray, u: np.ndarray, ws: np.ndarray, tg: np.ndarray, n_steps: int, dt: float,
+                    s: np.ndarray, mt: float, g: float, cc: np.ndarray, jb: np.ndarray, minv: np.ndarray,
+                    uj: np.ndarray, ujinv: np.ndarray, kr: np.ndarray, kw: np.ndarray, arm: np.ndarray,
+                    km: np.ndarray, fmax: np.ndarray, kf: np.ndarray, wmax: np.ndarray, up: np.ndarray,
+                    down: np.ndarray) -> bool:  # fmt: skip
+    """``n_steps`` physics steps of the analytic backend, in place; False if the payload went non-finite.
+
+    Arrays: payload ``x`` (13,) [r, q, v, w]; UAVs ``u`` (N, 7) [q, w body]; rotor speeds
+    ``ws`` (N, 4) rad/s; attitude targets ``tg`` (N, 12) (InnerLoop.target). Parameters as in
+    :class:`AnalyticArrays`.
+    """
+    n = u.shape[0]
+    forces = np.empty((n, 3))
+    new_u = np.empty((n, 7))
+    cmd = np.empty(4)
+    for _ in range(n_steps):
+        for k in range(n):
+            _rotor_thrusts_to(u[k], tg[k], uj[k], kr[k], kw[k], arm[k], km[k], fmax[k], cmd)
+            w = ws[k]
+            kfk = kf[k]
+            f0, f1, f2, f3 = kfk * w[0] * w[0], kfk * w[1] * w[1], kfk * w[2] * w[2], kfk * w[3] * w[3]
+            thrust = f0 + f1 + f2 + f3
+            tbx, tby, tbz = arm[k] * (f1 - f3), arm[k] * (f2 - f0), km[k] * (f0 - f1 + f2 - f3)
+            r = _quat(u[k, 0], u[k, 1], u[k, 2], u[k, 3])
+            forces[k, 0], forces[k, 1], forces[k, 2] = thrust * r[2], thrust * r[5], thrust * r[8]
+            _step_uav(u[k], tbx, tby, tbz, uj[k], ujinv[k], dt, new_u[k])
+            for j in range(4):  # advance_rotors
+                fj = cmd[j]
+                target = math.sqrt(fj / kfk) if fj > 0.0 else 0.0
+                if target > wmax[k]:
+                    target = wmax[k]
+                wj = w[j]
+                w[j] = wj + (target - wj) * (up[k] if target > wj else down[k])
+        _step_payload(x, forces, s, mt, g, cc, jb, minv, dt)
+        u[:, :] = new_u
+    return bool(np.all(np.isfinite(x)))
+
+
+@dataclass(frozen=True, eq=False)
+class AnalyticArrays:
+    """The constant arrays :func:`analytic_period` needs, built once per backend."""
+
+    s: np.ndarray
+    mt: float
+    g: float
+    cc: np.ndarray
+    jb: np.ndarray
+    minv: np.ndarray
+    uj: np.ndarray
+    ujinv: np.ndarray
+    kr: np.ndarray
+    kw: np.ndarray
+    arm: np.ndarray
+    km: np.ndarray
+    fmax: np.ndarray
+    kf: np.ndarray
+    wmax: np.ndarray
+    up: np.ndarray
+    down: np.ndarray
+
+    @classmethod
+    def build(cls, model: Any, loops: Any, rotors: Any, dt: float) -> AnalyticArrays:
+        """From a PayloadModel, its UAVs' InnerLoops and the RotorBank (lag gains for ``dt``)."""
+        table = rotors.lag_table(dt)
+        return cls(
+            s=np.array(model._s, dtype=float),
+            mt=float(model.m_total),
+            g=float(model.params.gravity),
+            cc=np.array(model._c, dtype=float),
+            jb=np.array(model._jb, dtype=float),
+            minv=np.array(model._minv, dtype=float),
+            uj=np.array(model._uj, dtype=float),
+            ujinv=np.array(model._ujinv, dtype=float),
+            kr=np.array([lp._kr for lp in loops], dtype=float),
+            kw=np.array([lp._kw for lp in loops], dtype=float),
+            arm=np.array([lp.uav.rotor.arm_length for lp in loops], dtype=float),
+            km=np.array([lp.uav.rotor.moment_constant for lp in loops], dtype=float),
+            fmax=np.array([lp.f_max for lp in loops], dtype=float),
+            kf=np.array([t[0] for t in table], dtype=float),
+            wmax=np.array([t[1] for t in table], dtype=float),
+            up=np.array([t[2] for t in table], dtype=float),
+            down=np.array([t[3] for t in table], dtype=float),
+        )
+
+    def run(
+        self, x: np.ndarray, u: np.ndarray, ws: np.ndarray, tg: np.ndarray, n_steps: int, dt: float
+    ) -> bool:
+        return bool(
+            analytic_period(
+                x, u, ws, tg, n_steps, dt, self.s, self.mt, self.g, self.cc, self.jb, self.minv, self.uj,
+                self.ujinv, self.kr, self.kw, self.arm, self.km, self.fmax, self.kf, self.wmax, self.up,
+                self.down,
+            )
+        )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _qmul(aw: float, ax: float, ay: float, az: float, bw: float, bx: float, by: float,
+          bz: float) -> tuple[float, float, float, float]:  # fmt: skip
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+@njit(cache=True)
+def mujoco_wrench(qpos: np.ndarray, qvel: np.ndarray, ws: np.ndarray, tg: np.ndarray, xfrc: np.ndarray,
+                  body: np.ndarray, s: np.ndarray, wx: float, wy: float, wz: float, drag: bool,
+                  cd: np.ndarray, cm: np.ndarray, uj: np.ndarray, kr: np.ndarray, kw: np.ndarray,
+                  arm: np.ndarray, km: np.ndarray, fmax: np.ndarray, kf: np.ndarray, wmax: np.ndarray,
+                  up: np.ndarray, down: np.ndarray) -> None:  # fmt: skip
+    """One physics step's UAV wrenches into MuJoCo's ``xfrc`` (world, at each UAV CoM); rotors advance.
+
+    The same equations as the Python loop of :meth:`MuJoCoBackend.step` (autopilot, "+"
+    mixing, rotor wrench of the current speeds, RotorS drag in the rotor plane, lag),
+    reading the state straight from ``qpos``/``qvel``.
+    """
+    n = ws.shape[0]
+    q0w, q0x, q0y, q0z = qpos[3], qpos[4], qpos[5], qpos[6]
+    vx0, vy0, vz0 = qvel[0], qvel[1], qvel[2]
+    p0, q0, w0z = qvel[3], qvel[4], qvel[5]
+    r0 = _quat(q0w, q0x, q0y, q0z)
+    x = np.empty(7)
+    cmd = np.empty(4)
+    for k in range(n):
+        o = 7 + 4 * k
+        rw, rx, ry, rz = qpos[o], qpos[o + 1], qpos[o + 2], qpos[o + 3]
+        qi = _qmul(q0w, q0x, q0y, q0z, rw, rx, ry, rz)
+        rr = _quat(rw, rx, ry, rz)
+        wcx = rr[0] * p0 + rr[3] * q0 + rr[6] * w0z
+        wcy = rr[1] * p0 + rr[4] * q0 + rr[7] * w0z
+        wcz = rr[2] * p0 + rr[5] * q0 + rr[8] * w0z
+        v = 6 + 3 * k
+        x[0], x[1], x[2], x[3] = qi[0], qi[1], qi[2], qi[3]
+        x[4], x[5], x[6] = qvel[v] + wcx, qvel[v + 1] + wcy, qvel[v + 2] + wcz
+        _rotor_thrusts_to(x, tg[k], uj[k], kr[k], kw[k], arm[k], km[k], fmax[k], cmd)
+        w = ws[k]
+        kfk = kf[k]
+        f0, f1, f2, f3 = kfk * w[0] * w[0], kfk * w[1] * w[1], kfk * w[2] * w[2], kfk * w[3] * w[3]
+        thrust = f0 + f1 + f2 + f3
+        tbx, tby, tbz = arm[k] * (f1 - f3), arm[k] * (f2 - f0), km[k] * (f0 - f1 + f2 - f3)
+        r = _quat(x[0], x[1], x[2], x[3])
+        b3x, b3y, b3z = r[2], r[5], r[8]
+        fx, fy, fz = thrust * b3x, thrust * b3y, thrust * b3z
+        twx = r[0] * tbx + r[1] * tby + r[2] * tbz
+        twy = r[3] * tbx + r[4] * tby + r[5] * tbz
+        twz = r[6] * tbx + r[7] * tby + r[8] * tbz
+        if drag:
+            sx, sy, sz = s[k, 0], s[k, 1], s[k, 2]
+            cx, cy, cz = q0 * sz - w0z * sy, w0z * sx - p0 * sz, p0 * sy - q0 * sx
+            ux = vx0 + r0[0] * cx + r0[1] * cy + r0[2] * cz - wx
+            uy = vy0 + r0[3] * cx + r0[4] * cy + r0[5] * cz - wy
+            uz = vz0 + r0[6] * cx + r0[7] * cy + r0[8] * cz - wz
+            along = ux * b3x + uy * b3y + uz * b3z
+            px, py, pz = ux - along * b3x, uy - along * b3y, uz - along * b3z
+            spin = abs(w[0]) + abs(w[1]) + abs(w[2]) + abs(w[3])
+            cdk = spin * cd[k]
+            cmk = spin * cm[k]
+            fx, fy, fz = fx - cdk * px, fy - cdk * py, fz - cdk * pz
+            twx, twy, twz = twx - cmk * px, twy - cmk * py, twz - cmk * pz
+        b = body[k]
+        xfrc[b, 0], xfrc[b, 1], xfrc[b, 2] = fx, fy, fz
+        xfrc[b, 3], xfrc[b, 4], xfrc[b, 5] = twx, twy, twz
+        for j in range(4):
+            fj = cmd[j]
+            target = math.sqrt(fj / kfk) if fj > 0.0 else 0.0
+            if target > wmax[k]:
+                target = wmax[k]
+            wj = w[j]
+            w[j] = wj + (target - wj) * (up[k] if target > wj else down[k])

@@ -1,0 +1,80 @@
+"""The compiled 1 kHz path equals the pure-Python reference (analytic and MuJoCo backends)."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pytest
+
+from payloadstl.control.command import UAVCommand
+from payloadstl.model import PayloadState
+from payloadstl.model.rigid_body import euler_zyx_to_matrix
+from payloadstl.params import SystemParams
+from payloadstl.sim import kernels
+from payloadstl.sim.analytic import AnalyticBackend
+
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba not installed")
+
+
+def _random_state(params: SystemParams, rng: np.random.Generator) -> PayloadState:
+    s = PayloadState.hover(params, tuple(rng.normal(size=3)))
+    uav_r = np.array([euler_zyx_to_matrix(*rng.normal(scale=0.3, size=3)) for _ in params.uavs])
+    return s.replace(
+        rotation=euler_zyx_to_matrix(*rng.normal(scale=0.2, size=3)),
+        velocity=rng.normal(size=3),
+        angular_velocity=rng.normal(scale=0.5, size=3),
+        uav_rotations=uav_r,
+        uav_angular_velocities=rng.normal(scale=0.5, size=(params.n_uavs, 3)),
+    )
+
+
+def _command(params: SystemParams, rng: np.random.Generator) -> UAVCommand:
+    share = params.total_mass * params.gravity / params.n_uavs
+    forces = np.tile([0.0, 0.0, share], (params.n_uavs, 1)) + rng.normal(scale=4.0, size=(params.n_uavs, 3))
+    return UAVCommand(forces, rng.normal(scale=0.3, size=params.n_uavs))
+
+
+def _flat(obs) -> np.ndarray:
+    t = obs.truth
+    return np.concatenate(
+        [t.position, t.rotation.ravel(), t.velocity, t.angular_velocity, t.uav_rotations.ravel(),
+         t.uav_angular_velocities.ravel(), obs.rotor_thrusts.ravel()]
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("n", [3, 4, 6])
+def test_compiled_analytic_step_equals_the_reference(n):
+    params = SystemParams.regular(n, 0.4) if n != 4 else SystemParams.paper()
+    rng = np.random.default_rng(n)
+    for _ in range(5):
+        state = _random_state(params, rng)
+        ref, fast = AnalyticBackend(params, compiled=False), AnalyticBackend(params, compiled=True)
+        assert fast.compiled and not ref.compiled
+        ref.reset(state)
+        fast.reset(state)
+        for _ in range(3):  # three control periods with saturating commands
+            cmd = _command(params, rng)
+            a, b = ref.step(cmd, 0.02), fast.step(cmd, 0.02)
+            assert a.t == b.t
+            np.testing.assert_allclose(_flat(b), _flat(a), rtol=0, atol=1e-12)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="mujoco not installed")
+@pytest.mark.parametrize("n", [3, 4, 6])
+def test_compiled_mujoco_step_equals_the_reference(n):
+    from payloadstl.sim.mujoco import MuJoCoBackend
+    from payloadstl.sim.options import AirOptions
+
+    params = SystemParams.regular(n, 0.4) if n != 4 else SystemParams.paper()
+    rng = np.random.default_rng(10 + n)
+    air = AirOptions(wind=(2.0, -1.0, 0.5), gust_sigma=0.5)
+    state = _random_state(params, rng)
+    ref = MuJoCoBackend(params, air=air, compiled=False)
+    fast = MuJoCoBackend(params, air=air, compiled=True)
+    ref.reset(state, seed=3)
+    fast.reset(state, seed=3)
+    for _ in range(3):
+        cmd = _command(params, rng)
+        a, b = ref.step(cmd, 0.02), fast.step(cmd, 0.02)
+        np.testing.assert_allclose(_flat(b), _flat(a), rtol=0, atol=1e-12)
