@@ -21,6 +21,7 @@ import numpy as np
 from payloadstl.barriers.explicit import explicit_barrier
 from payloadstl.barriers.synthesis import CompiledBarrier, TermPlan, compile_spec
 from payloadstl.control.allocation import make_allocation
+from payloadstl.control.command import UAVCommand
 from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, acceleration_limit
 from payloadstl.control.mission import MissionController
 from payloadstl.errors import PayloadSTLError
@@ -219,7 +220,11 @@ def scene_of(sc: Scenario) -> tuple[SceneObject, ...]:
 def backend_for(sc: Scenario, name: str | None = None) -> Backend:
     """The simulator named by ``name`` (default: the scenario's), built from the registry."""
     section = sc.backend if name is None else replace(sc.backend, name=name)
-    return make_backend(BackendSetup(sc.params, section, sc.sensors, sc.air, scene_of(sc)))
+    d = sc.disturbance
+    extra = d.wind()
+    wind = (sc.air.wind[0] + extra[0], sc.air.wind[1] + extra[1], sc.air.wind[2] + extra[2])
+    air = replace(sc.air, wind=wind) if any(extra) else sc.air
+    return make_backend(BackendSetup(sc.plant, section, sc.sensors, air, scene_of(sc), d))
 
 
 def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | None = None) -> Flight:
@@ -253,6 +258,9 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
     dt = 1.0 / rate
     n_steps = round(sc.duration * rate) + 1
     limits = limits_of(sc)
+    latency = sc.disturbance.control_latency
+    share = params.total_mass * params.gravity / params.n_uavs
+    held = UAVCommand(np.tile([0.0, 0.0, share], (params.n_uavs, 1)), np.full(params.n_uavs, yaw0))
     rows: list[list[float]] = []
     est_rows: list[list[float]] = []
     thrusts: list[np.ndarray] = []
@@ -299,7 +307,15 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
             if k == n_steps - 1:
                 break
             try:
-                obs = backend.step(cmd, dt)
+                if latency >= dt - 0.5 * sc.backend.dt:  # a whole period late
+                    obs = backend.step(held, dt)
+                    held = cmd
+                elif latency > 0.0:  # the command reaches the UAVs `latency` s late
+                    backend.step(held, latency)
+                    obs = backend.step(cmd, dt - latency)
+                    held = cmd
+                else:
+                    obs = backend.step(cmd, dt)
             except FloatingPointError as exc:
                 status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {exc}"
                 break

@@ -26,7 +26,7 @@ from payloadstl.control.settings import ControllerSection
 from payloadstl.errors import ParameterError, ScenarioError, SpecError
 from payloadstl.params import SystemParams
 from payloadstl.schema import Source, dump_section, load_section, setting
-from payloadstl.sim.options import AirOptions, BackendSection, SensorOptions
+from payloadstl.sim.options import AirOptions, BackendSection, DisturbanceSection, SensorOptions
 from payloadstl.stl import Formula, parse
 
 Vec3 = tuple[float, float, float]
@@ -135,10 +135,32 @@ class Scenario:
     sensors: SensorOptions = setting(default_factory=SensorOptions)
     air: AirOptions = setting(default_factory=AirOptions)
     run: RunSection = setting(default_factory=RunSection)
+    disturbance: DisturbanceSection = setting(default_factory=DisturbanceSection)
     source: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
         check_timing(self.controller.rate_hz, self.backend.dt, self.duration)
+        lat, dt = self.disturbance.control_latency, self.backend.dt
+        k = round(lat / dt)
+        if abs(lat - k * dt) > 1e-9 or lat > 1.0 / self.controller.rate_hz + 1e-12:
+            raise ScenarioError(
+                f"disturbance.control_latency = {lat:g} s must be a multiple of backend.dt = {dt:g} s "
+                f"at most the control period {1.0 / self.controller.rate_hz:g} s"
+            )
+
+    @functools.cached_property
+    def plant(self) -> SystemParams:
+        """The simulated system: :attr:`params` with the ``[disturbance]`` plant-model mismatch."""
+        d = self.disturbance
+        params = self.params
+        if d.payload_mass_scale == 1.0 and d.inertia_scale == 1.0:
+            return params
+        p = params.payload
+        (a, b, c), (e, f, g), (h, i, j) = p.inertia
+        s = d.inertia_scale
+        inertia = ((a * s, b * s, c * s), (e * s, f * s, g * s), (h * s, i * s, j * s))
+        payload = dataclasses.replace(p, mass=p.mass * d.payload_mass_scale, inertia=inertia)
+        return dataclasses.replace(params, payload=payload)
 
     @functools.cached_property
     def params(self) -> SystemParams:

@@ -20,7 +20,13 @@ from payloadstl.params import SystemParams
 from payloadstl.registry import Registry
 
 if TYPE_CHECKING:
-    from payloadstl.sim.options import AirOptions, BackendSection, SceneObject, SensorOptions
+    from payloadstl.sim.options import (
+        AirOptions,
+        BackendSection,
+        DisturbanceSection,
+        SceneObject,
+        SensorOptions,
+    )
 
 __all__ = ["BACKENDS", "Backend", "BackendSetup", "FrameHook", "Observation", "UAVCommand", "make_backend"]
 
@@ -88,6 +94,9 @@ class BackendSetup:
     air : AirOptions
     scene : tuple of SceneObject
         Decor (waypoints) for rendering.
+    disturbance : DisturbanceSection, optional
+        GPS outage for the estimator (wind and plant mismatch are already in ``air`` and
+        ``system``).
     """
 
     system: SystemParams
@@ -95,6 +104,7 @@ class BackendSetup:
     sensors: SensorOptions
     air: AirOptions
     scene: tuple[SceneObject, ...] = ()
+    disturbance: DisturbanceSection | None = None
 
 
 BackendBuilder = Callable[[BackendSetup], Backend]

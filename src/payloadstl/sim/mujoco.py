@@ -405,7 +405,7 @@ def build_mujoco(setup: BackendSetup) -> MuJoCoBackend:
     from payloadstl.sim.sensors import SensorSuite
 
     opts = setup.backend
-    sensors = None if setup.sensors.ideal else SensorSuite(setup.sensors, opts.dt)
+    sensors = None if setup.sensors.ideal else SensorSuite(setup.sensors, opts.dt, setup.disturbance)
     return MuJoCoBackend(
         setup.system, dt=opts.dt, rotor_lag=opts.rotor_lag, air=setup.air, sensors=sensors, scene=setup.scene
     )

@@ -75,6 +75,39 @@ class AirOptions:
 
 
 @dataclass(frozen=True)
+class DisturbanceSection:
+    """``[disturbance]``: what a real flight meets that the controller does not model (seeded).
+
+    Wind acts through the rotor drag (MuJoCo). The plant-model mismatch changes the
+    simulated payload only; the controller keeps the nominal model. The GPS outage
+    applies to the MuJoCo estimator; the control latency to every backend.
+    """
+
+    wind_speed: float = setting(0.0, "mean horizontal wind, added to air.wind", unit="m/s", ge=0, le=30)
+    wind_heading: float = setting(0.0, "direction the wind blows toward, from +x toward +y", unit="deg")
+    wind_vertical: float = setting(0.0, "mean vertical wind", unit="m/s", ge=-10, le=10)
+    payload_mass_scale: float = setting(1.0, "simulated payload mass / nominal", gt=0.1, le=5)
+    inertia_scale: float = setting(1.0, "simulated payload inertia / nominal", gt=0.1, le=5)
+    gps_outage_start: float = setting(0.0, "GPS lost from this time (MuJoCo estimator)", unit="s", ge=0)
+    gps_outage_duration: float = setting(0.0, "GPS outage length (0: none)", unit="s", ge=0)
+    control_latency: float = setting(
+        0.0, "command delay, a multiple of backend.dt within the control period", unit="s", ge=0, le=0.1
+    )
+
+    def wind(self) -> Vec3:
+        """The mean wind this section adds, world frame, m/s."""
+        h = math.radians(self.wind_heading)
+        return (self.wind_speed * math.cos(h), self.wind_speed * math.sin(h), self.wind_vertical)
+
+    def gps_lost(self, t: float) -> bool:
+        """True while the GPS is out at time t (s)."""
+        return (
+            self.gps_outage_duration > 0
+            and self.gps_outage_start <= t < self.gps_outage_start + self.gps_outage_duration
+        )
+
+
+@dataclass(frozen=True)
 class SceneObject:
     """Decor of the scene: a waypoint with its tolerance radius (m), drawn like the paper's Fig. 2."""
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from payloadstl.model.payload import PayloadState
 from payloadstl.model.rigid_body import euler_zyx_to_matrix, quat_to_matrix
-from payloadstl.sim.options import SensorOptions
+from payloadstl.sim.options import DisturbanceSection, SensorOptions
 
 
 class _Bias:
@@ -52,8 +52,11 @@ class SensorSuite:
         Physics step (the IMU sample period), s.
     """
 
-    def __init__(self, options: SensorOptions, dt: float) -> None:
+    def __init__(
+        self, options: SensorOptions, dt: float, disturbance: DisturbanceSection | None = None
+    ) -> None:
         self.o = options
+        self.disturbance = disturbance
         self.dt = dt
         self.rng = np.random.default_rng(0)
 
@@ -131,7 +134,10 @@ class SensorSuite:
         qm[2, 2] = o.accel_random_walk**2 * dt
         self.x = self.x @ f.T + np.outer(a_world, bu)
         self.P = f @ self.P @ f.T + qm
-        if t >= self.t_next_gps - 1e-9:
+        lost = self.disturbance is not None and self.disturbance.gps_lost(t)
+        if t >= self.t_next_gps - 1e-9 and lost:
+            self.t_next_gps = t + 1.0 / o.gps_rate  # outage: no fix, the filter dead-reckons on the IMU
+        elif t >= self.t_next_gps - 1e-9:
             self.t_next_gps = t + 1.0 / o.gps_rate
             pos = d.qpos[0:3] + self.rng.normal(0.0, o.gps_pos_sigma, 3)
             vel = d.qvel[0:3] + self.rng.normal(0.0, o.gps_vel_sigma, 3)
