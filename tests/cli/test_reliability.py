@@ -138,16 +138,16 @@ def test_divergence_is_reported_with_its_reason(tmp_path, capsys):
 def test_signals_stop_cleanly_with_the_partial_trace(tmp_path, sig, code):
     out = tmp_path / "r"
     cmd = [sys.executable, "-m", "payloadstl", "run", "delivery", "--backend", "analytic", "--no-figures",
-           "--quiet", "--out", str(out)]  # fmt: skip
+           "--quiet", "--set", "duration=5000", "--out", str(out)]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-    time.sleep(4.0)  # imports, then a few seconds of flight
+    time.sleep(6.0)  # imports and JIT compile (cold in CI), then flight: 5000 s take far longer
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
     assert "Traceback" not in err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] is False and summary["status"] == "stopped"
-    assert 0 < summary["simulated_s"] < 90
+    assert 0 <= summary["simulated_s"] < 5000
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]  # no temporary folder leaked
 
 

@@ -47,6 +47,8 @@ def _ms_per_sim_second(params: SystemParams, seconds: float, dt: float, repeat: 
         alloc = make_allocation(backend.model, "6dof")
         obs = backend.reset(PayloadState.hover(params, (0.0, 0.0, 1.0)))
         goal = np.array([1.0, 1.0, 2.0])
+        backend.step(UAVCommand(alloc.forces(obs.estimate, np.zeros(3)), np.zeros(params.n_uavs)), 0.02)
+        obs = backend.reset(PayloadState.hover(params, (0.0, 0.0, 1.0)))  # JIT compiled: not timed
         t0 = time.perf_counter()
         for _ in range(round(seconds / 0.02)):
             s = obs.estimate

@@ -50,6 +50,7 @@ def run_mujoco_bench(quick: bool = False) -> MuJoCoBenchResult:
     from payloadstl.stl import check
 
     sc = load_scenario("delivery", ["duration=20"] if quick else [])
+    fly(load_scenario("delivery", ["duration=0.1"]))  # JIT compile, not timed
     result = fly(sc)
     rho = check(sc.formula, result.trace).robustness
     params = SystemParams.paper()
