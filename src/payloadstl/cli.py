@@ -226,6 +226,25 @@ def cmd_show(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from payloadstl.campaign import CampaignSpec, Distribution, run_campaign
+
+    spec = CampaignSpec(
+        scenario=args.scenario,
+        runs=args.runs,
+        seed_start=args.seed_start,
+        vary=tuple(Distribution.parse(v) for v in args.vary or []),
+        sets=tuple(args.set or []),
+        backend=args.backend,
+    )
+    bar = _Progress(f"campaign {args.scenario}", sys.stderr.isatty())
+    result = run_campaign(
+        spec, args.out, workers=args.workers, scheduler=args.scheduler, progress=lambda d, n, ok: bar(d, n)
+    )
+    print("\n".join(result.lines()))
+    return EXIT_OK
+
+
 def cmd_list(args: argparse.Namespace) -> int:
     from payloadstl.scenario import list_scenarios
 
@@ -307,6 +326,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=_fps, default=10.0, help="video frame rate, 1-120 (default 10)")
     p.add_argument("--force", action="store_true", help="replace an earlier run folder at --out")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("campaign", help="fly many seeded missions with drawn disturbances (Dask)")
+    p.add_argument("scenario", help="shipped scenario name or a .toml file")
+    p.add_argument("--runs", type=int, required=True, help="number of missions")
+    p.add_argument("--seed-start", type=int, default=1, help="seed of the first run (default 1)")
+    p.add_argument(
+        "--vary", action="append", metavar="KEY=DIST", help="uniform(a,b), normal(mu,sigma), choice(a,...)"
+    )
+    p.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a scenario key for every run"
+    )
+    p.add_argument("--backend", choices=BACKENDS.names(), help="simulator (default: the scenario's)")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--workers", type=int, help="LocalCluster worker processes (default 2)")
+    group.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument(
+        "--out", required=True, help="campaign folder (results.csv, summary.json); rerun to continue"
+    )
+    p.set_defaults(func=cmd_campaign)
 
     p = sub.add_parser("show", help="print a scenario fully resolved (every key, defaults included) as TOML")
     p.add_argument("scenario", help="shipped scenario name (payloadstl list) or a .toml file")

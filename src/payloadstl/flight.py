@@ -36,7 +36,7 @@ from payloadstl.stl import Trace
 TRACE_COLUMNS = (
     "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw",
     "b", "psi1", "qp_status", "slack", "ax_cmd", "ay_cmd", "az_cmd", "solve_us", "step_us", "b_active",
-    "v_scale", "recovery",
+    "v_scale", "recovery", "dist_x", "dist_y", "dist_z",
 )  # fmt: skip
 
 #: Columns of the estimate (when the backend has sensors), after the per-UAV ones.
@@ -296,7 +296,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
                 rec.b if active else 0.0, rec.psi1 if active else 0.0, rec.status,
                 rec.slack if math.isfinite(rec.slack) else 0.0,
                 rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us, 1.0 if active else 0.0,
-                rec.v_scale, 1.0 if rec.recovery else 0.0,
+                rec.v_scale, 1.0 if rec.recovery else 0.0, rec.d_hat[0], rec.d_hat[1], rec.d_hat[2],
             ])  # fmt: skip
             thrusts.append(obs.rotor_thrusts.sum(axis=1))
             if est_row:

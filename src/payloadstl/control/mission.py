@@ -34,6 +34,9 @@ class CommandLimits:
     max_jerk: float = 30.0
     recovery_after: float = 0.5
     enabled: bool = True  # False: the command is the QP's output as it is (the paper's)
+    #: disturbance observer time constant, s (0: off): the lumped acceleration disturbance
+    #: d = r'' - v is estimated from the velocity estimate and cancelled in the command
+    observer_time: float = 0.0
     circulation_reach: float = 2.0  # m from an obstacle's surface where the nominal circulates
 
 
@@ -52,6 +55,7 @@ class ControlRecord:
     step_us: float
     v_scale: float = 1.0  # share of v kept so that every UAV force stays within its limit
     recovery: bool = False  # b has stayed negative: braking nominal, slew-limited command
+    d_hat: tuple[float, float, float] = (0.0, 0.0, 0.0)  # observed acceleration disturbance, m/s^2
 
 
 class MissionController:
@@ -98,6 +102,9 @@ class MissionController:
         self._v_prev: tuple[float, float, float] | None = None
         self._t_prev = 0.0
         self._negative_since: float | None = None
+        self._d_hat = (0.0, 0.0, 0.0)
+        self._vel_prev: tuple[float, float, float] | None = None
+        self._sent_prev = (0.0, 0.0, 0.0)  # the acceleration the allocation was last asked for
 
     def nominal_accel(self, state: PayloadState, dominant: int) -> tuple[float, float, float]:
         """v_nom (world, m/s^2) for the current state."""
@@ -151,7 +158,28 @@ class MissionController:
                 min(prev[1] + d, max(prev[1] - d, v[1])),
                 min(prev[2] + d, max(prev[2] - d, v[2])),
             )
-        forces = self.allocation.forces(state, v)
+        tau = lim.observer_time if lim.enabled else 0.0
+        if tau > 0.0:
+            if self._vel_prev is not None and t > self._t_prev:
+                h = t - self._t_prev
+                k = min(1.0, h / tau)
+                dh = self._d_hat
+                cap = 0.5 * self.qp.accel_limit
+                self._d_hat = tuple(
+                    min(
+                        cap,
+                        max(
+                            -cap, dh[i] + k * ((vel[i] - self._vel_prev[i]) / h - self._sent_prev[i] - dh[i])
+                        ),
+                    )
+                    for i in range(3)
+                )
+            self._vel_prev = (vel[0], vel[1], vel[2])
+            dh = self._d_hat
+            sent = (v[0] - dh[0], v[1] - dh[1], v[2] - dh[2])
+        else:
+            sent = v
+        forces = self.allocation.forces(state, sent)
         scale = 1.0
         if self.force_limits is not None:
             # scalar loop: numpy's per-call cost on (N, 3) exceeds the arithmetic here
@@ -159,11 +187,23 @@ class MissionController:
                 if fx * fx + fy * fy + fz * fz > lim2:
                     forces, scale = self._thrust_priority(state, forces, self.force_limits)
                     v = (v[0] * scale, v[1] * scale, v[2] * scale)
+                    sent = (sent[0] * scale, sent[1] * scale, sent[2] * scale)
                     break
-        self._v_prev, self._t_prev = v, t
+        self._v_prev, self._t_prev, self._sent_prev = v, t, sent
         step_us = (time.perf_counter() - t0) * 1e6
         rec = ControlRecord(
-            t, bv.b, res.psi1, v, v_nom, res.slack, res.status, res.solve_us, step_us, scale, recovery
+            t,
+            bv.b,
+            res.psi1,
+            v,
+            v_nom,
+            res.slack,
+            res.status,
+            res.solve_us,
+            step_us,
+            scale,
+            recovery,
+            self._d_hat,
         )
         return UAVCommand(forces, self.yaw), rec, res
 

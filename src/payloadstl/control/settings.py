@@ -46,6 +46,13 @@ class ControllerSection:
     recovery_after: float = setting(
         0.5, "b negative this long starts recovery (back into the safe set)", unit="s", gt=0
     )
+    observer_time: float = setting(
+        1.0,
+        "disturbance observer time constant (0: off): estimates r'' - v and cancels it (docs/controller.md)",
+        unit="s",
+        ge=0,
+        le=60,
+    )
     graceful: bool = setting(
         True,
         "graceful infeasibility: continuous least-violation, slew limit, recovery, thrust priority "
@@ -67,7 +74,10 @@ class ControllerSection:
     def command_limits(self) -> CommandLimits:
         """Slew limit and recovery timing of the command."""
         return CommandLimits(
-            max_jerk=self.max_jerk, recovery_after=self.recovery_after, enabled=self.graceful
+            max_jerk=self.max_jerk,
+            recovery_after=self.recovery_after,
+            enabled=self.graceful,
+            observer_time=self.observer_time,
         )
 
     def nominal_options(self) -> NominalOptions:

@@ -1,0 +1,308 @@
+"""Monte-Carlo campaigns: many seeded missions with drawn disturbances, on Dask distributed.
+
+Each run is a pure function of (scenario, seed, draw): it loads the scenario with the
+drawn values as ``--set`` overrides, builds its own backend, flies and returns a small
+record (:func:`run_one`). Draws come from a generator seeded by (seed_start, run index),
+so results do not depend on the number of workers or the order runs finish. Records are
+appended to ``results.csv`` as they arrive; a rerun with the same ``out`` skips the seeds
+already there, so a stopped campaign continues where it stopped. A task whose worker dies
+is retried once; if it fails again its record says ``error`` with the message.
+
+Dask is an extra (``pip install 'payloadstl[campaign]'``), imported only here.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from payloadstl.errors import BackendUnavailable, PayloadSTLError
+
+#: Columns of results.csv after the drawn values.
+RESULT_COLUMNS = (
+    "robustness", "satisfied", "completed", "status", "min_b", "infeasible_steps", "recovery_steps",
+    "wall_s", "error",
+)  # fmt: skip
+
+_DIST_RE = re.compile(r"^\s*([A-Za-z_][\w.]*)\s*=\s*(uniform|normal|choice)\s*\((.*)\)\s*$")
+
+
+class CampaignError(PayloadSTLError):
+    """A malformed campaign request (names the argument)."""
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """``KEY=uniform(a,b)``, ``KEY=normal(mu,sigma)`` or ``KEY=choice(a,b,...)`` for one scenario key."""
+
+    key: str
+    kind: str
+    args: tuple[Any, ...]
+
+    @classmethod
+    def parse(cls, text: str) -> Distribution:
+        m = _DIST_RE.match(text)
+        if m is None:
+            raise CampaignError(
+                f"--vary {text!r}: expected KEY=uniform(a,b), KEY=normal(mu,sigma) or KEY=choice(a,b,...)"
+            )
+        key, kind, body = m.group(1), m.group(2), m.group(3)
+        parts = [p.strip() for p in body.split(",") if p.strip()]
+        if kind == "choice":
+            if not parts:
+                raise CampaignError(f"--vary {text!r}: choice needs at least one value")
+            return cls(key, kind, tuple(_literal(p) for p in parts))
+        try:
+            a, b = (float(p) for p in parts)
+        except ValueError:
+            raise CampaignError(f"--vary {text!r}: {kind} needs two numbers") from None
+        if (
+            not (math.isfinite(a) and math.isfinite(b))
+            or (kind == "uniform" and b < a)
+            or (kind == "normal" and b < 0)
+        ):
+            raise CampaignError(f"--vary {text!r}: invalid bounds")
+        return cls(key, kind, (a, b))
+
+    def draw(self, rng: np.random.Generator) -> Any:
+        if self.kind == "uniform":
+            return float(rng.uniform(self.args[0], self.args[1]))
+        if self.kind == "normal":
+            return float(rng.normal(self.args[0], self.args[1]))
+        return self.args[int(rng.integers(len(self.args)))]
+
+
+def _literal(text: str) -> Any:
+    try:
+        return float(text) if any(c in text for c in ".eE") else int(text)
+    except ValueError:
+        return text.strip("'\"")
+
+
+def _toml(value: Any) -> str:
+    if isinstance(value, str):
+        return "'" + value + "'"
+    return repr(value)
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """What to fly: the scenario, how many seeded runs, what to draw, fixed overrides."""
+
+    scenario: str
+    runs: int
+    seed_start: int = 1
+    vary: tuple[Distribution, ...] = ()
+    sets: tuple[str, ...] = ()
+    backend: str | None = None
+
+    def draws(self, index: int) -> dict[str, Any]:
+        """The values drawn for run ``index`` (independent of workers and order)."""
+        rng = np.random.default_rng([self.seed_start, index, 20261214])
+        return {d.key: d.draw(rng) for d in self.vary}
+
+    def overrides(self, index: int) -> list[str]:
+        """The ``--set`` values that replay run ``index`` with ``payloadstl run``."""
+        seed = self.seed_start + index
+        return [*self.sets, *(f"{k}={_toml(v)}" for k, v in self.draws(index).items()), f"seed={seed}"]
+
+
+def run_one(scenario: str, overrides: Sequence[str], backend: str | None) -> dict[str, Any]:
+    """Fly one run; a small record (never raises for a flight's own failure)."""
+    from payloadstl.flight import backend_for, fly
+    from payloadstl.report.summary import summarise
+    from payloadstl.scenario import load_scenario
+
+    t0 = time.perf_counter()
+    try:
+        sc = load_scenario(scenario, list(overrides))
+        flight = fly(sc, backend_for(sc, backend))
+        s = summarise(flight)
+        return {
+            "robustness": s.robustness,
+            "satisfied": s.satisfied,
+            "completed": s.completed,
+            "status": s.status,
+            "min_b": s.min_b,
+            "infeasible_steps": s.infeasible_steps,
+            "recovery_steps": s.recovery_steps,
+            "wall_s": time.perf_counter() - t0,
+            "error": "",
+        }
+    except PayloadSTLError as exc:
+        return _error_record(str(exc), time.perf_counter() - t0)
+
+
+def _error_record(message: str, wall: float) -> dict[str, Any]:
+    return {
+        "robustness": math.nan, "satisfied": False, "completed": False, "status": "error", "min_b": None,
+        "infeasible_steps": 0, "recovery_steps": 0, "wall_s": wall, "error": message.splitlines()[0][:300],
+    }  # fmt: skip
+
+
+def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % by default)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """The campaign's summary (summary.json) and where its files are."""
+
+    out: Path
+    runs: int
+    satisfied: int
+    rate: float
+    interval: tuple[float, float]
+    robustness_quantiles: dict[str, float]
+    failures: dict[str, int]
+    wall_s: float
+    run_wall_s: float
+    new_runs: int
+    worst: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "runs": self.runs,
+            "satisfied": self.satisfied,
+            "rate": self.rate,
+            "wilson_95": list(self.interval),
+            "robustness_quantiles": self.robustness_quantiles,
+            "failures_by_status": self.failures,
+            "wall_s": self.wall_s,
+            "mean_run_wall_s": self.run_wall_s,
+            "worst": self.worst,
+        }
+
+    def lines(self) -> list[str]:
+        lo, hi = self.interval
+        return [
+            f"campaign: {self.satisfied} of {self.runs} satisfied ({self.rate:.1%}, Wilson 95 % "
+            f"[{lo:.1%}, {hi:.1%}]); {self.new_runs} flown now, {self.wall_s:.1f} s",
+            "robustness quantiles: "
+            + ", ".join(f"{k} {v:+.3f}" for k, v in self.robustness_quantiles.items()),
+            f"failures by status: {self.failures or 'none'}",
+            f"results: {self.out / 'results.csv'}",
+        ]
+
+
+def _read_results(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        return []
+    with path.open(newline="", encoding="utf-8") as handle:
+        return list(csv.DictReader(handle))
+
+
+def run_campaign(
+    spec: CampaignSpec,
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[int, int, int], None] | None = None,
+) -> CampaignResult:
+    """Fly the campaign on Dask (a LocalCluster of ``workers`` processes, or ``scheduler``).
+
+    ``progress(done, total, satisfied)`` is called after each record. Raises
+    :class:`CampaignError` for bad input before anything is flown.
+    """
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise BackendUnavailable("campaigns need Dask: pip install 'payloadstl[campaign]'") from None
+    if spec.runs < 1:
+        raise CampaignError(f"--runs must be at least 1, got {spec.runs}")
+    from payloadstl.scenario import load_scenario
+
+    load_scenario(spec.scenario, spec.overrides(0))  # bad keys and values fail now, with their message
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "results.csv"
+    keys = [d.key for d in spec.vary]
+    columns = ["seed", *keys, *RESULT_COLUMNS]
+    existing = _read_results(path)
+    if existing and list(existing[0]) != columns:
+        raise CampaignError(f"{path}: written by a campaign with other columns; choose another --out")
+    done = {int(r["seed"]) for r in existing}
+    todo = [i for i in range(spec.runs) if spec.seed_start + i not in done]
+    t0 = time.perf_counter()
+    new_rows: list[dict[str, Any]] = []
+    if todo:
+        cluster = None
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(
+                n_workers=workers or 2, threads_per_worker=1, processes=True, dashboard_address=None
+            )
+            client = Client(cluster)
+        try:
+            futures = {
+                client.submit(
+                    run_one, spec.scenario, spec.overrides(i), spec.backend, retries=1, pure=False
+                ): i
+                for i in todo
+            }
+            new_file = not path.is_file()
+            with path.open("a", newline="", encoding="utf-8") as handle:
+                writer = csv.DictWriter(handle, fieldnames=columns)
+                if new_file:
+                    writer.writeheader()
+                    handle.flush()
+                n_done, n_ok = len(done), sum(r["satisfied"] == "True" for r in existing)
+                for fut in as_completed(futures):
+                    i = futures[fut]
+                    try:
+                        rec = fut.result()
+                    except Exception as exc:
+                        rec = _error_record(f"{type(exc).__name__}: {exc}", 0.0)
+                    row = {"seed": spec.seed_start + i, **spec.draws(i), **rec}
+                    writer.writerow(row)
+                    handle.flush()
+                    new_rows.append(row)
+                    n_done += 1
+                    n_ok += bool(rec["satisfied"])
+                    if progress is not None:
+                        progress(n_done, spec.runs, n_ok)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    return _summarise(out, spec, time.perf_counter() - t0, len(new_rows))
+
+
+def _summarise(out: Path, spec: CampaignSpec, wall: float, new_runs: int) -> CampaignResult:
+    rows = [r for r in _read_results(out / "results.csv") if int(r["seed"]) - spec.seed_start < spec.runs]
+    n = len(rows)
+    ok = sum(r["satisfied"] == "True" for r in rows)
+    rho = np.array([float(r["robustness"]) for r in rows if r["status"] != "error"])
+    q = {f"p{p}": float(np.percentile(rho, p)) for p in (0, 5, 50, 95, 100)} if rho.size else {}
+    failures: dict[str, int] = {}
+    for r in rows:
+        if r["satisfied"] != "True":
+            failures[r["status"]] = failures.get(r["status"], 0) + 1
+    worst = sorted(
+        rows, key=lambda r: float(r["robustness"]) if r["robustness"] not in ("", "nan") else -math.inf
+    )[:5]
+    result = CampaignResult(
+        out, n, ok, ok / n if n else 0.0, wilson(ok, n), q, failures, wall,
+        float(np.mean([float(r["wall_s"]) for r in rows])) if rows else 0.0, new_runs,
+        [{"seed": int(r["seed"]), "robustness": r["robustness"], "status": r["status"]} for r in worst],
+    )  # fmt: skip
+    (out / "summary.json").write_text(json.dumps(result.to_json(), indent=2) + "\n", encoding="utf-8")
+    return result
