@@ -1,0 +1,132 @@
+"""Campaigns on Dask: seeded draws, records, resume, independence of the worker count, replay."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("dask.distributed")
+
+from payloadstl.campaign import CampaignError, CampaignSpec, Distribution, run_campaign, wilson
+from payloadstl.cli import main
+from payloadstl.flight import fly
+from payloadstl.scenario import load_scenario
+from payloadstl.stl import check
+
+SPEC = CampaignSpec(
+    scenario="toy-full",
+    runs=4,
+    seed_start=11,
+    vary=(
+        Distribution.parse("controller.kd=uniform(1.2, 1.8)"),
+        Distribution.parse("disturbance.payload_mass_scale=choice(0.95, 1.05)"),
+    ),
+    sets=("duration=3", "backend.name=ideal"),
+)
+
+
+def _rows(path):
+    with open(path, newline="") as handle:
+        return sorted(csv.DictReader(handle), key=lambda r: int(r["seed"]))
+
+
+def test_distributions_parse_and_draw():
+    rng = np.random.default_rng(0)
+    assert 1.0 <= Distribution.parse("a.b=uniform(1, 2)").draw(rng) <= 2.0
+    assert Distribution.parse("a=choice(1, 2.5, x)").args == (1, 2.5, "x")
+    for bad in ("a=uniform(2, 1)", "a=gauss(0, 1)", "a=normal(0)", "=uniform(0,1)"):
+        with pytest.raises(CampaignError):
+            Distribution.parse(bad)
+    assert SPEC.draws(2) == SPEC.draws(2) and SPEC.draws(2) != SPEC.draws(3)
+
+
+def test_wilson_interval():
+    lo, hi = wilson(190, 200)
+    assert 0.90 < lo < 0.95 < hi < 0.98
+    assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == pytest.approx(1.0)
+
+
+@pytest.mark.slow
+def test_campaign_records_resume_and_worker_independence(tmp_path):
+    one = run_campaign(SPEC, tmp_path / "a", workers=1)
+    assert one.runs == 4 and one.new_runs == 4
+    rows = _rows(tmp_path / "a" / "results.csv")
+    assert [int(r["seed"]) for r in rows] == [11, 12, 13, 14]
+    assert {"controller.kd", "disturbance.payload_mass_scale", "robustness", "status"} <= set(rows[0])
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["runs"] == 4 and len(summary["wilson_95"]) == 2
+    # resume: nothing left to fly
+    again = run_campaign(SPEC, tmp_path / "a", workers=1)
+    assert again.new_runs == 0 and len(_rows(tmp_path / "a" / "results.csv")) == 4
+    # a stopped campaign (two rows lost) continues where it stopped
+    partial = tmp_path / "b"
+    partial.mkdir()
+    with open(partial / "results.csv", "w", newline="") as handle:
+        lines = (tmp_path / "a" / "results.csv").read_text().splitlines()
+        handle.write("\n".join(lines[:3]) + "\n")
+    two = run_campaign(SPEC, partial, workers=2)
+    assert two.new_runs == 2
+    a, b = _rows(tmp_path / "a" / "results.csv"), _rows(partial / "results.csv")
+    for ra, rb in zip(a, b, strict=True):
+        assert ra["robustness"] == rb["robustness"] and ra["controller.kd"] == rb["controller.kd"]
+
+
+@pytest.mark.slow
+def test_a_record_replays_with_payloadstl_run(tmp_path):
+    run_campaign(CampaignSpec(**{**SPEC.__dict__, "runs": 1}), tmp_path / "c", workers=1)
+    row = _rows(tmp_path / "c" / "results.csv")[0]
+    sc = load_scenario(SPEC.scenario, SPEC.overrides(0))
+    rho = check(sc.formula, fly(sc).trace).robustness
+    assert float(row["robustness"]) == rho
+    sets = [arg for s in SPEC.overrides(0) for arg in ("--set", s)]
+    code = main(["run", SPEC.scenario, *sets, "--no-figures", "--quiet", "--out", str(tmp_path / "replay")])
+    assert code == 0
+    assert json.loads((tmp_path / "replay" / "summary.json").read_text())["robustness"] == rho
+
+
+@pytest.mark.slow
+def test_campaign_on_a_separate_scheduler_and_workers(tmp_path):
+    dask = shutil.which("dask", path=str(__import__("pathlib").Path(sys.executable).parent))
+    if dask is None:
+        pytest.skip("the dask command is not installed")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    addr = f"tcp://127.0.0.1:{port}"
+    cmd = [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        time.sleep(2.0)
+        for _ in range(2):
+            procs.append(subprocess.Popen([dask, "worker", addr, "--nthreads", "1", "--no-dashboard"],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))  # fmt: skip
+        time.sleep(3.0)
+        remote = run_campaign(SPEC, tmp_path / "remote", scheduler=addr)
+        local = run_campaign(SPEC, tmp_path / "local", workers=2)
+        assert remote.runs == local.runs == 4
+        ra, rb = _rows(tmp_path / "remote" / "results.csv"), _rows(tmp_path / "local" / "results.csv")
+        assert [r["robustness"] for r in ra] == [r["robustness"] for r in rb]
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+            p.wait(timeout=30)
+
+
+def test_bad_campaign_input_is_refused(tmp_path, capsys):
+    assert (
+        main(["campaign", "toy", "--runs", "2", "--vary", "x=gauss(1,2)", "--out", str(tmp_path / "d")]) == 2
+    )
+    assert "expected KEY=uniform" in capsys.readouterr().err
+    assert (
+        main(["campaign", "toy", "--runs", "2", "--set", "controller.kp=-1", "--out", str(tmp_path / "d")])
+        == 2
+    )
+    assert "controller.kp" in capsys.readouterr().err
