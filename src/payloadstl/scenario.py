@@ -140,6 +140,11 @@ class Scenario:
 
     def __post_init__(self) -> None:
         check_timing(self.controller.rate_hz, self.backend.dt, self.duration)
+        if self.disturbance.rotor_fault_uav > len(self.system_uav_count()):
+            raise ScenarioError(
+                f"disturbance.rotor_fault_uav = {self.disturbance.rotor_fault_uav}: the system has "
+                f"{len(self.system_uav_count())} UAVs"
+            )
         lat, dt = self.disturbance.control_latency, self.backend.dt
         k = round(lat / dt)
         if abs(lat - k * dt) > 1e-9 or lat > 1.0 / self.controller.rate_hz + 1e-12:
@@ -147,6 +152,11 @@ class Scenario:
                 f"disturbance.control_latency = {lat:g} s must be a multiple of backend.dt = {dt:g} s "
                 f"at most the control period {1.0 / self.controller.rate_hz:g} s"
             )
+
+    def system_uav_count(self) -> range:
+        """range(N) of the configured system (without building it from a file)."""
+        n = 4 if self.system.preset == "paper" and not self.system.file else self.system.n_uavs
+        return range(n)
 
     @functools.cached_property
     def plant(self) -> SystemParams:

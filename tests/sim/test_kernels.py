@@ -49,7 +49,9 @@ def test_compiled_analytic_step_equals_the_reference(n):
     rng = np.random.default_rng(n)
     for _ in range(5):
         state = _random_state(params, rng)
-        ref, fast = AnalyticBackend(params, compiled=False), AnalyticBackend(params, compiled=True)
+        fault = (0.7, 0.02, 1, 2)  # rotor 3 of UAV 2 at 70 % from the second period
+        ref = AnalyticBackend(params, compiled=False, fault=fault)
+        fast = AnalyticBackend(params, compiled=True, fault=fault)
         assert fast.compiled and not ref.compiled
         ref.reset(state)
         fast.reset(state)
@@ -70,11 +72,20 @@ def test_compiled_mujoco_step_equals_the_reference(n):
     rng = np.random.default_rng(10 + n)
     air = AirOptions(wind=(2.0, -1.0, 0.5), gust_sigma=0.5)
     state = _random_state(params, rng)
-    ref = MuJoCoBackend(params, air=air, compiled=False)
-    fast = MuJoCoBackend(params, air=air, compiled=True)
+    ref = MuJoCoBackend(params, air=air, compiled=False, fault=(0.7, 0.02, 0, 1))
+    fast = MuJoCoBackend(params, air=air, compiled=True, fault=(0.7, 0.02, 0, 1))
     ref.reset(state, seed=3)
     fast.reset(state, seed=3)
     for _ in range(3):
         cmd = _command(params, rng)
         a, b = ref.step(cmd, 0.02), fast.step(cmd, 0.02)
         np.testing.assert_allclose(_flat(b), _flat(a), rtol=0, atol=1e-12)
+
+
+def test_a_rotor_fault_loses_thrust():
+    params = SystemParams.paper()
+    b = AnalyticBackend(params, fault=(0.5, 0.0, 0, 0))
+    b.reset(PayloadState.hover(params))
+    obs = b.step(UAVCommand(np.tile([0.0, 0.0, 9.0], (4, 1)), np.zeros(4)), 0.02)
+    healthy = obs.rotor_thrusts[1, 0]
+    assert obs.rotor_thrusts[0, 0] == pytest.approx(0.5 * healthy, rel=0.2)

@@ -14,12 +14,18 @@ from collections.abc import Sequence
 from payloadstl.params import RotorParams, UAVParams
 
 
-def speed_wrench(ws: Sequence[float], kf: float, arm: float, km: float) -> tuple[float, float, float, float]:
+def speed_wrench(
+    ws: Sequence[float], kf: float, arm: float, km: float, eff: Sequence[float] = (1.0, 1.0, 1.0, 1.0)
+) -> tuple[float, float, float, float]:
     """(thrust N, tau_x, tau_y, tau_z N m, UAV body) of rotor speeds ``ws`` (rad/s, 4), "+" layout.
 
-    Thrust ``k_f w^2`` per rotor; the physics step of both simulators uses this.
+    Thrust ``eff_j k_f w^2`` per rotor (``eff`` < 1: a rotor that lost thrust); the physics
+    step of both simulators uses this.
     """
-    f0, f1, f2, f3 = kf * ws[0] * ws[0], kf * ws[1] * ws[1], kf * ws[2] * ws[2], kf * ws[3] * ws[3]
+    f0 = eff[0] * (kf * ws[0] * ws[0])
+    f1 = eff[1] * (kf * ws[1] * ws[1])
+    f2 = eff[2] * (kf * ws[2] * ws[2])
+    f3 = eff[3] * (kf * ws[3] * ws[3])
     return f0 + f1 + f2 + f3, arm * (f1 - f3), arm * (f2 - f0), km * (f0 - f1 + f2 - f3)
 
 
@@ -44,6 +50,8 @@ class RotorBank:
         self.uavs = tuple(uavs)
         self.lag = lag
         self.speeds = [[0.0] * 4 for _ in self.uavs]
+        #: thrust fraction of each rotor (N, 4): 1 healthy, < 1 after a rotor fault
+        self.efficiency = [[1.0] * 4 for _ in self.uavs]
         self._decay_table: list[tuple[float, float, float, float]] = []
         self._dt = -1.0
 
@@ -56,9 +64,17 @@ class RotorBank:
     def thrusts(self) -> list[list[float]]:
         """Current rotor thrusts, N, (N, 4)."""
         return [
-            [u.rotor.thrust_constant * w * w for w in ws]
-            for u, ws in zip(self.uavs, self.speeds, strict=True)
+            [e * (u.rotor.thrust_constant * w * w) for w, e in zip(ws, es, strict=True)]
+            for u, ws, es in zip(self.uavs, self.speeds, self.efficiency, strict=True)
         ]
+
+    def apply_fault(self, t: float, fault: tuple[float, float, int, int] | None) -> None:
+        """Set the faulty rotor's thrust fraction once ``t`` (s) reaches the fault time.
+
+        ``fault`` is (fraction left, time s, UAV index, rotor index), 0-based indices.
+        """
+        if fault is not None and t >= fault[1] - 1e-12:
+            self.efficiency[fault[2]][fault[3]] = fault[0]
 
     def factors(self, dt: float) -> list[tuple[float, float, float, float]]:
         """Per UAV ``(k_f, w_max, up, down)``: lag gains ``1 - exp(-dt / tau)`` for a step dt."""

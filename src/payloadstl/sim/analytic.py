@@ -51,6 +51,7 @@ class AnalyticBackend:
         lever_arm: str = "corrected",
         ideal_actuators: bool = False,
         compiled: bool | None = None,
+        fault: tuple[float, float, int, int] | None = None,
     ) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ParameterError(f"physics dt must be positive, got {dt!r}")
@@ -60,6 +61,7 @@ class AnalyticBackend:
         self.loops = [InnerLoop(u, gains) for u in params.uavs]
         self.rotors = RotorBank(params.uavs, lag=rotor_lag)
         self.ideal = ideal_actuators
+        self.fault = fault  # (thrust fraction left, time s, UAV index, rotor index)
         if ideal_actuators:
             self.name = "ideal"
         self.t = 0.0
@@ -84,6 +86,7 @@ class AnalyticBackend:
 
     def step(self, command: UAVCommand, duration: float) -> Observation:
         n_steps = max(1, round(duration / self.dt))
+        self.rotors.apply_fault(self.t, self.fault)
         forces = np.asarray(command.forces, dtype=float).reshape(self.params.n_uavs, 3).tolist()
         if not all(math.isfinite(c) for row in forces for c in row):
             raise FloatingPointError(f"the UAV force command is not finite at t = {self.t:.3f} s")
@@ -105,7 +108,8 @@ class AnalyticBackend:
         step_uav = model.step_uav_flat
         if self.compiled and not self.ideal:
             px, pu, pws = np.array(self._payload), np.array(self._uavs), np.array(rotors.speeds)
-            ok = self._arrays.run(px, pu, pws, np.array(targets), n_steps, dt)
+            eff = np.array(rotors.efficiency, dtype=float)
+            ok = self._arrays.run(px, pu, pws, np.array(targets), n_steps, dt, eff)
             self._payload, self._uavs = px.tolist(), pu.tolist()
             rotors.speeds = pws.tolist()
             for _ in range(n_steps):  # the same float sum of dt as the reference loop
@@ -126,7 +130,7 @@ class AnalyticBackend:
                 x = uavs[k]
                 cmd = loop.rotor_thrusts_to(x, target)
                 # wrench of the rotors' current speeds, held over the step
-                thrust, tx, ty, tz = speed_wrench(ws, kf, arm, km)
+                thrust, tx, ty, tz = speed_wrench(ws, kf, arm, km, rotors.efficiency[k])
                 r = quat_entries(x[0], x[1], x[2], x[3])
                 world_forces.append((thrust * r[2], thrust * r[5], thrust * r[8]))
                 new_uavs.append(step_uav(k, x, (tx, ty, tz), dt))
@@ -141,7 +145,9 @@ class AnalyticBackend:
 
 def build_analytic(setup: BackendSetup) -> AnalyticBackend:
     """The analytic backend for a flight (registered as ``"analytic"``)."""
-    return AnalyticBackend(setup.system, dt=setup.backend.dt, rotor_lag=setup.backend.rotor_lag)
+    d = setup.disturbance
+    fault = d.fault() if d is not None else None
+    return AnalyticBackend(setup.system, dt=setup.backend.dt, rotor_lag=setup.backend.rotor_lag, fault=fault)
 
 
 def build_ideal(setup: BackendSetup) -> AnalyticBackend:

@@ -331,7 +331,7 @@ def analytic_period(x: np.ndarray, u: np.ndarray, ws: np.ndarray, tg: np.ndarray
                     s: np.ndarray, mt: float, g: float, cc: np.ndarray, jb: np.ndarray, minv: np.ndarray,
                     uj: np.ndarray, ujinv: np.ndarray, kr: np.ndarray, kw: np.ndarray, arm: np.ndarray,
                     km: np.ndarray, fmax: np.ndarray, kf: np.ndarray, wmax: np.ndarray, up: np.ndarray,
-                    down: np.ndarray) -> bool:  # fmt: skip
+                    down: np.ndarray, eff: np.ndarray) -> bool:  # fmt: skip
     """``n_steps`` physics steps of the analytic backend, in place; False if the payload went non-finite.
 
     Arrays: payload ``x`` (13,) [r, q, v, w]; UAVs ``u`` (N, 7) [q, w body]; rotor speeds
@@ -347,7 +347,9 @@ def analytic_period(x: np.ndarray, u: np.ndarray, ws: np.ndarray, tg: np.ndarray
             _rotor_thrusts_to(u[k], tg[k], uj[k], kr[k], kw[k], arm[k], km[k], fmax[k], cmd)
             w = ws[k]
             kfk = kf[k]
-            f0, f1, f2, f3 = kfk * w[0] * w[0], kfk * w[1] * w[1], kfk * w[2] * w[2], kfk * w[3] * w[3]
+            e = eff[k]
+            f0, f1 = e[0] * (kfk * w[0] * w[0]), e[1] * (kfk * w[1] * w[1])
+            f2, f3 = e[2] * (kfk * w[2] * w[2]), e[3] * (kfk * w[3] * w[3])
             thrust = f0 + f1 + f2 + f3
             tbx, tby, tbz = arm[k] * (f1 - f3), arm[k] * (f2 - f0), km[k] * (f0 - f1 + f2 - f3)
             r = _quat(u[k, 0], u[k, 1], u[k, 2], u[k, 3])
@@ -412,13 +414,21 @@ class AnalyticArrays:
         )
 
     def run(
-        self, x: np.ndarray, u: np.ndarray, ws: np.ndarray, tg: np.ndarray, n_steps: int, dt: float
+        self,
+        x: np.ndarray,
+        u: np.ndarray,
+        ws: np.ndarray,
+        tg: np.ndarray,
+        n_steps: int,
+        dt: float,
+        eff: np.ndarray,
     ) -> bool:
+        """:func:`analytic_period` with these constants; ``eff`` (N, 4) rotor thrust fractions."""
         return bool(
             analytic_period(
                 x, u, ws, tg, n_steps, dt, self.s, self.mt, self.g, self.cc, self.jb, self.minv, self.uj,
                 self.ujinv, self.kr, self.kw, self.arm, self.km, self.fmax, self.kf, self.wmax, self.up,
-                self.down,
+                self.down, eff,
             )
         )  # fmt: skip
 
@@ -439,7 +449,7 @@ def mujoco_wrench(qpos: np.ndarray, qvel: np.ndarray, ws: np.ndarray, tg: np.nda
                   body: np.ndarray, s: np.ndarray, wx: float, wy: float, wz: float, drag: bool,
                   cd: np.ndarray, cm: np.ndarray, uj: np.ndarray, kr: np.ndarray, kw: np.ndarray,
                   arm: np.ndarray, km: np.ndarray, fmax: np.ndarray, kf: np.ndarray, wmax: np.ndarray,
-                  up: np.ndarray, down: np.ndarray) -> None:  # fmt: skip
+                  up: np.ndarray, down: np.ndarray, eff: np.ndarray) -> None:  # fmt: skip
     """One physics step's UAV wrenches into MuJoCo's ``xfrc`` (world, at each UAV CoM); rotors advance.
 
     The same equations as the Python loop of :meth:`MuJoCoBackend.step` (autopilot, "+"
@@ -467,7 +477,9 @@ def mujoco_wrench(qpos: np.ndarray, qvel: np.ndarray, ws: np.ndarray, tg: np.nda
         _rotor_thrusts_to(x, tg[k], uj[k], kr[k], kw[k], arm[k], km[k], fmax[k], cmd)
         w = ws[k]
         kfk = kf[k]
-        f0, f1, f2, f3 = kfk * w[0] * w[0], kfk * w[1] * w[1], kfk * w[2] * w[2], kfk * w[3] * w[3]
+        e = eff[k]
+        f0, f1 = e[0] * (kfk * w[0] * w[0]), e[1] * (kfk * w[1] * w[1])
+        f2, f3 = e[2] * (kfk * w[2] * w[2]), e[3] * (kfk * w[3] * w[3])
         thrust = f0 + f1 + f2 + f3
         tbx, tby, tbz = arm[k] * (f1 - f3), arm[k] * (f2 - f0), km[k] * (f0 - f1 + f2 - f3)
         r = _quat(x[0], x[1], x[2], x[3])

@@ -188,6 +188,7 @@ class MuJoCoBackend:
         scene: tuple[SceneObject, ...] = (),
         gains: InnerLoopGains | None = None,
         compiled: bool | None = None,
+        fault: tuple[float, float, int, int] | None = None,
     ) -> None:
         mujoco = import_mujoco()
         if not (dt > 0 and math.isfinite(dt)):
@@ -213,6 +214,7 @@ class MuJoCoBackend:
         self.gust = np.zeros(3)
         self.frame_hook: FrameHook | None = None  # called as hook(t, data) after each physics step
         self.compiled = kernels.AVAILABLE if compiled is None else bool(compiled and kernels.AVAILABLE)
+        self.fault = fault  # (thrust fraction left, time s, UAV index, rotor index)
         self._body_ids = np.array(self.uav_body, dtype=np.int64)
         self._s_arr = np.array(self.s, dtype=float)
         self._drag_cd = np.array([u.rotor.rotor_drag_coefficient for u in params.uavs], dtype=float)
@@ -309,6 +311,7 @@ class MuJoCoBackend:
 
     def step(self, command: UAVCommand, duration: float) -> Observation:
         n_steps = max(1, round(duration / self.dt))
+        self.rotors.apply_fault(self.t, self.fault)
         n = self.params.n_uavs
         forces_cmd = np.asarray(command.forces, dtype=float).reshape(n, 3).tolist()
         if not all(math.isfinite(c) for row in forces_cmd for c in row):
@@ -338,7 +341,9 @@ class MuJoCoBackend:
                 kf, wmax, up, down = table[k]
                 ws = self.rotors.speeds[k]
                 rotor = self.params.uavs[k].rotor
-                thrust, tbx, tby, tbz = speed_wrench(ws, kf, rotor.arm_length, rotor.moment_constant)
+                thrust, tbx, tby, tbz = speed_wrench(
+                    ws, kf, rotor.arm_length, rotor.moment_constant, self.rotors.efficiency[k]
+                )
                 r = quat_entries(x[0], x[1], x[2], x[3])
                 b3x, b3y, b3z = r[2], r[5], r[8]
                 fx, fy, fz = thrust * b3x, thrust * b3y, thrust * b3z
@@ -379,6 +384,7 @@ class MuJoCoBackend:
         ws = np.array(self.rotors.speeds, dtype=float)
         wind0 = self.air.wind
         drag = bool(self.air.rotor_drag)
+        eff = np.array(self.rotors.efficiency, dtype=float)
         qpos, qvel, xfrc = d.qpos, d.qvel, d.xfrc_applied
         wrench = kernels.mujoco_wrench
         for _ in range(n_steps):
@@ -388,7 +394,7 @@ class MuJoCoBackend:
             wrench(
                 qpos, qvel, ws, tg, xfrc, self._body_ids, self._s_arr, wind0[0] + g[0], wind0[1] + g[1],
                 wind0[2] + g[2], drag, self._drag_cd, self._drag_cm, a.uj, a.kr, a.kw, a.arm, a.km, a.fmax,
-                a.kf, a.wmax, a.up, a.down,
+                a.kf, a.wmax, a.up, a.down, eff,
             )  # fmt: skip
             self.physics_step()
             if self.sensors is not None:
@@ -406,6 +412,13 @@ def build_mujoco(setup: BackendSetup) -> MuJoCoBackend:
 
     opts = setup.backend
     sensors = None if setup.sensors.ideal else SensorSuite(setup.sensors, opts.dt, setup.disturbance)
+    fault = setup.disturbance.fault() if setup.disturbance is not None else None
     return MuJoCoBackend(
-        setup.system, dt=opts.dt, rotor_lag=opts.rotor_lag, air=setup.air, sensors=sensors, scene=setup.scene
+        setup.system,
+        dt=opts.dt,
+        rotor_lag=opts.rotor_lag,
+        air=setup.air,
+        sensors=sensors,
+        scene=setup.scene,
+        fault=fault,
     )

@@ -90,6 +90,14 @@ class DisturbanceSection:
     inertia_scale: float = setting(1.0, "simulated payload inertia / nominal", gt=0.1, le=5)
     gps_outage_start: float = setting(0.0, "GPS lost from this time (MuJoCo estimator)", unit="s", ge=0)
     gps_outage_duration: float = setting(0.0, "GPS outage length (0: none)", unit="s", ge=0)
+    rotor_fault: float = setting(1.0, "thrust fraction left on the faulty rotor (1: no fault)", ge=0, le=1)
+    rotor_fault_time: float = setting(
+        0.0, "when the rotor fault starts (first control period after)", unit="s", ge=0
+    )
+    rotor_fault_uav: int = setting(1, "which UAV loses thrust (1-based)", ge=1)
+    rotor_fault_rotor: int = setting(
+        1, "which of its rotors (1-4, '+' layout: front, left, back, right)", ge=1, le=4
+    )
     control_latency: float = setting(
         0.0, "command delay, a multiple of backend.dt within the control period", unit="s", ge=0, le=0.1
     )
@@ -98,6 +106,12 @@ class DisturbanceSection:
         """The mean wind this section adds, world frame, m/s."""
         h = math.radians(self.wind_heading)
         return (self.wind_speed * math.cos(h), self.wind_speed * math.sin(h), self.wind_vertical)
+
+    def fault(self) -> tuple[float, float, int, int] | None:
+        """(thrust fraction left, time s, UAV index, rotor index) 0-based, or None without a fault."""
+        if self.rotor_fault >= 1.0:
+            return None
+        return (self.rotor_fault, self.rotor_fault_time, self.rotor_fault_uav - 1, self.rotor_fault_rotor - 1)
 
     def gps_lost(self, t: float) -> bool:
         """True while the GPS is out at time t (s)."""
