@@ -306,3 +306,108 @@ def _summarise(out: Path, spec: CampaignSpec, wall: float, new_runs: int) -> Cam
     )  # fmt: skip
     (out / "summary.json").write_text(json.dumps(result.to_json(), indent=2) + "\n", encoding="utf-8")
     return result
+
+
+@dataclass(frozen=True)
+class FalsifyResult:
+    """The lowest robustness found, its draw, and the run folder that replays it."""
+
+    robustness: float
+    draw: dict[str, Any]
+    overrides: tuple[str, ...]
+    evaluations: int
+    run_dir: Path
+    wall_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "robustness": self.robustness,
+            "draw": self.draw,
+            "overrides": list(self.overrides),
+            "evaluations": self.evaluations,
+            "run_dir": str(self.run_dir),
+            "wall_s": self.wall_s,
+        }
+
+    def lines(self) -> list[str]:
+        sets = " ".join(f"--set {o!r}" for o in self.overrides)
+        return [
+            f"falsify: lowest robustness {self.robustness:+.4f} m after {self.evaluations} flights "
+            f"({self.wall_s:.0f} s)",
+            "worst draw: " + ", ".join(f"{k} = {v}" for k, v in self.draw.items()),
+            f"run folder: {self.run_dir}",
+            f"replay: payloadstl run SCENARIO {sets}",
+        ]
+
+
+def falsify(spec: CampaignSpec, budget: int, out: str | Path, seed: int = 0) -> FalsifyResult:
+    """Search the ``vary`` box for the lowest robustness with differential evolution.
+
+    scipy's differential evolution is maintained, derivative-free, handles box bounds and
+    is reproducible from a seed; robustness as a function of the disturbances is
+    non-smooth and multi-modal, which rules out gradient methods. Each evaluation is one
+    flight with the run seed ``spec.seed_start``; a ``choice`` is searched as an index.
+    ``normal`` keys are searched over mu +- 3 sigma. The worst draw is flown again and its
+    run folder written to ``out/worst`` so that ``payloadstl run`` replays it.
+    """
+    from scipy.optimize import differential_evolution
+
+    from payloadstl.flight import backend_for, fly
+    from payloadstl.report import write_run
+    from payloadstl.scenario import load_scenario
+
+    if not spec.vary:
+        raise CampaignError("falsify needs at least one --vary range to search")
+    if budget < 4:
+        raise CampaignError(f"--budget must be at least 4 flights, got {budget}")
+    bounds = []
+    for d in spec.vary:
+        if d.kind == "uniform":
+            bounds.append((float(d.args[0]), float(d.args[1])))
+        elif d.kind == "normal":
+            bounds.append((d.args[0] - 3 * d.args[1], d.args[0] + 3 * d.args[1]))
+        else:
+            bounds.append((0.0, len(d.args) - 1e-9))
+
+    def decode(z: Sequence[float] | np.ndarray) -> dict[str, Any]:
+        return {
+            d.key: (d.args[int(v)] if d.kind == "choice" else float(v))
+            for d, v in zip(spec.vary, z, strict=True)
+        }
+
+    def overrides(draw: dict[str, Any]) -> list[str]:
+        return [*spec.sets, *(f"{k}={_toml(v)}" for k, v in draw.items()), f"seed={spec.seed_start}"]
+
+    load_scenario(spec.scenario, overrides(decode([b[0] for b in bounds])))  # bad input fails now
+    t0 = time.perf_counter()
+    count = [0]
+    best: dict[str, Any] = {"rho": math.inf, "draw": {}}
+
+    def objective(z: np.ndarray) -> float:
+        count[0] += 1
+        draw = decode(z)
+        rec = run_one(spec.scenario, overrides(draw), spec.backend)
+        rho = float(rec["robustness"]) if rec["status"] != "error" else -1e9
+        rho = max(rho, -1e9)  # -inf (a window never met) is the worst, but finite for the optimiser
+        if rho < best["rho"]:
+            best.update(rho=rho, draw=draw)
+        return rho
+
+    popsize = 5
+    maxiter = max(0, budget // (popsize * len(bounds)) - 1)
+    differential_evolution(
+        objective, bounds, popsize=popsize, maxiter=maxiter, seed=seed, polish=False, tol=0.0, init="sobol"
+    )
+    sc = load_scenario(spec.scenario, overrides(best["draw"]))
+    flight = fly(sc, backend_for(sc, spec.backend))
+    path, summary = write_run(flight, Path(out) / "worst", figures=True, force=True)
+    result = FalsifyResult(
+        summary.robustness,
+        best["draw"],
+        tuple(overrides(best["draw"])),
+        count[0],
+        path,
+        time.perf_counter() - t0,
+    )
+    (Path(out) / "falsify.json").write_text(json.dumps(result.to_json(), indent=2) + "\n", encoding="utf-8")
+    return result

@@ -245,6 +245,21 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_falsify(args: argparse.Namespace) -> int:
+    from payloadstl.campaign import CampaignSpec, Distribution, falsify
+
+    spec = CampaignSpec(
+        scenario=args.scenario,
+        runs=1,
+        seed_start=args.seed,
+        vary=tuple(Distribution.parse(v) for v in args.vary or []),
+        sets=tuple(args.set or []),
+        backend=args.backend,
+    )
+    print("\n".join(falsify(spec, args.budget, args.out).lines()))
+    return EXIT_OK
+
+
 def cmd_list(args: argparse.Namespace) -> int:
     from payloadstl.scenario import list_scenarios
 
@@ -345,6 +360,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", required=True, help="campaign folder (results.csv, summary.json); rerun to continue"
     )
     p.set_defaults(func=cmd_campaign)
+
+    p = sub.add_parser("falsify", help="search the --vary ranges for the lowest robustness")
+    p.add_argument("scenario", help="shipped scenario name or a .toml file")
+    p.add_argument(
+        "--vary", action="append", metavar="KEY=DIST", help="the ranges searched (as for campaign)"
+    )
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    p.add_argument("--backend", choices=BACKENDS.names(), help="simulator (default: the scenario's)")
+    p.add_argument("--budget", type=int, default=40, help="number of flights (default 40)")
+    p.add_argument("--seed", type=int, default=1, help="run seed of every flight (default 1)")
+    p.add_argument("--out", required=True, help="folder for falsify.json and the worst run's folder")
+    p.set_defaults(func=cmd_falsify)
 
     p = sub.add_parser("show", help="print a scenario fully resolved (every key, defaults included) as TOML")
     p.add_argument("scenario", help="shipped scenario name (payloadstl list) or a .toml file")

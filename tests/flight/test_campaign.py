@@ -130,3 +130,23 @@ def test_bad_campaign_input_is_refused(tmp_path, capsys):
         == 2
     )
     assert "controller.kp" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_falsify_finds_a_worse_draw_and_keeps_its_run(tmp_path):
+    from payloadstl.campaign import falsify
+
+    spec = CampaignSpec(
+        scenario="toy-full",
+        runs=1,
+        vary=(Distribution.parse("controller.kp=uniform(0.1, 1.0)"),),
+        sets=("backend.name=ideal",),
+    )
+    result = falsify(spec, budget=8, out=tmp_path / "f")
+    assert result.evaluations >= 8
+    nominal = check(load_scenario("toy-full", ["backend.name=ideal"]).formula,
+                    fly(load_scenario("toy-full", ["backend.name=ideal"])).trace).robustness  # fmt: skip
+    assert result.robustness <= nominal + 1e-12
+    summary = json.loads((tmp_path / "f" / "worst" / "summary.json").read_text())
+    assert summary["robustness"] == result.robustness
+    assert json.loads((tmp_path / "f" / "falsify.json").read_text())["draw"] == result.draw
