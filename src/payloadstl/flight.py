@@ -251,6 +251,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
         if sc.controller.graceful
         else None,
         limits=sc.controller.command_limits(),
+        min_lift=sc.controller.min_lift * params.total_mass * params.gravity / params.n_uavs,
     )
     state0 = PayloadState.hover(params, sc.initial.position, yaw=yaw0)
     obs = backend.reset(state0, seed=sc.seed)

@@ -82,6 +82,7 @@ class MissionController:
         yaw: float = 0.0,
         force_limits: Sequence[float] | None = None,
         limits: CommandLimits | None = None,
+        min_lift: float | None = None,
     ) -> None:
         self.barrier = barrier
         self.qp = qp
@@ -91,6 +92,8 @@ class MissionController:
         self.yaw = np.full(n_uavs, float(yaw))
         self.force_limits = None if force_limits is None else np.asarray(force_limits, dtype=float)
         self._limits2 = [] if self.force_limits is None else [float(f) ** 2 for f in self.force_limits]
+        lift = 0.0 if min_lift is None else float(min_lift)
+        self._min_lift = [lift] * (0 if self.force_limits is None else len(self.force_limits))
         self.limits = limits or CommandLimits()
         self._obstacles = (
             [t for t in barrier.terms if isinstance(t, OutsideBallTerm)] if self.limits.enabled else []
@@ -183,8 +186,8 @@ class MissionController:
         scale = 1.0
         if self.force_limits is not None:
             # scalar loop: numpy's per-call cost on (N, 3) exceeds the arithmetic here
-            for (fx, fy, fz), lim2 in zip(forces.tolist(), self._limits2, strict=True):
-                if fx * fx + fy * fy + fz * fz > lim2:
+            for (fx, fy, fz), lim2, fmin in zip(forces.tolist(), self._limits2, self._min_lift, strict=True):
+                if fx * fx + fy * fy + fz * fz > lim2 or fz < fmin:
                     forces, scale = self._thrust_priority(state, forces, self.force_limits)
                     v = (v[0] * scale, v[1] * scale, v[2] * scale)
                     sent = (sent[0] * scale, sent[1] * scale, sent[2] * scale)
@@ -224,5 +227,10 @@ class MissionController:
             if ai > 0.0:
                 root = (-bi + math.sqrt(bi * bi - 4.0 * ai * ci)) / (2.0 * ai)
                 s = min(s, root)
+        # and every UAV keeps lifting: a UAV near zero thrust has no attitude authority left
+        # (its roll/pitch torque needs rotor thrust) and tumbles
+        for f0z, dz, fmin in zip(f0[:, 2].tolist(), d[:, 2].tolist(), self._min_lift, strict=True):
+            if dz < 0.0 and f0z + s * dz < fmin:
+                s = min(s, max(0.0, (f0z - fmin) / -dz))
         s = max(0.0, min(1.0, s))
         return f0 + s * d, s

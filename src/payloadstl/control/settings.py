@@ -40,6 +40,12 @@ class ControllerSection:
     uav_authority: float = setting(
         0.9, "share of each UAV's thrust its force may use (v is scaled down beyond)", gt=0, le=1
     )
+    min_lift: float = setting(
+        0.25,
+        "each UAV's upward force is kept at least this share of its hover share (v scaled down)",
+        ge=0,
+        le=0.9,
+    )
     max_jerk: float = setting(
         30.0, "slew limit of v on infeasible and recovery steps", unit="m/s^3", gt=0, le=10000
     )
