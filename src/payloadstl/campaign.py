@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
 import re
 import time
@@ -280,9 +281,15 @@ def run_campaign(
                     if progress is not None:
                         progress(n_done, spec.runs, n_ok)
         finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            quiet = logging.getLogger("distributed")
+            level = quiet.level
+            quiet.setLevel(logging.CRITICAL)  # closing races heartbeats: harmless, but noisy
+            try:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+            finally:
+                quiet.setLevel(level)
     return _summarise(out, spec, time.perf_counter() - t0, len(new_rows))
 
 
