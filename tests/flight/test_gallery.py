@@ -24,6 +24,7 @@ GALLERY = [
     "n6-heavy",
     "long-tour",
     "hub-landing",
+    "hub-touchdown",
     "toy-full",
 ]
 
@@ -137,3 +138,18 @@ def test_circulation_turns_a_pull_into_an_obstacle():
 def test_the_paper_reproductions_keep_the_plain_qp():
     for name in ("toy", "toy-as-written"):
         assert load_scenario(name).controller.graceful is False
+
+
+@pytest.mark.slow
+def test_the_payload_lands_and_rests_on_the_hub_with_contacts():
+    pytest.importorskip("mujoco")
+    sc = load_scenario("hub-touchdown")
+    assert sc.backend.contacts
+    flight = fly(sc)
+    tr = flight.trace
+    assert flight.completed and check(sc.formula, tr).satisfied
+    end = tr["t"] > 40.0
+    assert np.all(np.abs(tr["z"][end] - 0.15) < 0.02)  # the 5 cm half-height frame on the 0.1 m hub top
+    weight = sc.params.total_mass * sc.params.gravity
+    lift = sum(tr[f"uav{i + 1}_thrust"][end] for i in range(sc.params.n_uavs))
+    assert np.all(lift < weight - 1.0)  # the hub carries part of the weight: resting, not hovering

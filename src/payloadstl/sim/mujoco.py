@@ -59,14 +59,20 @@ def build_mjcf(
     integrator: str = "RK4",
     scene: tuple[SceneObject, ...] = (),
     position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    contacts: bool = False,
 ) -> str:
-    """MJCF text of the payload system (and an optional scene) for ``params``."""
+    """MJCF text of the payload system (and an optional scene) for ``params``.
+
+    With ``contacts`` the ground, the hubs and the payload's frame collide (a landing); the
+    rods, UAVs and mailboxes never do.
+    """
     g = params.gravity
+    collide = 'contype="1" conaffinity="1"/>' if contacts else 'contype="0" conaffinity="0"/>'
     lines = [
         '<mujoco model="payloadstl">',
         '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
         f'  <option timestep="{timestep!r}" integrator="{integrator}" gravity="0 0 {-g!r}">',
-        '    <flag contact="disable"/>',
+        *([] if contacts else ['    <flag contact="disable"/>']),
         "  </option>",
         '  <visual><global offwidth="1280" offheight="720"/><quality shadowsize="0"/>'
         '<headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5"/></visual>',
@@ -77,7 +83,7 @@ def build_mjcf(
         "  </asset>",
         "  <worldbody>",
         '    <light directional="true" pos="0 0 60" dir="0.3 0.2 -1" castshadow="false"/>',
-        '    <geom name="ground" type="plane" size="80 80 0.1" material="ground" contype="0" conaffinity="0"/>',
+        '    <geom name="ground" type="plane" size="80 80 0.1" material="ground" ' + collide,
     ]
     for k, obj in enumerate(scene):
         cx, cy, cz = obj.center
@@ -85,7 +91,7 @@ def build_mjcf(
         if obj.kind == "hub":
             lines.append(
                 f'    <geom name="hub{k}" type="cylinder" pos="{cx!r} {cy!r} 0.05" size="{1.5 * r!r} 0.05" '
-                'rgba="0.95 0.95 0.95 1" contype="0" conaffinity="0"/>'
+                'rgba="0.95 0.95 0.95 1" ' + collide
             )
         else:
             post = max(cz - r - 0.3, 0.2)
@@ -105,7 +111,7 @@ def build_mjcf(
         f'    <body name="payload" pos="{_v(position)}">',
         '      <freejoint name="payload"/>',
         f'      <inertial pos="0 0 0" mass="{params.payload.mass!r}" fullinertia="{_fullinertia(params.payload.inertia)}"/>',
-        '      <geom name="frame" type="box" size="0.32 0.32 0.05" rgba="0.55 0.4 0.25 1" contype="0" conaffinity="0"/>',
+        '      <geom name="frame" type="box" size="0.32 0.32 0.05" rgba="0.55 0.4 0.25 1" ' + collide,
         '      <geom name="package1" type="box" pos="0.12 0 0.1" size="0.1 0.12 0.06" rgba="0.8 0.6 0.3 1" '
         'contype="0" conaffinity="0"/>',
         '      <geom name="package2" type="box" pos="-0.12 0 0.1" size="0.1 0.12 0.06" rgba="0.8 0.6 0.3 1" '
@@ -189,6 +195,7 @@ class MuJoCoBackend:
         gains: InnerLoopGains | None = None,
         compiled: bool | None = None,
         fault: tuple[float, float, int, int] | None = None,
+        contacts: bool = False,
     ) -> None:
         mujoco = import_mujoco()
         if not (dt > 0 and math.isfinite(dt)):
@@ -198,7 +205,7 @@ class MuJoCoBackend:
         self.dt = float(dt)
         self.air = air or AirOptions()
         self.sensors = sensors
-        self.xml = build_mjcf(params, timestep=dt, scene=scene)
+        self.xml = build_mjcf(params, timestep=dt, scene=scene, contacts=contacts)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         self.uav_body = [
@@ -421,4 +428,5 @@ def build_mujoco(setup: BackendSetup) -> MuJoCoBackend:
         sensors=sensors,
         scene=setup.scene,
         fault=fault,
+        contacts=opts.contacts,
     )

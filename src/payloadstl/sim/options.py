@@ -18,6 +18,7 @@ class BackendSection:
     name: str = setting("analytic", "simulator", choices=BACKENDS.names)
     dt: float = setting(1e-3, "physics step (RK4), divides the control period", unit="s", ge=1e-5, le=0.02)
     rotor_lag: bool = setting(True, "rotor-speed lag (RotorS time constants)")
+    contacts: bool = setting(False, "MuJoCo: the ground, hubs and the payload frame collide (landings)")
 
 
 @dataclass(frozen=True)
