@@ -117,8 +117,14 @@ class CampaignSpec:
         return [*self.sets, *(f"{k}={_toml(v)}" for k, v in self.draws(index).items()), f"seed={seed}"]
 
 
-def run_one(scenario: str, overrides: Sequence[str], backend: str | None) -> dict[str, Any]:
-    """Fly one run; a small record (never raises for a flight's own failure)."""
+def run_one(
+    scenario: str, overrides: Sequence[str], backend: str | None, keep_failure: str | None = None
+) -> dict[str, Any]:
+    """Fly one run; a small record (never raises for a flight's own failure).
+
+    ``keep_failure``: a folder where the run folder (trace, summary, report; no figures) of a
+    run that does not satisfy its spec is written.
+    """
     from payloadstl.flight import backend_for, fly
     from payloadstl.report.summary import summarise
     from payloadstl.scenario import load_scenario
@@ -128,6 +134,10 @@ def run_one(scenario: str, overrides: Sequence[str], backend: str | None) -> dic
         sc = load_scenario(scenario, list(overrides))
         flight = fly(sc, backend_for(sc, backend))
         s = summarise(flight)
+        if keep_failure is not None and not s.satisfied:
+            from payloadstl.report import write_run
+
+            write_run(flight, keep_failure, figures=False, force=True)
         return {
             "robustness": s.robustness,
             "satisfied": s.satisfied,
@@ -255,7 +265,13 @@ def run_campaign(
         try:
             futures = {
                 client.submit(
-                    run_one, spec.scenario, spec.overrides(i), spec.backend, retries=1, pure=False
+                    run_one,
+                    spec.scenario,
+                    spec.overrides(i),
+                    spec.backend,
+                    str(out / "failures" / f"seed-{spec.seed_start + i}"),
+                    retries=1,
+                    pure=False,
                 ): i
                 for i in todo
             }

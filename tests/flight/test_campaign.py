@@ -63,6 +63,10 @@ def test_campaign_records_resume_and_worker_independence(tmp_path):
     assert {"controller.kd", "disturbance.payload_mass_scale", "robustness", "status"} <= set(rows[0])
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["runs"] == 4 and len(summary["wilson_95"]) == 2
+    failed = [int(r["seed"]) for r in rows if r["satisfied"] != "True"]
+    folders = (tmp_path / "a" / "failures").iterdir() if failed else []
+    kept = sorted(int(p.name.split("-")[1]) for p in folders)
+    assert kept == failed  # a run folder for every failed run, none for the others
     # resume: nothing left to fly
     again = run_campaign(SPEC, tmp_path / "a", workers=1)
     assert again.new_runs == 0 and len(_rows(tmp_path / "a" / "results.csv")) == 4
