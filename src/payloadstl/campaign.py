@@ -314,11 +314,17 @@ def _summarise(out: Path, spec: CampaignSpec, wall: float, new_runs: int) -> Cam
     n = len(rows)
     ok = sum(r["satisfied"] == "True" for r in rows)
     rho = np.array([float(r["robustness"]) for r in rows if r["status"] != "error"])
-    q = {f"p{p}": float(np.percentile(rho, p)) for p in (0, 5, 50, 95, 100)} if rho.size else {}
+    # nearest-rank quantiles: an infinite robustness keeps its value (interpolation gives nan)
+    q = (
+        {f"p{p}": float(np.percentile(rho, p, method="nearest")) for p in (0, 5, 50, 95, 100)}
+        if rho.size
+        else {}
+    )
     failures: dict[str, int] = {}
     for r in rows:
         if r["satisfied"] != "True":
-            failures[r["status"]] = failures.get(r["status"], 0) + 1
+            why = "violated" if r["status"] == "completed" else r["status"]
+            failures[why] = failures.get(why, 0) + 1
     worst = sorted(
         rows, key=lambda r: float(r["robustness"]) if r["robustness"] not in ("", "nan") else -math.inf
     )[:5]

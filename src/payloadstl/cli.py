@@ -227,13 +227,18 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
-    from payloadstl.campaign import CampaignSpec, Distribution, run_campaign
+    from payloadstl.campaign import CampaignError, CampaignSpec, Distribution, run_campaign
+    from payloadstl.scenario import load_scenario
 
+    defaults = load_scenario(args.scenario, list(args.set or [])).campaign  # [campaign] of the file
+    runs = args.runs if args.runs is not None else defaults.runs
+    if not runs:
+        raise CampaignError("--runs is required (the scenario has no [campaign] runs)")
     spec = CampaignSpec(
         scenario=args.scenario,
-        runs=args.runs,
+        runs=runs,
         seed_start=args.seed_start,
-        vary=tuple(Distribution.parse(v) for v in args.vary or []),
+        vary=tuple(Distribution.parse(v) for v in (args.vary or defaults.vary)),
         sets=tuple(args.set or []),
         backend=args.backend,
     )
@@ -344,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("campaign", help="fly many seeded missions with drawn disturbances (Dask)")
     p.add_argument("scenario", help="shipped scenario name or a .toml file")
-    p.add_argument("--runs", type=int, required=True, help="number of missions")
+    p.add_argument("--runs", type=int, help="number of missions (default: the scenario's [campaign] runs)")
     p.add_argument("--seed-start", type=int, default=1, help="seed of the first run (default 1)")
     p.add_argument(
         "--vary", action="append", metavar="KEY=DIST", help="uniform(a,b), normal(mu,sigma), choice(a,...)"

@@ -114,6 +114,29 @@ class RunSection:
     )
 
 
+def _parse_vary(items: Any) -> tuple[str, ...]:
+    if not isinstance(items, list) or not all(isinstance(v, str) for v in items):
+        raise ValueError(' must be a list of "KEY=uniform(a,b)" strings')
+    from payloadstl.campaign import CampaignError, Distribution
+
+    for v in items:
+        try:
+            Distribution.parse(v)
+        except CampaignError as exc:
+            raise ValueError(f": {exc}".replace("--vary ", "")) from None
+    return tuple(items)
+
+
+@dataclass(frozen=True)
+class CampaignSection:
+    """``[campaign]``: the default draws of ``payloadstl campaign`` (its flags override them)."""
+
+    runs: int = setting(0, "number of missions (0: --runs is required)", ge=0, le=1_000_000)
+    vary: tuple[str, ...] = setting(
+        (), 'drawn keys, e.g. "disturbance.wind_speed=uniform(0,5)"', parse=_parse_vary, dump=list
+    )
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A validated mission: the top-level keys and one dataclass per section.
@@ -136,6 +159,7 @@ class Scenario:
     air: AirOptions = setting(default_factory=AirOptions)
     run: RunSection = setting(default_factory=RunSection)
     disturbance: DisturbanceSection = setting(default_factory=DisturbanceSection)
+    campaign: CampaignSection = setting(default_factory=CampaignSection)
     source: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:

@@ -154,3 +154,28 @@ def test_falsify_finds_a_worse_draw_and_keeps_its_run(tmp_path):
     summary = json.loads((tmp_path / "f" / "worst" / "summary.json").read_text())
     assert summary["robustness"] == result.robustness
     assert json.loads((tmp_path / "f" / "falsify.json").read_text())["draw"] == result.draw
+
+
+@pytest.mark.slow
+def test_the_campaign_section_gives_the_defaults(tmp_path, capsys):
+    out = tmp_path / "g"
+    args = [
+        "campaign",
+        "delivery-guarantee",
+        "--runs",
+        "1",
+        "--set",
+        "duration=1",
+        "--set",
+        "backend.name=ideal",
+    ]
+    assert main([*args, "--workers", "1", "--out", str(out)]) == 0
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    assert "disturbance.wind_speed" in header and "disturbance.rotor_fault_uav" in header
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        'duration = 5.0\n[spec]\ntext = "always[0:5](z <= 9)"\n[campaign]\nvary = ["x=gauss(1,2)"]\n'
+    )
+    assert main(["campaign", str(bad), "--runs", "1", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml" in err and "campaign.vary" in err and "expected KEY=uniform" in err
