@@ -43,15 +43,6 @@ class Registry(Generic[T]):
         self._entries[name] = entry
         self._docs[name] = doc
 
-    def __call__(self, name: str, doc: str = "") -> object:
-        """Decorator form of :meth:`register`: ``@REGISTRY("name")``."""
-
-        def deco(obj: T) -> T:
-            self.register(name, obj, doc or (getattr(obj, "__doc__", "") or "").strip().split("\n")[0])
-            return obj
-
-        return deco
-
     def names(self) -> tuple[str, ...]:
         """Registered names, in registration order."""
         return tuple(self._entries)

@@ -164,11 +164,6 @@ class Scenario:
 
     def __post_init__(self) -> None:
         check_timing(self.controller.rate_hz, self.backend.dt, self.duration)
-        if self.disturbance.rotor_fault_uav > len(self.system_uav_count()):
-            raise ScenarioError(
-                f"disturbance.rotor_fault_uav = {self.disturbance.rotor_fault_uav}: the system has "
-                f"{len(self.system_uav_count())} UAVs"
-            )
         lat, dt = self.disturbance.control_latency, self.backend.dt
         k = round(lat / dt)
         if abs(lat - k * dt) > 1e-9 or lat > 1.0 / self.controller.rate_hz + 1e-12:
@@ -176,11 +171,6 @@ class Scenario:
                 f"disturbance.control_latency = {lat:g} s must be a multiple of backend.dt = {dt:g} s "
                 f"at most the control period {1.0 / self.controller.rate_hz:g} s"
             )
-
-    def system_uav_count(self) -> range:
-        """range(N) of the configured system (without building it from a file)."""
-        n = 4 if self.system.preset == "paper" and not self.system.file else self.system.n_uavs
-        return range(n)
 
     @functools.cached_property
     def plant(self) -> SystemParams:
@@ -221,15 +211,6 @@ class Scenario:
             return analyse(self.formula)
         except FragmentError:
             return None
-
-    @property
-    def fragment_error(self) -> FragmentError | None:
-        """Why the spec is outside the barrier fragment (None if it is inside)."""
-        try:
-            analyse(self.formula)
-        except FragmentError as exc:
-            return exc
-        return None
 
 
 def check_timing(rate_hz: float, dt: float, duration: float) -> None:
@@ -341,6 +322,11 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()
     sc: Scenario = load_section(Scenario, data, Source(where, text, frozenset(overridden)))
     object.__setattr__(sc, "source", where)
     _ = sc.params, sc.formula  # validate now: errors name the file
+    if sc.disturbance.rotor_fault_uav > sc.params.n_uavs:
+        raise ScenarioError(
+            f"{where}: disturbance.rotor_fault_uav = {sc.disturbance.rotor_fault_uav}, but the system has "
+            f"{sc.params.n_uavs} UAVs"
+        )
     if sc.fragment is not None:
         _check_waypoints(sc.fragment, where)
     return sc

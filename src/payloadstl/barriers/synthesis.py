@@ -28,12 +28,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from payloadstl.barriers.compose import CompositeBarrier
+from payloadstl.barriers.compose import CompositeBarrier, fade_weight
 from payloadstl.barriers.fragment import (
     Ball,
     Fragment,
     FragmentError,
-    HalfSpace,
     Literal,
     OutsideBall,
     Window,
@@ -52,7 +51,6 @@ __all__ = [
     "SynthesisOptions",
     "TermPlan",
     "compile_spec",
-    "waypoints_and_safe_set",
 ]
 
 
@@ -169,16 +167,6 @@ def _groups(fragment: Fragment, horizon: float) -> dict[Literal, _Group]:
     }
 
 
-def waypoints_and_safe_set(formula: Formula) -> tuple[list[Ball], list[HalfSpace]]:
-    """(ball literals of the spec, half-spaces that must hold from t = 0).
-
-    Raises :class:`FragmentError` outside the fragment. (Prefer :func:`analyse` once and
-    :meth:`Fragment.waypoints` / :meth:`Fragment.safe_halfspaces`.)
-    """
-    fragment = analyse(formula)
-    return list(fragment.waypoints()), list(fragment.safe_halfspaces())
-
-
 # ------------------------------------------------------------------ synthesis
 
 
@@ -250,8 +238,6 @@ def _required_points(plans: dict[Literal, TermPlan], start: np.ndarray) -> list[
 
 def _own_and_min(barrier: CompositeBarrier, q: RequiredPoint) -> tuple[float, float]:
     """(value of the required ball's own term, smallest fully active term) at a required point."""
-    from payloadstl.barriers.compose import fade_weight
-
     own, low = math.inf, math.inf
     for term in barrier.terms:
         if fade_weight(term, q.t)[0] < 1e-9:
@@ -286,8 +272,6 @@ def _choose_eta(terms: list[BallTerm | OutsideBallTerm | HalfSpaceTerm], require
 
 
 def _conflict(barrier: CompositeBarrier, q: RequiredPoint, b: float, floor: float) -> str:
-    from payloadstl.barriers.compose import fade_weight
-
     vals = sorted(
         (term.eval(q.point, q.t)[0], term.label) for term in barrier.terms if fade_weight(term, q.t)[0] > 1e-9
     )

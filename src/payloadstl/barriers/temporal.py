@@ -148,7 +148,3 @@ def temporal_from_dict(spec: dict[str, Any]) -> TemporalFunction:
         values[k] = float(v)
     out: TemporalFunction = cls(**values)
     return out
-
-
-#: Former name of :func:`temporal_from_dict`.
-make_temporal = temporal_from_dict

@@ -99,11 +99,6 @@ CLASS_K.register("linear", _linear, "alpha(s) = k s (k = controller.k1, k2)")
 CLASS_K.register("square", _square, "alpha(s) = s^2, the paper's (no push back once b < 0)")
 
 
-def class_k(alpha: str, k: float, s: float) -> tuple[float, float]:
-    """(alpha(s), alpha'(s)) of the registered class-K function ``alpha`` with gain k."""
-    return CLASS_K.get(alpha)(k, s)
-
-
 def hocbf_row(
     bv: BarrierValue, rdot: tuple[float, float, float], opts: HOCBFOptions
 ) -> tuple[tuple, float, float]:

@@ -28,7 +28,7 @@ class CommandLimits:
         Largest change of the commanded payload acceleration per second on infeasible and
         recovery steps, m/s^3 (the UAV attitude loops tilt the thrust at a finite rate).
     recovery_after : float
-        b negative for this long (s) starts recovery: a braking nominal until b >= 0.
+        b negative for this long (s) starts recovery: a nominal ascending b, damped, until b >= 0.
     """
 
     max_jerk: float = 30.0
@@ -54,7 +54,7 @@ class ControlRecord:
     solve_us: float
     step_us: float
     v_scale: float = 1.0  # share of v kept so that every UAV force stays within its limit
-    recovery: bool = False  # b has stayed negative: braking nominal, slew-limited command
+    recovery: bool = False  # b has stayed negative: recovery nominal, slew-limited command
     d_hat: tuple[float, float, float] = (0.0, 0.0, 0.0)  # observed acceleration disturbance, m/s^2
 
 
@@ -118,9 +118,9 @@ class MissionController:
 
         Graceful infeasibility (docs/controller.md): when the row cannot be met the QP gives
         the continuous least-violation direction; such steps, and recovery (b negative for
-        longer than ``limits.recovery_after``, with a braking nominal), are slew-limited to
-        ``limits.max_jerk``; every UAV force is kept within its limit by scaling v down
-        (gravity compensation and attitude first).
+        longer than ``limits.recovery_after``, with a nominal that ascends b), are
+        slew-limited to ``limits.max_jerk``; a disturbance observer cancels r'' - v; every
+        UAV force is kept within its limits by scaling v down (gravity and attitude first).
         """
         t0 = time.perf_counter()
         rx, ry, rz = state.position.tolist()
@@ -161,27 +161,7 @@ class MissionController:
                 min(prev[1] + d, max(prev[1] - d, v[1])),
                 min(prev[2] + d, max(prev[2] - d, v[2])),
             )
-        tau = lim.observer_time if lim.enabled else 0.0
-        if tau > 0.0:
-            if self._vel_prev is not None and t > self._t_prev:
-                h = t - self._t_prev
-                k = min(1.0, h / tau)
-                dh = self._d_hat
-                cap = 0.5 * self.qp.accel_limit
-                self._d_hat = tuple(
-                    min(
-                        cap,
-                        max(
-                            -cap, dh[i] + k * ((vel[i] - self._vel_prev[i]) / h - self._sent_prev[i] - dh[i])
-                        ),
-                    )
-                    for i in range(3)
-                )
-            self._vel_prev = (vel[0], vel[1], vel[2])
-            dh = self._d_hat
-            sent = (v[0] - dh[0], v[1] - dh[1], v[2] - dh[2])
-        else:
-            sent = v
+        sent = self._cancel_disturbance(t, vel, v) if lim.enabled and lim.observer_time > 0.0 else v
         forces = self.allocation.forces(state, sent)
         scale = 1.0
         if self.force_limits is not None:
@@ -209,6 +189,21 @@ class MissionController:
             self._d_hat,
         )
         return UAVCommand(forces, self.yaw), rec, res
+
+    def _cancel_disturbance(self, t: float, vel: list[float], v: tuple[float, float, float]) -> tuple:
+        """Update the disturbance estimate d = r'' - u (first order, time constant ``observer_time``)
+        from the velocity estimate, and return the acceleration to ask of the allocation, v - d."""
+        if self._vel_prev is not None and t > self._t_prev:
+            h = t - self._t_prev
+            k = min(1.0, h / self.limits.observer_time)
+            cap = 0.5 * self.qp.accel_limit
+            dh, vp, up = self._d_hat, self._vel_prev, self._sent_prev
+            self._d_hat = tuple(  # type: ignore[assignment]
+                min(cap, max(-cap, dh[i] + k * ((vel[i] - vp[i]) / h - up[i] - dh[i]))) for i in range(3)
+            )
+        self._vel_prev = (vel[0], vel[1], vel[2])
+        dh = self._d_hat
+        return (v[0] - dh[0], v[1] - dh[1], v[2] - dh[2])
 
     def _thrust_priority(
         self, state: PayloadState, forces: np.ndarray, lim: np.ndarray

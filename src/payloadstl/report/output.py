@@ -191,7 +191,7 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
         ("completed", f"{summary.completed} ({summary.message})"),
         ("min b", summary.min_b),
         ("infeasible steps (slack used)", f"{summary.infeasible_steps} of {summary.control_steps}"),
-        ("recovery steps (b < 0, braking)", summary.recovery_steps),
+        ("recovery steps (b < 0 for 0.5 s: back into the safe set)", summary.recovery_steps),
         ("thrust-limited steps (v scaled down)", summary.thrust_limited_steps),
         ("compiled slack (min b at required points) [m]", summary.compiled_slack),
         ("smooth-min sharpness eta [1/m]", summary.sharpness),
