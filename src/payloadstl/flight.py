@@ -238,6 +238,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
         compiled.check_floor(hocbf.margin / (hocbf.k1 * hocbf.k2))
     qp = HOCBFQP(hocbf, accel)
     model = PayloadModel(params)  # the controller's model of the plant
+    share = params.total_mass * params.gravity / params.n_uavs  # each UAV's hover force, N
     yaw0 = sc.initial.yaw
     allocation = make_allocation(model, sc.controller.allocation, yaw_ref=yaw0)
     controller = MissionController(
@@ -251,7 +252,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
         if sc.controller.graceful
         else None,
         limits=sc.controller.command_limits(),
-        min_lift=sc.controller.min_lift * params.total_mass * params.gravity / params.n_uavs,
+        min_lift=sc.controller.min_lift * share,
     )
     state0 = PayloadState.hover(params, sc.initial.position, yaw=yaw0)
     obs = backend.reset(state0, seed=sc.seed)
@@ -260,7 +261,6 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
     n_steps = round(sc.duration * rate) + 1
     limits = limits_of(sc)
     latency = sc.disturbance.control_latency
-    share = params.total_mass * params.gravity / params.n_uavs
     held = UAVCommand(np.tile([0.0, 0.0, share], (params.n_uavs, 1)), np.full(params.n_uavs, yaw0))
     rows: list[list[float]] = []
     est_rows: list[list[float]] = []
@@ -285,7 +285,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
                 if not all(math.isfinite(c) for c in est_row):
                     status, reason = (
                         FlightStatus.DIVERGED,
-                        f"stopped at t = {t:.2f} s: the estimate is not finite",
+                        f"diverged at t = {t:.2f} s: the estimate is not finite",
                     )
                     break
             cmd, rec, _ = controller.step(t, est)
