@@ -126,11 +126,23 @@ def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary
             alpha=0.6,
         )
         ax.scatter(*c, color="tab:green", s=12)
+    for term in summary.barrier_terms:  # obstacles (outside-ball terms) the payload must avoid
+        if term.get("kind") != "outside":
+            continue
+        c, r = term["center"], term["radius"]
+        ax.plot_wireframe(
+            c[0] + r * np.cos(u) * np.sin(v),
+            c[1] + r * np.sin(u) * np.sin(v),
+            c[2] + r * np.cos(v),
+            color="tab:red",
+            lw=0.3,
+            alpha=0.6,
+        )
     box = summary.safe_box
     if box:
         lo, hi = np.array(box[0]), np.array(box[1])
         ax.set_title(
-            f"path, waypoints (tolerance spheres); safe box {lo.tolist()} .. {hi.tolist()} m", fontsize=9
+            f"path, waypoints (green), obstacles (red); safe box {lo.tolist()} .. {hi.tolist()} m", fontsize=9
         )
     ax.scatter(trace["x"][0], trace["y"][0], trace["z"][0], color="k", s=15, label="start")
     ax.set_xlabel("x [m]")
