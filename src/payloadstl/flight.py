@@ -24,7 +24,7 @@ from payloadstl.control.allocation import make_allocation
 from payloadstl.control.command import UAVCommand
 from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, acceleration_limit
 from payloadstl.control.mission import MissionController
-from payloadstl.errors import PayloadSTLError
+from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
@@ -227,9 +227,27 @@ def backend_for(sc: Scenario, name: str | None = None) -> Backend:
     return make_backend(BackendSetup(sc.plant, section, sc.sensors, air, scene_of(sc), d))
 
 
+def check_disturbances(sc: Scenario, backend: Backend) -> None:
+    """Refuse a scenario whose ``[disturbance]`` switches on what ``backend`` does not model."""
+    models = getattr(backend, "disturbances", frozenset())
+    missing = {k: v for k, v in sc.disturbance.active().items() if k not in models}
+    if missing:
+        what = ", ".join(f"disturbance.{v}" for v in missing.values())
+        hint = "set sensors.ideal = false" if backend.name == "mujoco" else "fly it with --backend mujoco"
+        raise ScenarioError(
+            f"{sc.source or sc.name}: the {backend.name} backend does not model {' or '.join(missing)} "
+            f"({what}); {hint}, or leave it out"
+        )
+
+
 def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | None = None) -> Flight:
-    """Fly the scenario; ``progress(t, duration)`` is called about once per simulated second."""
+    """Fly the scenario; ``progress(t, duration)`` is called about once per simulated second.
+
+    Raises :class:`ScenarioError` before flying when the scenario switches on a disturbance
+    the backend does not model (see :func:`check_disturbances`).
+    """
     backend = backend or backend_for(sc)
+    check_disturbances(sc, backend)
     params = sc.params
     accel = flight_accel_limit(sc)
     compiled = build_barrier(sc, accel)

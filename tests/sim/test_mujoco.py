@@ -179,3 +179,38 @@ def test_video_is_written_or_a_clear_error(tmp_path):
         assert b"ftyp" in video.read_bytes()[:64]  # an MP4 container
     else:
         assert proc.returncode == 2 and "MUJOCO_GL" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("com", [(0.0, 0.0, 0.0), (0.05, -0.03, 0.02)], ids=["centred", "offset"])
+def test_com_offset_agrees_between_the_simulators(com):
+    """The same commands for 2 s: MuJoCo (inertial pos) and analytic (moved attachments) agree."""
+    from payloadstl.sim.analytic import AnalyticBackend
+    from payloadstl.sim.backend import UAVCommand
+    from payloadstl.sim.options import AirOptions
+
+    params = SystemParams.paper()
+    still = AirOptions(rotor_drag=False, density=0.0)
+    mj = MuJoCoBackend(params, air=still, com_offset=com)
+    an = AnalyticBackend(params, com_offset=com)
+    start = PayloadState.hover(params, (0.0, 0.0, 2.0))
+    a, b = an.reset(start, seed=0), mj.reset(start, seed=0)
+    assert np.allclose(a.truth.position, start.position) and np.allclose(b.truth.position, start.position)
+    n = params.n_uavs
+    for k in range(100):
+        f = np.tile([0.0, 0.0, params.hover_thrust() / n], (n, 1)) + 0.8 * np.sin(
+            0.05 * k + np.arange(3 * n)
+        ).reshape(n, 3)
+        a, b = an.step(UAVCommand(f, 0.0), 0.02), mj.step(UAVCommand(f, 0.0), 0.02)
+    assert np.abs(a.truth.position - b.truth.position).max() <= 1e-6
+    assert np.abs(a.truth.velocity - b.truth.velocity).max() <= 1e-5
+    moved = np.abs(a.truth.position - start.position).max()
+    assert moved > 0.05
+    if any(com):  # the offset changes the flight (the same commands tip the payload differently)
+        plain = AnalyticBackend(params)
+        plain.reset(start, seed=0)
+        for k in range(100):
+            f = np.tile([0.0, 0.0, params.hover_thrust() / n], (n, 1)) + 0.8 * np.sin(
+                0.05 * k + np.arange(3 * n)
+            ).reshape(n, 3)
+            c = plain.step(UAVCommand(f, 0.0), 0.02)
+        assert np.abs(c.truth.position - a.truth.position).max() > 1e-3

@@ -8,6 +8,7 @@ force ``T_i R_i e_z`` (world) and body torque, held over the step (as MuJoCo hol
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -37,6 +38,11 @@ class AnalyticBackend:
     ideal_actuators : bool
         Apply the commanded UAV forces directly (no inner loops, rotors or UAV attitude):
         the feedback-linearised plant with perfect actuators, for verification.
+    com_offset : tuple of float
+        The simulated payload CoM minus the body origin (m, payload body frame). The
+        equations are written about the CoM, so the attachments are moved by ``-c`` and
+        the state is converted at the boundary: the backend takes and reports the body
+        origin, the point the controller tracks (as MuJoCo's free joint does).
     """
 
     name = "analytic"
@@ -52,16 +58,19 @@ class AnalyticBackend:
         ideal_actuators: bool = False,
         compiled: bool | None = None,
         fault: tuple[float, float, int, int] | None = None,
+        com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ParameterError(f"physics dt must be positive, got {dt!r}")
         self.params = params
         self.dt = float(dt)
-        self.model = PayloadModel(params, lever_arm=lever_arm)
+        self.com = tuple(float(c) for c in com_offset)
+        self.model = PayloadModel(about_com(params, self.com), lever_arm=lever_arm)
         self.loops = [InnerLoop(u, gains) for u in params.uavs]
         self.rotors = RotorBank(params.uavs, lag=rotor_lag)
         self.ideal = ideal_actuators
         self.fault = fault  # (thrust fraction left, time s, UAV index, rotor index)
+        self.disturbances = frozenset({"com_offset"} if ideal_actuators else {"com_offset", "rotor_fault"})
         if ideal_actuators:
             self.name = "ideal"
         self.t = 0.0
@@ -76,12 +85,17 @@ class AnalyticBackend:
             raise ParameterError(f"state has {state.n_uavs} UAVs, params have {self.params.n_uavs}")
         self.t = 0.0
         self._payload, self._uavs = state.to_flat()
+        if any(self.com):
+            self._payload = shift_point(self._payload, self.com)
         share = self.params.hover_thrust() / self.params.n_uavs / 4.0
         self.rotors.set_thrusts([[share] * 4 for _ in self.params.uavs])
         return self._observe()
 
     def _observe(self) -> Observation:
-        truth = PayloadState.from_flat(self._payload, self._uavs)
+        payload = self._payload
+        if any(self.com):
+            payload = shift_point(payload, tuple(-c for c in self.com))
+        truth = PayloadState.from_flat(payload, self._uavs)
         return Observation(self.t, truth, truth, np.array(self.rotors.thrusts()))
 
     def step(self, command: UAVCommand, duration: float) -> Observation:
@@ -147,9 +161,40 @@ def build_analytic(setup: BackendSetup) -> AnalyticBackend:
     """The analytic backend for a flight (registered as ``"analytic"``)."""
     d = setup.disturbance
     fault = d.fault() if d is not None else None
-    return AnalyticBackend(setup.system, dt=setup.backend.dt, rotor_lag=setup.backend.rotor_lag, fault=fault)
+    com = d.payload_com_offset if d is not None else (0.0, 0.0, 0.0)
+    return AnalyticBackend(
+        setup.system, dt=setup.backend.dt, rotor_lag=setup.backend.rotor_lag, fault=fault, com_offset=com
+    )
 
 
 def build_ideal(setup: BackendSetup) -> AnalyticBackend:
     """The ideal plant ``r0'' = v`` (registered as ``"ideal"``)."""
-    return AnalyticBackend(setup.system, dt=setup.backend.dt, ideal_actuators=True)
+    d = setup.disturbance
+    com = d.payload_com_offset if d is not None else (0.0, 0.0, 0.0)
+    return AnalyticBackend(setup.system, dt=setup.backend.dt, ideal_actuators=True, com_offset=com)
+
+
+def about_com(params: SystemParams, com: tuple[float, ...]) -> SystemParams:
+    """``params`` with the attachments measured from a payload CoM at ``com`` (m, body)."""
+    if not any(com):
+        return params
+    uavs = tuple(
+        dataclasses.replace(u, attachment=tuple(a - c for a, c in zip(u.attachment, com, strict=True)))
+        for u in params.uavs
+    )
+    return dataclasses.replace(params, uavs=uavs)
+
+
+def shift_point(payload: list[float], c: tuple[float, ...]) -> list[float]:
+    """Flat payload state [r, q, v, w] of the body point ``c`` (m, body frame) instead of r.
+
+    ``r_c = r + R c`` and ``v_c = v + R (w x c)``, with ``w`` the body angular velocity.
+    """
+    r = quat_entries(payload[3], payload[4], payload[5], payload[6])
+    p, q, w = payload[10], payload[11], payload[12]
+    wc = (q * c[2] - w * c[1], w * c[0] - p * c[2], p * c[1] - q * c[0])
+    out = list(payload)
+    for k in range(3):
+        out[k] += r[3 * k] * c[0] + r[3 * k + 1] * c[1] + r[3 * k + 2] * c[2]
+        out[7 + k] += r[3 * k] * wc[0] + r[3 * k + 1] * wc[1] + r[3 * k + 2] * wc[2]
+    return out

@@ -68,6 +68,9 @@ class Backend(Protocol):
     #: True when the backend can render (``frame_hook`` is then called per physics step)
     renders: bool
     frame_hook: FrameHook | None
+    #: the kinds of :meth:`DisturbanceSection.active` this backend models; a flight
+    #: refuses a scenario that switches on any other (nothing is silently ignored)
+    disturbances: frozenset[str]
 
     def reset(self, state: PayloadState, seed: int | None = None) -> Observation:
         """Start at ``state`` (rotors at the hover thrust share) at t = 0."""

@@ -511,3 +511,64 @@ def mujoco_wrench(qpos: np.ndarray, qvel: np.ndarray, ws: np.ndarray, tg: np.nda
                 target = wmax[k]
             wj = w[j]
             w[j] = wj + (target - wj) * (up[k] if target > wj else down[k])
+
+
+@njit(cache=True)
+def air_drag(qpos: np.ndarray, qvel: np.ndarray, xfrc: np.ndarray, payload: int, body: np.ndarray,
+             rho: np.ndarray, s: np.ndarray, com: np.ndarray, wx: float, wy: float, wz: float,
+             density: float, cda_frame: np.ndarray, cda_rod: float, cda_uav: float) -> None:  # fmt: skip
+    """Quadratic drag ``-1/2 density CdA |u| u`` of the air-relative velocity ``u``, into ``xfrc``.
+
+    Writes the payload's row (world force and torque about its CoM, from the frame's drag
+    per body axis at the body origin and each rod's cross-flow drag at its midpoint; the
+    rods are rigid with the payload) and adds each UAV frame's drag to its row's force.
+    ``rho``, ``s`` (n, 3): attachments and UAV CoMs, ``com`` (3,): the payload CoM, all in
+    the payload body frame from the body origin (m); ``qvel[0:3]`` is the origin's world
+    velocity (MuJoCo's free joint). Plain Python when numba is missing.
+    """
+    r0 = _quat(qpos[3], qpos[4], qpos[5], qpos[6])
+    vx, vy, vz = qvel[0] - wx, qvel[1] - wy, qvel[2] - wz
+    p, q, w = qvel[3], qvel[4], qvel[5]
+    h = 0.5 * density
+    # the frame, per body axis, at the origin
+    ub0 = r0[0] * vx + r0[3] * vy + r0[6] * vz
+    ub1 = r0[1] * vx + r0[4] * vy + r0[7] * vz
+    ub2 = r0[2] * vx + r0[5] * vy + r0[8] * vz
+    speed = math.sqrt(ub0 * ub0 + ub1 * ub1 + ub2 * ub2)
+    fb0, fb1, fb2 = (
+        -h * cda_frame[0] * speed * ub0,
+        -h * cda_frame[1] * speed * ub1,
+        -h * cda_frame[2] * speed * ub2,
+    )
+    # body-frame force and torque about the CoM, rotated to world at the end
+    tx, ty, tz = -com[1] * fb2 + com[2] * fb1, -com[2] * fb0 + com[0] * fb2, -com[0] * fb1 + com[1] * fb0
+    fx, fy, fz = fb0, fb1, fb2
+    for k in range(rho.shape[0]):
+        # rod midpoint (body) and its air-relative velocity (body)
+        mx, my, mz = 0.5 * (rho[k, 0] + s[k, 0]), 0.5 * (rho[k, 1] + s[k, 1]), 0.5 * (rho[k, 2] + s[k, 2])
+        dx, dy, dz = s[k, 0] - rho[k, 0], s[k, 1] - rho[k, 1], s[k, 2] - rho[k, 2]
+        ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx / ln, dy / ln, dz / ln
+        ux, uy, uz = ub0 + q * mz - w * my, ub1 + w * mx - p * mz, ub2 + p * my - q * mx
+        along = ux * dx + uy * dy + uz * dz
+        ux, uy, uz = ux - along * dx, uy - along * dy, uz - along * dz
+        cross = math.sqrt(ux * ux + uy * uy + uz * uz)
+        gx, gy, gz = -h * cda_rod * cross * ux, -h * cda_rod * cross * uy, -h * cda_rod * cross * uz
+        ax, ay, az = mx - com[0], my - com[1], mz - com[2]
+        fx, fy, fz = fx + gx, fy + gy, fz + gz
+        tx, ty, tz = tx + ay * gz - az * gy, ty + az * gx - ax * gz, tz + ax * gy - ay * gx
+        # the UAV frame at its CoM (on its own body)
+        sx, sy, sz = s[k, 0], s[k, 1], s[k, 2]
+        ux, uy, uz = ub0 + q * sz - w * sy, ub1 + w * sx - p * sz, ub2 + p * sy - q * sx
+        c = -h * cda_uav * math.sqrt(ux * ux + uy * uy + uz * uz)
+        ux, uy, uz = c * ux, c * uy, c * uz
+        b = body[k]
+        xfrc[b, 0] += r0[0] * ux + r0[1] * uy + r0[2] * uz
+        xfrc[b, 1] += r0[3] * ux + r0[4] * uy + r0[5] * uz
+        xfrc[b, 2] += r0[6] * ux + r0[7] * uy + r0[8] * uz
+    xfrc[payload, 0] = r0[0] * fx + r0[1] * fy + r0[2] * fz
+    xfrc[payload, 1] = r0[3] * fx + r0[4] * fy + r0[5] * fz
+    xfrc[payload, 2] = r0[6] * fx + r0[7] * fy + r0[8] * fz
+    xfrc[payload, 3] = r0[0] * tx + r0[1] * ty + r0[2] * tz
+    xfrc[payload, 4] = r0[3] * tx + r0[4] * ty + r0[5] * tz
+    xfrc[payload, 5] = r0[6] * tx + r0[7] * ty + r0[8] * tz

@@ -5,8 +5,9 @@ is a massless capsule fixed to it; each UAV is a child body with a ball joint at
 ``s_i = rho_i + l_i e_z``. Inertias come from the parameters, never from geometry
 (``inertiafromgeom="false"``). RK4 at 1 ms, contacts off in flight. Around ``mj_step``
 this module adds what MuJoCo does not simulate: the UAV autopilots, rotor speed lag,
-thrust and yaw moments, RotorS rotor drag and rolling moment, wind (constant plus a
-seeded first-order gust), and, through :mod:`payloadstl.sim.sensors`, GPS/IMU noise and
+thrust and yaw moments, RotorS rotor drag and rolling moment, quadratic drag of the
+payload frame, rods and UAV frames, wind (constant, plus seeded first-order gusts or
+Dryden turbulence), and, through :mod:`payloadstl.sim.sensors`, GPS/IMU noise and
 the estimator that the mission controller sees.
 
 MuJoCo conventions used (docs/mujoco.md): free joint ``qvel[0:3]`` world linear velocity,
@@ -31,6 +32,7 @@ from payloadstl.params import SystemParams
 from payloadstl.sim import kernels
 from payloadstl.sim.backend import BackendSetup, FrameHook, Observation, UAVCommand
 from payloadstl.sim.options import AirOptions, SceneObject
+from payloadstl.sim.turbulence import DrydenTurbulence
 
 
 def import_mujoco() -> Any:
@@ -60,11 +62,13 @@ def build_mjcf(
     scene: tuple[SceneObject, ...] = (),
     position: tuple[float, float, float] = (0.0, 0.0, 0.0),
     contacts: bool = False,
+    com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> str:
     """MJCF text of the payload system (and an optional scene) for ``params``.
 
     With ``contacts`` the ground, the hubs and the payload's frame collide (a landing); the
-    rods, UAVs and mailboxes never do.
+    rods, UAVs and mailboxes never do. ``com_offset`` (m, payload body frame) moves the
+    payload's CoM away from the body origin, the point the controller tracks.
     """
     g = params.gravity
     collide = 'contype="1" conaffinity="1"/>' if contacts else 'contype="0" conaffinity="0"/>'
@@ -110,7 +114,7 @@ def build_mjcf(
     lines += [
         f'    <body name="payload" pos="{_v(position)}">',
         '      <freejoint name="payload"/>',
-        f'      <inertial pos="0 0 0" mass="{params.payload.mass!r}" fullinertia="{_fullinertia(params.payload.inertia)}"/>',
+        f'      <inertial pos="{_v(com_offset)}" mass="{params.payload.mass!r}" fullinertia="{_fullinertia(params.payload.inertia)}"/>',
         '      <geom name="frame" type="box" size="0.32 0.32 0.05" rgba="0.55 0.4 0.25 1" ' + collide,
         '      <geom name="package1" type="box" pos="0.12 0 0.1" size="0.1 0.12 0.06" rgba="0.8 0.6 0.3 1" '
         'contype="0" conaffinity="0"/>',
@@ -123,7 +127,7 @@ def build_mjcf(
         s = u.lever_arm
         arm = u.rotor.arm_length
         lines += [
-            f'      <geom name="rod{i + 1}" type="capsule" fromto="{_v(rho)} {_v(s)}" size="0.012" '
+            f'      <geom name="rod{i + 1}" type="capsule" fromto="{_v(rho)} {_v(s)}" size="0.005" '
             'rgba="0.15 0.15 0.15 1" contype="0" conaffinity="0"/>',
             f'      <body name="uav{i + 1}" pos="{_v(s)}">',
             f'        <joint name="uav{i + 1}" type="ball"/>',
@@ -196,6 +200,8 @@ class MuJoCoBackend:
         compiled: bool | None = None,
         fault: tuple[float, float, int, int] | None = None,
         contacts: bool = False,
+        com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        turbulence: DrydenTurbulence | None = None,
     ) -> None:
         mujoco = import_mujoco()
         if not (dt > 0 and math.isfinite(dt)):
@@ -205,7 +211,9 @@ class MuJoCoBackend:
         self.dt = float(dt)
         self.air = air or AirOptions()
         self.sensors = sensors
-        self.xml = build_mjcf(params, timestep=dt, scene=scene, contacts=contacts)
+        kinds = {"wind", "turbulence", "rotor_fault", "com_offset"}
+        self.disturbances = frozenset(kinds | ({"gps_outage"} if sensors is not None else set()))
+        self.xml = build_mjcf(params, timestep=dt, scene=scene, contacts=contacts, com_offset=com_offset)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         self.uav_body = [
@@ -219,6 +227,8 @@ class MuJoCoBackend:
         self.t = 0.0
         self.rng = np.random.default_rng(0)
         self.gust = np.zeros(3)
+        self.turbulence = turbulence
+        self.turb = np.zeros(3)  # Dryden gust, sampled once per control period
         self.frame_hook: FrameHook | None = None  # called as hook(t, data) after each physics step
         self.compiled = kernels.AVAILABLE if compiled is None else bool(compiled and kernels.AVAILABLE)
         self.fault = fault  # (thrust fraction left, time s, UAV index, rotor index)
@@ -226,6 +236,13 @@ class MuJoCoBackend:
         self._s_arr = np.array(self.s, dtype=float)
         self._drag_cd = np.array([u.rotor.rotor_drag_coefficient for u in params.uavs], dtype=float)
         self._drag_cm = np.array([u.rotor.rolling_moment_coefficient for u in params.uavs], dtype=float)
+        a = self.air
+        self._rho_arr = np.array([u.attachment for u in params.uavs], dtype=float)
+        self._com = np.array(com_offset, dtype=float)
+        self._cda_frame = np.array(a.payload_drag_area, dtype=float)
+        self._body_drag = a.density > 0 and (
+            any(c > 0 for c in a.payload_drag_area) or a.rod_drag_area > 0 or a.uav_drag_area > 0
+        )
         self._arrays = kernels.AnalyticArrays.build(PayloadModel(params), self.loops, self.rotors, self.dt)
         mj = mujoco.mjtWarning
         self._warning_kinds = (mj.mjWARN_BADQACC, mj.mjWARN_BADQPOS, mj.mjWARN_BADQVEL)
@@ -279,6 +296,8 @@ class MuJoCoBackend:
         self.t = 0.0
         self.rng = np.random.default_rng(seed)
         self.gust = np.zeros(3)
+        if self.turbulence is not None:
+            self.turb = self.turbulence.reset(np.random.default_rng(None if seed is None else (seed, 0x7475)))
         self.set_state(state)
         share = self.params.hover_thrust() / self.params.n_uavs / 4.0
         self.rotors.set_thrusts([[share] * 4 for _ in self.params.uavs])
@@ -328,7 +347,10 @@ class MuJoCoBackend:
         table = self.rotors.lag_table(self.dt)
         air = self.air
         drag = air.rotor_drag
-        wind0 = air.wind
+        if self.turbulence is not None:
+            self.turb = self.turbulence.step(n_steps * self.dt)
+        t = self.turb
+        wind0 = (air.wind[0] + t[0], air.wind[1] + t[1], air.wind[2] + t[2])
         decay = math.exp(-self.dt / air.gust_time_constant) if air.gust_sigma > 0 else 0.0
         kick = air.gust_sigma * math.sqrt(1.0 - decay * decay) if air.gust_sigma > 0 else 0.0
         if self.compiled:
@@ -375,6 +397,8 @@ class MuJoCoBackend:
                 world_torques.append((twx, twy, twz))
                 advance_rotors(ws, cmd, kf, wmax, up, down)
             self.apply_wrench(world_forces, world_torques)
+            if self._body_drag:
+                self._drag(wind)
             self.physics_step()
             if self.sensors is not None:
                 self.sensors.sense(self.t, self)
@@ -383,14 +407,25 @@ class MuJoCoBackend:
             raise FloatingPointError(f"MuJoCo state is not finite at t = {self.t:.3f} s")
         return self._observe()
 
+    def _drag(self, wind: tuple[float, float, float]) -> None:
+        """Body drag of the payload frame, rods and UAV frames into ``xfrc_applied``."""
+        a = self.air
+        kernels.air_drag(
+            self.data.qpos, self.data.qvel, self.data.xfrc_applied, self.payload_body, self._body_ids,
+            self._rho_arr, self._s_arr, self._com, wind[0], wind[1], wind[2], a.density, self._cda_frame,
+            a.rod_drag_area, a.uav_drag_area,
+        )  # fmt: skip
+
     def _step_compiled(self, targets: list, n_steps: int, decay: float, kick: float) -> Observation:
         """:meth:`MuJoCoBackend.step` with the per-physics-step work in one compiled call."""
         a = self._arrays
         d = self.data
         tg = np.array(targets, dtype=float)
         ws = np.array(self.rotors.speeds, dtype=float)
-        wind0 = self.air.wind
+        t = self.turb
+        wind0 = (self.air.wind[0] + t[0], self.air.wind[1] + t[1], self.air.wind[2] + t[2])
         drag = bool(self.air.rotor_drag)
+        body_drag = self._body_drag
         eff = np.array(self.rotors.efficiency, dtype=float)
         qpos, qvel, xfrc = d.qpos, d.qvel, d.xfrc_applied
         wrench = kernels.mujoco_wrench
@@ -403,6 +438,8 @@ class MuJoCoBackend:
                 wind0[2] + g[2], drag, self._drag_cd, self._drag_cm, a.uj, a.kr, a.kw, a.arm, a.km, a.fmax,
                 a.kf, a.wmax, a.up, a.down, eff,
             )  # fmt: skip
+            if body_drag:
+                self._drag((wind0[0] + g[0], wind0[1] + g[1], wind0[2] + g[2]))
             self.physics_step()
             if self.sensors is not None:
                 self.sensors.sense(self.t, self)
@@ -419,7 +456,8 @@ def build_mujoco(setup: BackendSetup) -> MuJoCoBackend:
 
     opts = setup.backend
     sensors = None if setup.sensors.ideal else SensorSuite(setup.sensors, opts.dt, setup.disturbance)
-    fault = setup.disturbance.fault() if setup.disturbance is not None else None
+    d = setup.disturbance
+    fault = d.fault() if d is not None else None
     return MuJoCoBackend(
         setup.system,
         dt=opts.dt,
@@ -429,4 +467,6 @@ def build_mujoco(setup: BackendSetup) -> MuJoCoBackend:
         scene=setup.scene,
         fault=fault,
         contacts=opts.contacts,
+        com_offset=d.payload_com_offset if d is not None else (0.0, 0.0, 0.0),
+        turbulence=d.turbulence_model(setup.air.wind) if d is not None else None,
     )

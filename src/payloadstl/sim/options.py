@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from payloadstl.schema import setting
 from payloadstl.sim.backend import BACKENDS
+from payloadstl.sim.turbulence import DrydenScales, DrydenTurbulence
 
 Vec3 = tuple[float, float, float]
 
@@ -65,7 +66,15 @@ class SensorOptions:
 
 @dataclass(frozen=True)
 class AirOptions:
-    """``[air]``: rotor drag and wind (MuJoCo backend): a constant wind plus a first-order gust per axis."""
+    """``[air]``: drag and wind (MuJoCo backend).
+
+    Drag: RotorS rotor drag on each UAV, and quadratic drag ``-1/2 rho CdA |u| u`` of the
+    air-relative velocity ``u`` on the payload frame (per body axis), on each rod (the
+    velocity across the rod, at its midpoint) and on each UAV frame. The defaults are the
+    drawn geometry with textbook drag coefficients (flat plate 1.1-1.2, cylinder in cross
+    flow 1.2). Wind: a constant vector plus, optionally, first-order gusts per axis (the
+    simple model; ``disturbance.turbulence = "dryden"`` is the standard one).
+    """
 
     rotor_drag: bool = setting(True, "RotorS rotor drag and rolling moment")
     wind: Vec3 = setting((0.0, 0.0, 0.0), "mean wind, world frame", unit="m/s", ge=-100, le=100)
@@ -73,22 +82,63 @@ class AirOptions:
         0.0, "first-order gusts per axis, standard deviation", unit="m/s", ge=0, le=50
     )
     gust_time_constant: float = setting(2.0, "gust correlation time", unit="s", gt=0)
+    density: float = setting(1.225, "air density (ISA sea level)", unit="kg/m^3", ge=0, le=2)
+    payload_drag_area: Vec3 = setting(
+        (0.08, 0.08, 0.45),
+        "drag area Cd*A of the payload frame along its body x, y, z (0.64 x 0.64 x 0.1 m box)",
+        unit="m^2",
+        ge=0,
+        le=100,
+    )
+    rod_drag_area: float = setting(
+        0.038,
+        "drag area Cd*A of one rod in cross flow (1.2 x a 10 mm tube x 3.2 m)",
+        unit="m^2",
+        ge=0,
+        le=100,
+    )
+    uav_drag_area: float = setting(
+        0.01, "drag area Cd*A of one UAV frame (rotors excluded)", unit="m^2", ge=0, le=10
+    )
 
 
 @dataclass(frozen=True)
 class DisturbanceSection:
     """``[disturbance]``: what a real flight meets that the controller does not model (seeded).
 
-    Wind acts through the rotor drag (MuJoCo). The plant-model mismatch changes the
-    simulated payload only; the controller keeps the nominal model. The GPS outage
-    applies to the MuJoCo estimator; the control latency to every backend.
+    Wind and turbulence act through the drag of ``[air]`` (MuJoCo). The plant-model
+    mismatch changes the simulated payload only; the controller keeps the nominal model.
+    The GPS outage applies to the MuJoCo estimator; the control latency to every backend.
     """
 
     wind_speed: float = setting(0.0, "mean horizontal wind, added to air.wind", unit="m/s", ge=0, le=30)
     wind_heading: float = setting(0.0, "direction the wind blows toward, from +x toward +y", unit="deg")
     wind_vertical: float = setting(0.0, "mean vertical wind", unit="m/s", ge=-10, le=10)
+    turbulence: str = setting(
+        "none",
+        "turbulence model: none, or dryden (MIL-F-8785C low altitude, MuJoCo)",
+        choices=("none", "dryden"),
+    )
+    turbulence_w20: float = setting(
+        0.0,
+        "wind speed at 20 ft that sets the Dryden intensity sigma_w = 0.1 W20",
+        unit="m/s",
+        ge=0,
+        le=60,
+        zero_means="the mean horizontal wind (air.wind plus wind_speed)",
+    )
+    turbulence_altitude: float = setting(
+        6.0, "altitude of the Dryden scale lengths (clamped to 10-1000 ft)", unit="m", ge=0, le=1000
+    )
     payload_mass_scale: float = setting(1.0, "simulated payload mass / nominal", gt=0.1, le=5)
     inertia_scale: float = setting(1.0, "simulated payload inertia / nominal", gt=0.1, le=5)
+    payload_com_offset: Vec3 = setting(
+        (0.0, 0.0, 0.0),
+        "simulated payload CoM minus the nominal one (the tracked point), payload body frame",
+        unit="m",
+        ge=-1,
+        le=1,
+    )
     gps_outage_start: float = setting(0.0, "GPS lost from this time (MuJoCo estimator)", unit="s", ge=0)
     gps_outage_duration: float = setting(0.0, "GPS outage length (0: none)", unit="s", ge=0)
     rotor_fault: float = setting(1.0, "thrust fraction left on the faulty rotor (1: no fault)", ge=0, le=1)
@@ -107,6 +157,37 @@ class DisturbanceSection:
         """The mean wind this section adds, world frame, m/s."""
         h = math.radians(self.wind_heading)
         return (self.wind_speed * math.cos(h), self.wind_speed * math.sin(h), self.wind_vertical)
+
+    def turbulence_model(self, mean_wind: Vec3) -> DrydenTurbulence | None:
+        """The Dryden gust generator for this mean wind (world, m/s), or None."""
+        if self.turbulence != "dryden":
+            return None
+        speed = math.hypot(mean_wind[0], mean_wind[1])
+        w20 = self.turbulence_w20 if self.turbulence_w20 > 0 else speed
+        if w20 <= 0:
+            return None
+        heading = math.atan2(mean_wind[1], mean_wind[0]) if speed > 0 else math.radians(self.wind_heading)
+        return DrydenTurbulence(DrydenScales.low_altitude(w20, self.turbulence_altitude), speed, heading)
+
+    def active(self) -> dict[str, str]:
+        """The disturbances this section switches on that a backend must model, by kind.
+
+        Kinds: ``wind``, ``turbulence``, ``gps_outage``, ``rotor_fault``, ``com_offset``
+        (mass and inertia reach every backend through the system parameters; the latency
+        is applied by the flight loop).
+        """
+        out = {}
+        if self.wind_speed > 0 or self.wind_vertical != 0:
+            out["wind"] = f"wind_speed = {self.wind_speed:g}, wind_vertical = {self.wind_vertical:g}"
+        if self.turbulence != "none":
+            out["turbulence"] = f"turbulence = {self.turbulence!r}"
+        if self.gps_outage_duration > 0:
+            out["gps_outage"] = f"gps_outage_duration = {self.gps_outage_duration:g}"
+        if self.rotor_fault < 1:
+            out["rotor_fault"] = f"rotor_fault = {self.rotor_fault:g}"
+        if any(self.payload_com_offset):
+            out["com_offset"] = f"payload_com_offset = {list(self.payload_com_offset)}"
+        return out
 
     def fault(self) -> tuple[float, float, int, int] | None:
         """(thrust fraction left, time s, UAV index, rotor index) 0-based, or None without a fault."""
