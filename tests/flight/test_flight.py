@@ -244,3 +244,26 @@ def test_check_of_a_run_trace(tmp_path, capsys):
     )
     data = json.loads(capsys.readouterr().out)
     assert data["satisfied"] is True and math.isfinite(data["robustness"])
+
+
+@pytest.mark.parametrize(
+    ("backend", "sets", "kind"),
+    [
+        ("analytic", ["disturbance.wind_speed=3"], "wind"),
+        ("analytic", ['disturbance.turbulence="dryden"'], "turbulence"),
+        ("ideal", ["disturbance.rotor_fault=0.7"], "rotor_fault"),
+        ("analytic", ["disturbance.gps_outage_duration=2"], "gps_outage"),
+    ],
+)
+def test_a_disturbance_the_backend_does_not_model_is_refused(backend, sets, kind):
+    sc = load_scenario("delivery", [f'backend.name="{backend}"', *sets])
+    with pytest.raises(ScenarioError, match=f"does not model {kind}"):
+        fly(sc)
+
+
+def test_modelled_disturbances_fly_on_the_analytic_backend():
+    sc = load_scenario(
+        "delivery", ['backend.name="analytic"', "duration=3", "disturbance.payload_com_offset=[0.04,0,0]",
+                     "disturbance.rotor_fault=0.8"]
+    )  # fmt: skip
+    assert fly(sc).status.name == "COMPLETED"
