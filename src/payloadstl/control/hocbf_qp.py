@@ -57,6 +57,10 @@ class HOCBFOptions:
     mixed_terms: bool = True
     #: an infeasible row gives the continuous least-violation command (False: the QP's corner)
     continuous_infeasible: bool = True
+    #: bound on the acceleration error |r'' - v| (m/s^2) the row must survive: the row is
+    #: tightened by ``robust |grad b|`` (a robust CBF, Jankovic 2018; with an observer's
+    #: error bound, Das and Murray 2022)
+    robust: float = 0.0
 
     def __post_init__(self) -> None:
         if self.alpha not in CLASS_K:
@@ -116,6 +120,8 @@ def hocbf_row(
     psi1 = bdot + a1
     a2, _ = alpha(opts.k2, psi1)
     rhs = opts.margin - quad - mixed - bv.b_tt - da1 * bdot - a2
+    if opts.robust > 0.0:
+        rhs += opts.robust * math.sqrt(gx * gx + gy * gy + gz * gz)
     return (gx, gy, gz), rhs, psi1
 
 

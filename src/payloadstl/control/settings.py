@@ -59,6 +59,14 @@ class ControllerSection:
         ge=0,
         le=60,
     )
+    disturbance_rate: float = setting(
+        0.0,
+        "assumed bound L on the rate of the lumped disturbance: the HOCBF row is tightened by "
+        "|grad b| observer_time L, the observer's steady error bound (0: not robustified)",
+        unit="m/s^3",
+        ge=0,
+        le=100,
+    )
     graceful: bool = setting(
         True,
         "graceful infeasibility: continuous least-violation, slew limit, recovery, thrust priority "
@@ -75,7 +83,18 @@ class ControllerSection:
             slack_weight=self.slack_weight,
             mixed_terms=self.mixed_terms,
             continuous_infeasible=self.graceful,
+            robust=self.observer_error_bound(),
         )
+
+    def observer_error_bound(self) -> float:
+        """Bound on |r'' - v| with the observer on (m/s^2): ``observer_time * disturbance_rate``.
+
+        For the first-order observer ``d_hat' = (d - d_hat) / tau`` the error obeys
+        ``e' = -e / tau + d'``, so ``|d'| <= L`` keeps ``|e| <= max(|e(0)|, tau L)``.
+        """
+        if not self.graceful or self.observer_time <= 0.0:
+            return 0.0
+        return self.observer_time * self.disturbance_rate
 
     def command_limits(self) -> CommandLimits:
         """Slew limit and recovery timing of the command."""
