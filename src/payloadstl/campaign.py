@@ -34,7 +34,7 @@ RESULT_COLUMNS = (
     "wall_s", "error",
 )  # fmt: skip
 
-_DIST_RE = re.compile(r"^\s*([A-Za-z_][\w.]*)\s*=\s*(uniform|normal|choice)\s*\((.*)\)\s*$")
+_DIST_RE = re.compile(r"^\s*([A-Za-z_][\w.]*)\s*=\s*(uniform|normal|choice|ball)\s*\((.*)\)\s*$")
 
 
 class CampaignError(PayloadSTLError):
@@ -43,7 +43,11 @@ class CampaignError(PayloadSTLError):
 
 @dataclass(frozen=True)
 class Distribution:
-    """``KEY=uniform(a,b)``, ``KEY=normal(mu,sigma)`` or ``KEY=choice(a,b,...)`` for one scenario key."""
+    """``KEY=uniform(a,b)``, ``KEY=normal(mu,sigma)``, ``KEY=choice(a,b,...)`` or ``KEY=ball(r)``.
+
+    ``ball(r)`` draws a 3-vector uniformly in the ball of radius ``r`` (for vector keys such
+    as ``disturbance.payload_com_offset``).
+    """
 
     key: str
     kind: str
@@ -54,7 +58,8 @@ class Distribution:
         m = _DIST_RE.match(text)
         if m is None:
             raise CampaignError(
-                f"--vary {text!r}: expected KEY=uniform(a,b), KEY=normal(mu,sigma) or KEY=choice(a,b,...)"
+                f"--vary {text!r}: expected KEY=uniform(a,b), KEY=normal(mu,sigma), KEY=choice(a,b,...) "
+                "or KEY=ball(r)"
             )
         key, kind, body = m.group(1), m.group(2), m.group(3)
         parts = [p.strip() for p in body.split(",") if p.strip()]
@@ -62,6 +67,14 @@ class Distribution:
             if not parts:
                 raise CampaignError(f"--vary {text!r}: choice needs at least one value")
             return cls(key, kind, tuple(_literal(p) for p in parts))
+        if kind == "ball":
+            try:
+                (radius,) = (float(p) for p in parts)
+            except ValueError:
+                raise CampaignError(f"--vary {text!r}: ball needs one radius") from None
+            if not (math.isfinite(radius) and radius >= 0):
+                raise CampaignError(f"--vary {text!r}: invalid radius")
+            return cls(key, kind, (radius,))
         try:
             a, b = (float(p) for p in parts)
         except ValueError:
@@ -79,6 +92,10 @@ class Distribution:
             return float(rng.uniform(self.args[0], self.args[1]))
         if self.kind == "normal":
             return float(rng.normal(self.args[0], self.args[1]))
+        if self.kind == "ball":
+            u = rng.normal(size=3)
+            u *= self.args[0] * rng.uniform() ** (1.0 / 3.0) / max(float(np.linalg.norm(u)), 1e-300)
+            return [round(float(c), 12) for c in u]
         return self.args[int(rng.integers(len(self.args)))]
 
 
@@ -226,11 +243,15 @@ def run_campaign(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: Callable[[int, int, int], None] | None = None,
+    keep_worst: int = 3,
+    figures: bool = True,
 ) -> CampaignResult:
     """Fly the campaign on Dask (a LocalCluster of ``workers`` processes, or ``scheduler``).
 
-    ``progress(done, total, satisfied)`` is called after each record. Raises
-    :class:`CampaignError` for bad input before anything is flown.
+    ``progress(done, total, satisfied)`` is called after each record. Runs that fail keep
+    their folder in ``out/failures``; the ``keep_worst`` lowest satisfied runs are flown
+    again into ``out/worst``; ``figures`` writes the campaign figures and report.html.
+    Raises :class:`CampaignError` for bad input before anything is flown.
     """
     try:
         from dask.distributed import Client, LocalCluster, as_completed
@@ -306,7 +327,73 @@ def run_campaign(
                     cluster.close()
             finally:
                 quiet.setLevel(level)
-    return _summarise(out, spec, time.perf_counter() - t0, len(new_rows))
+    result = _summarise(out, spec, time.perf_counter() - t0, len(new_rows))
+    if keep_worst > 0:
+        keep_lowest(spec, out, keep_worst)
+    if figures:
+        report_campaign(spec, out, result)
+    return result
+
+
+def _lowest(rows: Sequence[dict[str, str]]) -> list[dict[str, str]]:
+    def key(r: dict[str, str]) -> float:
+        try:
+            v = float(r["robustness"])
+        except ValueError:
+            return -math.inf
+        return -math.inf if math.isnan(v) else v
+
+    return sorted(rows, key=key)
+
+
+def keep_lowest(spec: CampaignSpec, out: str | Path, k: int) -> list[Path]:
+    """Run folders (no figures) of the ``k`` lowest-robustness satisfied runs in ``out/worst``.
+
+    The workers keep only the folders of runs that fail (``out/failures``); which satisfied
+    runs are the lowest is known only at the end, so those are flown again here (a run is a
+    pure function of its seed and draw: the same trace). Folders already there are kept.
+    """
+    from payloadstl.flight import backend_for, fly
+    from payloadstl.report import write_run
+    from payloadstl.scenario import load_scenario
+
+    out = Path(out)
+    rows = [r for r in _read_results(out / "results.csv") if r["satisfied"] == "True"]
+    kept = []
+    for r in _lowest(rows)[:k]:
+        seed = int(r["seed"])
+        folder = out / "worst" / f"seed-{seed}"
+        if not (folder / "summary.json").is_file():
+            sc = load_scenario(spec.scenario, spec.overrides(seed - spec.seed_start))
+            write_run(fly(sc, backend_for(sc, spec.backend)), folder, figures=False, force=True)
+        kept.append(folder)
+    return kept
+
+
+def report_campaign(spec: CampaignSpec, out: str | Path, result: CampaignResult) -> Path:
+    """Figures and report.html of a campaign folder (see :mod:`payloadstl.report.campaign`)."""
+    from payloadstl.report.campaign import plot_campaign, write_campaign_report
+
+    out = Path(out)
+    rows = [r for r in _read_results(out / "results.csv") if int(r["seed"]) - spec.seed_start < spec.runs]
+    lowest = _lowest(rows)
+    kept: list[Path] = []
+    for r in lowest:
+        for sub in ("failures", "worst"):
+            folder = out / sub / f"seed-{r['seed']}"
+            if (folder / "summary.json").is_file() and len(kept) < 4:
+                kept.append(folder)
+    figures = plot_campaign(out, rows, [d.key for d in spec.vary], kept)
+    replays = [
+        (
+            int(r["seed"]), r["robustness"], r["status"],
+            f"payloadstl run {spec.scenario} "
+            + " ".join(f"--set '{o}'" for o in spec.overrides(int(r["seed"]) - spec.seed_start))
+            + (f" --backend {spec.backend}" if spec.backend else ""),
+        )
+        for r in lowest[:5]
+    ]  # fmt: skip
+    return write_campaign_report(out, {"scenario": spec.scenario, **result.to_json()}, replays, figures)
 
 
 def _summarise(out: Path, spec: CampaignSpec, wall: float, new_runs: int) -> CampaignResult:
@@ -391,7 +478,9 @@ def falsify(spec: CampaignSpec, budget: int, out: str | Path, seed: int = 0) -> 
         raise CampaignError(f"--budget must be at least 4 flights, got {budget}")
     bounds = []
     for d in spec.vary:
-        if d.kind == "uniform":
+        if d.kind == "ball":  # searched as its bounding cube, projected onto the ball
+            bounds += [(-d.args[0], d.args[0])] * 3
+        elif d.kind == "uniform":
             bounds.append((float(d.args[0]), float(d.args[1])))
         elif d.kind == "normal":
             bounds.append((d.args[0] - 3 * d.args[1], d.args[0] + 3 * d.args[1]))
@@ -399,10 +488,18 @@ def falsify(spec: CampaignSpec, budget: int, out: str | Path, seed: int = 0) -> 
             bounds.append((0.0, len(d.args) - 1e-9))
 
     def decode(z: Sequence[float] | np.ndarray) -> dict[str, Any]:
-        return {
-            d.key: (d.args[int(v)] if d.kind == "choice" else float(v))
-            for d, v in zip(spec.vary, z, strict=True)
-        }
+        out: dict[str, Any] = {}
+        k = 0
+        for d in spec.vary:
+            if d.kind == "ball":
+                u = np.asarray(z[k : k + 3], dtype=float)
+                n = float(np.linalg.norm(u))
+                out[d.key] = [float(c) for c in (u * (d.args[0] / n) if n > d.args[0] else u)]
+                k += 3
+            else:
+                out[d.key] = d.args[int(z[k])] if d.kind == "choice" else float(z[k])
+                k += 1
+        return out
 
     def overrides(draw: dict[str, Any]) -> list[str]:
         return [*spec.sets, *(f"{k}={_toml(v)}" for k, v in draw.items()), f"seed={spec.seed_start}"]

@@ -110,6 +110,37 @@ class _Progress:
             sys.stderr.write("\n")
 
 
+class _CampaignBar:
+    """tqdm bar of a campaign with the running satisfaction rate (plain lines without tqdm)."""
+
+    def __init__(self, label: str, enabled: bool) -> None:
+        self.label, self.enabled = label, enabled
+        self.bar: Any = None
+
+    def __enter__(self) -> _CampaignBar:
+        return self
+
+    def __call__(self, done: int, total: int, ok: int) -> None:
+        if not self.enabled:
+            return
+        if self.bar is None:
+            try:
+                from tqdm import tqdm  # type: ignore[import-untyped]
+            except ImportError:
+                sys.stderr.write(f"\r{self.label}: {done}/{total} runs, {ok}/{done} satisfied")
+                sys.stderr.flush()
+                return
+            self.bar = tqdm(total=total, initial=done - 1, desc=self.label, unit="run", file=sys.stderr)
+        self.bar.update(done - self.bar.n)
+        self.bar.set_postfix_str(f"satisfied {ok}/{done} ({100.0 * ok / done:.1f} %)")
+
+    def __exit__(self, *exc: object) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        elif self.enabled:
+            sys.stderr.write("\n")
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like Ctrl-C so that a flight stops cleanly with its partial trace."""
 
@@ -242,10 +273,13 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         sets=tuple(args.set or []),
         backend=args.backend,
     )
-    bar = _Progress(f"campaign {args.scenario}", sys.stderr.isatty())
-    result = run_campaign(
-        spec, args.out, workers=args.workers, scheduler=args.scheduler, progress=lambda d, n, ok: bar(d, n)
-    )
+    if args.keep_worst < 0:
+        raise CampaignError(f"--keep-worst must be >= 0, got {args.keep_worst}")
+    with _CampaignBar(f"campaign {args.scenario}", sys.stderr.isatty()) as bar:
+        result = run_campaign(
+            spec, args.out, workers=args.workers, scheduler=args.scheduler, progress=bar,
+            keep_worst=args.keep_worst, figures=not args.no_figures,
+        )  # fmt: skip
     print("\n".join(result.lines()))
     return EXIT_OK
 
@@ -352,7 +386,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, help="number of missions (default: the scenario's [campaign] runs)")
     p.add_argument("--seed-start", type=int, default=1, help="seed of the first run (default 1)")
     p.add_argument(
-        "--vary", action="append", metavar="KEY=DIST", help="uniform(a,b), normal(mu,sigma), choice(a,...)"
+        "--vary",
+        action="append",
+        metavar="KEY=DIST",
+        help="uniform(a,b), normal(mu,sigma), choice(a,...), ball(r)",
     )
     p.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="override a scenario key for every run"
@@ -361,6 +398,14 @@ def build_parser() -> argparse.ArgumentParser:
     group = p.add_mutually_exclusive_group()
     group.add_argument("--workers", type=int, help="LocalCluster worker processes (default 2)")
     group.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument(
+        "--keep-worst",
+        type=int,
+        default=3,
+        metavar="K",
+        help="run folders of the K lowest satisfied runs (OUT/worst)",
+    )
+    p.add_argument("--no-figures", action="store_true", help="skip the campaign figures and report.html")
     p.add_argument(
         "--out", required=True, help="campaign folder (results.csv, summary.json); rerun to continue"
     )

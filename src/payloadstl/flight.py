@@ -229,7 +229,7 @@ def backend_for(sc: Scenario, name: str | None = None) -> Backend:
 
 def check_disturbances(sc: Scenario, backend: Backend) -> None:
     """Refuse a scenario whose ``[disturbance]`` switches on what ``backend`` does not model."""
-    models = getattr(backend, "disturbances", frozenset())
+    models: frozenset[str] = getattr(backend, "disturbances", frozenset())
     missing = {k: v for k, v in sc.disturbance.active().items() if k not in models}
     if missing:
         what = ", ".join(f"disturbance.{v}" for v in missing.values())

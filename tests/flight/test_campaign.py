@@ -67,6 +67,16 @@ def test_campaign_records_resume_and_worker_independence(tmp_path):
     folders = (tmp_path / "a" / "failures").iterdir() if failed else []
     kept = sorted(int(p.name.split("-")[1]) for p in folders)
     assert kept == failed  # a run folder for every failed run, none for the others
+    # the lowest satisfied runs are flown again into worst/, and the campaign has its report
+    ok = sorted((r for r in rows if r["satisfied"] == "True"), key=lambda r: float(r["robustness"]))
+    worst = sorted(int(p.name.split("-")[1]) for p in (tmp_path / "a" / "worst").iterdir()) if ok else []
+    assert worst == sorted(int(r["seed"]) for r in ok[:3])
+    for seed in worst:
+        again = json.loads((tmp_path / "a" / "worst" / f"seed-{seed}" / "summary.json").read_text())
+        assert again["robustness"] == float(next(r for r in rows if int(r["seed"]) == seed)["robustness"])
+    for name in ("report.html", "robustness.png", "sensitivity.png"):
+        assert (tmp_path / "a" / name).stat().st_size > 0, name
+    assert "payloadstl run toy-full" in (tmp_path / "a" / "report.html").read_text()
     # resume: nothing left to fly
     again = run_campaign(SPEC, tmp_path / "a", workers=1)
     assert again.new_runs == 0 and len(_rows(tmp_path / "a" / "results.csv")) == 4
@@ -122,6 +132,64 @@ def test_campaign_on_a_separate_scheduler_and_workers(tmp_path):
         for p in procs[::-1]:
             p.terminate()
             p.wait(timeout=30)
+
+
+def _cluster(n_workers):
+    """A scheduler and ``n_workers`` worker processes on localhost: (address, processes)."""
+    dask = shutil.which("dask", path=str(__import__("pathlib").Path(sys.executable).parent))
+    if dask is None:
+        pytest.skip("the dask command is not installed")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    addr = f"tcp://127.0.0.1:{port}"
+    cmd = [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    time.sleep(2.0)
+    for _ in range(n_workers):
+        procs.append(subprocess.Popen([dask, "worker", addr, "--nthreads", "1", "--no-dashboard"],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))  # fmt: skip
+    time.sleep(3.0)
+    return addr, procs
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_campaign_loses_no_run(tmp_path):
+    spec = CampaignSpec(**{**SPEC.__dict__, "runs": 8, "sets": ("duration=6", "backend.name=ideal")})
+    addr, procs = _cluster(2)
+    killed = []
+
+    def kill_one(done, total, ok):
+        if not killed:  # the first record is in: kill a worker while the others run
+            procs[1].kill()
+            killed.append(done)
+
+    try:
+        hit = run_campaign(spec, tmp_path / "killed", scheduler=addr, progress=kill_one, figures=False)
+    finally:
+        for p in procs[::-1]:
+            p.kill()
+            p.wait(timeout=30)
+    assert killed and procs[1].returncode is not None
+    clean = run_campaign(spec, tmp_path / "clean", workers=2, figures=False)
+    assert hit.runs == clean.runs == 8
+    ra, rb = _rows(tmp_path / "killed" / "results.csv"), _rows(tmp_path / "clean" / "results.csv")
+    assert [r["seed"] for r in ra] == [r["seed"] for r in rb]
+    assert [r["robustness"] for r in ra] == [r["robustness"] for r in rb]
+    assert all(r["status"] != "error" for r in ra)
+
+
+def test_ball_distribution_draws_vectors_inside_the_ball():
+    d = Distribution.parse("disturbance.payload_com_offset=ball(0.05)")
+    rng = np.random.default_rng(1)
+    pts = np.array([d.draw(rng) for _ in range(4000)])
+    r = np.linalg.norm(pts, axis=1)
+    assert pts.shape == (4000, 3) and r.max() <= 0.05 + 1e-12
+    assert np.mean(r <= 0.05 * 0.5 ** (1 / 3)) == pytest.approx(0.5, abs=0.03)  # uniform in volume
+    sc = load_scenario("delivery", [f"disturbance.payload_com_offset={pts[0].tolist()}"])
+    assert sc.disturbance.payload_com_offset == pytest.approx(tuple(pts[0]), abs=1e-12)
+    with pytest.raises(CampaignError):
+        Distribution.parse("a=ball(-1)")
 
 
 def test_bad_campaign_input_is_refused(tmp_path, capsys):

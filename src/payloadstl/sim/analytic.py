@@ -179,7 +179,9 @@ def about_com(params: SystemParams, com: tuple[float, ...]) -> SystemParams:
     if not any(com):
         return params
     uavs = tuple(
-        dataclasses.replace(u, attachment=tuple(a - c for a, c in zip(u.attachment, com, strict=True)))
+        dataclasses.replace(
+            u, attachment=(u.attachment[0] - com[0], u.attachment[1] - com[1], u.attachment[2] - com[2])
+        )
         for u in params.uavs
     )
     return dataclasses.replace(params, uavs=uavs)

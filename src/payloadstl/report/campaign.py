@@ -1,0 +1,149 @@
+"""Figures and report.html of a campaign folder (results.csv, summary.json, failures/, worst/).
+
+Figures: ``robustness.png`` (histogram, the spec's 0 marked), ``sensitivity.png``
+(robustness against each varied key; a vector key against its norm), ``worst.png`` (the
+kept runs' payload trajectories against the envelopes ``center +- Gamma(t)`` of the
+first one's barrier).
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from payloadstl.report.plots import _pyplot, envelopes
+
+
+def _number(text: str) -> float:
+    """A drawn value as a number: itself, a vector's norm, or NaN."""
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    try:
+        value = json.loads(text)
+    except ValueError:
+        return math.nan
+    if isinstance(value, list) and all(isinstance(v, int | float) for v in value):
+        return float(np.linalg.norm(value))
+    return math.nan
+
+
+def _rho(rows: Sequence[dict[str, str]]) -> np.ndarray:
+    out = []
+    for r in rows:
+        try:
+            out.append(float(r["robustness"]))
+        except ValueError:
+            out.append(math.nan)
+    return np.array(out)
+
+
+def plot_campaign(
+    out: Path, rows: Sequence[dict[str, str]], keys: Sequence[str], kept: Sequence[Path]
+) -> list[str]:
+    """Write the campaign figures into ``out``; returns their file names."""
+    plt = _pyplot()
+    names = []
+    rho = _rho(rows)
+    ok = np.array([r["satisfied"] == "True" for r in rows])
+    finite = np.isfinite(rho)
+    floor = float(np.nanmin(rho[finite])) if finite.any() else 0.0
+    shown = np.where(np.isfinite(rho), rho, floor)  # -inf drawn at the lowest finite value
+    # histogram
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=110)
+    if shown.size:
+        ax.hist([shown[ok], shown[~ok]], bins=30, stacked=True, color=["tab:green", "tab:red"],
+                label=["satisfied", "not satisfied"])  # fmt: skip
+    ax.axvline(0.0, color="k", lw=0.8)
+    ax.set_xlabel("robustness (m)")
+    ax.set_ylabel("runs")
+    ax.set_title(f"{int(ok.sum())} of {len(rows)} satisfied")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "robustness.png")
+    plt.close(fig)
+    names.append("robustness.png")
+    # robustness against each varied key
+    if keys:
+        cols = min(3, len(keys))
+        nrows = math.ceil(len(keys) / cols)
+        fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 3.0 * nrows), dpi=100, squeeze=False)
+        for ax, key in zip(axes.flat, keys, strict=False):
+            x = np.array([_number(r.get(key, "")) for r in rows])
+            ax.scatter(x[ok], shown[ok], s=10, color="tab:green")
+            ax.scatter(x[~ok], shown[~ok], s=14, color="tab:red", marker="x")
+            ax.axhline(0.0, color="k", lw=0.6)
+            vector = any(r.get(key, "").startswith("[") for r in rows)
+            ax.set_xlabel(f"|{key}|" if vector else key, fontsize=8)
+            ax.set_ylabel("robustness (m)", fontsize=8)
+        for ax in list(axes.flat)[len(keys) :]:
+            ax.set_visible(False)
+        fig.tight_layout()
+        fig.savefig(out / "sensitivity.png")
+        plt.close(fig)
+        names.append("sensitivity.png")
+    # the kept runs against their envelopes
+    if kept:
+        from payloadstl.report.output import load_run
+
+        fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), dpi=110)
+        for n, folder in enumerate(kept):
+            trace, summary = load_run(folder)
+            t = trace["t"]
+            if n == 0:
+                for a, ts, lo, hi, _ in envelopes(list(summary.barrier_terms), t):
+                    axes[a].fill_between(ts, lo, hi, color="tab:green", alpha=0.15, lw=0)
+            for axis, col in enumerate(("x", "y", "z")):
+                axes[axis].plot(t, trace[col], lw=0.9, label=f"{folder.name} ({summary.robustness:+.3f} m)")
+        for axis, col in enumerate(("x", "y", "z")):
+            axes[axis].set_xlabel("t (s)")
+            axes[axis].set_ylabel(f"{col} (m)")
+        axes[0].legend(fontsize=7)
+        fig.suptitle("lowest-robustness runs against the envelopes center +- Gamma(t)", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(out / "worst.png")
+        plt.close(fig)
+        names.append("worst.png")
+    return names
+
+
+def write_campaign_report(out: Path, summary: dict[str, Any], replays: Sequence[tuple[int, str, str, str]],
+                          figures: Sequence[str]) -> Path:  # fmt: skip
+    """report.html: the summary, the lowest runs with their replay commands, the figures.
+
+    ``replays``: (seed, robustness, status, command) of the lowest runs.
+    """
+    e = html.escape
+    rate = summary.get("rate", 0.0)
+    lo, hi = summary.get("wilson_95", (0.0, 1.0))
+    rows = "".join(
+        f"<tr><td>{seed}</td><td>{e(rho)}</td><td>{e(status)}</td><td><code>{e(cmd)}</code></td></tr>"
+        for seed, rho, status, cmd in replays
+    )
+    quant = ", ".join(f"{k} {v}" for k, v in summary.get("robustness_quantiles", {}).items())
+    name = e(str(summary.get("scenario", "")))
+    head = "<tr><th>seed</th><th>robustness (m)</th><th>status</th><th>replay</th></tr>"
+    images = "".join(f'<h2>{e(f)}</h2><img src="{e(f)}" style="max-width:100%">' for f in figures)
+    failures = e(json.dumps(summary.get("failures_by_status", {})))
+    body = f"""<!doctype html><html><head><meta charset="utf-8"><title>campaign {name}</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}td,th{{padding:2px 8px;text-align:left}}
+code{{font-size:85%}}</style></head><body>
+<h1>Campaign: {name}</h1>
+<p><b>{summary.get("satisfied", 0)} of {summary.get("runs", 0)} satisfied</b> ({100 * rate:.1f} %, Wilson 95 %
+[{100 * lo:.1f} %, {100 * hi:.1f} %]); failures by status: {failures}.</p>
+<p>Robustness quantiles (m): {e(quant)}. Wall time {summary.get("wall_s", 0):.0f} s this call,
+{summary.get("mean_run_wall_s", 0):.1f} s per run.</p>
+<h2>Lowest runs</h2><table>{head}{rows}</table>
+{images}
+</body></html>
+"""
+    path = out / "report.html"
+    path.write_text(body, encoding="utf-8")
+    return path
