@@ -258,7 +258,11 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
     model = PayloadModel(params)  # the controller's model of the plant
     share = params.total_mass * params.gravity / params.n_uavs  # each UAV's hover force, N
     yaw0 = sc.initial.yaw
-    allocation = make_allocation(model, sc.controller.allocation, yaw_ref=yaw0)
+    c = sc.controller
+    allocation = make_allocation(
+        model, c.allocation, yaw_ref=yaw0, kp=c.attitude_kp, kd=c.attitude_kd,
+        lean_time=c.lean_time if c.graceful else 0.0, max_lean=math.radians(c.max_lean),
+    )  # fmt: skip
     controller = MissionController(
         compiled.barrier,
         qp,

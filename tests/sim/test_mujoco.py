@@ -214,3 +214,29 @@ def test_com_offset_agrees_between_the_simulators(com):
             ).reshape(n, 3)
             c = plain.step(UAVCommand(f, 0.0), 0.02)
         assert np.abs(c.truth.position - a.truth.position).max() > 1e-3
+
+
+def _hover_in_wind(lean_time):
+    sc = load_scenario(
+        "delivery",
+        ["duration=20", 'spec.text="always[0:20](dist(x, y, z, 0, 0, 0) <= 1.0)"', "sensors.ideal=true",
+         "disturbance.wind_speed=4", "disturbance.wind_heading=30", f"controller.lean_time={lean_time}"],
+    )  # fmt: skip
+    flight = fly(sc)
+    tr = flight.trace
+    last = tr["t"] >= 15.0
+    thrusts = np.array([tr[f"uav{i}_thrust"][last] for i in range(1, 5)])
+    spread = float(np.mean(thrusts.max(axis=0) - thrusts.min(axis=0)))
+    return spread, float(np.hypot(tr["roll"][last], tr["pitch"][last]).mean()), flight
+
+
+def test_leaning_into_the_wind_evens_out_the_uav_thrusts():
+    """Drag on the rods and frame pitches the system; held level, the UAVs pull unevenly
+    (the torque comes from a thrust differential across 0.5 m); leaning lets the lift
+    balance it (docs/controller.md)."""
+    level, tilt0, _ = _hover_in_wind(0.0)
+    lean, tilt1, flight = _hover_in_wind(3.0)
+    assert level > 2.0  # N
+    assert lean < 0.4 * level
+    assert tilt1 > tilt0 + 0.02
+    assert flight.status.name == "COMPLETED"

@@ -16,6 +16,7 @@ and ``b0`` come from :mod:`payloadstl.model` (docs/model.md).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -24,7 +25,7 @@ import numpy as np
 
 from payloadstl.errors import ParameterError
 from payloadstl.model.payload import PayloadModel, PayloadState
-from payloadstl.model.rigid_body import euler_zyx_to_matrix, vee
+from payloadstl.model.rigid_body import euler_zyx_to_matrix, hat, vee
 from payloadstl.registry import Registry
 
 #: A desired payload acceleration, world frame, m/s^2: an array (3,) or a 3-tuple.
@@ -62,10 +63,17 @@ class TranslationalAllocation:
 
 @dataclass(frozen=True)
 class AttitudeGains:
-    """Payload attitude PD of the 6-DOF allocation: ``w'_des = -kp e_R - kd w`` (1/s^2, 1/s)."""
+    """Payload attitude PD of the 6-DOF allocation: ``w'_des = -kp e_R - kd w`` (1/s^2, 1/s).
+
+    ``lean_time`` (s, 0: off) lets the attitude reference lean so that the UAVs' thrust
+    differential torque goes to zero, at rate ``1 / lean_time``; ``max_lean`` (rad) caps
+    the lean (see :meth:`SixDofAllocation.adapt`).
+    """
 
     kp: float = 4.0
     kd: float = 4.0
+    lean_time: float = 0.0
+    max_lean: float = 0.35
 
 
 class SixDofAllocation:
@@ -94,9 +102,44 @@ class SixDofAllocation:
             )
         self.model = model
         self.gains = gains or AttitudeGains()
-        self.r_ref = euler_zyx_to_matrix(0.0, 0.0, yaw_ref)
+        self.level = euler_zyx_to_matrix(0.0, 0.0, yaw_ref)
+        self.r_ref = self.level
         self._b_pinv = np.linalg.pinv(model.B)
         self._m = tuple(tuple(float(v) for v in row) for row in model.mass_matrix)
+        self._rref = tuple(tuple(float(v) for v in row) for row in self.r_ref)
+        p = model.params
+        self._xy = np.array([u.attachment[:2] for u in p.uavs], dtype=float)
+        height = float(np.mean([u.lever_arm[2] for u in p.uavs]))
+        # restoring torque per radian of lean when the UAVs lift the payload's weight
+        # from above: m_payload g h (N m / rad)
+        self._lean_stiffness = max(p.payload.mass * p.gravity * height, 1e-9)
+        self.lean = (0.0, 0.0)  # world tilt of the reference about x and y, rad
+
+    def adapt(self, state: PayloadState, forces: np.ndarray, dt: float) -> None:
+        """Lean the attitude reference against the torque of the UAVs' thrust differential.
+
+        A torque the controller does not model (drag on the rods and frame, a CoM offset)
+        is met by the attitude PD with a thrust differential across the attachments,
+        ``tau = sum rho_i x (F_i . b3) b3``, which a 0.5 m spread makes costly. UAVs above
+        the payload lifting its weight give a restoring torque ``m_payload g h theta`` when
+        the whole system leans by theta, so leaning at rate
+        ``theta' = -tau / (m_payload g h lean_time)`` (world x, y) drives the differential
+        to zero; the lean is capped at ``max_lean``. No-op with ``lean_time = 0``.
+        """
+        if self.gains.lean_time <= 0.0 or dt <= 0.0:
+            return
+        r = state.rotation
+        fz = (np.asarray(forces, dtype=float) @ r)[:, 2]  # along the payload's z
+        tau_b = np.array([float(self._xy[:, 1] @ fz), float(-(self._xy[:, 0] @ fz)), 0.0])
+        tau_w = r @ tau_b
+        k = dt / (self._lean_stiffness * self.gains.lean_time)
+        lx, ly = self.lean[0] - k * float(tau_w[0]), self.lean[1] - k * float(tau_w[1])
+        n = math.hypot(lx, ly)
+        if n > self.gains.max_lean:
+            lx, ly = lx * self.gains.max_lean / n, ly * self.gains.max_lean / n
+        self.lean = (lx, ly)
+        tilt = rotation_vector_to_matrix((lx, ly, 0.0))
+        self.r_ref = tilt @ self.level
         self._rref = tuple(tuple(float(v) for v in row) for row in self.r_ref)
 
     def angular_acceleration(self, state: PayloadState) -> np.ndarray:
@@ -140,8 +183,18 @@ class SixDofAllocation:
 ALLOCATIONS: Registry[Callable[..., Allocation]] = Registry("allocation")
 
 
+def rotation_vector_to_matrix(w: tuple[float, float, float]) -> np.ndarray:
+    """Rodrigues: the rotation by angle |w| (rad) about w / |w|."""
+    theta = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    if theta < 1e-12:
+        return np.eye(3) + hat(np.array(w, dtype=float))
+    k = hat(np.array(w, dtype=float) / theta)
+    return np.eye(3) + math.sin(theta) * k + (1.0 - math.cos(theta)) * (k @ k)
+
+
 def _six_dof(model: PayloadModel, **kwargs: float) -> SixDofAllocation:
-    gains = AttitudeGains(**{k: kwargs[k] for k in ("kp", "kd") if k in kwargs})
+    keys = ("kp", "kd", "lean_time", "max_lean")
+    gains = AttitudeGains(**{k: kwargs[k] for k in keys if k in kwargs})
     return SixDofAllocation(model, gains, yaw_ref=kwargs.get("yaw_ref", 0.0))
 
 

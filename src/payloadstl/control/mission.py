@@ -108,6 +108,7 @@ class MissionController:
         self._d_hat = (0.0, 0.0, 0.0)
         self._vel_prev: tuple[float, float, float] | None = None
         self._sent_prev = (0.0, 0.0, 0.0)  # the acceleration the allocation was last asked for
+        self._adapt = getattr(self.allocation, "adapt", None)  # a lean-adapting allocation (6dof)
 
     def nominal_accel(self, state: PayloadState, dominant: int) -> tuple[float, float, float]:
         """v_nom (world, m/s^2) for the current state."""
@@ -172,6 +173,9 @@ class MissionController:
                     v = (v[0] * scale, v[1] * scale, v[2] * scale)
                     sent = (sent[0] * scale, sent[1] * scale, sent[2] * scale)
                     break
+        adapt = self._adapt
+        if adapt is not None and lim.enabled and self._v_prev is not None:
+            adapt(state, forces, t - self._t_prev)
         self._v_prev, self._t_prev, self._sent_prev = v, t, sent
         step_us = (time.perf_counter() - t0) * 1e6
         rec = ControlRecord(

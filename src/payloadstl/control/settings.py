@@ -33,6 +33,19 @@ class ControllerSection:
     kd: float = setting(_N.kd, "damped and PD nominal: velocity gain", unit="1/s", ge=0)
     max_nominal_accel: float = setting(_N.max_accel, "cap on the PD nominal's pull", unit="m/s^2", gt=0)
     allocation: str = setting("6dof", "payload acceleration -> UAV forces", choices=ALLOCATIONS.names)
+    attitude_kp: float = setting(
+        4.0, "6dof: payload attitude PD stiffness (angular acceleration per rad)", unit="1/s^2", gt=0, le=1000
+    )
+    attitude_kd: float = setting(4.0, "6dof: payload attitude PD damping", unit="1/s", ge=0, le=1000)
+    lean_time: float = setting(
+        3.0,
+        "6dof: time constant of the attitude reference leaning against the thrust-differential torque "
+        "(0: always level; docs/controller.md)",
+        unit="s",
+        ge=0,
+        le=600,
+    )
+    max_lean: float = setting(20.0, "6dof: largest lean of the attitude reference", unit="deg", ge=0, le=45)
     accel_limit: float = setting(
         0.0, "box on each component of v", unit="m/s^2", gt=0, zero_means="derived from the rotor limits"
     )
