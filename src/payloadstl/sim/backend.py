@@ -98,8 +98,8 @@ class BackendSetup:
     scene : tuple of SceneObject
         Decor (waypoints) for rendering.
     disturbance : DisturbanceSection, optional
-        GPS outage for the estimator (wind and plant mismatch are already in ``air`` and
-        ``system``).
+        GPS outage for the estimator, turbulence, rotor fault and CoM offset (the mean wind
+        and the mass and inertia mismatch are already in ``air`` and ``system``).
     """
 
     system: SystemParams
