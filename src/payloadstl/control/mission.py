@@ -169,9 +169,17 @@ class MissionController:
             # scalar loop: numpy's per-call cost on (N, 3) exceeds the arithmetic here
             for (fx, fy, fz), lim2, fmin in zip(forces.tolist(), self._limits2, self._min_lift, strict=True):
                 if fx * fx + fy * fy + fz * fz > lim2 or fz < fmin:
-                    forces, scale = self._thrust_priority(state, forces, self.force_limits)
+                    # keep the disturbance cancellation with gravity and attitude when that
+                    # alone fits (scaling it would let a light payload climb); else keep none
+                    base = (sent[0] - v[0], sent[1] - v[1], sent[2] - v[2])
+                    shaped, scale, fits = self._thrust_priority(state, forces, self.force_limits, base)
+                    if not fits:
+                        base = (0.0, 0.0, 0.0)
+                        shaped, scale, _ = self._thrust_priority(state, forces, self.force_limits, base)
+                    forces = shaped
                     v = (v[0] * scale, v[1] * scale, v[2] * scale)
-                    sent = (sent[0] * scale, sent[1] * scale, sent[2] * scale)
+                    sent = (base[0] + scale * (sent[0] - base[0]), base[1] + scale * (sent[1] - base[1]),
+                            base[2] + scale * (sent[2] - base[2]))  # fmt: skip
                     break
         adapt = self._adapt
         if adapt is not None and lim.enabled and self._v_prev is not None:
@@ -210,10 +218,21 @@ class MissionController:
         return (v[0] - dh[0], v[1] - dh[1], v[2] - dh[2])
 
     def _thrust_priority(
-        self, state: PayloadState, forces: np.ndarray, lim: np.ndarray
-    ) -> tuple[np.ndarray, float]:
-        """Scale the commanded acceleration so that every |F_i| <= lim_i (forces are affine in v)."""
-        f0 = self.allocation.forces(state, (0.0, 0.0, 0.0))  # gravity compensation and attitude
+        self, state: PayloadState, forces: np.ndarray, lim: np.ndarray, base: tuple[float, float, float]
+    ) -> tuple[np.ndarray, float, bool]:
+        """Scale the part of the command beyond ``base`` so that every |F_i| <= lim_i and every
+        UAV keeps its minimum lift (forces are affine in the acceleration asked for).
+
+        ``base`` (m/s^2) is kept whole with gravity compensation and attitude. Returns the
+        forces, the scale and whether ``base`` fits alone (when it does not, the caller asks
+        again with a zero base, where a UAV whose limit even hovering exceeds gives scale 0:
+        only gravity and attitude are kept).
+        """
+        f0 = self.allocation.forces(state, base)
+        if any(base):
+            for (fx, fy, fz), lim2, fmin in zip(f0.tolist(), self._limits2, self._min_lift, strict=True):
+                if fx * fx + fy * fy + fz * fz > lim2 or fz < fmin:
+                    return forces, 0.0, False
         d = forces - f0
         a = np.einsum("ij,ij->i", d, d)
         b = 2.0 * np.einsum("ij,ij->i", f0, d)
@@ -232,4 +251,4 @@ class MissionController:
             if dz < 0.0 and f0z + s * dz < fmin:
                 s = min(s, max(0.0, (f0z - fmin) / -dz))
         s = max(0.0, min(1.0, s))
-        return f0 + s * d, s
+        return f0 + s * d, s, True
