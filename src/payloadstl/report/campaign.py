@@ -3,7 +3,7 @@
 Figures: ``robustness.png`` (histogram, the spec's 0 marked), ``sensitivity.png``
 (robustness against each varied key; a vector key against its norm), ``worst.png`` (the
 kept runs' payload trajectories against the envelopes ``center +- Gamma(t)`` of the
-first one's barrier).
+longest one's barrier).
 """
 
 from __future__ import annotations
@@ -56,16 +56,20 @@ def plot_campaign(
     finite = np.isfinite(rho)
     floor = float(np.nanmin(rho[finite])) if finite.any() else 0.0
     shown = np.where(np.isfinite(rho), rho, floor)  # -inf drawn at the lowest finite value
-    # histogram
-    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=110)
+    # histogram: the satisfied runs alone (their spread is what a user tunes against), then all
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10.5, 3.6), dpi=110)
+    if ok.any():
+        left.hist(shown[ok], bins=30, color="tab:green")
+    left.set_xlabel("robustness (m), satisfied runs")
+    left.set_ylabel("runs")
+    left.set_title(f"{int(ok.sum())} of {len(rows)} satisfied", fontsize=9)
     if shown.size:
-        ax.hist([shown[ok], shown[~ok]], bins=30, stacked=True, color=["tab:green", "tab:red"],
-                label=["satisfied", "not satisfied"])  # fmt: skip
-    ax.axvline(0.0, color="k", lw=0.8)
-    ax.set_xlabel("robustness (m)")
-    ax.set_ylabel("runs")
-    ax.set_title(f"{int(ok.sum())} of {len(rows)} satisfied")
-    ax.legend(fontsize=8)
+        right.hist([shown[ok], shown[~ok]], bins=40, stacked=True, color=["tab:green", "tab:red"],
+                   label=["satisfied", "not satisfied"])  # fmt: skip
+    right.axvline(0.0, color="k", lw=0.8)
+    right.set_xlabel("robustness (m), all runs (-inf drawn at the lowest finite value)")
+    right.set_yscale("log")
+    right.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "robustness.png")
     plt.close(fig)
@@ -94,14 +98,16 @@ def plot_campaign(
         from payloadstl.report.output import load_run
 
         fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), dpi=110)
-        for n, folder in enumerate(kept):
-            trace, summary = load_run(folder)
-            t = trace["t"]
-            if n == 0:
-                for a, ts, lo, hi, _ in envelopes(list(summary.barrier_terms), t):
-                    axes[a].fill_between(ts, lo, hi, color="tab:green", alpha=0.15, lw=0)
+        runs = [(folder, *load_run(folder)) for folder in kept]
+        # the envelopes over the longest trace (a run that stopped early would cut them)
+        _, longest, ref = max(runs, key=lambda r: float(r[1]["t"][-1]) if len(r[1]["t"]) else 0.0)
+        for a, ts, lo, hi, _ in envelopes(list(ref.barrier_terms), longest["t"]):
+            axes[a].fill_between(ts, lo, hi, color="tab:green", alpha=0.15, lw=0)
+        for folder, trace, summary in runs:
             for axis, col in enumerate(("x", "y", "z")):
-                axes[axis].plot(t, trace[col], lw=0.9, label=f"{folder.name} ({summary.robustness:+.3f} m)")
+                axes[axis].plot(
+                    trace["t"], trace[col], lw=0.9, label=f"{folder.name} ({summary.robustness:+.3f} m)"
+                )
         for axis, col in enumerate(("x", "y", "z")):
             axes[axis].set_xlabel("t (s)")
             axes[axis].set_ylabel(f"{col} (m)")
