@@ -280,7 +280,7 @@ def run_campaign(
             client = Client(scheduler)
         else:
             cluster = LocalCluster(
-                n_workers=workers or 2, threads_per_worker=1, processes=True, dashboard_address=None
+                n_workers=workers or 2, threads_per_worker=1, processes=True, dashboard_address=":0"
             )
             client = Client(cluster)
         try:
@@ -303,6 +303,8 @@ def run_campaign(
                     writer.writeheader()
                     handle.flush()
                 n_done, n_ok = len(done), sum(r["satisfied"] == "True" for r in existing)
+                if progress is not None:
+                    progress(n_done, spec.runs, n_ok)  # the bar starts before the first run ends
                 for fut in as_completed(futures):
                     i = futures[fut]
                     try:

@@ -127,12 +127,14 @@ class _CampaignBar:
             try:
                 from tqdm import tqdm  # type: ignore[import-untyped]
             except ImportError:
-                sys.stderr.write(f"\r{self.label}: {done}/{total} runs, {ok}/{done} satisfied")
+                sys.stderr.write(f"\r{self.label}: {done}/{total} runs, {ok} satisfied")
                 sys.stderr.flush()
                 return
-            self.bar = tqdm(total=total, initial=done - 1, desc=self.label, unit="run", file=sys.stderr)
-        self.bar.update(done - self.bar.n)
-        self.bar.set_postfix_str(f"satisfied {ok}/{done} ({100.0 * ok / done:.1f} %)")
+            self.bar = tqdm(total=total, initial=done, desc=self.label, unit="run", file=sys.stderr)
+        if done > self.bar.n:
+            self.bar.update(done - self.bar.n)
+        if done:
+            self.bar.set_postfix_str(f"satisfied {ok}/{done} ({100.0 * ok / done:.1f} %)")
 
     def __exit__(self, *exc: object) -> None:
         if self.bar is not None:
