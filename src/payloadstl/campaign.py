@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from payloadstl.errors import BackendUnavailable, PayloadSTLError
+from payloadstl.stl.check import json_float
 
 #: Columns of results.csv after the drawn values.
 RESULT_COLUMNS = (
@@ -210,7 +211,7 @@ class CampaignResult:
             "satisfied": self.satisfied,
             "rate": self.rate,
             "wilson_95": list(self.interval),
-            "robustness_quantiles": self.robustness_quantiles,
+            "robustness_quantiles": {k: json_float(v) for k, v in self.robustness_quantiles.items()},
             "failures_by_status": self.failures,
             "wall_s": self.wall_s,
             "mean_run_wall_s": self.run_wall_s,
@@ -422,7 +423,9 @@ def _summarise(out: Path, spec: CampaignSpec, wall: float, new_runs: int) -> Cam
         float(np.mean([float(r["wall_s"]) for r in rows])) if rows else 0.0, new_runs,
         [{"seed": int(r["seed"]), "robustness": r["robustness"], "status": r["status"]} for r in worst],
     )  # fmt: skip
-    (out / "summary.json").write_text(json.dumps(result.to_json(), indent=2) + "\n", encoding="utf-8")
+    (out / "summary.json").write_text(
+        json.dumps(result.to_json(), indent=2, allow_nan=False) + "\n", encoding="utf-8"
+    )
     return result
 
 
@@ -439,7 +442,7 @@ class FalsifyResult:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "robustness": self.robustness,
+            "robustness": json_float(self.robustness),
             "draw": self.draw,
             "overrides": list(self.overrides),
             "evaluations": self.evaluations,
@@ -537,5 +540,7 @@ def falsify(spec: CampaignSpec, budget: int, out: str | Path, seed: int = 0) -> 
         path,
         time.perf_counter() - t0,
     )
-    (Path(out) / "falsify.json").write_text(json.dumps(result.to_json(), indent=2) + "\n", encoding="utf-8")
+    (Path(out) / "falsify.json").write_text(
+        json.dumps(result.to_json(), indent=2, allow_nan=False) + "\n", encoding="utf-8"
+    )
     return result

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import shutil
 import socket
 import subprocess
@@ -247,3 +248,12 @@ def test_the_campaign_section_gives_the_defaults(tmp_path, capsys):
     assert main(["campaign", str(bad), "--runs", "1", "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err
     assert "bad.toml" in err and "campaign.vary" in err and "expected KEY=uniform" in err
+
+
+def test_campaign_summary_is_strict_json_and_keeps_the_sign_of_infinity(tmp_path):
+    from payloadstl.campaign import CampaignResult
+
+    res = CampaignResult(tmp_path, 2, 1, 0.5, (0.1, 0.9), {"p0": -math.inf, "p100": 0.5}, {"diverged": 1},
+                         1.0, 0.5, 2)  # fmt: skip
+    text = json.dumps(res.to_json(), allow_nan=False)
+    assert json.loads(text)["robustness_quantiles"] == {"p0": "-inf", "p100": 0.5}
