@@ -108,7 +108,7 @@ class SixDofAllocation:
         self._m = tuple(tuple(float(v) for v in row) for row in model.mass_matrix)
         self._rref = tuple(tuple(float(v) for v in row) for row in self.r_ref)
         p = model.params
-        self._xy = np.array([u.attachment[:2] for u in p.uavs], dtype=float)
+        self._xy_list = [(float(u.attachment[0]), float(u.attachment[1])) for u in p.uavs]
         height = float(np.mean([u.lever_arm[2] for u in p.uavs]))
         # restoring torque per radian of lean when the UAVs lift the payload's weight
         # from above: m_payload g h (N m / rad)
@@ -128,12 +128,15 @@ class SixDofAllocation:
         """
         if self.gains.lean_time <= 0.0 or dt <= 0.0:
             return
-        r = state.rotation
-        fz = (np.asarray(forces, dtype=float) @ r)[:, 2]  # along the payload's z
-        tau_b = np.array([float(self._xy[:, 1] @ fz), float(-(self._xy[:, 0] @ fz)), 0.0])
-        tau_w = r @ tau_b
+        (r00, r01, r02), (r10, r11, r12), (_, _, r22) = state.rotation.tolist()
+        tbx = tby = 0.0
+        for (fx, fy, fz), (x, y) in zip(forces.tolist(), self._xy_list, strict=True):
+            along = fx * r02 + fy * r12 + fz * r22  # along the payload's z
+            tbx += y * along
+            tby -= x * along
         k = dt / (self._lean_stiffness * self.gains.lean_time)
-        lx, ly = self.lean[0] - k * float(tau_w[0]), self.lean[1] - k * float(tau_w[1])
+        lx = self.lean[0] - k * (r00 * tbx + r01 * tby)  # world x, y of the body torque
+        ly = self.lean[1] - k * (r10 * tbx + r11 * tby)
         n = math.hypot(lx, ly)
         if n > self.gains.max_lean:
             lx, ly = lx * self.gains.max_lean / n, ly * self.gains.max_lean / n
