@@ -524,11 +524,17 @@ def falsify(spec: CampaignSpec, budget: int, out: str | Path, seed: int = 0) -> 
             best.update(rho=rho, draw=draw)
         return rho
 
-    popsize = 5
-    maxiter = max(0, budget // (popsize * len(bounds)) - 1)
+    # the budget is kept: (maxiter + 1) generations of popsize * n flights (a Latin hypercube
+    # start; a Sobol start would round the population up to a power of two)
+    n = len(bounds)
+    if budget < 10 * n:  # one generation: the whole budget as the start population
+        popsize, maxiter = max(math.ceil(5 / n), budget // n), 0
+    else:
+        popsize, maxiter = 5, budget // (5 * n) - 1
     differential_evolution(
-        objective, bounds, popsize=popsize, maxiter=maxiter, seed=seed, polish=False, tol=0.0, init="sobol"
-    )
+        objective, bounds, popsize=popsize, maxiter=maxiter, seed=seed, polish=False, tol=0.0,
+        init="latinhypercube",
+    )  # fmt: skip
     sc = load_scenario(spec.scenario, overrides(best["draw"]))
     flight = fly(sc, backend_for(sc, spec.backend))
     path, summary = write_run(flight, Path(out) / "worst", figures=True, force=True)

@@ -216,7 +216,7 @@ def test_falsify_finds_a_worse_draw_and_keeps_its_run(tmp_path):
         sets=("backend.name=ideal",),
     )
     result = falsify(spec, budget=8, out=tmp_path / "f")
-    assert result.evaluations >= 8
+    assert result.evaluations == 8  # the budget is the number of flights searched
     nominal = check(load_scenario("toy-full", ["backend.name=ideal"]).formula,
                     fly(load_scenario("toy-full", ["backend.name=ideal"])).trace).robustness  # fmt: skip
     assert result.robustness <= nominal + 1e-12
