@@ -115,29 +115,20 @@ def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary
     ax = fig.add_subplot(projection="3d")
     ax.plot(trace["x"], trace["y"], trace["z"], color="tab:blue", lw=1.4, label="payload path")
     u, v = np.mgrid[0 : 2 * np.pi : 24j, 0 : np.pi : 12j]
+    ends = [np.array([trace[c].min() for c in "xyz"]), np.array([trace[c].max() for c in "xyz"])]
+
+    def sphere(c: Any, r: float, color: str) -> None:
+        ax.plot_wireframe(c[0] + r * np.cos(u) * np.sin(v), c[1] + r * np.sin(u) * np.sin(v),
+                          c[2] + r * np.cos(v), color=color, lw=0.3, alpha=0.6)  # fmt: skip
+        ends[0], ends[1] = np.minimum(ends[0], np.array(c) - r), np.maximum(ends[1], np.array(c) + r)
+
     for w in summary.waypoints:
-        c, r = w.center, w.radius
-        ax.plot_wireframe(
-            c[0] + r * np.cos(u) * np.sin(v),
-            c[1] + r * np.sin(u) * np.sin(v),
-            c[2] + r * np.cos(v),
-            color="tab:green",
-            lw=0.3,
-            alpha=0.6,
-        )
-        ax.scatter(*c, color="tab:green", s=12)
+        sphere(w.center, w.radius, "tab:green")
+        ax.scatter(*w.center, color="tab:green", s=12)
     for term in summary.barrier_terms:  # obstacles (outside-ball terms) the payload must avoid
-        if term.get("kind") != "outside":
-            continue
-        c, r = term["center"], term["radius"]
-        ax.plot_wireframe(
-            c[0] + r * np.cos(u) * np.sin(v),
-            c[1] + r * np.sin(u) * np.sin(v),
-            c[2] + r * np.cos(v),
-            color="tab:red",
-            lw=0.3,
-            alpha=0.6,
-        )
+        if term.get("kind") == "outside":
+            sphere(term["center"], term["radius"], "tab:red")
+    ax.set_box_aspect(tuple(np.maximum(ends[1] - ends[0], 0.5)))  # metres look like metres
     box = summary.safe_box
     if box:
         lo, hi = np.array(box[0]), np.array(box[1])
