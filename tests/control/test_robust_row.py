@@ -61,3 +61,19 @@ def test_the_observer_bound_keeps_the_payload_inside_where_the_plain_row_does_no
     """
     assert _fly(robust=0.0) < -0.1
     assert _fly(robust=1.0) >= -1e-3
+
+
+def test_a_reset_controller_starts_level_again():
+    from payloadstl.control.allocation import make_allocation
+    from payloadstl.model.payload import PayloadModel
+
+    params = SystemParams.paper()
+    alloc = make_allocation(PayloadModel(params), "6dof", lean_time=1.0)
+    bar = CompositeBarrier([BallTerm((0.0, 0.0, 0.0), Constant(1.0))])
+    ctl = MissionController(bar, HOCBFQP(HOCBFOptions(), 4.0), alloc, NominalOptions(), 4)
+    state = PayloadState.hover(params, (0.0, 0.0, 0.0))
+    uneven = np.array([[0.0, 0.0, 14.0], [0.0, 0.0, 14.0], [0.0, 0.0, 4.0], [0.0, 0.0, 4.0]])
+    alloc.adapt(state, uneven, 0.5)  # a thrust differential: the reference leans
+    assert alloc.lean != (0.0, 0.0) and not np.allclose(alloc.r_ref, alloc.level)
+    ctl.reset()
+    assert alloc.lean == (0.0, 0.0) and np.array_equal(alloc.r_ref, alloc.level)

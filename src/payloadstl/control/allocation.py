@@ -103,17 +103,24 @@ class SixDofAllocation:
         self.model = model
         self.gains = gains or AttitudeGains()
         self.level = euler_zyx_to_matrix(0.0, 0.0, yaw_ref)
-        self.r_ref = self.level
         self._b_pinv = np.linalg.pinv(model.B)
         self._m = tuple(tuple(float(v) for v in row) for row in model.mass_matrix)
-        self._rref = tuple(tuple(float(v) for v in row) for row in self.r_ref)
         p = model.params
         self._xy_list = [(float(u.attachment[0]), float(u.attachment[1])) for u in p.uavs]
         height = float(np.mean([u.lever_arm[2] for u in p.uavs]))
         # restoring torque per radian of lean when the UAVs lift the payload's weight
         # from above: m_payload g h (N m / rad)
         self._lean_stiffness = max(p.payload.mass * p.gravity * height, 1e-9)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the level reference (start of a flight)."""
         self.lean = (0.0, 0.0)  # world tilt of the reference about x and y, rad
+        self._set_reference(self.level)
+
+    def _set_reference(self, r_ref: np.ndarray) -> None:
+        self.r_ref = r_ref
+        self._rref = tuple(tuple(float(v) for v in row) for row in r_ref)  # scalar copy for forces()
 
     def adapt(self, state: PayloadState, forces: np.ndarray, dt: float) -> None:
         """Lean the attitude reference against the torque of the UAVs' thrust differential.
@@ -141,9 +148,7 @@ class SixDofAllocation:
         if n > self.gains.max_lean:
             lx, ly = lx * self.gains.max_lean / n, ly * self.gains.max_lean / n
         self.lean = (lx, ly)
-        tilt = rotation_vector_to_matrix((lx, ly, 0.0))
-        self.r_ref = tilt @ self.level
-        self._rref = tuple(tuple(float(v) for v in row) for row in self.r_ref)
+        self._set_reference(rotation_vector_to_matrix((lx, ly, 0.0)) @ self.level)
 
     def angular_acceleration(self, state: PayloadState) -> np.ndarray:
         """Desired payload angular acceleration, body frame, rad/s^2 (3,)."""

@@ -59,7 +59,10 @@ class ControlRecord:
 
 
 class MissionController:
-    """One control step at a time; holds no state but the QP workspace.
+    """One control step at a time.
+
+    State kept between steps (cleared by :meth:`reset`): the previous command (slew limit),
+    when b went negative (recovery), the disturbance observer, and the allocation's lean.
 
     Parameters
     ----------
@@ -98,6 +101,7 @@ class MissionController:
         self._obstacles = (
             [t for t in barrier.terms if isinstance(t, OutsideBallTerm)] if self.limits.enabled else []
         )
+        self._adapt = getattr(allocation, "adapt", None)  # a lean-adapting allocation (6dof)
         self.reset()
 
     def reset(self) -> None:
@@ -108,7 +112,9 @@ class MissionController:
         self._d_hat = (0.0, 0.0, 0.0)
         self._vel_prev: tuple[float, float, float] | None = None
         self._sent_prev = (0.0, 0.0, 0.0)  # the acceleration the allocation was last asked for
-        self._adapt = getattr(self.allocation, "adapt", None)  # a lean-adapting allocation (6dof)
+        reset_allocation = getattr(self.allocation, "reset", None)
+        if reset_allocation is not None:
+            reset_allocation()
 
     def nominal_accel(self, state: PayloadState, dominant: int) -> tuple[float, float, float]:
         """v_nom (world, m/s^2) for the current state."""
@@ -121,7 +127,8 @@ class MissionController:
         the continuous least-violation direction; such steps, and recovery (b negative for
         longer than ``limits.recovery_after``, with a nominal that ascends b), are
         slew-limited to ``limits.max_jerk``; a disturbance observer cancels r'' - v; every
-        UAV force is kept within its limits by scaling v down (gravity and attitude first).
+        UAV force is kept within its limits by scaling v down (gravity, attitude and, when it
+        fits, the disturbance cancellation first); the allocation may then adapt (lean).
         """
         t0 = time.perf_counter()
         rx, ry, rz = state.position.tolist()
