@@ -428,18 +428,21 @@ class MuJoCoBackend:
         body_drag = self._body_drag
         eff = np.array(self.rotors.efficiency, dtype=float)
         qpos, qvel, xfrc = d.qpos, d.qvel, d.xfrc_applied
-        wrench = kernels.mujoco_wrench
+        wrench, air_drag, air = kernels.mujoco_wrench, kernels.air_drag, self.air
+        wx, wy, wz = wind0
         for _ in range(n_steps):
             if kick > 0:
-                self.gust = self.gust * decay + kick * self.rng.standard_normal(3)
-            g = self.gust
+                self.gust = g = self.gust * decay + kick * self.rng.standard_normal(3)
+                wx, wy, wz = wind0[0] + g[0], wind0[1] + g[1], wind0[2] + g[2]
             wrench(
-                qpos, qvel, ws, tg, xfrc, self._body_ids, self._s_arr, wind0[0] + g[0], wind0[1] + g[1],
-                wind0[2] + g[2], drag, self._drag_cd, self._drag_cm, a.uj, a.kr, a.kw, a.arm, a.km, a.fmax,
-                a.kf, a.wmax, a.up, a.down, eff,
+                qpos, qvel, ws, tg, xfrc, self._body_ids, self._s_arr, wx, wy, wz, drag, self._drag_cd,
+                self._drag_cm, a.uj, a.kr, a.kw, a.arm, a.km, a.fmax, a.kf, a.wmax, a.up, a.down, eff,
             )  # fmt: skip
             if body_drag:
-                self._drag((wind0[0] + g[0], wind0[1] + g[1], wind0[2] + g[2]))
+                air_drag(
+                    qpos, qvel, xfrc, self.payload_body, self._body_ids, self._rho_arr, self._s_arr, self._com,
+                    wx, wy, wz, air.density, self._cda_frame, air.rod_drag_area, air.uav_drag_area,
+                )  # fmt: skip
             self.physics_step()
             if self.sensors is not None:
                 self.sensors.sense(self.t, self)
