@@ -361,7 +361,7 @@ def keep_lowest(spec: CampaignSpec, out: str | Path, k: int) -> list[Path]:
     from payloadstl.scenario import load_scenario
 
     out = Path(out)
-    rows = [r for r in _read_results(out / "results.csv") if r["satisfied"] == "True"]
+    rows = [r for r in _campaign_rows(spec, out) if r["satisfied"] == "True"]
     kept = []
     for r in _lowest(rows)[:k]:
         seed = int(r["seed"])
@@ -378,7 +378,7 @@ def report_campaign(spec: CampaignSpec, out: str | Path, result: CampaignResult)
     from payloadstl.report.campaign import plot_campaign, write_campaign_report
 
     out = Path(out)
-    rows = [r for r in _read_results(out / "results.csv") if int(r["seed"]) - spec.seed_start < spec.runs]
+    rows = _campaign_rows(spec, out)
     lowest = _lowest(rows)
     kept: list[Path] = []
     for r in lowest:
@@ -399,8 +399,13 @@ def report_campaign(spec: CampaignSpec, out: str | Path, result: CampaignResult)
     return write_campaign_report(out, {"scenario": spec.scenario, **result.to_json()}, replays, figures)
 
 
+def _campaign_rows(spec: CampaignSpec, out: Path) -> list[dict[str, str]]:
+    """The rows of results.csv that belong to ``spec`` (a rerun with fewer --runs ignores the rest)."""
+    return [r for r in _read_results(out / "results.csv") if int(r["seed"]) - spec.seed_start < spec.runs]
+
+
 def _summarise(out: Path, spec: CampaignSpec, wall: float, new_runs: int) -> CampaignResult:
-    rows = [r for r in _read_results(out / "results.csv") if int(r["seed"]) - spec.seed_start < spec.runs]
+    rows = _campaign_rows(spec, out)
     n = len(rows)
     ok = sum(r["satisfied"] == "True" for r in rows)
     rho = np.array([float(r["robustness"]) for r in rows if r["status"] != "error"])
@@ -415,9 +420,7 @@ def _summarise(out: Path, spec: CampaignSpec, wall: float, new_runs: int) -> Cam
         if r["satisfied"] != "True":
             why = "violated" if r["status"] == "completed" else r["status"]
             failures[why] = failures.get(why, 0) + 1
-    worst = sorted(
-        rows, key=lambda r: float(r["robustness"]) if r["robustness"] not in ("", "nan") else -math.inf
-    )[:5]
+    worst = _lowest(rows)[:5]
     result = CampaignResult(
         out, n, ok, ok / n if n else 0.0, wilson(ok, n), q, failures, wall,
         float(np.mean([float(r["wall_s"]) for r in rows])) if rows else 0.0, new_runs,
