@@ -160,17 +160,15 @@ class AnalyticBackend:
 def build_analytic(setup: BackendSetup) -> AnalyticBackend:
     """The analytic backend for a flight (registered as ``"analytic"``)."""
     d = setup.disturbance
-    fault = d.fault() if d is not None else None
-    com = d.payload_com_offset if d is not None else (0.0, 0.0, 0.0)
     return AnalyticBackend(
-        setup.system, dt=setup.backend.dt, rotor_lag=setup.backend.rotor_lag, fault=fault, com_offset=com
-    )
+        setup.system, dt=setup.backend.dt, rotor_lag=setup.backend.rotor_lag, fault=d.fault(),
+        com_offset=d.payload_com_offset,
+    )  # fmt: skip
 
 
 def build_ideal(setup: BackendSetup) -> AnalyticBackend:
     """The ideal plant ``r0'' = v`` (registered as ``"ideal"``)."""
-    d = setup.disturbance
-    com = d.payload_com_offset if d is not None else (0.0, 0.0, 0.0)
+    com = setup.disturbance.payload_com_offset
     return AnalyticBackend(setup.system, dt=setup.backend.dt, ideal_actuators=True, com_offset=com)
 
 

@@ -9,7 +9,7 @@ optional dependency). Adding a simulator is one file with a builder and one
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -97,8 +97,8 @@ class BackendSetup:
     air : AirOptions
     scene : tuple of SceneObject
         Decor (waypoints) for rendering.
-    disturbance : DisturbanceSection, optional
-        GPS outage for the estimator, turbulence, rotor fault and CoM offset (the mean wind
+    disturbance : DisturbanceSection
+        (none by default) GPS outage for the estimator, turbulence, rotor fault and CoM offset (the mean wind
         and the mass and inertia mismatch are already in ``air`` and ``system``).
     """
 
@@ -107,7 +107,13 @@ class BackendSetup:
     sensors: SensorOptions
     air: AirOptions
     scene: tuple[SceneObject, ...] = ()
-    disturbance: DisturbanceSection | None = None
+    disturbance: DisturbanceSection = field(default_factory=lambda: _no_disturbance())
+
+
+def _no_disturbance() -> DisturbanceSection:
+    from payloadstl.sim.options import DisturbanceSection  # options imports this module
+
+    return DisturbanceSection()
 
 
 BackendBuilder = Callable[[BackendSetup], Backend]

@@ -460,7 +460,6 @@ def build_mujoco(setup: BackendSetup) -> MuJoCoBackend:
     opts = setup.backend
     sensors = None if setup.sensors.ideal else SensorSuite(setup.sensors, opts.dt, setup.disturbance)
     d = setup.disturbance
-    fault = d.fault() if d is not None else None
     return MuJoCoBackend(
         setup.system,
         dt=opts.dt,
@@ -468,8 +467,8 @@ def build_mujoco(setup: BackendSetup) -> MuJoCoBackend:
         air=setup.air,
         sensors=sensors,
         scene=setup.scene,
-        fault=fault,
+        fault=d.fault(),
         contacts=opts.contacts,
-        com_offset=d.payload_com_offset if d is not None else (0.0, 0.0, 0.0),
-        turbulence=d.turbulence_model(setup.air.wind) if d is not None else None,
+        com_offset=d.payload_com_offset,
+        turbulence=d.turbulence_model(setup.air.wind),
     )
