@@ -73,7 +73,7 @@ class AttitudeGains:
     kp: float = 4.0
     kd: float = 4.0
     lean_time: float = 0.0
-    max_lean: float = 0.35
+    max_lean: float = math.radians(20.0)  # controller.max_lean (deg) in scenarios
 
 
 class SixDofAllocation:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from payloadstl.control.allocation import ALLOCATIONS
+from payloadstl.control.allocation import ALLOCATIONS, AttitudeGains
 from payloadstl.control.hocbf_qp import CLASS_K, HOCBFOptions
 from payloadstl.control.mission import CommandLimits
 from payloadstl.control.nominal import NOMINALS, NominalOptions
@@ -12,6 +12,7 @@ from payloadstl.schema import setting
 
 _H = HOCBFOptions
 _N = NominalOptions
+_A = AttitudeGains
 
 
 @dataclass(frozen=True)
@@ -34,9 +35,13 @@ class ControllerSection:
     max_nominal_accel: float = setting(_N.max_accel, "cap on the PD nominal's pull", unit="m/s^2", gt=0)
     allocation: str = setting("6dof", "payload acceleration -> UAV forces", choices=ALLOCATIONS.names)
     attitude_kp: float = setting(
-        4.0, "6dof: payload attitude PD stiffness (angular acceleration per rad)", unit="1/s^2", gt=0, le=1000
+        _A.kp,
+        "6dof: payload attitude PD stiffness (angular acceleration per rad)",
+        unit="1/s^2",
+        gt=0,
+        le=1000,
     )
-    attitude_kd: float = setting(4.0, "6dof: payload attitude PD damping", unit="1/s", ge=0, le=1000)
+    attitude_kd: float = setting(_A.kd, "6dof: payload attitude PD damping", unit="1/s", ge=0, le=1000)
     lean_time: float = setting(
         3.0,
         "6dof: time constant of the attitude reference leaning against the thrust-differential torque "
