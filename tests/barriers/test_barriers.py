@@ -103,7 +103,7 @@ def test_term_derivatives(term):
     for _ in range(5):
         r = rng.normal(size=3) * 2
         t = float(rng.uniform(0.5, 9.5))
-        _, g, h, bt, btt = term.eval(tuple(r), t)
+        _, g, h, bt, btt, _ = term.eval(tuple(r), t)
         g_fd, h_fd = grad_hess_fd(lambda x, t=t: term.eval(tuple(x), t)[0], r)
         assert np.allclose(g, g_fd, atol=1e-6)
         assert np.allclose(unpack(h), h_fd, atol=1e-4)

@@ -15,7 +15,8 @@ and ``g_j``, ``H_j`` the terms' gradient and Hessian in r)::
     b_t      = -sum q_j,          q_j = (rw_j / eta - b_j,t) p_j
     b_tt     = -(1/eta) sum (rww_j - 2 eta rw_j b_j,t - eta b_j,tt + eta^2 b_j,t^2) p_j
                + eta b_t^2
-    grad b_t = eta (sum q_j g_j + b_t grad b)    (non-zero: the mixed term the paper drops)
+    grad b_t = eta (sum q_j g_j + b_t grad b) + sum p_j G_j
+               (non-zero: the mixed term the paper drops; G_j = grad_r b_j,t, non-zero for a tube)
 
 Computed with the usual log-sum-exp shift by the smallest active term.
 """
@@ -27,7 +28,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from payloadstl.barriers.temporal import smoothstep
-from payloadstl.barriers.terms import Term
+from payloadstl.barriers.terms import ZERO3, Term
 
 
 @dataclass(frozen=True)
@@ -123,8 +124,9 @@ class CompositeBarrier:
         bt = 0.0
         stt = 0.0
         qgx = qgy = qgz = 0.0
+        pgx = pgy = pgz = 0.0
         best, best_p = -1, -1.0
-        for (k, w, dw, ddw, (_, gj, hj, btj, bttj), _, target), e in zip(vals, exps, strict=True):
+        for (k, w, dw, ddw, (_, gj, hj, btj, bttj, gtj), _, target), e in zip(vals, exps, strict=True):
             if e < NEGLIGIBLE:
                 continue  # p_j < 1e-16: below double precision next to the dominant term (p ~ 1)
             p = e / s_sum
@@ -148,6 +150,10 @@ class CompositeBarrier:
             qgy += q * g1
             qgz += q * g2
             stt += (rww - 2.0 * eta * rw * btj - eta * bttj + eta * eta * btj * btj) * p
+            if gtj is not ZERO3:
+                pgx += p * gtj[0]
+                pgy += p * gtj[1]
+                pgz += p * gtj[2]
         b = (m - math.log(s_sum)) / eta
         ex, ey, ez = eta * gx, eta * gy, eta * gz
         return BarrierValue(
@@ -156,7 +162,7 @@ class CompositeBarrier:
             hess=(hxx + ex * gx, hyy + ey * gy, hzz + ez * gz, hxy + ex * gy, hxz + ex * gz, hyz + ey * gz),
             b_t=bt,
             b_tt=-stt / eta + eta * bt * bt,
-            grad_t=(eta * (qgx + bt * gx), eta * (qgy + bt * gy), eta * (qgz + bt * gz)),
+            grad_t=(eta * (qgx + bt * gx) + pgx, eta * (qgy + bt * gy) + pgy, eta * (qgz + bt * gz) + pgz),
             active=True,
             dominant=best,
         )

@@ -1,8 +1,10 @@
 """Barrier terms b_j(r, t) = Gamma_j(t) + phi_j(r) over the payload position r (world, m).
 
-Every term returns its value, gradient and Hessian in r, and its time derivatives (the
-spatial and temporal parts separate, so the mixed derivative is zero for one term; the
-composition in :mod:`payloadstl.barriers.compose` makes it non-zero).
+Every term returns its value, gradient and Hessian in r, and its time derivatives. For a
+ball, box wall or obstacle the spatial and temporal parts separate, so the mixed
+derivative ``grad_r b_t`` is zero; for a tube (a ball whose centre moves along a timed
+path, :class:`TubeTerm`) it is not, and the term returns it (the composition in
+:mod:`payloadstl.barriers.compose` adds its own).
 """
 
 from __future__ import annotations
@@ -11,7 +13,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
+from payloadstl.barriers.path import GeometricPath
 from payloadstl.barriers.temporal import TemporalFunction, temporal_to_dict
+from payloadstl.barriers.timing import JerkProfile
 
 #: Distances below this are treated as this (NaN guard at a ball centre only).
 EPS = 1e-9
@@ -22,14 +26,18 @@ Vec3 = tuple[float, float, float]
 Hess6 = tuple[float, float, float, float, float, float]
 
 
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
 class TermValue(NamedTuple):
-    """One term's value and derivatives at (r, t): m, 1, 1/m, m/s, m/s^2."""
+    """One term's value and derivatives at (r, t): m, 1, 1/m, m/s, m/s^2, 1/s (``grad_t``)."""
 
     b: float
     grad: Vec3
     hess: Hess6
     b_t: float
     b_tt: float
+    grad_t: Vec3 = ZERO3
 
 
 class Term(Protocol):
@@ -182,5 +190,105 @@ class HalfSpaceTerm:
             "kind": "half",
             "normal": list(self.normal),
             "gamma": temporal_to_dict(self.gamma),
+            **_window(self),
+        }
+
+
+@dataclass(frozen=True)
+class TubeTerm:
+    """``b = Gamma(t) - sqrt(||r - c(t)||^2 + eps^2)``: a ball whose centre moves along a timed path.
+
+    The centre ``c(t) = path(s(t))`` follows the planned curve (:class:`GeometricPath`)
+    with the jerk-limited time law ``s(t)`` (:class:`JerkProfile`): at the path's start
+    before the profile begins, at its end (the stop, ``center``) after. The radius shrinks
+    with the progress, ``Gamma = radius_start + (radius_end - radius_start) s / L``. Exact
+    derivatives, with ``u = (r - c) / d`` and ``d = sqrt(||r - c||^2 + eps^2)``::
+
+        b_t      = Gamma' + u . c'
+        b_tt     = Gamma'' + u . c'' + ((u . c')^2 - |c'|^2) / d
+        grad b_t = (c' - u (u . c')) / d
+    """
+
+    path: GeometricPath
+    timing: JerkProfile
+    radius_start: float
+    radius_end: float
+    center: tuple[float, float, float]  # the stop: the path's end
+    eps: float = 0.0
+    label: str = ""
+    t_on: float = 0.0
+    t_off: float = math.inf
+    fade_in: float = 0.0
+    fade_out: float = 0.0
+    target: bool = field(default=True)
+
+    def reference(self, t: float) -> tuple[Vec3, Vec3, Vec3]:
+        """``(c, c', c'')`` of the centre at time t: world m, m/s, m/s^2."""
+        s, sd, sdd = self.timing.eval(t)
+        p, pu, puu = self.path.eval(s)
+        sd2 = sd * sd
+        return (
+            p,
+            (pu[0] * sd, pu[1] * sd, pu[2] * sd),
+            (puu[0] * sd2 + pu[0] * sdd, puu[1] * sd2 + pu[1] * sdd, puu[2] * sd2 + pu[2] * sdd),
+        )
+
+    def radius(self, t: float) -> tuple[float, float, float]:
+        """``(Gamma, Gamma', Gamma'')`` at time t: m, m/s, m/s^2."""
+        length = self.timing.length
+        if length <= 0.0:
+            return self.radius_end, 0.0, 0.0
+        s, sd, sdd = self.timing.eval(t)
+        k = (self.radius_end - self.radius_start) / length
+        return self.radius_start + k * s, k * sd, k * sdd
+
+    def eval(self, r: Vec3, t: float) -> TermValue:
+        (cx, cy, cz), (vx, vy, vz), (ax, ay, az) = self.reference(t)
+        g, dg, ddg = self.radius(t)
+        dx, dy, dz = r[0] - cx, r[1] - cy, r[2] - cz
+        d = math.sqrt(dx * dx + dy * dy + dz * dz + self.eps * self.eps)
+        if d < EPS:
+            d = EPS
+        inv = 1.0 / d
+        ux, uy, uz = dx * inv, dy * inv, dz * inv
+        hess = (
+            -(1.0 - ux * ux) * inv,
+            -(1.0 - uy * uy) * inv,
+            -(1.0 - uz * uz) * inv,
+            ux * uy * inv,
+            ux * uz * inv,
+            uy * uz * inv,
+        )
+        uc = ux * vx + uy * vy + uz * vz
+        b_t = dg + uc
+        b_tt = ddg + ux * ax + uy * ay + uz * az + (uc * uc - (vx * vx + vy * vy + vz * vz)) * inv
+        grad_t = ((vx - ux * uc) * inv, (vy - uy * uc) * inv, (vz - uz * uc) * inv)
+        return TermValue(g - d, (-ux, -uy, -uz), hess, b_t, b_tt, grad_t)
+
+    def samples(self, step: float = 0.25) -> dict[str, list[float]]:
+        """The centre and radius every ``step`` s over the motion (for reports and plots)."""
+        t0, t1 = self.timing.t0, self.timing.t1
+        n = max(2, math.ceil((t1 - t0) / step) + 1)
+        ts = [t0 + (t1 - t0) * k / (n - 1) for k in range(n)]
+        cs = [self.reference(t)[0] for t in ts]
+        return {
+            "t": ts,
+            "x": [c[0] for c in cs],
+            "y": [c[1] for c in cs],
+            "z": [c[2] for c in cs],
+            "gamma": [self.radius(t)[0] for t in ts],
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": "tube",
+            "center": list(self.center),
+            "start": list(self.path.eval(0.0)[0]),
+            "radius_start": self.radius_start,
+            "radius_end": self.radius_end,
+            "length": self.path.length,
+            "moves": [self.timing.t0, self.timing.t1],
+            "eps": self.eps,
+            "samples": self.samples(),
             **_window(self),
         }

@@ -1,0 +1,309 @@
+"""Collision-free paths for the payload: planned by OMPL, smoothed, checked for clearance.
+
+A reach leg from the point the payload is held at (the start, or the previous stop) to
+a stop's centre needs a path around the mission's obstacles (outside-ball literals),
+inside its half-spaces (boxes, floors) and above the ground. :func:`plan_leg` asks OMPL's
+RRT-Connect (Kuffner and LaValle 2000; the ``ompl`` wheel) for a path whose every point
+keeps a clearance from each obstacle, seeded so that a compiled mission is replayable,
+shortens it with OMPL's path simplifier, takes the shortest of a few seeds, then rounds
+its corners with a C^2 cubic spline (scipy's ``CubicSpline``, chord-length parameter u)
+through points a corner radius before and after each vertex, and checks the smoothed
+curve's clearance at every 5 cm.
+
+:class:`GeometricPath` is the result as a frozen, picklable piecewise cubic
+``p(u), p'(u), p''(u)`` (world m, u in m; |p'| ~ 1). A straight leg is the special case
+of one linear piece.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from payloadstl.errors import BackendUnavailable, SpecError
+
+Vec3 = tuple[float, float, float]
+
+
+class PathError(SpecError):
+    """No path with the clearance the tube needs (the message names the leg and what blocks it)."""
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """An obstacle: a ball the payload must stay out of (world m)."""
+
+    center: Vec3
+    radius: float
+    text: str = ""
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A half-space the payload must stay in: ``normal . r <= offset`` (unit normal, m)."""
+
+    normal: Vec3
+    offset: float
+    text: str = ""
+
+
+@dataclass(frozen=True)
+class GeometricPath:
+    """A C^2 piecewise cubic curve ``p(u)`` for u in [0, length] (world m).
+
+    ``knots`` are the piece boundaries (m); ``coef[k][d]`` the four coefficients of axis d
+    on piece k, highest power first, in ``(u - knots[k])``.
+    """
+
+    knots: tuple[float, ...]
+    coef: tuple[tuple[tuple[float, float, float, float], ...], ...]
+
+    @property
+    def length(self) -> float:
+        return self.knots[-1]
+
+    @classmethod
+    def straight(cls, a: Sequence[float], b: Sequence[float]) -> GeometricPath:
+        """The segment from a to b, parametrised by arc length."""
+        d = [float(b[i]) - float(a[i]) for i in range(3)]
+        n = math.sqrt(sum(x * x for x in d))
+        u = [x / n for x in d] if n > 0 else [0.0, 0.0, 0.0]
+        piece = tuple((0.0, 0.0, u[i], float(a[i])) for i in range(3))
+        return cls((0.0, max(n, 0.0)), (piece,))
+
+    @classmethod
+    def through(cls, points: np.ndarray, start_dir: np.ndarray, end_dir: np.ndarray) -> GeometricPath:
+        """The clamped cubic spline through ``points`` (m, (K, 3)), chord-length parameter."""
+        from scipy.interpolate import CubicSpline
+
+        seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        u = np.concatenate([[0.0], np.cumsum(seg)])
+        spline = CubicSpline(u, points, bc_type=((1, start_dir), (1, end_dir)), axis=0)
+        c = spline.c  # (4, pieces, 3)
+        coef = tuple(
+            tuple(tuple(float(c[p, k, d]) for p in range(4)) for d in range(3)) for k in range(c.shape[1])
+        )
+        return cls(tuple(float(x) for x in u), coef)
+
+    def eval(self, u: float) -> tuple[Vec3, Vec3, Vec3]:
+        """``(p, p', p'')`` at parameter u (clamped to [0, length]): m, 1, 1/m."""
+        u = min(max(u, 0.0), self.knots[-1])
+        k = min(max(bisect.bisect_right(self.knots, u) - 1, 0), len(self.coef) - 1)
+        h = u - self.knots[k]
+        out_p, out_d, out_dd = [], [], []
+        for c3, c2, c1, c0 in self.coef[k]:
+            out_p.append(c0 + h * (c1 + h * (c2 + h * c3)))
+            out_d.append(c1 + h * (2.0 * c2 + 3.0 * h * c3))
+            out_dd.append(2.0 * c2 + 6.0 * h * c3)
+        return tuple(out_p), tuple(out_d), tuple(out_dd)  # type: ignore[return-value]
+
+    def samples(self, step: float = 0.05) -> np.ndarray:
+        """Points every ``step`` m of parameter (both ends included), (K, 3)."""
+        n = max(2, math.ceil(self.length / step) + 1)
+        return np.array([self.eval(u)[0] for u in np.linspace(0.0, self.length, n)])
+
+    def max_curvature(self, step: float = 0.05) -> float:
+        """Largest |p''| along the curve (1/m; the curvature when |p'| = 1)."""
+        n = max(2, math.ceil(self.length / step) + 1)
+        best = 0.0
+        for u in np.linspace(0.0, self.length, n):
+            dd = self.eval(float(u))[2]
+            best = max(best, math.sqrt(dd[0] ** 2 + dd[1] ** 2 + dd[2] ** 2))
+        return best
+
+
+def clearance(p: Sequence[float], spheres: Sequence[Sphere]) -> tuple[float, int]:
+    """Smallest distance (m) from point p to an obstacle's surface, and that obstacle's index."""
+    best, k = math.inf, -1
+    for i, s in enumerate(spheres):
+        d = math.dist(p, s.center) - s.radius
+        if d < best:
+            best, k = d, i
+    return best, k
+
+
+def segment_clearance(a: Sequence[float], b: Sequence[float], sphere: Sphere) -> float:
+    """Distance (m) from the segment [a, b] to the sphere's surface (negative: it crosses it)."""
+    pa, pb, c = np.asarray(a, float), np.asarray(b, float), np.asarray(sphere.center, float)
+    d = pb - pa
+    dd = float(d @ d)
+    s = 0.0 if dd == 0 else min(1.0, max(0.0, float((c - pa) @ d) / dd))
+    return float(np.linalg.norm(pa + s * d - c)) - sphere.radius
+
+
+def _ompl():  # type: ignore[no-untyped-def]
+    try:
+        from ompl import base, geometric, util
+    except ImportError:
+        raise BackendUnavailable(
+            "planning around obstacles needs OMPL's Python wheel: pip install ompl "
+            "(or pip install 'payloadstl[plan]')"
+        ) from None
+    util.setLogLevel(util.LogLevel.LOG_NONE)
+    return base, geometric, util
+
+
+def _ompl_path(
+    start: np.ndarray,
+    goal: np.ndarray,
+    valid: Callable[[float, float, float], bool],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    seed: int,
+    time_limit: float,
+) -> np.ndarray | None:
+    ob, og, ou = _ompl()
+    ou.RNG.setSeed(seed)
+    space = ob.RealVectorStateSpace(3)
+    bounds = ob.RealVectorBounds(3)
+    for i in range(3):
+        bounds.setLow(i, float(lo[i]))
+        bounds.setHigh(i, float(hi[i]))
+    space.setBounds(bounds)
+    ss = og.SimpleSetup(space)
+    ss.setStateValidityChecker(lambda s: valid(s[0], s[1], s[2]))
+    si = ss.getSpaceInformation()
+    si.setStateValidityCheckingResolution(max(1e-4, 0.05 / float(np.max(hi - lo))))
+    s0, s1 = space.allocState(), space.allocState()
+    for i in range(3):
+        s0[i], s1[i] = float(start[i]), float(goal[i])
+    ss.setStartAndGoalStates(s0, s1)
+    ss.setPlanner(og.RRTConnect(si))
+    solved = ss.solve(time_limit)
+    if not ss.haveExactSolutionPath() or not solved:
+        return None
+    path = ss.getSolutionPath()
+    og.PathSimplifier(si).simplifyMax(path)
+    return np.array([[path.getState(i)[d] for d in range(3)] for i in range(path.getStateCount())])
+
+
+def _rounded(points: np.ndarray, corner: float) -> GeometricPath:
+    """A C^2 spline through the polyline with each interior vertex cut at ``corner`` m."""
+    if len(points) == 2:
+        return GeometricPath.straight(points[0], points[1])
+    pts = [points[0]]
+    for k in range(1, len(points) - 1):
+        prev, v, nxt = points[k - 1], points[k], points[k + 1]
+        la, lb = float(np.linalg.norm(v - prev)), float(np.linalg.norm(nxt - v))
+        d = min(corner, 0.4 * la, 0.4 * lb)
+        pts.append(v + (prev - v) * d / la)
+        pts.append(v + (nxt - v) * d / lb)
+    pts.append(points[-1])
+    arr = np.array(pts)
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(arr, axis=0), axis=1) > 1e-6])
+    arr = arr[keep]
+    d0 = arr[1] - arr[0]
+    d1 = arr[-1] - arr[-2]
+    return GeometricPath.through(arr, d0 / np.linalg.norm(d0), d1 / np.linalg.norm(d1))
+
+
+@dataclass(frozen=True)
+class LegPlan:
+    """A planned leg: the curve, the smallest clearance along it (m) and the obstacle nearest."""
+
+    path: GeometricPath
+    clearance: float
+    nearest: int
+    straight: bool
+
+
+def plan_leg(
+    start: Sequence[float],
+    goal: Sequence[float],
+    spheres: Sequence[Sphere],
+    walls: Sequence[Wall],
+    radius: Callable[[float], float],
+    need: float,
+    where: str,
+    seeds: int = 4,
+    time_limit: float = 2.0,
+) -> LegPlan:
+    """A path from ``start`` to ``goal`` (world m) keeping ``radius(progress) + need`` from every
+    obstacle, progress in [0, 1] along the path, and ``need`` inside every wall.
+
+    ``radius`` is the tube's radius as the path is travelled (m); near the ends the
+    required clearance is relaxed to what the end point itself has (the stops are where
+    the spec puts them). The straight segment is returned when it is clear.
+
+    Raises
+    ------
+    PathError
+        When no path keeps the clearance (the message says the leg ``where``, the
+        obstacle and the clearance that is missing).
+    """
+    a, b = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
+    length = float(np.linalg.norm(b - a))
+    full = max(radius(0.0), radius(1.0)) + need
+
+    def required(p: np.ndarray, progress: float) -> float:
+        # what the tube needs here; near an end at most what the end point itself has
+        ca = clearance(a, spheres)[0] + float(np.linalg.norm(p - a))
+        cb = clearance(b, spheres)[0] + float(np.linalg.norm(p - b))
+        return min(radius(progress) + need, 0.95 * ca, 0.95 * cb)
+
+    def check(path: GeometricPath) -> tuple[float, int]:
+        worst, k = math.inf, -1
+        pts = path.samples(0.05)
+        for i, p in enumerate(pts):
+            c, j = clearance(p, spheres)
+            margin = c - required(p, i / max(len(pts) - 1, 1))
+            if margin < worst:
+                worst, k = margin, j
+            for w in walls:
+                if float(np.dot(w.normal, p)) > w.offset + 1e-9:
+                    return -math.inf, -1
+        return worst, k
+
+    line = GeometricPath.straight(a, b)
+    margin, k = check(line)
+    if margin >= 0.0 or not spheres:
+        return LegPlan(line, margin, k, True)
+    if length < 1e-9:
+        return LegPlan(line, margin, k, True)
+    # bounds: a box around the leg and the obstacles, cut by the axis-aligned walls
+    ext = np.vstack([a, b] + [np.asarray(s.center) for s in spheres])
+    lo = ext.min(axis=0) - 10.0 - full - max(s.radius for s in spheres)
+    hi = ext.max(axis=0) + 10.0 + full + max(s.radius for s in spheres)
+    for w in walls:
+        n = np.asarray(w.normal)
+        axis = int(np.argmax(np.abs(n)))
+        if abs(n[axis]) > 1 - 1e-9:
+            bound = w.offset / n[axis]
+            if n[axis] > 0:
+                hi[axis] = min(hi[axis], bound)
+            else:
+                lo[axis] = max(lo[axis], bound)
+    lo = np.minimum(lo, np.minimum(a, b))
+    hi = np.maximum(hi, np.maximum(a, b))
+
+    def valid(x: float, y: float, z: float) -> bool:
+        p = np.array([x, y, z])
+        progress = min(1.0, float(np.linalg.norm(p - a)) / length)
+        if clearance(p, spheres)[0] < required(p, progress):
+            return False
+        return all(float(np.dot(w.normal, p)) <= w.offset for w in walls)
+
+    best: LegPlan | None = None
+    for seed in range(1, seeds + 1):
+        poly = _ompl_path(a, b, valid, lo, hi, seed, time_limit)
+        if poly is None:
+            continue
+        for corner in (1.0, 0.5, 0.25, 0.1):
+            path = _rounded(poly, corner)
+            margin, k = check(path)
+            if margin >= -0.02:
+                if best is None or path.length < best.path.length:
+                    best = LegPlan(path, margin, k, False)
+                break
+    if best is None:
+        c, j = clearance(a + 0.5 * (b - a), spheres)
+        what = spheres[j].text if j >= 0 else "the walls"
+        raise PathError(
+            f"{where}: no path from {tuple(np.round(a, 2))} to {tuple(np.round(b, 2))} keeps the tube "
+            f"(radius up to {full - need:.2f} m) {need:.2f} m clear of '{what}' and inside the walls"
+        )
+    return best

@@ -1,0 +1,141 @@
+"""Time laws along a path: a jerk-limited rest-to-rest profile s(t), computed by Ruckig.
+
+Ruckig (Berscheid and Kroeger, "Jerk-limited real-time trajectory generation with
+arbitrary target states", RSS 2021) computes the time-optimal jerk-limited profile of one
+degree of freedom, here the path parameter s (m), from rest at 0 to rest at L, under
+velocity, acceleration and jerk limits; with a minimum duration it stretches the profile
+to that duration. Its seven phases of constant jerk are copied into a frozen
+:class:`JerkProfile`, which evaluates ``s, s', s''`` exactly (piecewise cubic, C^2) and
+pickles (campaign workers return compiled barriers).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+from payloadstl.errors import BackendUnavailable, SpecError
+
+
+class TimingError(SpecError):
+    """No profile meets the limits in the time given (the message says what is missing)."""
+
+
+@dataclass(frozen=True)
+class JerkProfile:
+    """``s(t)`` from ``s = 0`` at ``t0`` to ``s = length`` (m), at rest at both ends.
+
+    ``t`` are the absolute start times (s) of the phases and the end time last;
+    ``j`` the jerk of each phase (m/s^3); ``p, v, a`` the state at each phase start.
+    Before ``t0`` the profile is at 0, after the end at ``length``, both at rest.
+    """
+
+    t: tuple[float, ...]
+    j: tuple[float, ...]
+    p: tuple[float, ...]
+    v: tuple[float, ...]
+    a: tuple[float, ...]
+    length: float
+
+    @property
+    def t0(self) -> float:
+        return self.t[0]
+
+    @property
+    def t1(self) -> float:
+        return self.t[-1]
+
+    def eval(self, t: float) -> tuple[float, float, float]:
+        """``(s, s', s'')`` at time t (s): m, m/s, m/s^2."""
+        if t <= self.t[0]:
+            return 0.0, 0.0, 0.0
+        if t >= self.t[-1]:
+            return self.length, 0.0, 0.0
+        k = bisect.bisect_right(self.t, t) - 1
+        k = min(max(k, 0), len(self.j) - 1)
+        h = t - self.t[k]
+        j, a, v, p = self.j[k], self.a[k], self.v[k], self.p[k]
+        return (
+            p + h * (v + h * (0.5 * a + h * j / 6.0)),
+            v + h * (a + 0.5 * h * j),
+            a + h * j,
+        )
+
+    def peak(self) -> tuple[float, float]:
+        """Largest speed (m/s) and acceleration magnitude (m/s^2) of the profile."""
+        vmax = max(abs(x) for x in self.v)
+        amax = max(abs(x) for x in self.a)
+        for k, j in enumerate(self.j):  # speed peaks where the acceleration crosses 0
+            if j != 0.0:
+                h = -self.a[k] / j
+                if 0.0 < h < self.t[k + 1] - self.t[k]:
+                    vmax = max(vmax, abs(self.v[k] + h * (self.a[k] + 0.5 * h * j)))
+        return vmax, amax
+
+
+def _ruckig():  # type: ignore[no-untyped-def]
+    try:
+        import ruckig
+    except ImportError:
+        raise BackendUnavailable(
+            "timing a path needs the ruckig package: pip install ruckig (or pip install 'payloadstl[plan]')"
+        ) from None
+    return ruckig
+
+
+def rest_to_rest(
+    length: float,
+    t0: float,
+    max_velocity: float,
+    max_acceleration: float,
+    max_jerk: float,
+    duration: float | None = None,
+) -> JerkProfile:
+    """The jerk-limited profile over ``length`` (m) starting at ``t0`` (s).
+
+    With ``duration`` (s) the profile is stretched to last exactly that long (Ruckig's
+    minimum duration); without it, it is the time-optimal one.
+
+    Raises
+    ------
+    TimingError
+        When Ruckig finds no profile (the message names the limits).
+    """
+    if not (length >= 0 and math.isfinite(length)):
+        raise TimingError(f"path length must be finite and >= 0, got {length!r}")
+    if length < 1e-9:
+        end = t0 + (duration or 0.0)
+        return JerkProfile((t0, max(end, t0 + 1e-9)), (0.0,), (0.0,), (0.0,), (0.0,), 0.0)
+    rk = _ruckig()
+    inp = rk.InputParameter(1)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [length], [0.0], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [max_velocity], [max_acceleration], [max_jerk]
+    if duration is not None:
+        inp.minimum_duration = float(duration)
+    traj = rk.Trajectory(1)
+    result = rk.Ruckig(1).calculate(inp, traj)
+    if result not in (rk.Result.Working, rk.Result.Finished):
+        raise TimingError(
+            f"no jerk-limited profile over {length:.2f} m with v <= {max_velocity:.2f} m/s, "
+            f"a <= {max_acceleration:.2f} m/s^2, j <= {max_jerk:.2f} m/s^3 ({result})"
+        )
+    prof = traj.profiles[0][0]
+    times = [t0]
+    for dt in prof.t:
+        times.append(times[-1] + float(dt))
+    return JerkProfile(
+        tuple(times),
+        tuple(float(x) for x in prof.j),
+        tuple(float(x) for x in prof.p[:-1]),
+        tuple(float(x) for x in prof.v[:-1]),
+        tuple(float(x) for x in prof.a[:-1]),
+        float(length),
+    )
+
+
+def minimum_time(length: float, max_velocity: float, max_acceleration: float, max_jerk: float) -> float:
+    """The time-optimal duration (s) over ``length`` (m) from rest to rest under the limits."""
+    prof = rest_to_rest(length, 0.0, max_velocity, max_acceleration, max_jerk)
+    return prof.t1 - prof.t0

@@ -1,0 +1,286 @@
+"""A closed-loop mission fuzzer: random missions of the kinds a user writes, flown and counted.
+
+``payloadstl bench missions --count N --seed S [--backend B]``. Each mission is a scenario
+file (TOML text, kept for every lost, violated or refused one so that it can be replayed
+with ``payloadstl run FILE``). The generator's distributions (docs/controller.md,
+"Missions nobody tuned"):
+
+- system: N = 3-6 UAVs (the paper's Table I for half of the N = 4 draws, else a regular
+  polygon of radius U(0.3, 0.5) m), payload mass U(0.3, m_max) kg where m_max leaves an
+  acceleration box of at least 2 m/s^2 (``acceleration_limit``);
+- start: U(-5, 5) x U(-5, 5) x U(1, 4) m, at rest;
+- 1-4 stops, each U(3, 15) m from the previous one in a uniformly random horizontal
+  direction, at height U(1, 8) m; tolerance R = U(0.3, 1.5) m;
+- reach window ``eventually[a:b]`` opening when the previous hold ends, of length
+  ``max(3 s, L / v)`` with L the straight distance and v = U(0.5, 1.5) m/s; hold
+  ``always[b:b + h]`` with h = U(3, 10) s;
+- 0-3 ball obstacles (no obstacle in a third of the missions), each on a random leg at a
+  fraction U(0.25, 0.75) of it, moved sideways by U(0, 1.2) of its radius U(0.4, 2) m,
+  kept clear of the start and the stops (by its radius + R + 0.3 m);
+- a floor ``z >= f`` in a quarter of them (f U(0.3, 1) m below the lowest point needed),
+  a safe box (``abs(x - cx) <= hx and ...``, 2-6 m beyond every point) in a quarter.
+
+Outcomes: **satisfied**; **violated** with the payload safe (completed, robustness < 0);
+**refused** (the compiler or the flight refused the mission before flying: a miss, since
+the windows leave room); **lost** (diverged: a UAV tipped past 90 deg, the payload fell,
+ran away or stopped being finite; or the payload went below the ground z = 0).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import tempfile
+import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+OUTCOMES = ("satisfied", "violated", "refused", "lost")
+
+
+@dataclass(frozen=True)
+class MissionDraw:
+    """One generated mission: its name and scenario text (TOML)."""
+
+    name: str
+    text: str
+    obstacles: int
+
+
+@dataclass(frozen=True)
+class MissionOutcome:
+    """How one mission ended: outcome, robustness (m, nan if not flown) and a one-line reason."""
+
+    name: str
+    outcome: str
+    robustness: float
+    reason: str
+    obstacles: int
+    seconds: float
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.3f}"
+
+
+def _max_payload(n: int, preset: str, radius: float) -> float:
+    """Largest payload mass (kg) leaving an acceleration box >= 2 m/s^2 (authority 0.6)."""
+    from payloadstl.control.hocbf_qp import acceleration_limit
+    from payloadstl.errors import ScenarioError
+    from payloadstl.params import SystemParams
+
+    params = SystemParams.paper() if preset == "paper" else SystemParams.regular(n, radius)
+    thrust = sum(u.max_thrust for u in params.uavs)
+    uav_mass = params.total_mass - params.payload.mass
+    lo, hi = 0.05, 20.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        try:
+            ok = acceleration_limit(thrust, uav_mass + mid, params.gravity) >= 2.0
+        except ScenarioError:
+            ok = False
+        lo, hi = (mid, hi) if ok else (lo, mid)
+    return lo
+
+
+def random_mission(rng: random.Random, index: int, seed: int = 0) -> MissionDraw:
+    """One mission drawn from the distributions of the module docstring."""
+    n = rng.choice((3, 4, 4, 4, 5, 6))
+    preset = "paper" if n == 4 and rng.random() < 0.5 else "regular"
+    radius = 0.35 if preset == "paper" else rng.uniform(0.3, 0.5)
+    mass = rng.uniform(0.3, _max_payload(n, preset, radius))
+    start = (rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(1, 4))
+    n_stops = rng.randint(1, 4)
+    stops: list[tuple[tuple[float, float, float], float]] = []
+    prev = start
+    for _ in range(n_stops):
+        hop, az = rng.uniform(3, 15), rng.uniform(0, 2 * math.pi)
+        z = rng.uniform(1, 8)
+        horiz = math.sqrt(max(hop * hop - (z - prev[2]) ** 2, 1.0))
+        c = (prev[0] + horiz * math.cos(az), prev[1] + horiz * math.sin(az), z)
+        stops.append((c, rng.uniform(0.3, 1.5)))
+        prev = c
+    lines: list[str] = []
+    t = 0.0
+    prev = start
+    for c, r in stops:
+        dist = math.dist(prev, c)
+        reach = max(3.0, dist / rng.uniform(0.5, 1.5))
+        hold = rng.uniform(3, 10)
+        ball = f"dist(x, y, z, {_fmt(c[0])}, {_fmt(c[1])}, {_fmt(c[2])}) <= {_fmt(r)}"
+        lines.append(f"eventually[{t:.2f}:{t + reach:.2f}]({ball})")
+        lines.append(f"always[{t + reach:.2f}:{t + reach + hold:.2f}]({ball})")
+        t += reach + hold
+        prev = c
+    horizon = t
+    points = [start] + [c for c, _ in stops]
+    legs = list(zip(points[:-1], points[1:], strict=True))
+    n_obs = 0 if rng.random() < 1 / 3 else rng.randint(1, 3)
+    placed = 0
+    for _ in range(n_obs):
+        for _attempt in range(20):
+            a, b = rng.choice(legs)
+            f = rng.uniform(0.25, 0.75)
+            p = [a[i] + f * (b[i] - a[i]) for i in range(3)]
+            ro = rng.uniform(0.4, 2.0)
+            # a random direction perpendicular to the leg
+            d = [b[i] - a[i] for i in range(3)]
+            w = [rng.gauss(0, 1) for _ in range(3)]
+            dd = sum(x * x for x in d) or 1.0
+            k = sum(w[i] * d[i] for i in range(3)) / dd
+            w = [w[i] - k * d[i] for i in range(3)]
+            wn = math.sqrt(sum(x * x for x in w)) or 1.0
+            off = rng.uniform(0, 1.2) * ro
+            cen = tuple(p[i] + off * w[i] / wn for i in range(3))
+            clear = all(math.dist(cen, q) > ro + rr + 0.3 for q, rr in [(start, 0.0), *stops])
+            if clear and cen[2] - ro < 12.0:
+                cc = ", ".join(_fmt(v) for v in cen)
+                lines.append(f"always[0:{horizon:.2f}](dist(x, y, z, {cc}) >= {_fmt(ro)})")
+                placed += 1
+                break
+    lowest = min([start[2]] + [c[2] - r for c, r in stops])
+    if rng.random() < 0.25:
+        floor = lowest - rng.uniform(0.3, 1.0)
+        lines.append(f"always[0:{horizon:.2f}](z >= {_fmt(floor)})")
+    if rng.random() < 0.25:
+        lo = [min(p[i] for p in points) - rng.uniform(2, 6) for i in range(3)]
+        hi = [max(p[i] for p in points) + rng.uniform(2, 6) for i in range(3)]
+        lo[2] = min(lo[2], 0.0)
+        parts = []
+        for i, name in enumerate("xyz"):
+            cen, half = 0.5 * (lo[i] + hi[i]), 0.5 * (hi[i] - lo[i])
+            parts.append(f"abs({name} - {_fmt(cen)}) <= {_fmt(half)}")
+        lines.append(f"always[0:{horizon:.2f}]({' and '.join(parts)})")
+    spec = "\nand ".join(lines)
+    system = f'preset = "{preset}"\npayload_mass = {mass:.3f}\n'
+    if preset == "regular":
+        system += f"n_uavs = {n}\nradius = {radius:.3f}\n"
+    name = f"mission-{seed}-{index:04d}"
+    text = (
+        f'name = "{name}"\n'
+        f'description = "generated by payloadstl bench missions (seed {seed}, #{index}): '
+        f'{n_stops} stop(s), {placed} obstacle(s), N = {n}"\n'
+        f"duration = {horizon:.2f}\nseed = {index + 1}\n\n[system]\n{system}\n"
+        f"[initial]\nposition = [{_fmt(start[0])}, {_fmt(start[1])}, {_fmt(start[2])}]\n\n"
+        f'[spec]\ntext = """\n{spec}\n"""\n\n[backend]\nname = "analytic"\n'
+    )
+    return MissionDraw(name, text, placed)
+
+
+def fly_mission(draw: MissionDraw, backend: str, folder: str) -> MissionOutcome:
+    """Fly one mission (scenario file written into ``folder``) and classify its end."""
+    from payloadstl.errors import PayloadSTLError
+    from payloadstl.flight import FlightStatus, fly
+    from payloadstl.report.summary import summarise
+    from payloadstl.scenario import load_scenario
+
+    t0 = time.perf_counter()
+    path = Path(folder) / f"{draw.name}.toml"
+    path.write_text(draw.text, encoding="utf-8")
+    try:
+        sc = load_scenario(str(path), [f"backend.name={backend}"])
+        flight = fly(sc)
+    except PayloadSTLError as exc:
+        return MissionOutcome(draw.name, "refused", math.nan, str(exc).splitlines()[0][:300], draw.obstacles,
+                              time.perf_counter() - t0)  # fmt: skip
+    z = flight.trace["z"]
+    rho = summarise(flight).robustness
+    if flight.status is FlightStatus.DIVERGED or float(z.min()) < -0.05:
+        why = flight.reason if flight.status is FlightStatus.DIVERGED else f"payload at z = {z.min():.2f} m"
+        outcome = "lost"
+    elif flight.status is not FlightStatus.COMPLETED:
+        outcome, why = "lost", flight.reason
+    else:
+        outcome, why = ("satisfied" if rho > 0 else "violated"), f"robustness {rho:+.3f} m"
+    return MissionOutcome(draw.name, outcome, rho, why, draw.obstacles, time.perf_counter() - t0)
+
+
+def _fly_index(args: tuple[int, int, str, str]) -> MissionOutcome:
+    index, seed, backend, folder = args
+    rng = random.Random(f"{seed}-{index}")
+    return fly_mission(random_mission(rng, index, seed), backend, folder)
+
+
+@dataclass(frozen=True)
+class MissionsResult:
+    """Counts of :func:`run_missions` and where the missed missions were kept."""
+
+    count: int
+    seed: int
+    backend: str
+    outcomes: tuple[MissionOutcome, ...]
+    seconds: float
+    kept: str
+
+    def counts(self) -> dict[str, int]:
+        c = Counter(o.outcome for o in self.outcomes)
+        return {k: c.get(k, 0) for k in OUTCOMES}
+
+    def lines(self) -> list[str]:
+        c = self.counts()
+        n = max(1, len(self.outcomes))
+        out = [
+            f"missions: {len(self.outcomes)} generated (seed {self.seed}) on {self.backend} in {self.seconds:.0f} s",
+            "  " + ", ".join(f"{k} {c[k]} ({100 * c[k] / n:.1f} %)" for k in OUTCOMES),
+        ]
+        with_obs = [o for o in self.outcomes if o.obstacles]
+        if with_obs:
+            co = Counter(o.outcome for o in with_obs)
+            out.append(f"  with obstacles ({len(with_obs)}): " + ", ".join(f"{k} {co.get(k, 0)}" for k in OUTCOMES))
+        for o in self.outcomes:
+            if o.outcome != "satisfied":
+                out.append(f"  {o.outcome:<9} {o.name}: {o.reason}")
+        if self.kept:
+            out.append(f"  missed missions kept in {self.kept} (replay: payloadstl run FILE --backend {self.backend})")
+        return out
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "count": self.count,
+            "seed": self.seed,
+            "backend": self.backend,
+            "seconds": self.seconds,
+            "counts": self.counts(),
+            "kept": self.kept,
+            "missed": [
+                {"name": o.name, "outcome": o.outcome, "reason": o.reason}
+                for o in self.outcomes
+                if o.outcome != "satisfied"
+            ],
+        }
+
+
+def run_missions(
+    count: int = 200, seed: int = 0, backend: str = "analytic", workers: int = 1, keep: str | None = None
+) -> MissionsResult:
+    """Generate ``count`` missions from ``seed``, fly them on ``backend`` and count the outcomes.
+
+    Every mission that is not satisfied is kept as a scenario file in ``keep`` (default: a
+    new folder ``missions-<seed>`` under the system's temporary folder).
+    """
+    t0 = time.perf_counter()
+    folder = tempfile.mkdtemp(prefix="payloadstl-missions-")
+    jobs = [(i, seed, backend, folder) for i in range(count)]
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            outcomes = list(pool.map(_fly_index, jobs))
+    else:
+        outcomes = [_fly_index(j) for j in jobs]
+    missed = [o for o in outcomes if o.outcome != "satisfied"]
+    kept = ""
+    if missed:
+        dest = Path(keep) if keep else Path(tempfile.gettempdir()) / f"payloadstl-missions-{seed}"
+        dest.mkdir(parents=True, exist_ok=True)
+        for o in missed:
+            src = Path(folder) / f"{o.name}.toml"
+            target = dest / src.name
+            if not target.exists():
+                target.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
+        kept = str(dest)
+    for f in Path(folder).glob("*.toml"):
+        f.unlink()
+    os.rmdir(folder)
+    return MissionsResult(count, seed, backend, tuple(outcomes), time.perf_counter() - t0, kept)
