@@ -229,8 +229,21 @@ def test_delivery_synthesis_plan():
 
 
 def test_deadline_that_acceleration_cannot_meet_is_reported():
-    with pytest.raises(DeadlineError, match=r"needs .* m/s\^2"):
+    # neither the funnel nor a timed tube: the message says what the leg needs and what it has
+    with pytest.raises(DeadlineError, match=r"needs [\d.]+ s, the window gives [\d.]+ s"):
         compile_spec(DELIVERY, np.zeros(3), 90.0, SynthesisOptions(accel_limit=0.2))
+    with pytest.raises(DeadlineError, match=r"needs .* m/s\^2"):  # the funnel's reason without tubes
+        compile_spec(DELIVERY, np.zeros(3), 90.0, SynthesisOptions(accel_limit=0.2, tubes=False))
+
+
+def test_a_deadline_the_funnel_cannot_meet_becomes_a_timed_tube():
+    compiled = compile_spec(DELIVERY, np.zeros(3), 90.0, SynthesisOptions(accel_limit=0.5))
+    tubes = compiled.tubes()
+    assert tubes, "the funnel needs more than 80 % of 0.5 m/s^2: a tube instead"
+    for tube in tubes:
+        _, amax = tube.timing.peak()
+        assert amax <= 0.8 * 0.5 + 1e-9
+        assert tube.reference(tube.timing.t1)[0] == pytest.approx(tube.center)
 
 
 def test_hold_from_start_must_hold_at_start():

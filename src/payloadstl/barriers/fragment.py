@@ -224,7 +224,7 @@ def literals_of_predicate(p: Predicate) -> list[Literal]:
                     if bound <= 0:
                         raise FragmentError(f"predicate '{text}': the radius must be positive")
                     ball = Ball(_vec3(centre), float(bound), text)  # type: ignore[arg-type]
-                    return [ball if inside else ball.negated()]
+                    return [ball if inside else OutsideBall(ball.center, ball.radius, text)]
             if inside and inner.name in ("norminf", "abs"):
                 out: list[Literal] = []
                 for arg in inner.args:

@@ -5,10 +5,12 @@ a stop's centre needs a path around the mission's obstacles (outside-ball litera
 inside its half-spaces (boxes, floors) and above the ground. :func:`plan_leg` asks OMPL's
 RRT-Connect (Kuffner and LaValle 2000; the ``ompl`` wheel) for a path whose every point
 keeps a clearance from each obstacle, seeded so that a compiled mission is replayable,
-shortens it with OMPL's path simplifier, takes the shortest of a few seeds, then rounds
-its corners with a C^2 cubic spline (scipy's ``CubicSpline``, chord-length parameter u)
-through points a corner radius before and after each vertex, and checks the smoothed
-curve's clearance at every 5 cm.
+shortens it with OMPL's path simplifier, rounds its corners with a C^2 cubic spline
+(scipy's ``CubicSpline``, chord-length parameter u) through points a corner length
+before and after each vertex (the longest of 2, 1, 0.5, 0.25, 0.1 m whose curve keeps the
+clearance, checked every 5 cm), and keeps the quickest of a few seeds (length plus a cost
+of its sharpest bend). The planner inflates the clearance by 0.5 m away from the ends so
+that rounding has room.
 
 :class:`GeometricPath` is the result as a frozen, picklable piecewise cubic
 ``p(u), p'(u), p''(u)`` (world m, u in m; |p'| ~ 1). A straight leg is the special case
@@ -177,7 +179,8 @@ def _ompl_path(
     if not ss.haveExactSolutionPath() or not solved:
         return None
     path = ss.getSolutionPath()
-    og.PathSimplifier(si).simplifyMax(path)
+    simplifier = og.PathSimplifier(si)
+    simplifier.simplifyMax(path)
     return np.array([[path.getState(i)[d] for d in range(3)] for i in range(path.getStateCount())])
 
 
@@ -280,27 +283,38 @@ def plan_leg(
     lo = np.minimum(lo, np.minimum(a, b))
     hi = np.maximum(hi, np.maximum(a, b))
 
-    def valid(x: float, y: float, z: float) -> bool:
-        p = np.array([x, y, z])
-        progress = min(1.0, float(np.linalg.norm(p - a)) / length)
-        if clearance(p, spheres)[0] < required(p, progress):
-            return False
-        return all(float(np.dot(w.normal, p)) <= w.offset for w in walls)
+    def validity(spare: float) -> Callable[[float, float, float], bool]:
+        # planned with room to spare: rounding the corners cuts toward the obstacle
+        def valid(x: float, y: float, z: float) -> bool:
+            p = np.array([x, y, z])
+            progress = min(1.0, float(np.linalg.norm(p - a)) / length)
+            room = spare * min(1.0, progress * length, (1.0 - progress) * length)
+            if clearance(p, spheres)[0] < required(p, progress) + room:
+                return False
+            return all(float(np.dot(w.normal, p)) <= w.offset for w in walls)
+
+        return valid
 
     best: LegPlan | None = None
-    for seed in range(1, seeds + 1):
-        poly = _ompl_path(a, b, valid, lo, hi, seed, time_limit)
-        if poly is None:
-            continue
-        for corner in (1.0, 0.5, 0.25, 0.1):
-            path = _rounded(poly, corner)
-            margin, k = check(path)
-            if margin >= -0.02:
-                if best is None or path.length < best.path.length:
-                    best = LegPlan(path, margin, k, False)
-                break
+    best_cost = math.inf
+    for spare in (0.5, 0.0):
+        for seed in range(1, seeds + 1):
+            poly = _ompl_path(a, b, validity(spare), lo, hi, seed, time_limit)
+            if poly is None:
+                continue
+            for corner in (2.0, 1.0, 0.5, 0.25, 0.1):
+                path = _rounded(poly, corner)
+                margin, k = check(path)
+                if margin >= -0.02:
+                    # the time a curve costs: its length, and its sharpest bend (speed <= sqrt(a / kappa))
+                    cost = path.length + 2.0 * math.sqrt(path.max_curvature())
+                    if cost < best_cost:
+                        best, best_cost = LegPlan(path, margin, k, False), cost
+                    break
+        if best is not None:
+            break
     if best is None:
-        c, j = clearance(a + 0.5 * (b - a), spheres)
+        _, j = clearance(a + 0.5 * (b - a), spheres)
         what = spheres[j].text if j >= 0 else "the walls"
         raise PathError(
             f"{where}: no path from {tuple(np.round(a, 2))} to {tuple(np.round(b, 2))} keeps the tube "

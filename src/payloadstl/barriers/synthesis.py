@@ -33,14 +33,18 @@ from payloadstl.barriers.fragment import (
     Ball,
     Fragment,
     FragmentError,
+    HalfSpace,
     Literal,
     OutsideBall,
+    Requirement,
     Window,
     analyse,
     resolve_end,
 )
+from payloadstl.barriers.path import Sphere, Wall, plan_leg, segment_clearance
 from payloadstl.barriers.temporal import SMOOTHSTEP_MAX_ACCEL, Constant, SmoothStep, TemporalFunction
-from payloadstl.barriers.terms import BallTerm, HalfSpaceTerm, OutsideBallTerm
+from payloadstl.barriers.terms import BallTerm, HalfSpaceTerm, OutsideBallTerm, TubeTerm
+from payloadstl.barriers.timing import minimum_time, rest_to_rest
 from payloadstl.errors import SpecError
 from payloadstl.stl.syntax import Formula
 
@@ -77,6 +81,24 @@ class SynthesisOptions:
     gap_fraction: float = 0.1
     #: the controller's floor on b (m): refuse when b is below it at a required point; None: no check
     floor: float | None = None
+    #: tubes (docs/controller.md): a reach leg whose straight funnel meets an obstacle, or whose
+    #: deadline the funnel cannot meet, becomes a ball moving along a planned, timed path
+    tubes: bool = True
+    tube_margin: float = 0.5  # tube radius at the start: the previous stop's r* plus this, m
+    clearance: float = 0.3  # the tube keeps this far from every obstacle, m
+    tube_accel_fraction: float = 0.5  # share of accel_limit the tube centre may use (then 0.8)
+    max_speed: float = 3.0  # cap on the tube centre's speed, m/s
+    #: acceleration box used for tubes when accel_limit is None (deadline checks off), m/s^2
+    fallback_accel: float = 2.0
+
+
+#: Jerk limit of a tube's time law per unit of its acceleration limit, 1/s (full tilt in 0.25 s).
+JERK_RATE = 4.0
+
+
+def _point(p: np.ndarray | tuple[float, ...]) -> str:
+    """A point as text, ``(1.25, -3, 2.5)`` (m)."""
+    return "(" + ", ".join(f"{float(c):.3g}" for c in p) + ")"
 
 
 #: Sharpness values tried when ``sharpness = 0`` (1 is the paper's smooth min).
@@ -89,16 +111,24 @@ class InfeasibleSpecError(SpecError):
 
 @dataclass(frozen=True)
 class RequiredPoint:
-    """A place the spec requires the payload to be at a time: world m, s."""
+    """A place the spec requires the payload to be at a time: world m, s.
+
+    ``owner`` is the index of the term that puts it there (-1: the start).
+    """
 
     point: tuple[float, float, float]
     t: float
     source: str
+    owner: int = -1
 
 
 @dataclass(frozen=True)
 class TermPlan:
-    """How one literal became a barrier term (for reports and plots)."""
+    """How one literal (one visit of it) became a barrier term (for reports and plots).
+
+    ``tube`` is set when the reach leg is a tube along a planned path (then ``gamma`` is
+    the radius it ends with and ``t_shrink``/``t_star`` the motion's start and end).
+    """
 
     literal: Literal
     sources: tuple[str, ...]
@@ -110,6 +140,7 @@ class TermPlan:
     gamma0: float
     target: float
     needed_accel: float
+    tube: TubeTerm | None = None
 
 
 @dataclass(frozen=True)
@@ -132,9 +163,13 @@ class CompiledBarrier:
         vals = [
             t.eval(t.center, max(p.t_star, t.t_on))[0]
             for p, t in zip(self.plans, self.barrier.terms, strict=True)
-            if isinstance(t, BallTerm) and isinstance(p.literal, Ball)
+            if isinstance(t, BallTerm | TubeTerm) and isinstance(p.literal, Ball)
         ]
         return min(vals) if vals else None
+
+    def tubes(self) -> tuple[TubeTerm, ...]:
+        """The tube terms (reach legs along planned paths)."""
+        return tuple(t for t in self.barrier.terms if isinstance(t, TubeTerm))
 
     def check_floor(self, floor: float) -> None:
         """Refuse (InfeasibleSpecError) when b is below ``floor`` (m) at a required point."""
@@ -147,7 +182,7 @@ class CompiledBarrier:
 
 @dataclass
 class _Group:
-    """A :class:`Requirement` with windows resolved against the horizon (mutable while planning)."""
+    """One visit of a literal: the windows that belong together (mutable while planning)."""
 
     literal: Literal
     reach: list[Window] = field(default_factory=list)
@@ -155,16 +190,34 @@ class _Group:
     until_left_of: list[tuple[Literal, ...]] = field(default_factory=list)
 
 
-def _groups(fragment: Fragment, horizon: float) -> dict[Literal, _Group]:
-    return {
-        q.literal: _Group(
-            q.literal,
-            [(a, resolve_end(a, b, horizon), src) for a, b, src in q.reach],
-            [(a, resolve_end(a, b, horizon), src) for a, b, src in q.hold],
-            list(q.until_left_of),
-        )
-        for q in fragment.requirements
-    }
+def _visits(q: Requirement, horizon: float) -> list[_Group]:
+    """Split a literal's windows into visits: windows that overlap or touch form one visit.
+
+    The same stop required in two separate windows (a shuttle A, B, A) is two terms, each
+    active over its own windows only.
+    """
+    windows = sorted(
+        [(a, resolve_end(a, b, horizon), src, True) for a, b, src in q.reach]
+        + [(a, resolve_end(a, b, horizon), src, False) for a, b, src in q.hold],
+        key=lambda w: (w[0], w[1]),
+    )
+    out: list[_Group] = []
+    end = -math.inf
+    for a, b, src, is_reach in windows:
+        if not out or a > end + 1e-9:
+            out.append(_Group(q.literal))
+            end = b
+        else:
+            end = max(end, b)
+        (out[-1].reach if is_reach else out[-1].hold).append((a, b, src))
+    if not out:
+        out.append(_Group(q.literal))
+    out[0].until_left_of = list(q.until_left_of)
+    return out
+
+
+def _groups(fragment: Fragment, horizon: float) -> list[_Group]:
+    return [g for q in fragment.requirements for g in _visits(q, horizon)]
 
 
 # ------------------------------------------------------------------ synthesis
@@ -186,30 +239,37 @@ def compile_spec(
         For a subformula outside the fragment (named in the message).
     DeadlineError
         For a literal that must hold at t = 0 but does not at ``start``, or a deadline
-        needing more than ``accel_fraction`` of ``accel_limit``.
+        that neither the funnel nor a timed tube can meet (the message says how long the
+        leg needs and how long its window gives).
+    PathError
+        For a reach leg with no path that keeps the tube clear of the obstacles.
     """
     opts = options or SynthesisOptions()
     start = np.asarray(start, dtype=float)
     fragment = formula if isinstance(formula, Fragment) else analyse(formula)
     groups = _groups(fragment, horizon)
     order = sorted(
-        groups.values(),
-        key=lambda g: (min([a for a, _, _ in g.reach], default=0.0), _need(g)),
+        range(len(groups)),
+        key=lambda k: (min([a for a, _, _ in groups[k].reach], default=0.0), _need(groups[k])),
     )
-    plans: dict[Literal, TermPlan] = {}
+    plans: dict[int, TermPlan] = {}
     # pass 1: everything but the left sides of until
-    for g in order:
+    for k in order:
+        g = groups[k]
         if g.reach or g.hold:
-            plans[g.literal] = _plan(g, start, plans, opts, horizon)
+            plans[k] = _plan(g, start, plans, opts, horizon, groups)
     # pass 2: left sides of until hold from 0 until the right side is reached
-    for g in order:
+    for k in order:
+        g = groups[k]
         for right in g.until_left_of:
-            t_star = max(plans[lit].t_star for lit in right)
+            stars = [p.t_star for j, p in plans.items() if groups[j].literal in right and groups[j].reach]
+            t_star = max(stars) if stars else 0.0
             g.hold.append((0.0, t_star, f"left side of until (reached by t = {t_star:g} s)"))
         if g.until_left_of:
-            plans[g.literal] = _plan(g, start, plans, opts, horizon)
-    terms = [_term(p, opts) for p in plans.values()]
-    required = _required_points(plans, start)
+            plans[k] = _plan(g, start, plans, opts, horizon, groups)
+    ordered = [plans[k] for k in sorted(plans)]
+    terms = [_term(p, opts) for p in ordered]
+    required = _required_points(ordered, terms, start)
     eta = opts.sharpness or _choose_eta(terms, required, opts.gap_fraction)
     barrier = CompositeBarrier(terms, eta)
     slack = None
@@ -219,38 +279,47 @@ def compile_spec(
         slack = float(values[k])
         if opts.floor is not None and slack < opts.floor:
             raise InfeasibleSpecError(_conflict(barrier, required[k], slack, opts.floor))
-    return CompiledBarrier(barrier, tuple(plans.values()), slack, tuple(required))
+    return CompiledBarrier(barrier, tuple(ordered), slack, tuple(required))
 
 
-def _required_points(plans: dict[Literal, TermPlan], start: np.ndarray) -> list[RequiredPoint]:
-    """The start at t = 0 and every ball's centre over the time its term holds it (every 0.5 s)."""
+def _required_points(plans: list[TermPlan], terms: list, start: np.ndarray) -> list[RequiredPoint]:
+    """The start at t = 0, every ball's centre over the time its term holds it (every 0.5 s),
+    and every tube's centre while it moves (every 0.5 s)."""
     out = [RequiredPoint((float(start[0]), float(start[1]), float(start[2])), 0.0, "the start")]
-    for p in plans.values():
-        if not isinstance(p.literal, Ball) or not p.t_end > p.t_star:
+    for k, (p, term) in enumerate(zip(plans, terms, strict=True)):
+        if not isinstance(p.literal, Ball):
+            continue
+        if isinstance(term, TubeTerm):
+            t0 = max(term.timing.t0, term.t_on + term.fade_in)
+            t1 = term.timing.t1
+            if t1 > t0 and math.isfinite(t1):
+                for t in np.linspace(t0, t1, max(2, math.ceil((t1 - t0) / 0.5) + 1))[:-1]:
+                    c = term.reference(float(t))[0]
+                    out.append(RequiredPoint(c, float(t), f"{p.sources[0]} (tube)", k))
+        if not p.t_end > p.t_star:
             continue
         n = max(2, math.ceil((p.t_end - p.t_star) / 0.5) + 1)
         if not math.isfinite(p.t_end) or n > 10_000:
             continue  # a window far past any flight: nothing to check in it
         for t in np.linspace(p.t_star, p.t_end, n):
-            out.append(RequiredPoint(p.literal.center, float(t), p.sources[0]))
+            out.append(RequiredPoint(p.literal.center, float(t), p.sources[0], k))
     return out
 
 
 def _own_and_min(barrier: CompositeBarrier, q: RequiredPoint) -> tuple[float, float]:
-    """(value of the required ball's own term, smallest fully active term) at a required point."""
+    """(value of the required point's own term, smallest fully active term) at a required point."""
     own, low = math.inf, math.inf
-    for term in barrier.terms:
+    for k, term in enumerate(barrier.terms):
         if fade_weight(term, q.t)[0] < 1e-9:
             continue
         b = term.eval(q.point, q.t)[0]
         low = min(low, b)
-        if isinstance(term, BallTerm) and term.center == q.point:
+        if k == q.owner:
             own = min(own, b)
     return own, low
 
 
-def _choose_eta(terms: list[BallTerm | OutsideBallTerm | HalfSpaceTerm], required: list[RequiredPoint],
-                gap_fraction: float) -> float:  # fmt: skip
+def _choose_eta(terms: list, required: list[RequiredPoint], gap_fraction: float) -> float:
     """The smallest sharpness whose smooth-min gap is a small fraction of each hold's own value."""
     if not required:
         return 1.0
@@ -289,9 +358,7 @@ def _need(g: _Group) -> float:
     return min([a for a, _, _ in g.hold] + [b for _, b, _ in g.reach], default=math.inf)
 
 
-def _predicted_point(
-    plans: dict[Literal, TermPlan], t_on: float, start: np.ndarray
-) -> tuple[np.ndarray, float]:
+def _predicted_point(plans: dict[int, TermPlan], t_on: float, start: np.ndarray) -> tuple[np.ndarray, float]:
     """Where the payload is expected at ``t_on``: (centre of the ball it is held in, slack m)."""
     best = None
     for p in plans.values():
@@ -306,8 +373,31 @@ def _predicted_point(
     return np.asarray(best.literal.center), best.target
 
 
+def _active_over(g: _Group, t0: float, t1: float) -> bool:
+    """Whether any window of the group overlaps [t0, t1]."""
+    return any(a <= t1 and b >= t0 for a, b, _ in g.reach + g.hold)
+
+
+def _obstacles_and_walls(groups: list[_Group], t0: float, t1: float) -> tuple[list[Sphere], list[Wall]]:
+    spheres, walls = [], []
+    for g in groups:
+        lit = g.literal
+        if not _active_over(g, t0, t1):
+            continue
+        if isinstance(lit, OutsideBall):
+            spheres.append(Sphere(lit.center, lit.radius, lit.text))
+        elif isinstance(lit, HalfSpace) and g.hold and not g.reach:
+            walls.append(Wall(lit.normal, lit.offset, lit.text))
+    return spheres, walls
+
+
 def _plan(
-    g: _Group, start: np.ndarray, plans: dict[Literal, TermPlan], opts: SynthesisOptions, horizon: float
+    g: _Group,
+    start: np.ndarray,
+    plans: dict[int, TermPlan],
+    opts: SynthesisOptions,
+    horizon: float,
+    groups: list[_Group],
 ) -> TermPlan:
     lit = g.literal
     sources = tuple(dict.fromkeys(s for _, _, s in g.reach + g.hold))
@@ -320,7 +410,7 @@ def _plan(
         # must hold from activation: the predicate itself, checked at the predicted point
         if lit.value(point) - slack <= 0 and need <= 1e-9:
             raise DeadlineError(
-                f"'{sources[0]}' requires {lit.text} from t = 0, but the start {tuple(np.round(start, 3))} "
+                f"'{sources[0]}' requires {lit.text} from t = 0, but the start {_point(start)} "
                 f"violates it"
             )
         exact = Constant(lit.bound)
@@ -334,28 +424,115 @@ def _plan(
     else:
         target = lit.offset - opts.halfspace_margin
         gamma0 = float(np.dot(lit.normal, point)) + slack + opts.gamma_margin
+    funnel_error: DeadlineError | None = None
     if gamma0 <= target:
         gamma: TemporalFunction = Constant(target)
         needed = 0.0
     else:
+        needed = math.inf
         if t_star <= t_shrink + 1e-9:
-            raise DeadlineError(
+            funnel_error = DeadlineError(
                 f"'{sources[0]}': {lit.text} must hold by t = {need:g} s but its term only "
                 f"activates at t = {t_shrink:g} s"
             )
-        gamma = SmoothStep(gamma0, target, t_shrink, t_star)
-        span = t_star - t_shrink  # may be ~1e308 for a window far past the mission: no ** overflow
-        needed = SMOOTHSTEP_MAX_ACCEL * (gamma0 - target) / span / span
-        if opts.accel_limit is not None and needed > opts.accel_fraction * opts.accel_limit:
-            raise DeadlineError(
-                f"'{sources[0]}': reaching {lit.text} from about {gamma0 - opts.gamma_margin:.1f} m away "
-                f"between t = {t_shrink:g} s and t = {t_star:g} s needs {needed:.2f} m/s^2, more than "
-                f"{opts.accel_fraction:.0%} of the acceleration limit {opts.accel_limit:.2f} m/s^2"
-            )
+            gamma = Constant(target)
+        else:
+            gamma = SmoothStep(gamma0, target, t_shrink, t_star)
+            span = t_star - t_shrink  # may be ~1e308 for a window far past the mission: no ** overflow
+            needed = SMOOTHSTEP_MAX_ACCEL * (gamma0 - target) / span / span
+            if opts.accel_limit is not None and needed > opts.accel_fraction * opts.accel_limit:
+                funnel_error = DeadlineError(
+                    f"'{sources[0]}': reaching {lit.text} from about {gamma0 - opts.gamma_margin:.1f} m away "
+                    f"between t = {t_shrink:g} s and t = {t_star:g} s needs {needed:.2f} m/s^2, more than "
+                    f"{opts.accel_fraction:.0%} of the acceleration limit {opts.accel_limit:.2f} m/s^2"
+                )
+    if isinstance(lit, Ball) and opts.tubes and gamma0 > target:
+        spheres, walls = _obstacles_and_walls(groups, t_on, need)
+        reach = target + opts.tube_margin + opts.clearance
+        blocked = [s for s in spheres if segment_clearance(point, lit.center, s) < reach]
+        if blocked or funnel_error is not None:
+            tube = _tube(g, lit, sources, point, slack, target, t_on, need, t_end, spheres, walls, opts)
+            t0, t1 = tube.timing.t0, tube.timing.t1
+            return TermPlan(lit, sources, t_on, t0, t1, min(t_end, horizon), Constant(target),
+                            tube.radius_start, target, tube_peak_accel(tube), tube)  # fmt: skip
+    if funnel_error is not None:
+        raise funnel_error
     return TermPlan(lit, sources, t_on, t_shrink, t_star, min(t_end, horizon), gamma, gamma0, target, needed)
 
 
-def _term(p: TermPlan, opts: SynthesisOptions) -> BallTerm | OutsideBallTerm | HalfSpaceTerm:
+def tube_peak_accel(tube: TubeTerm, step: float = 0.05) -> float:
+    """Largest |c''| of a tube's centre over its motion, m/s^2."""
+    t0, t1 = tube.timing.t0, tube.timing.t1
+    n = max(2, math.ceil((t1 - t0) / step) + 1)
+    best = 0.0
+    for t in np.linspace(t0, t1, n):
+        a = tube.reference(float(t))[2]
+        best = max(best, math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]))
+    return best
+
+
+def _tube(
+    g: _Group,
+    lit: Ball,
+    sources: tuple[str, ...],
+    point: np.ndarray,
+    slack: float,
+    target: float,
+    t_on: float,
+    need: float,
+    t_end: float,
+    spheres: list[Sphere],
+    walls: list[Wall],
+    opts: SynthesisOptions,
+) -> TubeTerm:
+    """A tube from ``point`` to the ball's centre along a planned path, timed to arrive by ``need``."""
+    g0 = slack + opts.tube_margin
+    goal = np.asarray(lit.center, dtype=float)
+    where = f"'{sources[0]}'"
+    leg = plan_leg(point, goal, spheres, walls, lambda s: g0 + (target - g0) * s, opts.clearance, where)
+    path = leg.path
+    length = path.length
+    # b >= 0 at arrival already puts the payload within r* = R / 2 of the stop: a short lead
+    lead = min(opts.lead_time, 0.1 * max(need - t_on, 0.0))
+    t_arrive = need - lead
+    window = t_arrive - t_on
+    box = opts.accel_limit if opts.accel_limit is not None else opts.fallback_accel
+    curv = path.max_curvature()
+    around = "" if leg.straight else f" around '{spheres[leg.nearest].text}'" if leg.nearest >= 0 else ""
+    for share in (opts.tube_accel_fraction, opts.accel_fraction):
+        a_lim = share * box
+        # lateral acceleration kappa v^2 within the same budget (it peaks where s'' ~ 0)
+        v_lim = opts.max_speed if curv <= 1e-9 else min(opts.max_speed, math.sqrt(a_lim / curv))
+        t_min = minimum_time(length, v_lim, a_lim, JERK_RATE * a_lim)
+        if t_min <= window:
+            break
+    if t_min > window + 1e-9:
+        raise DeadlineError(
+            f"'{sources[0]}': the leg from {_point(point)} to {lit.text}{around} is "
+            f"{length:.1f} m long; at v <= {v_lim:.2f} m/s and a <= {a_lim:.2f} m/s^2 it needs "
+            f"{t_min:.1f} s, the window gives {max(window, 0.0):.1f} s (t = {t_on:g} to {t_arrive:g} s)"
+        )
+    delay = min(opts.fade, 0.5 * (window - t_min)) if t_on > 0 else 0.0
+    timing = rest_to_rest(length, t_on + delay, v_lim, a_lim, JERK_RATE * a_lim, duration=window - delay)
+    t_off = t_end if opts.deactivate else math.inf
+    return TubeTerm(
+        path=path,
+        timing=timing,
+        radius_start=g0,
+        radius_end=target,
+        center=lit.center,
+        eps=opts.eps_fraction * target,
+        label=lit.text,
+        t_on=t_on,
+        t_off=t_off,
+        fade_in=opts.fade if t_on > 0 else 0.0,
+        fade_out=opts.fade,
+    )
+
+
+def _term(p: TermPlan, opts: SynthesisOptions) -> BallTerm | OutsideBallTerm | HalfSpaceTerm | TubeTerm:
+    if p.tube is not None:
+        return p.tube
     fade_in = opts.fade if p.t_on > 0 else 0.0
     t_off = p.t_end if opts.deactivate else math.inf
     lit = p.literal

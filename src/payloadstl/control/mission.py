@@ -116,9 +116,9 @@ class MissionController:
         if reset_allocation is not None:
             reset_allocation()
 
-    def nominal_accel(self, state: PayloadState, dominant: int) -> tuple[float, float, float]:
-        """v_nom (world, m/s^2) for the current state."""
-        return self._nominal(self.nominal, state, self.barrier, dominant)
+    def nominal_accel(self, state: PayloadState, dominant: int, t: float = 0.0) -> tuple[float, float, float]:
+        """v_nom (world, m/s^2) for the current state at time t (s)."""
+        return self._nominal(self.nominal, state, self.barrier, dominant, t)
 
     def step(self, t: float, state: PayloadState) -> tuple[UAVCommand, ControlRecord, QPResult]:
         """Barrier, QP and allocation at time ``t`` (s) for the estimated ``state``.
@@ -152,7 +152,7 @@ class MissionController:
             push = min(self.nominal.max_accel, 4.0 * self.nominal.kp * -bv.b) / gn if gn > 0 else 0.0
             v_nom = (push * gx - kd * vel[0], push * gy - kd * vel[1], push * gz - kd * vel[2])
         else:
-            v_nom = self.nominal_accel(state, bv.dominant)
+            v_nom = self.nominal_accel(state, bv.dominant, t)
             if self._obstacles and self.nominal.kind != "zero":
                 active = [(o.center, o.radius) for o in self._obstacles if fade_weight(o, t)[0] > 0.0]
                 if active:

@@ -7,7 +7,9 @@ registered in :data:`NOMINALS` under the name a scenario writes in
 - ``"zero"``: ``v_nom = 0``, the paper's cost ``v^T Q v``;
 - ``"damped"``: ``v_nom = -kd r'``;
 - ``"pd"``: ``kp (c - r) - kd r'`` toward the centre ``c`` of the dominant active
-  waypoint term (damped when there is none), the pull capped at ``max_accel``.
+  waypoint term (damped when there is none), the pull capped at ``max_accel``; for a tube
+  (a centre moving along a timed path) ``c'' + kp (c - r) + kd (c' - r')``, which tracks
+  the moving centre with its exact velocity and acceleration as feed-forward.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from payloadstl.barriers.compose import CompositeBarrier
-from payloadstl.barriers.terms import BallTerm
+from payloadstl.barriers.terms import BallTerm, TubeTerm
 from payloadstl.errors import ScenarioError
 from payloadstl.model.payload import PayloadState
 from payloadstl.registry import Registry
@@ -39,31 +41,43 @@ class NominalOptions:
             raise ScenarioError(f"controller.nominal must be {NOMINALS.describe()}, got {self.kind!r}")
 
 
-NominalFn = Callable[[NominalOptions, PayloadState, CompositeBarrier, int], Vec3]
+#: ``(options, state, barrier, dominant term index, t) -> v_nom`` (t in s)
+NominalFn = Callable[[NominalOptions, PayloadState, CompositeBarrier, int, float], Vec3]
 
 #: Nominal controllers by name.
 NOMINALS: Registry[NominalFn] = Registry("nominal")
 
 
-def zero_nominal(n: NominalOptions, state: PayloadState, barrier: CompositeBarrier, dominant: int) -> Vec3:
+def zero_nominal(
+    n: NominalOptions, state: PayloadState, barrier: CompositeBarrier, dominant: int, t: float = 0.0
+) -> Vec3:
     """v_nom = 0 (the paper's cost)."""
     return (0.0, 0.0, 0.0)
 
 
-def damped_nominal(n: NominalOptions, state: PayloadState, barrier: CompositeBarrier, dominant: int) -> Vec3:
+def damped_nominal(
+    n: NominalOptions, state: PayloadState, barrier: CompositeBarrier, dominant: int, t: float = 0.0
+) -> Vec3:
     """v_nom = -kd r' (a damper)."""
     vx, vy, vz = state.velocity.tolist()
     return (-n.kd * vx, -n.kd * vy, -n.kd * vz)
 
 
-def pd_nominal(n: NominalOptions, state: PayloadState, barrier: CompositeBarrier, dominant: int) -> Vec3:
-    """PD toward the dominant waypoint's centre, the pull capped at ``max_accel``."""
-    damp = damped_nominal(n, state, barrier, dominant)
+def pd_nominal(
+    n: NominalOptions, state: PayloadState, barrier: CompositeBarrier, dominant: int, t: float = 0.0
+) -> Vec3:
+    """PD toward the dominant waypoint's centre (a tube's moving centre), the pull capped at ``max_accel``."""
     term = barrier.terms[dominant] if dominant >= 0 else None
-    if not isinstance(term, BallTerm):
-        return damp
+    if isinstance(term, TubeTerm):
+        (cx, cy, cz), (dx, dy, dz), (ax, ay, az) = term.reference(t)
+        vx, vy, vz = state.velocity.tolist()
+        damp = (ax + n.kd * (dx - vx), ay + n.kd * (dy - vy), az + n.kd * (dz - vz))
+    elif isinstance(term, BallTerm):
+        damp = damped_nominal(n, state, barrier, dominant)
+        cx, cy, cz = term.center
+    else:
+        return damped_nominal(n, state, barrier, dominant)
     rx, ry, rz = state.position.tolist()
-    cx, cy, cz = term.center
     px, py, pz = n.kp * (cx - rx), n.kp * (cy - ry), n.kp * (cz - rz)
     norm = math.sqrt(px * px + py * py + pz * pz)
     if norm > n.max_accel:
