@@ -19,9 +19,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from payloadstl.barriers.explicit import explicit_barrier
+from payloadstl.barriers.fragment import OutsideBall
 from payloadstl.barriers.synthesis import CompiledBarrier, TermPlan, compile_spec
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.command import UAVCommand
+from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow, capability
 from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, acceleration_limit
 from payloadstl.control.mission import MissionController
 from payloadstl.errors import PayloadSTLError, ScenarioError
@@ -37,6 +39,7 @@ TRACE_COLUMNS = (
     "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw",
     "b", "psi1", "qp_status", "slack", "ax_cmd", "ay_cmd", "az_cmd", "solve_us", "step_us", "b_active",
     "v_scale", "recovery", "dist_x", "dist_y", "dist_z",
+    "at_rate", "at_cone", "at_thrust", "safety_slack", "lean", "observer_frozen",
 )  # fmt: skip
 
 #: Columns of the estimate (when the backend has sensors), after the per-UAV ones.
@@ -179,12 +182,28 @@ def flight_accel_limit(sc: Scenario) -> float:
     return acceleration_limit(total_thrust, params.total_mass, params.gravity, sc.controller.authority)
 
 
+def reach_accel_limit(sc: Scenario, accel_limit: float) -> float:
+    """The acceleration the synthesis may plan with (m/s^2): the box, and with the force QP
+    no more than the UAVs can give the level payload sideways (:func:`capability`)."""
+    c = sc.controller
+    if not (c.graceful and c.qp == "force") or c.tilt_time > 0:
+        return accel_limit
+    params = sc.params
+    share = params.total_mass * params.gravity / params.n_uavs
+    cap = capability(PayloadModel(params), force_limits_of(sc, share))
+    return min(accel_limit, cap.any_direction)
+
+
 def build_barrier(sc: Scenario, accel_limit: float) -> CompiledBarrier:
-    """The mission barrier: synthesised from the spec, or the scenario's explicit terms."""
+    """The mission barrier: synthesised from the spec, or the scenario's explicit terms.
+
+    Deadlines are checked, and tubes timed, against :func:`reach_accel_limit`.
+    """
     if sc.gamma.mode == "explicit":
         return CompiledBarrier(explicit_barrier(sc.gamma.terms), ())
     target = sc.fragment if sc.fragment is not None else sc.formula  # the latter raises the reason
-    return compile_spec(target, np.asarray(sc.initial.position), sc.duration, sc.gamma.synthesis(accel_limit))
+    limit = reach_accel_limit(sc, accel_limit)
+    return compile_spec(target, np.asarray(sc.initial.position), sc.duration, sc.gamma.synthesis(limit))
 
 
 #: With a relative margin, the floor delta / (k1 k2) is at most this share of the smallest peak of b.
@@ -207,6 +226,58 @@ def controller_options(sc: Scenario, compiled: CompiledBarrier) -> HOCBFOptions:
     return opts
 
 
+#: The envelope (implicit safety rows) lies this far beyond everything the mission names, m.
+ENVELOPE_MARGIN = 10.0
+#: The ground row keeps the payload's centre at least this high when the mission allows, m.
+GROUND_CLEARANCE = 0.3
+
+
+def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
+    """The implicit half-spaces every flight keeps (docs/controller.md, "Implicit safety").
+
+    The ground: the payload's centre above ``min(0.3 m, start - 0.1 m, every stop's
+    centre - r* - 0.1 m)`` (so a landing's touchdown, a stop reaching below 0.3 m, is
+    allowed); an envelope: an axis-aligned box 10 m beyond the start, every stop and
+    obstacle and the spec's own walls.
+    """
+    start = np.asarray(sc.initial.position, dtype=float)
+    points, lows = [start], [float(start[2]) - 0.1]
+    if sc.fragment is not None:
+        frac = sc.gamma.radius_fraction
+        for ball in sc.fragment.waypoints():
+            c = np.asarray(ball.center)
+            points += [c - ball.radius, c + ball.radius]
+            lows.append(float(c[2]) - frac * ball.radius - 0.1)
+        for q in sc.fragment.requirements:
+            if isinstance(q.literal, OutsideBall):
+                c = np.asarray(q.literal.center)
+                points += [c - q.literal.radius, c + q.literal.radius]
+    for term in sc.gamma.terms if sc.gamma.mode == "explicit" else ():
+        points.append(np.asarray(term.center))
+    pts = np.array(points)
+    lo, hi = pts.min(axis=0) - ENVELOPE_MARGIN, pts.max(axis=0) + ENVELOPE_MARGIN
+    for h in sc.fragment.safe_halfspaces() if sc.fragment is not None else ():
+        n = np.asarray(h.normal)
+        axis = int(np.argmax(np.abs(n)))
+        if abs(n[axis]) > 1 - 1e-9:  # an axis-aligned wall: the envelope lies beyond it
+            bound = h.offset / n[axis]
+            if n[axis] > 0:
+                hi[axis] = max(hi[axis], bound + ENVELOPE_MARGIN)
+            else:
+                lo[axis] = min(lo[axis], bound - ENVELOPE_MARGIN)
+    ground = min(GROUND_CLEARANCE, *lows)
+    rows = [SafetyRow((0.0, 0.0, -1.0), -ground, f"ground: z >= {ground:.2f} m")]
+    for axis, name in enumerate("xyz"):
+        e = [0.0, 0.0, 0.0]
+        e[axis] = 1.0
+        rows.append(SafetyRow((e[0], e[1], e[2]), float(hi[axis]), f"envelope: {name} <= {hi[axis]:.1f} m"))
+        if axis < 2:
+            e[axis] = -1.0
+            text = f"envelope: {name} >= {lo[axis]:.1f} m"
+            rows.append(SafetyRow((e[0], e[1], e[2]), float(-lo[axis]), text))
+    return tuple(rows)
+
+
 def scene_of(sc: Scenario) -> tuple[SceneObject, ...]:
     """Scene decor: the spec's waypoints (a hub when low, else a mailbox); none outside the fragment."""
     if sc.fragment is None:
@@ -215,6 +286,25 @@ def scene_of(sc: Scenario) -> tuple[SceneObject, ...]:
         SceneObject(b.center, b.radius, "hub" if b.center[2] <= 1.5 else "mailbox")
         for b in sc.fragment.waypoints()
     )
+
+
+def force_limits_of(sc: Scenario, share: float) -> ForceLimits:
+    """The UAVs' limits of a scenario; ``share`` is each UAV's hover force, N."""
+    c = sc.controller
+    return ForceLimits(
+        min_lift=c.min_lift * share,
+        max_force=tuple(c.uav_authority * u.max_thrust for u in sc.params.uavs),
+        max_tilt=math.radians(c.max_tilt),
+        max_rate=c.max_force_rate,
+        max_turn=c.max_force_turn,
+    )
+
+
+def force_qp_of(sc: Scenario, model: PayloadModel, hocbf: HOCBFOptions, share: float) -> ForceQP:
+    """The force QP of a scenario: its UAVs' limits and the implicit safety rows."""
+    c = sc.controller
+    rows = safety_rows(sc) if c.safety_rows else ()
+    return ForceQP(model, hocbf, force_limits_of(sc, share), rows, dt=1.0 / c.rate_hz)
 
 
 def backend_for(sc: Scenario, name: str | None = None) -> Backend:
@@ -262,6 +352,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
     allocation = make_allocation(
         model, c.allocation, yaw_ref=yaw0, kp=c.attitude_kp, kd=c.attitude_kd,
         lean_time=c.lean_time if c.graceful else 0.0, max_lean=math.radians(c.max_lean),
+        tilt_time=c.tilt_time if c.graceful and c.qp == "force" else 0.0,
     )  # fmt: skip
     controller = MissionController(
         compiled.barrier,
@@ -275,6 +366,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
         else None,
         limits=sc.controller.command_limits(),
         min_lift=sc.controller.min_lift * share,
+        force_qp=force_qp_of(sc, model, hocbf, share) if c.graceful and c.qp == "force" else None,
     )
     state0 = PayloadState.hover(params, sc.initial.position, yaw=yaw0)
     obs = backend.reset(state0, seed=sc.seed)
@@ -310,7 +402,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
                         f"diverged at t = {t:.2f} s: the estimate is not finite",
                     )
                     break
-            cmd, rec, _ = controller.step(t, est)
+            cmd, rec, _ = controller.step(t, est, obs.contact)
             roll, pitch, yaw = truth.euler
             p, v = truth.position, truth.velocity
             active = math.isfinite(rec.b)
@@ -320,6 +412,9 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
                 rec.slack if math.isfinite(rec.slack) else 0.0,
                 rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us, 1.0 if active else 0.0,
                 rec.v_scale, 1.0 if rec.recovery else 0.0, rec.d_hat[0], rec.d_hat[1], rec.d_hat[2],
+                rec.at_rate, rec.at_cone, rec.at_thrust,
+                rec.safety_slack if math.isfinite(rec.safety_slack) else 0.0, rec.lean,
+                1.0 if rec.frozen else 0.0,
             ])  # fmt: skip
             thrusts.append(obs.rotor_thrusts.sum(axis=1))
             if est_row:

@@ -26,7 +26,7 @@ def _curve() -> GeometricPath:
 def _tube(eps: float = 0.2) -> TubeTerm:
     path = _curve()
     timing = rest_to_rest(path.length, 2.0, 2.0, 1.5, 3.0, duration=8.0)
-    return TubeTerm(path, timing, 1.2, 0.4, tuple(path.eval(path.length)[0]), eps, "tube", t_on=1.0)
+    return TubeTerm(path, timing, 1.2, 0.4, tuple(path.eval(path.length)[0]), 0.7, 0.3, eps, "tube", t_on=1.0)
 
 
 def test_profile_is_rest_to_rest_and_c2():

@@ -9,7 +9,7 @@ shortens it with OMPL's path simplifier, rounds its corners with a C^2 cubic spl
 (scipy's ``CubicSpline``, chord-length parameter u) through points a corner length
 before and after each vertex (the longest of 2, 1, 0.5, 0.25, 0.1 m whose curve keeps the
 clearance, checked every 5 cm), and keeps the quickest of a few seeds (length plus a cost
-of its sharpest bend). The planner inflates the clearance by 0.5 m away from the ends so
+of its sharpest bend). The planner inflates the clearance by 0.25 m away from the ends so
 that rounding has room.
 
 :class:`GeometricPath` is the result as a frozen, picklable piecewise cubic
@@ -240,7 +240,7 @@ def plan_leg(
     """
     a, b = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
     length = float(np.linalg.norm(b - a))
-    full = max(radius(0.0), radius(1.0)) + need
+    full = max(radius(0.0), radius(0.5), radius(1.0)) + need
 
     def required(p: np.ndarray, progress: float) -> float:
         # what the tube needs here; near an end at most what the end point itself has
@@ -297,7 +297,7 @@ def plan_leg(
 
     best: LegPlan | None = None
     best_cost = math.inf
-    for spare in (0.5, 0.0):
+    for spare in (0.25, 0.0):
         for seed in range(1, seeds + 1):
             poly = _ompl_path(a, b, validity(spare), lo, hi, seed, time_limit)
             if poly is None:

@@ -43,7 +43,7 @@ from payloadstl.barriers.fragment import (
 )
 from payloadstl.barriers.path import Sphere, Wall, plan_leg, segment_clearance
 from payloadstl.barriers.temporal import SMOOTHSTEP_MAX_ACCEL, Constant, SmoothStep, TemporalFunction
-from payloadstl.barriers.terms import BallTerm, HalfSpaceTerm, OutsideBallTerm, TubeTerm
+from payloadstl.barriers.terms import BallTerm, HalfSpaceTerm, OutsideBallTerm, TubeTerm, tube_radius
 from payloadstl.barriers.timing import minimum_time, rest_to_rest
 from payloadstl.errors import SpecError
 from payloadstl.stl.syntax import Formula
@@ -85,12 +85,16 @@ class SynthesisOptions:
     #: deadline the funnel cannot meet, becomes a ball moving along a planned, timed path
     tubes: bool = True
     tube_margin: float = 0.5  # tube radius at the start: the previous stop's r* plus this, m
+    tube_radius: float = 0.5  # tube radius between its first and last quarter (at least r*), m
     clearance: float = 0.3  # the tube keeps this far from every obstacle, m
     tube_accel_fraction: float = 0.5  # share of accel_limit the tube centre may use (then 0.8)
     max_speed: float = 3.0  # cap on the tube centre's speed, m/s
     #: acceleration box used for tubes when accel_limit is None (deadline checks off), m/s^2
     fallback_accel: float = 2.0
 
+
+#: Share of a tube's path over which its radius shrinks from the start, and to the end.
+TUBE_SHRINK = 0.25
 
 #: Jerk limit of a tube's time law per unit of its acceleration limit, 1/s (full tilt in 0.25 s).
 JERK_RATE = 4.0
@@ -487,9 +491,14 @@ def _tube(
 ) -> TubeTerm:
     """A tube from ``point`` to the ball's centre along a planned path, timed to arrive by ``need``."""
     g0 = slack + opts.tube_margin
+    cruise = max(target, min(opts.tube_radius, g0))
     goal = np.asarray(lit.center, dtype=float)
     where = f"'{sources[0]}'"
-    leg = plan_leg(point, goal, spheres, walls, lambda s: g0 + (target - g0) * s, opts.clearance, where)
+
+    def radius(x: float) -> float:
+        return tube_radius(x, g0, cruise, target, TUBE_SHRINK)[0]
+
+    leg = plan_leg(point, goal, spheres, walls, radius, opts.clearance, where)
     path = leg.path
     length = path.length
     # b >= 0 at arrival already puts the payload within r* = R / 2 of the stop: a short lead
@@ -521,6 +530,8 @@ def _tube(
         radius_start=g0,
         radius_end=target,
         center=lit.center,
+        radius_cruise=cruise,
+        shrink=TUBE_SHRINK,
         eps=opts.eps_fraction * target,
         label=lit.text,
         t_on=t_on,

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
 from payloadstl.barriers.path import GeometricPath
-from payloadstl.barriers.temporal import TemporalFunction, temporal_to_dict
+from payloadstl.barriers.temporal import TemporalFunction, smoothstep, temporal_to_dict
 from payloadstl.barriers.timing import JerkProfile
 
 #: Distances below this are treated as this (NaN guard at a ball centre only).
@@ -194,6 +194,22 @@ class HalfSpaceTerm:
         }
 
 
+def tube_radius(x: float, start: float, cruise: float, end: float, shrink: float) -> tuple[float, float, float]:
+    """A tube's radius and its first two derivatives in the progress x in [0, 1] (m, m, m).
+
+    ``start -> cruise`` over ``[0, shrink]``, ``cruise -> end`` over ``[1 - shrink, 1]``,
+    each along the quintic smoothstep; ``shrink <= 0.5``.
+    """
+    a, da, dda = smoothstep(x / shrink)
+    b, db, ddb = smoothstep((x - 1.0 + shrink) / shrink)
+    k = 1.0 / shrink
+    return (
+        start + (cruise - start) * a + (end - cruise) * b,
+        ((cruise - start) * da + (end - cruise) * db) * k,
+        ((cruise - start) * dda + (end - cruise) * ddb) * k * k,
+    )
+
+
 @dataclass(frozen=True)
 class TubeTerm:
     """``b = Gamma(t) - sqrt(||r - c(t)||^2 + eps^2)``: a ball whose centre moves along a timed path.
@@ -214,6 +230,8 @@ class TubeTerm:
     radius_start: float
     radius_end: float
     center: tuple[float, float, float]  # the stop: the path's end
+    radius_cruise: float = math.nan  # nan: the mean of the start and end radii
+    shrink: float = 0.25
     eps: float = 0.0
     label: str = ""
     t_on: float = 0.0
@@ -233,14 +251,20 @@ class TubeTerm:
             (puu[0] * sd2 + pu[0] * sdd, puu[1] * sd2 + pu[1] * sdd, puu[2] * sd2 + pu[2] * sdd),
         )
 
+    def cruise(self) -> float:
+        """The radius between the two shrinks, m."""
+        c = self.radius_cruise
+        return 0.5 * (self.radius_start + self.radius_end) if math.isnan(c) else c
+
     def radius(self, t: float) -> tuple[float, float, float]:
         """``(Gamma, Gamma', Gamma'')`` at time t: m, m/s, m/s^2."""
         length = self.timing.length
         if length <= 0.0:
             return self.radius_end, 0.0, 0.0
         s, sd, sdd = self.timing.eval(t)
-        k = (self.radius_end - self.radius_start) / length
-        return self.radius_start + k * s, k * sd, k * sdd
+        g, gx, gxx = tube_radius(s / length, self.radius_start, self.cruise(), self.radius_end, self.shrink)
+        # chain rule with x = s / L
+        return g, gx * sd / length, (gxx * sd * sd / length + gx * sdd) / length
 
     def eval(self, r: Vec3, t: float) -> TermValue:
         (cx, cy, cz), (vx, vy, vz), (ax, ay, az) = self.reference(t)
@@ -285,6 +309,7 @@ class TubeTerm:
             "center": list(self.center),
             "start": list(self.path.eval(0.0)[0]),
             "radius_start": self.radius_start,
+            "radius_cruise": self.cruise(),
             "radius_end": self.radius_end,
             "length": self.path.length,
             "moves": [self.timing.t0, self.timing.t1],

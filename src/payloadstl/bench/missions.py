@@ -170,8 +170,11 @@ def random_mission(rng: random.Random, index: int, seed: int = 0) -> MissionDraw
     return MissionDraw(name, text, placed)
 
 
-def fly_mission(draw: MissionDraw, backend: str, folder: str) -> MissionOutcome:
-    """Fly one mission (scenario file written into ``folder``) and classify its end."""
+def fly_mission(draw: MissionDraw, backend: str, folder: str, overrides: tuple[str, ...] = ()) -> MissionOutcome:
+    """Fly one mission (scenario file written into ``folder``) and classify its end.
+
+    ``overrides`` are ``section.key=value`` settings applied to every mission (as ``--set``).
+    """
     from payloadstl.errors import PayloadSTLError
     from payloadstl.flight import FlightStatus, fly
     from payloadstl.report.summary import summarise
@@ -181,7 +184,7 @@ def fly_mission(draw: MissionDraw, backend: str, folder: str) -> MissionOutcome:
     path = Path(folder) / f"{draw.name}.toml"
     path.write_text(draw.text, encoding="utf-8")
     try:
-        sc = load_scenario(str(path), [f"backend.name={backend}"])
+        sc = load_scenario(str(path), [f"backend.name={backend}", *overrides])
         flight = fly(sc)
     except PayloadSTLError as exc:
         return MissionOutcome(draw.name, "refused", math.nan, str(exc).splitlines()[0][:300], draw.obstacles,
@@ -198,10 +201,10 @@ def fly_mission(draw: MissionDraw, backend: str, folder: str) -> MissionOutcome:
     return MissionOutcome(draw.name, outcome, rho, why, draw.obstacles, time.perf_counter() - t0)
 
 
-def _fly_index(args: tuple[int, int, str, str]) -> MissionOutcome:
-    index, seed, backend, folder = args
+def _fly_index(args: tuple[int, int, str, str, tuple[str, ...]]) -> MissionOutcome:
+    index, seed, backend, folder, overrides = args
     rng = random.Random(f"{seed}-{index}")
-    return fly_mission(random_mission(rng, index, seed), backend, folder)
+    return fly_mission(random_mission(rng, index, seed), backend, folder, overrides)
 
 
 @dataclass(frozen=True)
@@ -254,7 +257,12 @@ class MissionsResult:
 
 
 def run_missions(
-    count: int = 200, seed: int = 0, backend: str = "analytic", workers: int = 1, keep: str | None = None
+    count: int = 200,
+    seed: int = 0,
+    backend: str = "analytic",
+    workers: int = 1,
+    keep: str | None = None,
+    overrides: tuple[str, ...] = (),
 ) -> MissionsResult:
     """Generate ``count`` missions from ``seed``, fly them on ``backend`` and count the outcomes.
 
@@ -263,7 +271,7 @@ def run_missions(
     """
     t0 = time.perf_counter()
     folder = tempfile.mkdtemp(prefix="payloadstl-missions-")
-    jobs = [(i, seed, backend, folder) for i in range(count)]
+    jobs = [(i, seed, backend, folder, tuple(overrides)) for i in range(count)]
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             outcomes = list(pool.map(_fly_index, jobs))

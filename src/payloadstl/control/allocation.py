@@ -74,6 +74,9 @@ class AttitudeGains:
     kd: float = 4.0
     lean_time: float = 0.0
     max_lean: float = math.radians(20.0)  # controller.max_lean (deg) in scenarios
+    #: time constant (s, 0: off) of the reference's tilt toward the direction of the UAVs'
+    #: total force (see :meth:`SixDofAllocation.follow`)
+    tilt_time: float = 0.0
 
 
 class SixDofAllocation:
@@ -115,8 +118,45 @@ class SixDofAllocation:
 
     def reset(self) -> None:
         """Back to the level reference (start of a flight)."""
-        self.lean = (0.0, 0.0)  # world tilt of the reference about x and y, rad
+        self.lean = (0.0, 0.0)  # world tilt of the reference about x and y, rad (total)
+        self._adaptive = (0.0, 0.0)  # the part that leans against unmodelled torques
+        self._tilt = (0.0, 0.0)  # the part that follows the force direction
         self._set_reference(self.level)
+
+    def follow(self, accel: tuple[float, float, float], dt: float) -> None:
+        """Tilt the reference toward the direction of the UAVs' total force.
+
+        The UAV forces act along the rods, above the composite CoM: their horizontal part
+        has a lever arm, so accelerating a level payload sideways needs a thrust
+        differential (about 6.6 N m per m/s^2 for 4.7 kg on the paper's 3.2 m rods, more
+        than a 0.5 m spread of UAVs can give near their limits). Tilted so that its z axis
+        lies along the total force ``m_T (a - g)``, the system accelerates with equal forces
+        along the rods and no torque, as a quadrotor does. ``accel`` is the payload
+        acceleration the forces give without the disturbance (world, m/s^2); the tilt
+        follows it with time constant ``tilt_time`` and is capped, with the lean, at
+        ``max_lean``. No-op with ``tilt_time = 0``.
+        """
+        if self.gains.tilt_time <= 0.0 or dt <= 0.0:
+            return
+        g = self.model.params.gravity
+        nx, ny, nz = accel[0], accel[1], accel[2] + g
+        sin_t = math.hypot(nx, ny)
+        if sin_t > 1e-12 and nz > 0.0:
+            angle = math.atan2(sin_t, nz)
+            wx, wy = -ny / sin_t * angle, nx / sin_t * angle  # axis e_z x n, times the angle
+        else:
+            wx = wy = 0.0
+        k = min(1.0, dt / self.gains.tilt_time)
+        self._tilt = (self._tilt[0] + k * (wx - self._tilt[0]), self._tilt[1] + k * (wy - self._tilt[1]))
+        self._combine()
+
+    def _combine(self) -> None:
+        lx, ly = self._adaptive[0] + self._tilt[0], self._adaptive[1] + self._tilt[1]
+        n = math.hypot(lx, ly)
+        if n > self.gains.max_lean:
+            lx, ly = lx * self.gains.max_lean / n, ly * self.gains.max_lean / n
+        self.lean = (lx, ly)
+        self._set_reference(rotation_vector_to_matrix((lx, ly, 0.0)) @ self.level)
 
     def _set_reference(self, r_ref: np.ndarray) -> None:
         self.r_ref = r_ref
@@ -142,13 +182,13 @@ class SixDofAllocation:
             tbx += y * along
             tby -= x * along
         k = dt / (self._lean_stiffness * self.gains.lean_time)
-        lx = self.lean[0] - k * (r00 * tbx + r01 * tby)  # world x, y of the body torque
-        ly = self.lean[1] - k * (r10 * tbx + r11 * tby)
+        lx = self._adaptive[0] - k * (r00 * tbx + r01 * tby)  # world x, y of the body torque
+        ly = self._adaptive[1] - k * (r10 * tbx + r11 * tby)
         n = math.hypot(lx, ly)
         if n > self.gains.max_lean:
             lx, ly = lx * self.gains.max_lean / n, ly * self.gains.max_lean / n
-        self.lean = (lx, ly)
-        self._set_reference(rotation_vector_to_matrix((lx, ly, 0.0)) @ self.level)
+        self._adaptive = (lx, ly)
+        self._combine()
 
     def angular_acceleration(self, state: PayloadState) -> np.ndarray:
         """Desired payload angular acceleration, body frame, rad/s^2 (3,)."""
@@ -201,7 +241,7 @@ def rotation_vector_to_matrix(w: tuple[float, float, float]) -> np.ndarray:
 
 
 def _six_dof(model: PayloadModel, **kwargs: float) -> SixDofAllocation:
-    keys = ("kp", "kd", "lean_time", "max_lean")
+    keys = ("kp", "kd", "lean_time", "max_lean", "tilt_time")
     gains = AttitudeGains(**{k: kwargs[k] for k in keys if k in kwargs})
     return SixDofAllocation(model, gains, yaw_ref=kwargs.get("yaw_ref", 0.0))
 

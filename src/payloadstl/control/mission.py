@@ -9,10 +9,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from payloadstl.barriers.compose import CompositeBarrier, fade_weight
+from payloadstl.barriers.compose import BarrierValue, CompositeBarrier, fade_weight
 from payloadstl.barriers.terms import OutsideBallTerm
 from payloadstl.control.allocation import Allocation
 from payloadstl.control.command import UAVCommand
+from payloadstl.control.force_qp import ForceQP
 from payloadstl.control.hocbf_qp import HOCBFQP, QPResult
 from payloadstl.control.nominal import NOMINALS, NominalOptions, circulate
 from payloadstl.model.payload import PayloadState
@@ -56,6 +57,12 @@ class ControlRecord:
     v_scale: float = 1.0  # share of v kept so that every UAV force stays within its limit
     recovery: bool = False  # b has stayed negative: recovery nominal, slew-limited command
     d_hat: tuple[float, float, float] = (0.0, 0.0, 0.0)  # observed acceleration disturbance, m/s^2
+    at_rate: int = 0  # force QP: UAVs whose force change is at the rate bound
+    at_cone: int = 0  # force QP: UAVs on their tilt cone
+    at_thrust: int = 0  # force QP: UAVs at their minimum lift or maximum force
+    safety_slack: float = 0.0  # force QP: largest slack of the implicit safety rows (ground, envelope), m/s^2
+    lean: float = 0.0  # tilt of the payload's attitude reference, rad
+    frozen: bool = False  # the observer and the lean are frozen (contact)
 
 
 class MissionController:
@@ -86,6 +93,7 @@ class MissionController:
         force_limits: Sequence[float] | None = None,
         limits: CommandLimits | None = None,
         min_lift: float | None = None,
+        force_qp: ForceQP | None = None,
     ) -> None:
         self.barrier = barrier
         self.qp = qp
@@ -102,6 +110,9 @@ class MissionController:
             [t for t in barrier.terms if isinstance(t, OutsideBallTerm)] if self.limits.enabled else []
         )
         self._adapt = getattr(allocation, "adapt", None)  # a lean-adapting allocation (6dof)
+        self._follow = getattr(allocation, "follow", None)  # a reference that tilts with the force
+        self.force_qp = force_qp
+        self._w_des = getattr(allocation, "angular_acceleration", None)
         self.reset()
 
     def reset(self) -> None:
@@ -112,6 +123,7 @@ class MissionController:
         self._d_hat = (0.0, 0.0, 0.0)
         self._vel_prev: tuple[float, float, float] | None = None
         self._sent_prev = (0.0, 0.0, 0.0)  # the acceleration the allocation was last asked for
+        self._f_prev: np.ndarray | None = None  # force QP: the previous forces (rate bound)
         reset_allocation = getattr(self.allocation, "reset", None)
         if reset_allocation is not None:
             reset_allocation()
@@ -120,8 +132,15 @@ class MissionController:
         """v_nom (world, m/s^2) for the current state at time t (s)."""
         return self._nominal(self.nominal, state, self.barrier, dominant, t)
 
-    def step(self, t: float, state: PayloadState) -> tuple[UAVCommand, ControlRecord, QPResult]:
+    def step(
+        self, t: float, state: PayloadState, contact: bool = False
+    ) -> tuple[UAVCommand, ControlRecord, QPResult | None]:
         """Barrier, QP and allocation at time ``t`` (s) for the estimated ``state``.
+
+        With a force QP (the default, docs/controller.md) one QP decides the UAV forces
+        within their limits; ``contact`` (the payload rests on something) freezes the
+        disturbance observer and the lean. Without it (``graceful = false``, or
+        ``controller.qp = "acceleration"``), the acceleration QP and the allocation:
 
         Graceful infeasibility (docs/controller.md): when the row cannot be met the QP gives
         the continuous least-violation direction; such steps, and recovery (b negative for
@@ -130,35 +149,14 @@ class MissionController:
         UAV force is kept within its limits by scaling v down (gravity, attitude and, when it
         fits, the disturbance cancellation first); the allocation may then adapt (lean).
         """
+        if self.force_qp is not None:
+            return self._step_forces(self.force_qp, t, state, contact)
         t0 = time.perf_counter()
         rx, ry, rz = state.position.tolist()
         bv = self.barrier.eval((rx, ry, rz), t)
         vel = state.velocity.tolist()
         lim = self.limits
-        if bv.b < 0.0:
-            if self._negative_since is None:
-                self._negative_since = t
-        else:
-            self._negative_since = None
-        recovery = (
-            lim.enabled
-            and self._negative_since is not None
-            and t - self._negative_since >= lim.recovery_after
-        )
-        if recovery:  # back into the safe set: ascend b (capped), damped
-            kd = max(self.nominal.kd, 1.0)
-            gx, gy, gz = bv.grad
-            gn = math.sqrt(gx * gx + gy * gy + gz * gz)
-            push = min(self.nominal.max_accel, 4.0 * self.nominal.kp * -bv.b) / gn if gn > 0 else 0.0
-            v_nom = (push * gx - kd * vel[0], push * gy - kd * vel[1], push * gz - kd * vel[2])
-        else:
-            v_nom = self.nominal_accel(state, bv.dominant, t)
-            if self._obstacles and self.nominal.kind != "zero":
-                active = [(o.center, o.radius) for o in self._obstacles if fade_weight(o, t)[0] > 0.0]
-                if active:
-                    v_nom = circulate(
-                        v_nom, (rx, ry, rz), active, lim.circulation_reach, self.nominal.max_accel
-                    )
+        v_nom, recovery = self._nominal_or_recovery(t, state, bv)
         res = self.qp.solve(bv, (vel[0], vel[1], vel[2]), v_nom)
         v = res.v
         prev = self._v_prev
@@ -208,6 +206,97 @@ class MissionController:
             self._d_hat,
         )
         return UAVCommand(forces, self.yaw), rec, res
+
+    def _nominal_or_recovery(self, t: float, state: PayloadState, bv: BarrierValue) -> tuple[tuple, bool]:
+        """The nominal acceleration (world, m/s^2) and whether recovery has taken over.
+
+        Recovery: b negative for ``limits.recovery_after`` s; the nominal then ascends b
+        (capped) with damping. Otherwise the registered nominal, circulating around the
+        obstacles it pulls into.
+        """
+        rx, ry, rz = state.position.tolist()
+        vel = state.velocity.tolist()
+        lim = self.limits
+        if bv.b < 0.0:
+            if self._negative_since is None:
+                self._negative_since = t
+        else:
+            self._negative_since = None
+        recovery = (
+            lim.enabled
+            and self._negative_since is not None
+            and t - self._negative_since >= lim.recovery_after
+        )
+        if recovery:  # back into the safe set: ascend b (capped), damped
+            kd = max(self.nominal.kd, 1.0)
+            gx, gy, gz = bv.grad
+            gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+            push = min(self.nominal.max_accel, 4.0 * self.nominal.kp * -bv.b) / gn if gn > 0 else 0.0
+            v_nom = (push * gx - kd * vel[0], push * gy - kd * vel[1], push * gz - kd * vel[2])
+        else:
+            v_nom = self.nominal_accel(state, bv.dominant, t)
+            if self._obstacles and self.nominal.kind != "zero":
+                active = [(o.center, o.radius) for o in self._obstacles if fade_weight(o, t)[0] > 0.0]
+                if active:
+                    v_nom = circulate(
+                        v_nom, (rx, ry, rz), active, lim.circulation_reach, self.nominal.max_accel
+                    )
+        return v_nom, recovery
+
+    def _step_forces(
+        self, fqp: ForceQP, t: float, state: PayloadState, contact: bool
+    ) -> tuple[UAVCommand, ControlRecord, None]:
+        """One step of the force QP (module docstring of :mod:`payloadstl.control.force_qp`)."""
+        t0 = time.perf_counter()
+        rx, ry, rz = state.position.tolist()
+        bv = self.barrier.eval((rx, ry, rz), t)
+        vel = state.velocity.tolist()
+        v_nom, recovery = self._nominal_or_recovery(t, state, bv)
+        lim = self.limits
+        frozen = contact
+        if lim.observer_time > 0.0:
+            self._observe(t, vel, frozen)
+        dh = self._d_hat
+        target = (v_nom[0] - dh[0], v_nom[1] - dh[1], v_nom[2] - dh[2])
+        f_ref = self.allocation.forces(state, target)
+        w_des = self._w_des(state) if self._w_des is not None else np.zeros(3)
+        f_prev = f_ref if self._f_prev is None else self._f_prev
+        res = fqp.solve(state, bv, v_nom, w_des, dh, f_prev, f_ref)
+        forces = res.forces
+        adapt = self._adapt
+        if adapt is not None and not frozen and self._f_prev is not None:
+            adapt(state, forces, t - self._t_prev)
+        a = res.accel
+        if self._follow is not None and self._f_prev is not None:
+            self._follow(target, t - self._t_prev)
+        self._f_prev = forces
+        self._sent_prev = (a[0] - dh[0], a[1] - dh[1], a[2] - dh[2])  # what the model says the forces give
+        self._v_prev, self._t_prev = a, t
+        lean = getattr(self.allocation, "lean", (0.0, 0.0))
+        step_us = (time.perf_counter() - t0) * 1e6
+        rec = ControlRecord(
+            t, bv.b, res.psi1, a, v_nom, res.slack, res.status, res.solve_us, step_us, 1.0, recovery, dh,
+            res.at_rate, res.at_cone, res.at_thrust, res.safety_slack, math.hypot(lean[0], lean[1]), frozen,
+        )  # fmt: skip
+        return UAVCommand(forces, self.yaw), rec, None
+
+    def _observe(self, t: float, vel: list[float], frozen: bool) -> None:
+        """First-order estimate of d = r'' - (model acceleration of the forces sent), no cap.
+
+        The forces sent are within the UAVs' limits, so the model acceleration is what they
+        give: the estimate does not wind up against the limits. Frozen on contact (a hub's
+        reaction is not a disturbance to cancel).
+        """
+        if self._vel_prev is not None and t > self._t_prev and not frozen:
+            h = t - self._t_prev
+            k = min(1.0, h / self.limits.observer_time)
+            dh, vp, up = self._d_hat, self._vel_prev, self._sent_prev
+            self._d_hat = (
+                dh[0] + k * ((vel[0] - vp[0]) / h - up[0] - dh[0]),
+                dh[1] + k * ((vel[1] - vp[1]) / h - up[1] - dh[1]),
+                dh[2] + k * ((vel[2] - vp[2]) / h - up[2] - dh[2]),
+            )
+        self._vel_prev = (vel[0], vel[1], vel[2])
 
     def _cancel_disturbance(self, t: float, vel: list[float], v: tuple[float, float, float]) -> tuple:
         """Update the disturbance estimate d = r'' - u (first order, time constant ``observer_time``)

@@ -51,6 +51,14 @@ class ControllerSection:
         le=600,
     )
     max_lean: float = setting(20.0, "6dof: largest lean of the attitude reference", unit="deg", ge=0, le=45)
+    tilt_time: float = setting(
+        0.0,
+        "force QP, 6dof: time constant of the attitude reference's tilt toward the UAVs' total force "
+        "(accelerating without a thrust differential, as a quadrotor; 0: off; docs/controller.md)",
+        unit="s",
+        ge=0,
+        le=60,
+    )
     accel_limit: float = setting(
         0.0, "box on each component of v", unit="m/s^2", gt=0, zero_means="derived from the rotor limits"
     )
@@ -84,6 +92,24 @@ class ControllerSection:
         unit="m/s^3",
         ge=0,
         le=100,
+    )
+    qp: str = setting(
+        "force",
+        "force: one QP over the UAV forces within their limits (thrust interval, tilt cone, rate); "
+        "acceleration: the QP over the payload acceleration, then the allocation (docs/controller.md)",
+        choices=("force", "acceleration"),
+    )
+    max_tilt: float = setting(
+        35.0, "force QP: largest tilt of each UAV's force from the vertical", unit="deg", gt=5, le=80
+    )
+    max_force_rate: float = setting(
+        60.0, "force QP: largest change of each UAV force component per second", unit="N/s", gt=0, le=1e5
+    )
+    max_force_turn: float = setting(
+        2.0, "force QP: largest turn rate of each UAV force's direction", unit="rad/s", gt=0, le=100
+    )
+    safety_rows: bool = setting(
+        True, "force QP: implicit HOCBF rows for the ground and an envelope around the mission, always kept"
     )
     graceful: bool = setting(
         True,

@@ -45,12 +45,16 @@ class Observation:
         What the controller may use (equals ``truth`` with ideal sensors).
     rotor_thrusts : ndarray (N, 4)
         Current rotor thrusts, N.
+    contact : bool
+        The payload touches the ground or a hub (a touchdown switch; backends without
+        contacts report False).
     """
 
     t: float
     truth: PayloadState
     estimate: PayloadState
     rotor_thrusts: np.ndarray
+    contact: bool = False
 
 
 #: Called as ``hook(t, data)`` after each physics step (video frames); ``data`` is the

@@ -308,7 +308,17 @@ class MuJoCoBackend:
     def _observe(self) -> Observation:
         truth = self.truth()
         estimate = truth if self.sensors is None else self.sensors.estimate(self.t, truth)
-        return Observation(self.t, truth, estimate, np.array(self.rotors.thrusts()))
+        contact = bool(self.data.ncon) and self._payload_touches()
+        return Observation(self.t, truth, estimate, np.array(self.rotors.thrusts()), contact)
+
+    def _payload_touches(self) -> bool:
+        """Whether a contact involves a geom of the payload body (its frame on the ground or a hub)."""
+        body = self.model.geom_bodyid
+        for k in range(self.data.ncon):
+            c = self.data.contact[k]
+            if body[c.geom1] == self.payload_body or body[c.geom2] == self.payload_body:
+                return True
+        return False
 
     def apply_wrench(
         self, forces: list[tuple[float, float, float]], torques: list[tuple[float, float, float]]

@@ -1,0 +1,376 @@
+"""One QP that decides the UAV forces: the HOCBF rows soft, the UAVs' limits hard.
+
+The payload's accelerations are affine in the UAV forces F (world, N, stacked (3N,))::
+
+    M [a_b; w0'] = b0(x) + B ubar,  ubar_i = R0^T F_i
+    =>  r0'' = A_t F + c_t (world),   w0' = A_r F + c_r (body)
+
+with ``A_t = R0 G_t blkdiag(R0^T)``, ``A_r = G_r blkdiag(R0^T)``, ``G = M^{-1} B`` and
+``c = M^{-1} b0`` (docs/model.md). The QP (daqp; cost ``1/2 x^T H x + f^T x``)::
+
+    min  w_t |A_t F + c_t + d - v_nom|^2 + eps |F - F_ref|^2 + rho_a |sigma|^2
+         + rho s^2 + rho_1 s + sum_k (rho_k s_k^2 + rho_k1 s_k)
+    s.t. A_r F + c_r + sigma = w'_des                           (attitude, first)
+         grad b . (A_t F + c_t + d) + s >= rhs                  (the mission's HOCBF row)
+         -n_k . (A_t F + c_t + d) + s_k >= rhs_k                (safety: ground, envelope)
+         F_i in the polyhedral tilt cone: a_j . F_i,xy <= tan(theta) cos(pi/m) F_i,z
+         f_min <= F_i,z <= f_max cos(theta),  |F_i - F_i,prev| <= rate dt (per axis),
+         |F_i,xy - F_i,xy,prev| <= turn dt F_i,z,prev (per axis: the direction turns slowly)
+         s, s_k >= 0
+
+``d`` is the disturbance observer's estimate (feed-forward inside the limits, no cap),
+``F_ref`` the exact 6-DOF allocation of ``(v_nom - d, w'_des)`` (so that, away from every
+limit, the QP returns exactly what the 6-DOF allocation would: ``eps`` only picks among
+the exact solutions). The cone is inscribed in the circular one, so every UAV's tilt is at
+most theta and ``|F_i| <= f_max``. The limits are bounds and rows of the same problem: a
+mission that cannot be met makes the slacks grow continuously; the actuator limits never
+give way. Priorities by weight: the payload's attitude first (its slack sigma weighs
+``attitude_weight`` times the mission row's: the payload origin is not the composite
+CoM, so tilting the payload adds to its translational acceleration, and an
+unconstrained trade would tilt it over to meet an infeasible row), then the safety rows
+(100 times the mission row), then the mission row, then the nominal.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from payloadstl.barriers.compose import BarrierValue
+from payloadstl.control.hocbf_qp import HOCBFOptions, hocbf_row
+from payloadstl.errors import BackendUnavailable, ScenarioError
+from payloadstl.model.payload import PayloadModel, PayloadState
+
+BIG = 1e30
+
+
+@dataclass(frozen=True)
+class ForceLimits:
+    """What each UAV can deliver and follow (N, rad, N/s).
+
+    Attributes
+    ----------
+    min_lift : float
+        Smallest upward force of each UAV, N (a UAV near zero thrust has no attitude authority).
+    max_force : tuple of float
+        Largest force of each UAV, N (a share of its rotors' total).
+    max_tilt : float
+        Largest tilt of each UAV's force from the vertical, rad.
+    max_rate : float
+        Largest change of each force component per second, N/s.
+    max_turn : float
+        Largest turn rate of each force's direction, rad/s: the horizontal components change
+        by at most ``max_turn dt F_z`` per step (the UAV's attitude loop tilts its thrust at
+        a finite rate, and the less thrust it has the less torque it can make).
+    faces : int
+        Faces of the polyhedral cone.
+    """
+
+    min_lift: float
+    max_force: tuple[float, ...]
+    max_tilt: float = math.radians(35.0)
+    max_rate: float = 60.0
+    max_turn: float = 2.0
+    faces: int = 8
+
+
+@dataclass(frozen=True)
+class SafetyRow:
+    """An implicit half-space ``normal . r <= offset`` (unit normal, m) kept by its own HOCBF row."""
+
+    normal: tuple[float, float, float]
+    offset: float
+    label: str
+
+
+@dataclass(frozen=True)
+class ForceResult:
+    """One solve: forces (N, 3) world N, the acceleration they give (world, m/s^2, with d),
+    the mission row's slack (m/s^2), the largest safety slack, daqp's exit flag, solve time
+    (us), psi_1, and which limits bind (counts of UAVs at their rate, cone, thrust bound)."""
+
+    forces: np.ndarray
+    accel: tuple[float, float, float]
+    slack: float
+    safety_slack: float
+    status: int
+    solve_us: float
+    psi1: float
+    at_rate: int
+    at_cone: int
+    at_thrust: int
+
+
+class ForceQP:
+    """The per-step QP over the UAV forces (see module docstring).
+
+    Parameters
+    ----------
+    model : PayloadModel
+        The controller's model of the plant.
+    options : HOCBFOptions
+        The HOCBF row's settings (class-K, margin, slack weights).
+    limits : ForceLimits
+    safety : sequence of SafetyRow
+        Implicit half-spaces (ground, envelope), each with its own soft row.
+    dt : float
+        Control period, s (for the rate bound).
+    """
+
+    def __init__(
+        self,
+        model: PayloadModel,
+        options: HOCBFOptions,
+        limits: ForceLimits,
+        safety: Sequence[SafetyRow] = (),
+        dt: float = 0.02,
+        translation_weight: float = 1.0,
+        regularisation: float = 1e-4,
+        safety_weight: float = 100.0,
+        attitude_weight: float = 1000.0,
+    ) -> None:
+        try:
+            import daqp
+        except ImportError:
+            raise BackendUnavailable("the QP solver daqp is not installed: pip install daqp") from None
+        n = model.n
+        if len(limits.max_force) != n:
+            raise ScenarioError(f"force limits for {len(limits.max_force)} UAVs, the system has {n}")
+        if not 0.0 < limits.max_tilt < math.pi / 2:
+            raise ScenarioError(f"max tilt must be in (0, 90) deg, got {math.degrees(limits.max_tilt):g}")
+        self.model, self.options, self.limits, self.dt = model, options, limits, float(dt)
+        self.safety = tuple(safety)
+        self.n = n
+        g = model.mass_matrix_inv @ model.B  # (6, 3N)
+        self._gt, self._gr = g[:3], g[3:]
+        self._wt, self._eps = translation_weight, regularisation
+        ns = len(self.safety)
+        self.nv = 3 * n + 1 + ns + 3  # forces, mission slack, safety slacks, attitude slack
+        self._sig = 3 * n + 1 + ns  # index of the attitude slack
+        faces = limits.faces
+        tan_in = math.tan(limits.max_tilt) * math.cos(math.pi / faces)
+        angles = [2.0 * math.pi * k / faces for k in range(faces)]
+        self._cone = np.array([[math.cos(a), math.sin(a), -tan_in] for a in angles])
+        self._zmax = np.array([f * math.cos(limits.max_tilt) for f in limits.max_force])
+        self._xymax = np.array([f * math.sin(limits.max_tilt) for f in limits.max_force])
+        # general rows: mission, safety, attitude (3), cones
+        self._att = 1 + ns  # first attitude row
+        self._cone0 = 1 + ns + 3
+        self.m_rows = self._cone0 + faces * n
+        self._a = np.zeros((self.m_rows, self.nv))
+        for i in range(n):
+            self._a[self._cone0 + faces * i : self._cone0 + faces * (i + 1), 3 * i : 3 * i + 3] = self._cone
+        self._a[0, 3 * n] = 1.0
+        for k in range(ns):
+            self._a[1 + k, 3 * n + 1 + k] = 1.0
+        for k in range(3):
+            self._a[self._att + k, self._sig + k] = 1.0
+        self._bu = np.full(self.nv + self.m_rows, BIG)
+        self._bl = np.full(self.nv + self.m_rows, -BIG)
+        self._bu[self.nv + self._cone0 :] = 0.0  # cone rows: <= 0
+        self._bl[3 * n : self._sig] = 0.0  # mission and safety slacks >= 0
+        self._h = np.zeros((self.nv, self.nv))
+        self._f = np.zeros(self.nv)
+        self._h[3 * n, 3 * n] = 2.0 * options.slack_weight
+        self._f[3 * n] = options.slack_weight_linear
+        for k in range(ns):
+            j = 3 * n + 1 + k
+            self._h[j, j] = 2.0 * safety_weight * options.slack_weight
+            self._f[j] = safety_weight * options.slack_weight_linear
+        for k in range(3):
+            j = self._sig + k
+            self._h[j, j] = 2.0 * attitude_weight * options.slack_weight
+        self._daqp = daqp
+        self._model: object | None = None
+        self.safety_gains = (options.k1, options.k2)
+
+    # ------------------------------------------------------------------ pieces
+    def maps(self, state: PayloadState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(A_t (3, 3N), c_t (3,), A_r (3, 3N), c_r (3,))`` at ``state`` (see module docstring)."""
+        r = state.rotation
+        n = self.n
+        c = self.model.mass_matrix_inv @ self.model.b0(state)
+        # G blkdiag(R0^T): each (3, 3) block G_i becomes G_i R0^T
+        gt = (self._gt.reshape(3, n, 3) @ r.T).reshape(3, 3 * n)
+        gr = (self._gr.reshape(3, n, 3) @ r.T).reshape(3, 3 * n)
+        return r @ gt, r @ c[:3], gr, c[3:]
+
+    def solve(
+        self,
+        state: PayloadState,
+        bv: BarrierValue,
+        v_nom: tuple[float, float, float],
+        w_des: np.ndarray,
+        d_hat: tuple[float, float, float],
+        f_prev: np.ndarray,
+        f_ref: np.ndarray,
+    ) -> ForceResult:
+        """UAV forces (world, N, (N, 3)) for the estimated ``state``.
+
+        ``v_nom`` the nominal payload acceleration (world, m/s^2), ``w_des`` the desired
+        angular acceleration (body, rad/s^2), ``d_hat`` the disturbance estimate (world,
+        m/s^2), ``f_prev`` the previous forces (rate bound), ``f_ref`` the exact 6-DOF
+        allocation of ``(v_nom - d_hat, w_des)``.
+        """
+        t0 = time.perf_counter()
+        n, ns = self.n, len(self.safety)
+        nf = 3 * n
+        at, ct, ar, cr = self.maps(state)
+        dx, dy, dz = d_hat
+        ct_d = ct + np.array([dx, dy, dz])
+        # cost
+        h, f = self._h, self._f
+        h[:nf, :nf] = 2.0 * (self._wt * at.T @ at + self._eps * np.eye(nf))
+        target_t = np.asarray(v_nom, dtype=float) - ct_d
+        fr = np.asarray(f_ref, dtype=float).reshape(-1)
+        f[:nf] = -2.0 * (self._wt * at.T @ target_t + self._eps * fr)
+        # attitude rows: A_r F + sigma = w'_des - c_r
+        a = self._a
+        a[self._att : self._att + 3, :nf] = ar
+        target_r = np.asarray(w_des, dtype=float) - cr
+        row = self.nv + self._att
+        self._bl[row : row + 3] = target_r
+        self._bu[row : row + 3] = target_r
+        # mission row
+        vel = state.velocity
+        rdot = (float(vel[0]), float(vel[1]), float(vel[2]))
+        psi1 = math.inf
+        if bv.active:
+            grad, rhs, psi1 = hocbf_row(bv, rdot, self.options)
+            g = np.asarray(grad)
+            a[0, :nf] = g @ at
+            self._bl[self.nv] = rhs - float(g @ ct_d)
+        else:
+            a[0, :nf] = 0.0
+            self._bl[self.nv] = -BIG
+        # safety rows: h = offset - n . r >= 0, h'' + (k1 + k2) h' + k1 k2 h >= 0
+        k1, k2 = self.safety_gains
+        pos = state.position
+        for k, row in enumerate(self.safety):
+            nvec = np.asarray(row.normal)
+            hval = row.offset - float(nvec @ pos)
+            hdot = -float(nvec @ vel)
+            a[1 + k, :nf] = -(nvec @ at)
+            self._bl[self.nv + 1 + k] = float(nvec @ ct_d) - (k1 + k2) * hdot - k1 * k2 * hval
+        # bounds: thrust interval, rate, cone extent
+        lim = self.limits
+        prev = np.asarray(f_prev, dtype=float).reshape(n, 3)
+        step = lim.max_rate * self.dt
+        lo = np.empty((n, 3))
+        hi = np.empty((n, 3))
+        turn = np.minimum(step, lim.max_turn * self.dt * np.maximum(prev[:, 2], lim.min_lift))[:, None]
+        lo[:, :2] = np.maximum(prev[:, :2] - turn, -self._xymax[:, None])
+        hi[:, :2] = np.minimum(prev[:, :2] + turn, self._xymax[:, None])
+        lo[:, 2] = np.maximum(prev[:, 2] - step, lim.min_lift)
+        hi[:, 2] = np.minimum(prev[:, 2] + step, self._zmax)
+        empty = lo > hi  # the previous force outside the static limits: static bounds only
+        if empty.any():
+            static_lo = np.column_stack([-self._xymax, -self._xymax, np.full(n, lim.min_lift)])
+            static_hi = np.column_stack([self._xymax, self._xymax, self._zmax])
+            lo = np.where(empty, static_lo, lo)
+            hi = np.where(empty, static_hi, hi)
+        self._bl[:nf] = lo.reshape(-1)
+        self._bu[:nf] = hi.reshape(-1)
+        if self._model is None:
+            self._model = self._daqp.Model()
+            flag, _ = self._model.setup(h, f, a, self._bu, self._bl)  # type: ignore[attr-defined]
+            if flag < 0:
+                raise ScenarioError(f"daqp setup failed with exit flag {flag}")
+        else:
+            self._model.update(H=h, f=f, A=a, bupper=self._bu, blower=self._bl)  # type: ignore[attr-defined]
+        x, _, flag, _ = self._model.solve()  # type: ignore[attr-defined]
+        solve_us = (time.perf_counter() - t0) * 1e6
+        if flag < 0 or not np.all(np.isfinite(x)):
+            # the forces of the exact allocation, kept inside the bounds (counted as a failure)
+            forces = np.clip(fr.reshape(n, 3), lo, hi)
+            slack, s_safe = math.nan, math.nan
+        else:
+            forces = x[:nf].reshape(n, 3).copy()
+            slack = max(0.0, float(x[nf]))
+            s_safe = max([0.0, *(float(v) for v in x[nf + 1 : nf + 1 + ns])])
+        acc = at @ forces.reshape(-1) + ct_d
+        tol = 1e-6
+        change = np.abs(forces - prev)
+        at_rate = int(np.sum((change[:, 2] >= step - tol) | np.any(change[:, :2] >= turn - tol, axis=1)))
+        tilt_ok = forces[:, :2] @ self._cone[:, :2].T + forces[:, 2:3] * self._cone[None, :, 2]
+        at_cone = int(np.sum(np.any(tilt_ok >= -tol, axis=1)))
+        at_thrust = int(np.sum((forces[:, 2] <= lim.min_lift + tol) | (forces[:, 2] >= self._zmax - tol)))
+        return ForceResult(
+            forces,
+            (float(acc[0]), float(acc[1]), float(acc[2])),
+            slack,
+            s_safe,
+            int(flag),
+            solve_us,
+            psi1,
+            at_rate,
+            at_cone,
+            at_thrust,
+        )
+
+
+@dataclass(frozen=True)
+class Capability:
+    """Accelerations the UAVs can give the payload held level at hover, within their limits (m/s^2).
+
+    ``horizontal`` is the smallest over eight headings; ``up`` and ``down`` vertical.
+    """
+
+    horizontal: float
+    up: float
+    down: float
+
+    @property
+    def any_direction(self) -> float:
+        """The smallest of the three: a bound any direction can take (m/s^2)."""
+        return min(self.horizontal, self.up, self.down)
+
+
+def capability(model: PayloadModel, limits: ForceLimits, headings: int = 8) -> Capability:
+    """The largest steady acceleration in each direction with zero angular acceleration, level.
+
+    A linear programme (scipy's HiGHS) over the UAV forces at the level hover state: the
+    thrust interval, the tilt cone and zero payload angular acceleration. On tall rods
+    a level payload accelerates sideways only as far as the thrust differential can hold
+    the torque of the forces' horizontal part (their lever arm above the composite CoM),
+    often far below what the total thrust alone would allow.
+    """
+    from scipy.optimize import linprog
+
+    n = model.n
+    state = PayloadState.hover(model.params, (0.0, 0.0, 0.0))
+    c = model.mass_matrix_inv @ model.b0(state)
+    g = model.mass_matrix_inv @ model.B  # at level attitude the body and world frames agree
+    faces = limits.faces
+    tan_in = math.tan(limits.max_tilt) * math.cos(math.pi / faces)
+    cone = [[math.cos(2 * math.pi * k / faces), math.sin(2 * math.pi * k / faces), -tan_in] for k in range(faces)]
+    a_ub = np.zeros((faces * n, 3 * n + 1))
+    for i in range(n):
+        a_ub[faces * i : faces * (i + 1), 3 * i : 3 * i + 3] = cone
+    bounds = []
+    for fmax in limits.max_force:
+        xy = fmax * math.sin(limits.max_tilt)
+        bounds += [(-xy, xy), (-xy, xy), (limits.min_lift, fmax * math.cos(limits.max_tilt))]
+    bounds.append((None, None))
+
+    def best(direction: np.ndarray) -> float:
+        # A_t F + c_t = a direction, A_r F + c_r = 0; maximise a
+        a_eq = np.zeros((6, 3 * n + 1))
+        a_eq[:, : 3 * n] = g
+        a_eq[:3, 3 * n] = -direction
+        b_eq = -c
+        cost = np.zeros(3 * n + 1)
+        cost[-1] = -1.0
+        res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(faces * n), A_eq=a_eq, b_eq=b_eq, bounds=bounds,
+                      method="highs")  # fmt: skip
+        return float(res.x[-1]) if res.status == 0 else 0.0
+
+    horizontal = min(
+        best(np.array([math.cos(2 * math.pi * k / headings), math.sin(2 * math.pi * k / headings), 0.0]))
+        for k in range(headings)
+    )
+    return Capability(horizontal, best(np.array([0.0, 0.0, 1.0])), best(np.array([0.0, 0.0, -1.0])))
