@@ -26,6 +26,7 @@ from payloadstl.control.command import UAVCommand
 from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow, capability
 from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, acceleration_limit
 from payloadstl.control.mission import MissionController
+from payloadstl.control.nominal import NominalOptions
 from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.scenario import Scenario
@@ -183,15 +184,32 @@ def flight_accel_limit(sc: Scenario) -> float:
 
 
 def reach_accel_limit(sc: Scenario, accel_limit: float) -> float:
-    """The acceleration the synthesis may plan with (m/s^2): the box, and with the force QP
-    no more than the UAVs can give the level payload sideways (:func:`capability`)."""
+    """The acceleration the synthesis and the nominal may plan with (m/s^2): the box, and with
+    the force QP no more than the UAVs can give the level payload in any direction
+    (:func:`capability`; on tall rods the sideways one is the smallest, by the torque of the
+    forces' lever arm above the composite CoM)."""
     c = sc.controller
-    if not (c.graceful and c.qp == "force") or c.tilt_time > 0:
+    if not (c.graceful and c.qp == "force"):
         return accel_limit
     params = sc.params
     share = params.total_mass * params.gravity / params.n_uavs
     cap = capability(PayloadModel(params), force_limits_of(sc, share))
     return min(accel_limit, cap.any_direction)
+
+
+#: Share of the reach acceleration (:func:`reach_accel_limit`) the PD nominal's pull may use.
+NOMINAL_SHARE = 0.8
+
+
+def nominal_of(sc: Scenario, reach: float) -> NominalOptions:
+    """The nominal's settings, its pull capped at ``NOMINAL_SHARE`` of what the UAVs can give
+    the level payload (``reach``, m/s^2) with the force QP: a payload pulled faster than it can
+    brake overshoots its stop."""
+    n = sc.controller.nominal_options()
+    c = sc.controller
+    if c.graceful and c.qp == "force":
+        n = replace(n, max_accel=min(n.max_accel, NOMINAL_SHARE * reach))
+    return n
 
 
 def build_barrier(sc: Scenario, accel_limit: float) -> CompiledBarrier:
@@ -202,8 +220,9 @@ def build_barrier(sc: Scenario, accel_limit: float) -> CompiledBarrier:
     if sc.gamma.mode == "explicit":
         return CompiledBarrier(explicit_barrier(sc.gamma.terms), ())
     target = sc.fragment if sc.fragment is not None else sc.formula  # the latter raises the reason
-    limit = reach_accel_limit(sc, accel_limit)
-    return compile_spec(target, np.asarray(sc.initial.position), sc.duration, sc.gamma.synthesis(limit))
+    reach = reach_accel_limit(sc, accel_limit)
+    opts = sc.gamma.synthesis(reach, reach)
+    return compile_spec(target, np.asarray(sc.initial.position), sc.duration, opts)
 
 
 #: With a relative margin, the floor delta / (k1 k2) is at most this share of the smallest peak of b.
@@ -304,7 +323,8 @@ def force_qp_of(sc: Scenario, model: PayloadModel, hocbf: HOCBFOptions, share: f
     """The force QP of a scenario: its UAVs' limits and the implicit safety rows."""
     c = sc.controller
     rows = safety_rows(sc) if c.safety_rows else ()
-    return ForceQP(model, hocbf, force_limits_of(sc, share), rows, dt=1.0 / c.rate_hz)
+    box = flight_accel_limit(sc)
+    return ForceQP(model, hocbf, force_limits_of(sc, share), rows, dt=1.0 / c.rate_hz, accel_box=box)
 
 
 def backend_for(sc: Scenario, name: str | None = None) -> Backend:
@@ -358,7 +378,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
         compiled.barrier,
         qp,
         allocation,
-        sc.controller.nominal_options(),
+        nominal_of(sc, reach_accel_limit(sc, accel)),
         params.n_uavs,
         yaw0,
         force_limits=[sc.controller.uav_authority * u.max_thrust for u in params.uavs]

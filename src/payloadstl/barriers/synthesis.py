@@ -89,7 +89,10 @@ class SynthesisOptions:
     clearance: float = 0.3  # the tube keeps this far from every obstacle, m
     tube_accel_fraction: float = 0.5  # share of accel_limit the tube centre may use (then 0.8)
     max_speed: float = 3.0  # cap on the tube centre's speed, m/s
-    #: acceleration box used for tubes when accel_limit is None (deadline checks off), m/s^2
+    #: what the UAVs can give the payload in any direction (m/s^2): the tubes' time budget
+    #: (None: accel_limit); a tube's centre leaves the payload behind if it asks for more
+    tube_accel_limit: float | None = None
+    #: acceleration used for tubes when both limits are None (deadline checks off), m/s^2
     fallback_accel: float = 2.0
 
 
@@ -505,7 +508,7 @@ def _tube(
     lead = min(opts.lead_time, 0.1 * max(need - t_on, 0.0))
     t_arrive = need - lead
     window = t_arrive - t_on
-    box = opts.accel_limit if opts.accel_limit is not None else opts.fallback_accel
+    box = next((a for a in (opts.tube_accel_limit, opts.accel_limit) if a is not None), opts.fallback_accel)
     curv = path.max_curvature()
     around = "" if leg.straight else f" around '{spheres[leg.nearest].text}'" if leg.nearest >= 0 else ""
     for share in (opts.tube_accel_fraction, opts.accel_fraction):

@@ -9,9 +9,10 @@ with ``A_t = R0 G_t blkdiag(R0^T)``, ``A_r = G_r blkdiag(R0^T)``, ``G = M^{-1} B
 ``c = M^{-1} b0`` (docs/model.md). The QP (daqp; cost ``1/2 x^T H x + f^T x``)::
 
     min  w_t |A_t F + c_t + d - v_nom|^2 + eps |F - F_ref|^2 + rho_a |sigma|^2
-         + rho s^2 + rho_1 s + sum_k (rho_k s_k^2 + rho_k1 s_k)
+         + rho s^2 + rho_1 s + sum_k (rho_k s_k^2 + rho_k1 s_k) + rho_T (s_T^2 + s_T)
     s.t. A_r F + c_r + sigma = w'_des                           (attitude, first)
          grad b . (A_t F + c_t + d) + s >= rhs                  (the mission's HOCBF row)
+         |A_t F + c_t + d - v_nom|_i <= T + s_T                 (trust region, per axis)
          -n_k . (A_t F + c_t + d) + s_k >= rhs_k                (safety: ground, envelope)
          F_i in the polyhedral tilt cone: a_j . F_i,xy <= tan(theta) cos(pi/m) F_i,z
          f_min <= F_i,z <= f_max cos(theta),  |F_i - F_i,prev| <= rate dt (per axis),
@@ -28,7 +29,11 @@ give way. Priorities by weight: the payload's attitude first (its slack sigma we
 ``attitude_weight`` times the mission row's: the payload origin is not the composite
 CoM, so tilting the payload adds to its translational acceleration, and an
 unconstrained trade would tilt it over to meet an infeasible row), then the safety rows
-(100 times the mission row), then the mission row, then the nominal.
+(100 times the mission row), then the trust region (10 times), then the mission row, then
+the nominal. The trust region keeps the acceleration within the box ``T`` of the nominal:
+without it, a mission row that cannot be met pulls on any direction with leverage, however
+small its share of the gradient (the vertical, cheap in thrust, took 5 m/s^2 to raise b
+by centimetres and the payload bounced), as the acceleration QP's box did.
 """
 
 from __future__ import annotations
@@ -132,6 +137,8 @@ class ForceQP:
         regularisation: float = 1e-4,
         safety_weight: float = 100.0,
         attitude_weight: float = 1000.0,
+        accel_box: float = BIG,
+        trust_weight: float = 10.0,
     ) -> None:
         try:
             import daqp
@@ -149,8 +156,11 @@ class ForceQP:
         self._gt, self._gr = g[:3], g[3:]
         self._wt, self._eps = translation_weight, regularisation
         ns = len(self.safety)
-        self.nv = 3 * n + 1 + ns + 3  # forces, mission slack, safety slacks, attitude slack
+        # forces, mission slack, safety slacks, attitude slack (3), trust-region slack
+        self.nv = 3 * n + 1 + ns + 3 + 1
         self._sig = 3 * n + 1 + ns  # index of the attitude slack
+        self._tr = self._sig + 3  # index of the trust-region slack
+        self.accel_box = float(accel_box)
         faces = limits.faces
         tan_in = math.tan(limits.max_tilt) * math.cos(math.pi / faces)
         angles = [2.0 * math.pi * k / faces for k in range(faces)]
@@ -159,7 +169,8 @@ class ForceQP:
         self._xymax = np.array([f * math.sin(limits.max_tilt) for f in limits.max_force])
         # general rows: mission, safety, attitude (3), cones
         self._att = 1 + ns  # first attitude row
-        self._cone0 = 1 + ns + 3
+        self._box0 = self._att + 3  # trust-region rows: 2 per axis
+        self._cone0 = self._box0 + 6
         self.m_rows = self._cone0 + faces * n
         self._a = np.zeros((self.m_rows, self.nv))
         for i in range(n):
@@ -169,10 +180,13 @@ class ForceQP:
             self._a[1 + k, 3 * n + 1 + k] = 1.0
         for k in range(3):
             self._a[self._att + k, self._sig + k] = 1.0
+            self._a[self._box0 + 2 * k, self._tr] = -1.0  # a_k - s <= v_k + T
+            self._a[self._box0 + 2 * k + 1, self._tr] = 1.0  # a_k + s >= v_k - T
         self._bu = np.full(self.nv + self.m_rows, BIG)
         self._bl = np.full(self.nv + self.m_rows, -BIG)
         self._bu[self.nv + self._cone0 :] = 0.0  # cone rows: <= 0
         self._bl[3 * n : self._sig] = 0.0  # mission and safety slacks >= 0
+        self._bl[self._tr] = 0.0
         self._h = np.zeros((self.nv, self.nv))
         self._f = np.zeros(self.nv)
         self._h[3 * n, 3 * n] = 2.0 * options.slack_weight
@@ -184,6 +198,8 @@ class ForceQP:
         for k in range(3):
             j = self._sig + k
             self._h[j, j] = 2.0 * attitude_weight * options.slack_weight
+        self._h[self._tr, self._tr] = 2.0 * trust_weight * options.slack_weight
+        self._f[self._tr] = trust_weight * options.slack_weight_linear
         self._daqp = daqp
         self._model: object | None = None
         self.safety_gains = (options.k1, options.k2)
@@ -235,6 +251,14 @@ class ForceQP:
         row = self.nv + self._att
         self._bl[row : row + 3] = target_r
         self._bu[row : row + 3] = target_r
+        # trust region: |a - v_nom| <= T per axis (soft, above the mission row)
+        box = self.accel_box
+        row = self.nv + self._box0
+        for k in range(3):
+            a[self._box0 + 2 * k, :nf] = at[k]
+            a[self._box0 + 2 * k + 1, :nf] = at[k]
+            self._bu[row + 2 * k] = v_nom[k] + box - ct_d[k]
+            self._bl[row + 2 * k + 1] = v_nom[k] - box - ct_d[k]
         # mission row
         vel = state.velocity
         rdot = (float(vel[0]), float(vel[1]), float(vel[2]))
