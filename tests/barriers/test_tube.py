@@ -36,7 +36,7 @@ def test_profile_is_rest_to_rest_and_c2():
     s_end, v_end, a_end = prof.eval(prof.t1 - 1e-9)
     assert s_end == pytest.approx(6.0, abs=1e-6) and abs(v_end) < 1e-6 and abs(a_end) < 1e-6
     for t in np.linspace(1.05, 7.95, 41):
-        s, v, a = prof.eval(t)
+        _, v, a = prof.eval(t)
         sp, vp, _ = prof.eval(t + H)
         sm, vm, _ = prof.eval(t - H)
         assert v == pytest.approx((sp - sm) / (2 * H), abs=1e-6)
@@ -52,7 +52,7 @@ def test_minimum_time_beats_the_stretched_one():
 def test_path_derivatives():
     path = _curve()
     for u in np.linspace(0.1, path.length - 0.1, 23):
-        p, d, dd = path.eval(u)
+        _, d, dd = path.eval(u)
         pp, dp, _ = path.eval(u + H)
         pm, dm, _ = path.eval(u - H)
         np.testing.assert_allclose(d, (np.array(pp) - pm) / (2 * H), atol=1e-6)

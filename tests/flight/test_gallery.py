@@ -152,4 +152,9 @@ def test_the_payload_lands_and_rests_on_the_hub_with_contacts():
     assert np.all(np.abs(tr["z"][end] - 0.15) < 0.02)  # the 5 cm half-height frame on the 0.1 m hub top
     weight = sc.params.total_mass * sc.params.gravity
     lift = sum(tr[f"uav{i + 1}_thrust"][end] for i in range(sc.params.n_uavs))
-    assert np.all(lift < weight - 1.0)  # the hub carries part of the weight: resting, not hovering
+    assert np.all(lift < weight - 0.1)  # the hub carries part of the weight: resting, not hovering
+    # the observer is frozen on contact: it does not integrate the hub's reaction, so the UAVs do
+    # not press the payload down (before, the estimate grew and the hub carried several newtons more)
+    assert np.all(lift > weight - 3.0)
+    assert np.all(tr["observer_frozen"][end] == 1.0)
+    assert np.ptp(tr["dist_z"][end]) == 0.0

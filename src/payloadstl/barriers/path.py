@@ -23,12 +23,15 @@ import bisect
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from payloadstl.errors import BackendUnavailable, SpecError
 
 Vec3 = tuple[float, float, float]
+#: A point: a sequence of three floats or an array (3,), world m.
+Point = Sequence[float] | np.ndarray
 
 
 class PathError(SpecError):
@@ -69,7 +72,7 @@ class GeometricPath:
         return self.knots[-1]
 
     @classmethod
-    def straight(cls, a: Sequence[float], b: Sequence[float]) -> GeometricPath:
+    def straight(cls, a: Point, b: Point) -> GeometricPath:
         """The segment from a to b, parametrised by arc length."""
         d = [float(b[i]) - float(a[i]) for i in range(3)]
         n = math.sqrt(sum(x * x for x in d))
@@ -87,7 +90,10 @@ class GeometricPath:
         spline = CubicSpline(u, points, bc_type=((1, start_dir), (1, end_dir)), axis=0)
         c = spline.c  # (4, pieces, 3)
         coef = tuple(
-            tuple(tuple(float(c[p, k, d]) for p in range(4)) for d in range(3)) for k in range(c.shape[1])
+            tuple(
+                (float(c[0, k, d]), float(c[1, k, d]), float(c[2, k, d]), float(c[3, k, d])) for d in range(3)
+            )
+            for k in range(c.shape[1])
         )
         return cls(tuple(float(x) for x in u), coef)
 
@@ -118,7 +124,11 @@ class GeometricPath:
         return best
 
 
-def clearance(p: Sequence[float], spheres: Sequence[Sphere]) -> tuple[float, int]:
+def _point(p: Point) -> str:
+    return "(" + ", ".join(f"{float(c):.3g}" for c in p) + ")"
+
+
+def clearance(p: Point, spheres: Sequence[Sphere]) -> tuple[float, int]:
     """Smallest distance (m) from point p to an obstacle's surface, and that obstacle's index."""
     best, k = math.inf, -1
     for i, s in enumerate(spheres):
@@ -128,7 +138,7 @@ def clearance(p: Sequence[float], spheres: Sequence[Sphere]) -> tuple[float, int
     return best, k
 
 
-def segment_clearance(a: Sequence[float], b: Sequence[float], sphere: Sphere) -> float:
+def segment_clearance(a: Point, b: Point, sphere: Sphere) -> float:
     """Distance (m) from the segment [a, b] to the sphere's surface (negative: it crosses it)."""
     pa, pb, c = np.asarray(a, float), np.asarray(b, float), np.asarray(sphere.center, float)
     d = pb - pa
@@ -137,7 +147,7 @@ def segment_clearance(a: Sequence[float], b: Sequence[float], sphere: Sphere) ->
     return float(np.linalg.norm(pa + s * d - c)) - sphere.radius
 
 
-def _ompl():  # type: ignore[no-untyped-def]
+def _ompl() -> Any:
     try:
         from ompl import base, geometric, util
     except ImportError:
@@ -215,8 +225,8 @@ class LegPlan:
 
 
 def plan_leg(
-    start: Sequence[float],
-    goal: Sequence[float],
+    start: Point,
+    goal: Point,
     spheres: Sequence[Sphere],
     walls: Sequence[Wall],
     radius: Callable[[float], float],
@@ -317,7 +327,7 @@ def plan_leg(
         _, j = clearance(a + 0.5 * (b - a), spheres)
         what = spheres[j].text if j >= 0 else "the walls"
         raise PathError(
-            f"{where}: no path from {tuple(np.round(a, 2))} to {tuple(np.round(b, 2))} keeps the tube "
+            f"{where}: no path from {_point(a)} to {_point(b)} keeps the tube "
             f"(radius up to {full - need:.2f} m) {need:.2f} m clear of '{what}' and inside the walls"
         )
     return best

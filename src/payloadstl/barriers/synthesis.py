@@ -453,8 +453,10 @@ def _plan(
                     f"between t = {t_shrink:g} s and t = {t_star:g} s needs {needed:.2f} m/s^2, more than "
                     f"{opts.accel_fraction:.0%} of the acceleration limit {opts.accel_limit:.2f} m/s^2"
                 )
-    if isinstance(lit, Ball) and opts.tubes and gamma0 > target:
-        spheres, walls = _obstacles_and_walls(groups, t_on, need)
+    spheres, walls = _obstacles_and_walls(groups, t_on, need)
+    # a stop inside an obstacle has no path to it: the funnel's required-point check names it
+    reachable = isinstance(lit, Ball) and all(math.dist(lit.center, s.center) > s.radius for s in spheres)
+    if isinstance(lit, Ball) and opts.tubes and gamma0 > target and reachable:
         reach = target + opts.tube_margin + opts.clearance
         blocked = [s for s in spheres if segment_clearance(point, lit.center, s) < reach]
         if blocked or funnel_error is not None:

@@ -194,7 +194,9 @@ class HalfSpaceTerm:
         }
 
 
-def tube_radius(x: float, start: float, cruise: float, end: float, shrink: float) -> tuple[float, float, float]:
+def tube_radius(
+    x: float, start: float, cruise: float, end: float, shrink: float
+) -> tuple[float, float, float]:
     """A tube's radius and its first two derivatives in the progress x in [0, 1] (m, m, m).
 
     ``start -> cruise`` over ``[0, shrink]``, ``cruise -> end`` over ``[1 - shrink, 1]``,

@@ -14,6 +14,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from payloadstl.errors import BackendUnavailable, SpecError
 
@@ -74,7 +75,7 @@ class JerkProfile:
         return vmax, amax
 
 
-def _ruckig():  # type: ignore[no-untyped-def]
+def _ruckig() -> Any:
     try:
         import ruckig
     except ImportError:

@@ -12,7 +12,7 @@ with ``payloadstl run FILE``). The generator's distributions (docs/controller.md
 - 1-4 stops, each U(3, 15) m from the previous one in a uniformly random horizontal
   direction, at height U(1, 8) m; tolerance R = U(0.3, 1.5) m;
 - reach window ``eventually[a:b]`` opening when the previous hold ends, of length
-  ``max(3 s, L / v)`` with L the straight distance and v = U(0.5, 1.5) m/s; hold
+  ``max(5 s, L / v)`` with L the straight distance and v = U(0.5, 1.5) m/s; hold
   ``always[b:b + h]`` with h = U(3, 10) s;
 - 0-3 ball obstacles (no obstacle in a third of the missions), each on a random leg at a
   fraction U(0.25, 0.75) of it, moved sideways by U(0, 1.2) of its radius U(0.4, 2) m,
@@ -28,6 +28,7 @@ ran away or stopped being finite; or the payload went below the ground z = 0).
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import random
@@ -39,6 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 OUTCOMES = ("satisfied", "violated", "refused", "lost")
+#: Shortest reach window, s: a 3 m hop at 1.5 m/s (2 s) would need 3 m/s^2 from rest to rest.
+MIN_REACH = 5.0
 
 
 @dataclass(frozen=True)
@@ -108,7 +111,7 @@ def random_mission(rng: random.Random, index: int, seed: int = 0) -> MissionDraw
     prev = start
     for c, r in stops:
         dist = math.dist(prev, c)
-        reach = max(3.0, dist / rng.uniform(0.5, 1.5))
+        reach = max(MIN_REACH, dist / rng.uniform(0.5, 1.5))
         hold = rng.uniform(3, 10)
         ball = f"dist(x, y, z, {_fmt(c[0])}, {_fmt(c[1])}, {_fmt(c[2])}) <= {_fmt(r)}"
         lines.append(f"eventually[{t:.2f}:{t + reach:.2f}]({ball})")
@@ -117,7 +120,7 @@ def random_mission(rng: random.Random, index: int, seed: int = 0) -> MissionDraw
         prev = c
     horizon = t
     points = [start] + [c for c, _ in stops]
-    legs = list(zip(points[:-1], points[1:], strict=True))
+    legs = list(itertools.pairwise(points))
     n_obs = 0 if rng.random() < 1 / 3 else rng.randint(1, 3)
     placed = 0
     for _ in range(n_obs):
@@ -134,10 +137,10 @@ def random_mission(rng: random.Random, index: int, seed: int = 0) -> MissionDraw
             w = [w[i] - k * d[i] for i in range(3)]
             wn = math.sqrt(sum(x * x for x in w)) or 1.0
             off = rng.uniform(0, 1.2) * ro
-            cen = tuple(p[i] + off * w[i] / wn for i in range(3))
-            clear = all(math.dist(cen, q) > ro + rr + 0.3 for q, rr in [(start, 0.0), *stops])
-            if clear and cen[2] - ro < 12.0:
-                cc = ", ".join(_fmt(v) for v in cen)
+            obstacle = tuple(p[i] + off * w[i] / wn for i in range(3))
+            clear = all(math.dist(obstacle, q) > ro + rr + 0.3 for q, rr in [(start, 0.0), *stops])
+            if clear and obstacle[2] - ro < 12.0:
+                cc = ", ".join(_fmt(v) for v in obstacle)
                 lines.append(f"always[0:{horizon:.2f}](dist(x, y, z, {cc}) >= {_fmt(ro)})")
                 placed += 1
                 break
@@ -170,7 +173,9 @@ def random_mission(rng: random.Random, index: int, seed: int = 0) -> MissionDraw
     return MissionDraw(name, text, placed)
 
 
-def fly_mission(draw: MissionDraw, backend: str, folder: str, overrides: tuple[str, ...] = ()) -> MissionOutcome:
+def fly_mission(
+    draw: MissionDraw, backend: str, folder: str, overrides: tuple[str, ...] = ()
+) -> MissionOutcome:
     """Fly one mission (scenario file written into ``folder``) and classify its end.
 
     ``overrides`` are ``section.key=value`` settings applied to every mission (as ``--set``).
@@ -226,18 +231,21 @@ class MissionsResult:
         c = self.counts()
         n = max(1, len(self.outcomes))
         out = [
-            f"missions: {len(self.outcomes)} generated (seed {self.seed}) on {self.backend} in {self.seconds:.0f} s",
+            f"missions: {len(self.outcomes)} generated (seed {self.seed}) on {self.backend} "
+            f"in {self.seconds:.0f} s",
             "  " + ", ".join(f"{k} {c[k]} ({100 * c[k] / n:.1f} %)" for k in OUTCOMES),
         ]
         with_obs = [o for o in self.outcomes if o.obstacles]
         if with_obs:
             co = Counter(o.outcome for o in with_obs)
-            out.append(f"  with obstacles ({len(with_obs)}): " + ", ".join(f"{k} {co.get(k, 0)}" for k in OUTCOMES))
+            counts = ", ".join(f"{k} {co.get(k, 0)}" for k in OUTCOMES)
+            out.append(f"  with obstacles ({len(with_obs)}): {counts}")
         for o in self.outcomes:
             if o.outcome != "satisfied":
                 out.append(f"  {o.outcome:<9} {o.name}: {o.reason}")
         if self.kept:
-            out.append(f"  missed missions kept in {self.kept} (replay: payloadstl run FILE --backend {self.backend})")
+            replay = f"payloadstl run FILE --backend {self.backend}"
+            out.append(f"  missed missions kept in {self.kept} (replay: {replay})")
         return out
 
     def to_json(self) -> dict[str, object]:

@@ -42,6 +42,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -201,7 +202,7 @@ class ForceQP:
         self._h[self._tr, self._tr] = 2.0 * trust_weight * options.slack_weight
         self._f[self._tr] = trust_weight * options.slack_weight_linear
         self._daqp = daqp
-        self._model: object | None = None
+        self._model: Any = None
         self.safety_gains = (options.k1, options.k2)
 
     # ------------------------------------------------------------------ pieces
@@ -274,9 +275,9 @@ class ForceQP:
         # safety rows: h = offset - n . r >= 0, h'' + (k1 + k2) h' + k1 k2 h >= 0
         k1, k2 = self.safety_gains
         pos = state.position
-        for k, row in enumerate(self.safety):
-            nvec = np.asarray(row.normal)
-            hval = row.offset - float(nvec @ pos)
+        for k, safe in enumerate(self.safety):
+            nvec = np.asarray(safe.normal)
+            hval = safe.offset - float(nvec @ pos)
             hdot = -float(nvec @ vel)
             a[1 + k, :nf] = -(nvec @ at)
             self._bl[self.nv + 1 + k] = float(nvec @ ct_d) - (k1 + k2) * hdot - k1 * k2 * hval
@@ -301,12 +302,12 @@ class ForceQP:
         self._bu[:nf] = hi.reshape(-1)
         if self._model is None:
             self._model = self._daqp.Model()
-            flag, _ = self._model.setup(h, f, a, self._bu, self._bl)  # type: ignore[attr-defined]
+            flag, _ = self._model.setup(h, f, a, self._bu, self._bl)
             if flag < 0:
                 raise ScenarioError(f"daqp setup failed with exit flag {flag}")
         else:
-            self._model.update(H=h, f=f, A=a, bupper=self._bu, blower=self._bl)  # type: ignore[attr-defined]
-        x, _, flag, _ = self._model.solve()  # type: ignore[attr-defined]
+            self._model.update(H=h, f=f, A=a, bupper=self._bu, blower=self._bl)
+        x, _, flag, _ = self._model.solve()
         solve_us = (time.perf_counter() - t0) * 1e6
         if flag < 0 or not np.all(np.isfinite(x)):
             # the forces of the exact allocation, kept inside the bounds (counted as a failure)
@@ -371,11 +372,12 @@ def capability(model: PayloadModel, limits: ForceLimits, headings: int = 8) -> C
     g = model.mass_matrix_inv @ model.B  # at level attitude the body and world frames agree
     faces = limits.faces
     tan_in = math.tan(limits.max_tilt) * math.cos(math.pi / faces)
-    cone = [[math.cos(2 * math.pi * k / faces), math.sin(2 * math.pi * k / faces), -tan_in] for k in range(faces)]
+    angles = [2.0 * math.pi * k / faces for k in range(faces)]
+    cone = [[math.cos(a), math.sin(a), -tan_in] for a in angles]
     a_ub = np.zeros((faces * n, 3 * n + 1))
     for i in range(n):
         a_ub[faces * i : faces * (i + 1), 3 * i : 3 * i + 3] = cone
-    bounds = []
+    bounds: list[tuple[float | None, float | None]] = []
     for fmax in limits.max_force:
         xy = fmax * math.sin(limits.max_tilt)
         bounds += [(-xy, xy), (-xy, xy), (limits.min_lift, fmax * math.cos(limits.max_tilt))]

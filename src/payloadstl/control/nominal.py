@@ -91,9 +91,11 @@ def _moving_tube(barrier: CompositeBarrier, t: float) -> TubeTerm | None:
     rather than the stop it leaves, whose term may still dominate while it fades out."""
     best = None
     for term in barrier.terms:
-        if isinstance(term, TubeTerm) and term.t_on <= t <= term.t_off and term.timing.t0 <= t:
-            if best is None or term.timing.t0 > best.timing.t0:
-                best = term
+        if not isinstance(term, TubeTerm):
+            continue
+        moving = term.t_on <= t <= term.t_off and term.timing.t0 <= t
+        if moving and (best is None or term.timing.t0 > best.timing.t0):
+            best = term
     return best
 
 
