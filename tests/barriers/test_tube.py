@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from payloadstl.barriers import CompositeBarrier, Constant
-from payloadstl.barriers.path import GeometricPath, Sphere, plan_leg
+from payloadstl.barriers.path import GeometricPath, Sphere, around_sphere, plan_leg
 from payloadstl.barriers.terms import BallTerm, OutsideBallTerm, TubeTerm
 from payloadstl.barriers.timing import minimum_time, rest_to_rest
 
@@ -122,3 +122,19 @@ def test_plan_leg_straight_when_clear():
     ball = Sphere((10.0, 5.0, 3.0), 2.0)
     leg = plan_leg((0.0, 0.0, 3.0), (20.0, 0.0, 3.0), [ball], [], lambda s: 1.0, 0.3, "leg 1")
     assert leg.straight and leg.path.length == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.7, -1.2])
+def test_around_sphere_is_the_tangent_arc_tangent_path(offset):
+    a, b, c, r = np.array([0.0, 0.0, 3.0]), np.array([12.0, 0.0, 3.0]), np.array([6.0, offset, 3.0]), 2.0
+    pts = around_sphere(a, b, c, r, step=0.01)
+    np.testing.assert_allclose(pts[0], a) and np.testing.assert_allclose(pts[-1], b)
+    assert np.all(np.linalg.norm(pts - c, axis=1) >= r - 1e-9)  # never inside
+    # length: two tangents and the arc between the tangent points (the shortest way around)
+    length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+    da, db = np.linalg.norm(a - c), np.linalg.norm(b - c)
+    ta, tb = math.sqrt(da**2 - r**2), math.sqrt(db**2 - r**2)
+    ang = math.acos(np.dot(a - c, b - c) / (da * db)) - math.acos(r / da) - math.acos(r / db)
+    assert length == pytest.approx(ta + tb + r * ang, rel=1e-4)
+    # on the side of the segment: the detour bulges away from the centre
+    assert np.sign(np.mean(pts[:, 1])) == (-np.sign(offset) if offset else np.sign(np.mean(pts[:, 1])))

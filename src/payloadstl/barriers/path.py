@@ -2,7 +2,10 @@
 
 A reach leg from the point the payload is held at (the start, or the previous stop) to
 a stop's centre needs a path around the mission's obstacles (outside-ball literals),
-inside its half-spaces (boxes, floors) and above the ground. :func:`plan_leg` asks OMPL's
+inside its half-spaces (boxes, floors) and above the ground. When one obstacle blocks the
+straight leg, :func:`plan_leg` takes the exact shortest path around it
+(:func:`around_sphere`: tangent, arc, tangent on the ball inflated by the tube's radius
+and the clearance) if that keeps clear of the others. Otherwise it asks OMPL's
 RRT-Connect (Kuffner and LaValle 2000; the ``ompl`` wheel) for a path whose every point
 keeps a clearance from each obstacle, seeded so that a compiled mission is replayable,
 shortens it with OMPL's path simplifier, rounds its corners with a C^2 cubic spline
@@ -194,6 +197,90 @@ def _ompl_path(
     return np.array([[path.getState(i)[d] for d in range(3)] for i in range(path.getStateCount())])
 
 
+def around_sphere(a: Point, b: Point, center: Point, radius: float, step: float = 0.05) -> np.ndarray:
+    """The shortest path from a to b outside a ball (world m), as points every ``step`` m.
+
+    In the plane through a, b and the centre (the vertical plane's horizontal detour when
+    the centre lies on the segment): the tangent from a to the circle, the arc around it on
+    the side nearer the segment, the tangent to b. Both ends must lie outside the ball.
+
+    Raises
+    ------
+    ValueError
+        When an end lies inside the ball.
+    """
+    pa, pb, c = (np.asarray(v, dtype=float) for v in (a, b, center))
+    ab = pb - pa
+    length = float(np.linalg.norm(ab))
+    u = ab / length
+    w = (c - pa) - float((c - pa) @ u) * u
+    if float(np.linalg.norm(w)) < 1e-9:  # centre on the segment: go around horizontally
+        side = np.cross(u, np.array([0.0, 0.0, 1.0]))
+        if float(np.linalg.norm(side)) < 1e-9:
+            side = np.array([1.0, 0.0, 0.0])
+        w = side
+    e2 = w / float(np.linalg.norm(w))
+    # 2-D: a = (0, 0), b = (L, 0), centre (cx, cy) with cy >= 0; detour below (y < cy)
+    cx, cy = float((c - pa) @ u), float((c - pa) @ e2)
+
+    def tangents(px: float, py: float) -> list[float]:
+        dx, dy = px - cx, py - cy
+        d = math.hypot(dx, dy)
+        if d <= radius:
+            raise ValueError("an end of the leg lies inside the ball")
+        phi, beta = math.atan2(dy, dx), math.acos(radius / d)
+        return [phi + beta, phi - beta]
+
+    best: tuple[float, list[tuple[float, float]]] | None = None
+    for ta in tangents(0.0, 0.0):
+        for tb in tangents(length, 0.0):
+            for sense in (1.0, -1.0):  # +1: counter-clockwise around the centre
+                sweep = (tb - ta) % (2 * math.pi) if sense > 0 else -((ta - tb) % (2 * math.pi))
+                pa2 = (cx + radius * math.cos(ta), cy + radius * math.sin(ta))
+                pb2 = (cx + radius * math.cos(tb), cy + radius * math.sin(tb))
+                # the arc's direction at each tangent point must continue the straight parts
+                ta_dir = (-math.sin(ta) * sense, math.cos(ta) * sense)
+                tb_dir = (-math.sin(tb) * sense, math.cos(tb) * sense)
+                if pa2[0] * ta_dir[0] + pa2[1] * ta_dir[1] <= 0:
+                    continue
+                if (length - pb2[0]) * tb_dir[0] + (0.0 - pb2[1]) * tb_dir[1] <= 0:
+                    continue
+                mid = ta + 0.5 * sweep
+                if cy + radius * math.sin(mid) > cy + 1e-12 and cy > 1e-12:
+                    continue  # the far side
+                total = math.hypot(*pa2) + abs(sweep) * radius + math.hypot(length - pb2[0], pb2[1])
+                pts = [(0.0, 0.0)]
+                n_arc = max(2, math.ceil(abs(sweep) * radius / step))
+                angles = [ta + sweep * k / n_arc for k in range(n_arc + 1)]
+                pts += [(cx + radius * math.cos(q), cy + radius * math.sin(q)) for q in angles]
+                pts.append((length, 0.0))
+                if best is None or total < best[0]:
+                    best = (total, pts)
+    if best is None:  # pragma: no cover - two tangents from outside always give a path
+        raise ValueError("no tangent path")
+    return np.array([pa + x * u + y * e2 for x, y in best[1]])
+
+
+def _resampled(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Points every ``spacing`` m of arc length along a polyline (both ends kept)."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    points = points[keep]
+    s = np.concatenate([[0.0], np.cumsum(seg[seg > 1e-9])])
+    n = max(2, math.ceil(s[-1] / spacing) + 1)
+    grid = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(grid, s, points[:, i]) for i in range(3)])
+
+
+def _fitted(points: np.ndarray, spacing: float) -> GeometricPath:
+    """The clamped C^2 spline through a smooth polyline resampled every ``spacing`` m."""
+    pts = _resampled(points, spacing)
+    if len(pts) == 2:
+        return GeometricPath.straight(pts[0], pts[1])
+    d0, d1 = pts[1] - pts[0], pts[-1] - pts[-2]
+    return GeometricPath.through(pts, d0 / np.linalg.norm(d0), d1 / np.linalg.norm(d1))
+
+
 def _rounded(points: np.ndarray, corner: float) -> GeometricPath:
     """A C^2 spline through the polyline with each interior vertex cut at ``corner`` m."""
     if len(points) == 2:
@@ -277,6 +364,20 @@ def plan_leg(
         return LegPlan(line, margin, k, True)
     if length < 1e-9:
         return LegPlan(line, margin, k, True)
+    # one obstacle in the way: the exact shortest path around it (tangent, arc, tangent) on the
+    # ball inflated by the tube and clearance (and by room to spare for the spline), if it
+    # keeps clear of the others and inside the walls
+    blocking = [s for s in spheres if segment_clearance(a, b, s) < full]
+    if len(blocking) == 1:
+        ball = blocking[0]
+        ends = min(math.dist(a, ball.center), math.dist(b, ball.center))
+        reach = min(ball.radius + full + 0.1, 0.99 * ends)
+        if reach > ball.radius:
+            for spacing in (1.0, 0.5, 0.25):
+                path = _fitted(around_sphere(a, b, ball.center, reach), spacing)
+                margin, k = check(path)
+                if margin >= -0.02:
+                    return LegPlan(path, margin, k, False)
     # bounds: a box around the leg and the obstacles, cut by the axis-aligned walls
     ext = np.vstack([a, b] + [np.asarray(s.center) for s in spheres])
     lo = ext.min(axis=0) - 10.0 - full - max(s.radius for s in spheres)
