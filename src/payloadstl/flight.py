@@ -183,6 +183,22 @@ def flight_accel_limit(sc: Scenario) -> float:
     return acceleration_limit(total_thrust, params.total_mass, params.gravity, sc.controller.authority)
 
 
+def reach_accel_limits(sc: Scenario, accel_limit: float) -> tuple[float, float]:
+    """``(funnel, tube)`` accelerations the synthesis plans with (m/s^2).
+
+    The funnel's deadline check and the PD nominal use the level capability
+    (:func:`reach_accel_limit`); a tube, whose planned acceleration the attitude reference
+    tilts toward ahead of time (``controller.tilt_time > 0``), may use what the tilted system
+    gives sideways, ``g tan(max_lean)``, within the box and the vertical capability.
+    """
+    level = reach_accel_limit(sc, accel_limit)
+    c = sc.controller
+    if not (c.graceful and c.qp == "force" and c.tilt_time > 0):
+        return level, level
+    tilted = sc.params.gravity * math.tan(math.radians(c.max_lean))
+    return level, min(accel_limit, max(level, tilted))
+
+
 def reach_accel_limit(sc: Scenario, accel_limit: float) -> float:
     """The acceleration the synthesis and the nominal may plan with (m/s^2): the box, and with
     the force QP no more than the UAVs can give the level payload in any direction
@@ -215,13 +231,12 @@ def nominal_of(sc: Scenario, reach: float) -> NominalOptions:
 def build_barrier(sc: Scenario, accel_limit: float) -> CompiledBarrier:
     """The mission barrier: synthesised from the spec, or the scenario's explicit terms.
 
-    Deadlines are checked, and tubes timed, against :func:`reach_accel_limit`.
+    Deadlines are checked, and tubes timed, against :func:`reach_accel_limits`.
     """
     if sc.gamma.mode == "explicit":
         return CompiledBarrier(explicit_barrier(sc.gamma.terms), ())
     target = sc.fragment if sc.fragment is not None else sc.formula  # the latter raises the reason
-    reach = reach_accel_limit(sc, accel_limit)
-    opts = sc.gamma.synthesis(reach, reach)
+    opts = sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit))
     return compile_spec(target, np.asarray(sc.initial.position), sc.duration, opts)
 
 

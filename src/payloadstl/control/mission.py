@@ -9,14 +9,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from payloadstl.barriers.compose import BarrierValue, CompositeBarrier, fade_weight
+from payloadstl.barriers.compose import INACTIVE, BarrierValue, CompositeBarrier, fade_weight
 from payloadstl.barriers.terms import OutsideBallTerm
 from payloadstl.control.allocation import Allocation
 from payloadstl.control.command import UAVCommand
 from payloadstl.control.force_qp import ForceQP
-from payloadstl.control.hocbf_qp import HOCBFQP, QPResult
-from payloadstl.control.nominal import NOMINALS, NominalOptions, circulate
+from payloadstl.control.hocbf_qp import HOCBFQP, QPResult, hocbf_row
+from payloadstl.control.nominal import NOMINALS, NominalOptions, circulate, moving_tube
 from payloadstl.model.payload import PayloadState
+
+#: How far ahead (s) the attitude reference's tilt reads a tube's planned acceleration: about
+#: the time the payload's attitude loop takes to follow it.
+TILT_PREVIEW = 0.5
 
 
 @dataclass(frozen=True)
@@ -261,21 +265,28 @@ class MissionController:
         f_ref = self.allocation.forces(state, target)
         w_des = self._w_des(state) if self._w_des is not None else np.zeros(3)
         f_prev = f_ref if self._f_prev is None else self._f_prev
-        res = fqp.solve(state, bv, v_nom, w_des, dh, f_prev, f_ref)
+        # in recovery the nominal (ascending b, damped) flies the payload back within the limits:
+        # the mission row, infeasible there, would outweigh the damping and leave the payload
+        # orbiting its stop with the tangential velocity it had
+        res = fqp.solve(state, INACTIVE if recovery else bv, v_nom, w_des, dh, f_prev, f_ref)
+        psi1 = hocbf_row(bv, (vel[0], vel[1], vel[2]), fqp.options)[2] if recovery and bv.active else res.psi1
         forces = res.forces
         adapt = self._adapt
         if adapt is not None and not frozen and self._f_prev is not None:
             adapt(state, forces, t - self._t_prev)
         a = res.accel
         if self._follow is not None and self._f_prev is not None:
-            self._follow(target, t - self._t_prev)
+            # the tilt follows the planned acceleration of the moving tube, a little ahead
+            tube = moving_tube(self.barrier, t)
+            ahead = tube.reference(t + TILT_PREVIEW)[2] if tube is not None else (0.0, 0.0, 0.0)
+            self._follow(ahead, t - self._t_prev)
         self._f_prev = forces
         self._sent_prev = (a[0] - dh[0], a[1] - dh[1], a[2] - dh[2])  # what the model says the forces give
         self._v_prev, self._t_prev = a, t
         lean = getattr(self.allocation, "lean", (0.0, 0.0))
         step_us = (time.perf_counter() - t0) * 1e6
         rec = ControlRecord(
-            t, bv.b, res.psi1, a, v_nom, res.slack, res.status, res.solve_us, step_us, 1.0, recovery, dh,
+            t, bv.b, psi1, a, v_nom, res.slack, res.status, res.solve_us, step_us, 1.0, recovery, dh,
             res.at_rate, res.at_cone, res.at_thrust, res.safety_slack, math.hypot(lean[0], lean[1]), frozen,
         )  # fmt: skip
         return UAVCommand(forces, self.yaw), rec, None

@@ -67,7 +67,7 @@ def pd_nominal(
     n: NominalOptions, state: PayloadState, barrier: CompositeBarrier, dominant: int, t: float = 0.0
 ) -> Vec3:
     """PD toward the dominant waypoint's centre (a tube's moving centre), the pull capped at ``max_accel``."""
-    term = _moving_tube(barrier, t) or (barrier.terms[dominant] if dominant >= 0 else None)
+    term = moving_tube(barrier, t) or (barrier.terms[dominant] if dominant >= 0 else None)
     if isinstance(term, TubeTerm):
         (cx, cy, cz), (dx, dy, dz), (ax, ay, az) = term.reference(t)
         vx, vy, vz = state.velocity.tolist()
@@ -86,7 +86,7 @@ def pd_nominal(
     return (damp[0] + px, damp[1] + py, damp[2] + pz)
 
 
-def _moving_tube(barrier: CompositeBarrier, t: float) -> TubeTerm | None:
+def moving_tube(barrier: CompositeBarrier, t: float) -> TubeTerm | None:
     """The tube whose centre is moving at t (the latest to start), if any: the nominal tracks it
     rather than the stop it leaves, whose term may still dominate while it fades out."""
     best = None
