@@ -236,7 +236,8 @@ def build_barrier(sc: Scenario, accel_limit: float) -> CompiledBarrier:
     if sc.gamma.mode == "explicit":
         return CompiledBarrier(explicit_barrier(sc.gamma.terms), ())
     target = sc.fragment if sc.fragment is not None else sc.formula  # the latter raises the reason
-    opts = sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit))
+    ground = ground_height(sc) if sc.controller.graceful and sc.controller.qp == "force" else None
+    opts = sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit), ground=ground)
     return compile_spec(target, np.asarray(sc.initial.position), sc.duration, opts)
 
 
@@ -266,6 +267,16 @@ ENVELOPE_MARGIN = 10.0
 GROUND_CLEARANCE = 0.3
 
 
+def ground_height(sc: Scenario) -> float:
+    """The height (z, m) the payload's centre keeps above: ``min(0.3 m, start - 0.1 m, every
+    stop's centre - r* - 0.1 m)``, so that a landing's touchdown is allowed."""
+    lows = [GROUND_CLEARANCE, float(sc.initial.position[2]) - 0.1]
+    if sc.fragment is not None:
+        frac = sc.gamma.radius_fraction
+        lows += [ball.center[2] - frac * ball.radius - 0.1 for ball in sc.fragment.waypoints()]
+    return min(lows)
+
+
 def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
     """The implicit half-spaces every flight keeps (docs/controller.md, "Implicit safety").
 
@@ -275,13 +286,11 @@ def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
     obstacle and the spec's own walls.
     """
     start = np.asarray(sc.initial.position, dtype=float)
-    points, lows = [start], [float(start[2]) - 0.1]
+    points = [start]
     if sc.fragment is not None:
-        frac = sc.gamma.radius_fraction
         for ball in sc.fragment.waypoints():
             c = np.asarray(ball.center)
             points += [c - ball.radius, c + ball.radius]
-            lows.append(float(c[2]) - frac * ball.radius - 0.1)
         for q in sc.fragment.requirements:
             if isinstance(q.literal, OutsideBall):
                 c = np.asarray(q.literal.center)
@@ -299,7 +308,7 @@ def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
                 hi[axis] = max(hi[axis], bound + ENVELOPE_MARGIN)
             else:
                 lo[axis] = min(lo[axis], bound - ENVELOPE_MARGIN)
-    ground = min(GROUND_CLEARANCE, *lows)
+    ground = ground_height(sc)
     rows = [SafetyRow((0.0, 0.0, -1.0), -ground, f"ground: z >= {ground:.2f} m")]
     for axis, name in enumerate("xyz"):
         e = [0.0, 0.0, 0.0]

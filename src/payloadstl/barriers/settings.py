@@ -51,11 +51,14 @@ class GammaSection:
         if self.mode == "explicit" and not self.terms:
             raise ValueError("gamma.mode = 'explicit' needs [[gamma.terms]]")
 
-    def synthesis(self, accel_limit: float | None, tube_accel_limit: float | None = None) -> SynthesisOptions:
+    def synthesis(
+        self, accel_limit: float | None, tube_accel_limit: float | None = None, ground: float | None = None
+    ) -> SynthesisOptions:
         """Synthesis options; ``accel_limit`` (m/s^2) is used to check deadlines if enabled,
-        ``tube_accel_limit`` (m/s^2) to time the tubes."""
+        ``tube_accel_limit`` (m/s^2) to time the tubes, ``ground`` (z, m) to plan above."""
         return SynthesisOptions(
             tube_accel_limit=tube_accel_limit,
+            ground=ground,
             radius_fraction=self.radius_fraction,
             lead_time=self.lead_time,
             fade=self.fade,

@@ -94,6 +94,9 @@ class SynthesisOptions:
     tube_accel_limit: float | None = None
     #: acceleration used for tubes when both limits are None (deadline checks off), m/s^2
     fallback_accel: float = 2.0
+    #: the ground the planned paths keep above (z, m; None: not planned for); the flight's
+    #: implicit ground row keeps the payload above it
+    ground: float | None = None
 
 
 #: Share of a tube's path over which its radius shrinks from the start, and to the end.
@@ -499,6 +502,9 @@ def _tube(
     cruise = max(target, min(opts.tube_radius, g0))
     goal = np.asarray(lit.center, dtype=float)
     where = f"'{sources[0]}'"
+    if opts.ground is not None:  # above the ground with the clearance, but where an end lies lower
+        floor = min(opts.ground + opts.clearance, float(point[2]), float(goal[2]))
+        walls = [*walls, Wall((0.0, 0.0, -1.0), -floor, f"the ground (z >= {floor:.2f} m)")]
 
     def radius(x: float) -> float:
         return tube_radius(x, g0, cruise, target, TUBE_SHRINK)[0]
