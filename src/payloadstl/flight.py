@@ -183,19 +183,25 @@ def flight_accel_limit(sc: Scenario) -> float:
     return acceleration_limit(total_thrust, params.total_mass, params.gravity, sc.controller.authority)
 
 
+#: Share of ``g tan(max_lean)`` a tube may be timed with when the reference tilts (measured:
+#: tubes at 1.8 m/s^2, half of it for the paper's system, ended outside their stop in a
+#: tenth of the generated missions; the tilt lags the plan on tall rods).
+TILT_SHARE = 0.6
+
+
 def reach_accel_limits(sc: Scenario, accel_limit: float) -> tuple[float, float]:
     """``(funnel, tube)`` accelerations the synthesis plans with (m/s^2).
 
     The funnel's deadline check and the PD nominal use the level capability
     (:func:`reach_accel_limit`); a tube, whose planned acceleration the attitude reference
-    tilts toward ahead of time (``controller.tilt_time > 0``), may use what the tilted system
-    gives sideways, ``g tan(max_lean)``, within the box and the vertical capability.
+    tilts toward ahead of time (``controller.tilt_time > 0``), may use a share (``TILT_SHARE``) of what
+    the tilted system gives sideways, ``g tan(max_lean)``, within the box and the vertical capability.
     """
     level = reach_accel_limit(sc, accel_limit)
     c = sc.controller
     if not (c.graceful and c.qp == "force" and c.tilt_time > 0):
         return level, level
-    tilted = sc.params.gravity * math.tan(math.radians(c.max_lean))
+    tilted = TILT_SHARE * sc.params.gravity * math.tan(math.radians(c.max_lean))
     return level, min(accel_limit, max(level, tilted))
 
 

@@ -43,6 +43,11 @@ class GammaSection:
     )
     deactivate: bool = setting(_S.deactivate, "switch each term off after its last window")
     check_deadlines: bool = setting(True, "refuse deadlines the acceleration box cannot meet")
+    tubes: bool = setting(
+        _S.tubes,
+        "a reach leg whose straight funnel meets an obstacle, or misses its deadline, becomes a tube "
+        "along a planned, timed path (false: the straight funnels of version 2)",
+    )
     terms: tuple[ExplicitTerm, ...] = setting(
         (), "explicit ball barriers (mode = 'explicit')", parse=_parse_terms, dump=_dump_terms
     )
@@ -59,6 +64,7 @@ class GammaSection:
         return SynthesisOptions(
             tube_accel_limit=tube_accel_limit,
             ground=ground,
+            tubes=self.tubes,
             radius_fraction=self.radius_fraction,
             lead_time=self.lead_time,
             fade=self.fade,
