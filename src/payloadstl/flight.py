@@ -220,7 +220,7 @@ def reach_accel_limit(sc: Scenario, accel_limit: float) -> float:
 
 
 #: Share of the reach acceleration (:func:`reach_accel_limit`) the PD nominal's pull may use.
-NOMINAL_SHARE = 0.8
+NOMINAL_SHARE = 1.0
 
 
 def nominal_of(sc: Scenario, reach: float) -> NominalOptions:

@@ -231,7 +231,16 @@ class MissionController:
             and self._negative_since is not None
             and t - self._negative_since >= lim.recovery_after
         )
-        if recovery:  # back into the safe set: ascend b (capped), damped
+        if recovery and self.force_qp is not None and self.nominal.kind == "pd":
+            # back into the safe set: ascend b (capped) on top of the PD toward the target, which
+            # damps the velocity relative to it (a funnel or tube keeps moving: damping to rest
+            # let it run ahead of the payload)
+            gx, gy, gz = bv.grad
+            gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+            push = min(self.nominal.max_accel, 4.0 * self.nominal.kp * -bv.b) / gn if gn > 0 else 0.0
+            px, py, pz = self.nominal_accel(state, bv.dominant, t)
+            v_nom = (px + push * gx, py + push * gy, pz + push * gz)
+        elif recovery:  # back into the safe set: ascend b (capped), damped
             kd = max(self.nominal.kd, 1.0)
             gx, gy, gz = bv.grad
             gn = math.sqrt(gx * gx + gy * gy + gz * gz)
