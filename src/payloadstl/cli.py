@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from payloadstl import __version__
-from payloadstl.errors import BackendUnavailable, PayloadSTLError, SpecError
+from payloadstl.errors import BackendUnavailable, PayloadSTLError, ScenarioError, SpecError
 from payloadstl.sim.backend import BACKENDS
 
 EXIT_OK = 0  # ran (a violated spec included) and the run folder is written
@@ -80,9 +80,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         "mujoco": lambda: run_mujoco_bench(quick=args.quick),
         "speed": lambda: run_speed_bench(quick=args.quick),
         "fuzz": lambda: run_fuzz(10_000 if args.quick else 100_000, seed=0),
+        "missions": lambda: _bench_missions(args),
     }
     results: dict[str, object] = {}
-    for name in args.what or list(runners):
+    for name in args.what or [n for n in runners if n != "missions"]:  # missions fly: only when asked
         res = runners[name]()
         results[name] = res.to_json()
         if not args.json:
@@ -90,6 +91,20 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(results, indent=2))
     return EXIT_OK
+
+
+def _bench_missions(args: argparse.Namespace) -> Any:
+    from payloadstl.bench.missions import check_overrides, run_missions
+
+    if args.count < 1:
+        raise ScenarioError(f"--count must be at least 1, got {args.count}")
+    if args.seed < 0:
+        raise ScenarioError(f"--seed must be >= 0, got {args.seed}")
+    if args.workers < 1:
+        raise ScenarioError(f"--workers must be at least 1, got {args.workers}")
+    overrides = tuple(args.set or ())
+    check_overrides(overrides, args.backend)
+    return run_missions(args.count, args.seed, args.backend, args.workers, args.keep, overrides)
 
 
 class _Progress:
@@ -360,8 +375,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "what",
         nargs="*",
-        choices=["stl", "model", "controller", "mujoco", "speed", "fuzz"],
-        help="sections to run (default: all)",
+        choices=["stl", "model", "controller", "mujoco", "speed", "fuzz", "missions"],
+        help="sections to run (default: all but missions, which flies generated missions)",
+    )
+    p.add_argument("--count", type=int, default=200, help="missions: how many to generate and fly")
+    p.add_argument("--seed", type=int, default=0, help="missions: seed of the generator")
+    p.add_argument(
+        "--backend", default="analytic", choices=BACKENDS.names(), help="missions: the simulator"
+    )
+    p.add_argument("--workers", type=int, default=2, help="missions: processes flying in parallel")
+    p.add_argument("--keep", help="missions: folder for the missed missions' scenario files")
+    p.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="missions: a setting for every mission"
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repetitions")

@@ -206,6 +206,21 @@ def fly_mission(
     return MissionOutcome(draw.name, outcome, rho, why, draw.obstacles, time.perf_counter() - t0)
 
 
+def check_overrides(overrides: tuple[str, ...], backend: str) -> None:
+    """Refuse (ScenarioError, naming the key) settings no generated mission could take."""
+    from payloadstl.errors import ScenarioError
+    from payloadstl.scenario import load_scenario
+
+    draw = random_mission(random.Random("check"), 0)
+    with tempfile.TemporaryDirectory(prefix="payloadstl-missions-") as folder:
+        path = Path(folder) / "generated.toml"
+        path.write_text(draw.text, encoding="utf-8")
+        try:
+            load_scenario(str(path), [f"backend.name={backend}", *overrides])
+        except ScenarioError as exc:
+            raise ScenarioError(str(exc).replace(str(path), "a generated mission")) from None
+
+
 def _fly_index(args: tuple[int, int, str, str, tuple[str, ...]]) -> MissionOutcome:
     index, seed, backend, folder, overrides = args
     rng = random.Random(f"{seed}-{index}")
