@@ -135,7 +135,7 @@ class ForceQP:
         safety: Sequence[SafetyRow] = (),
         dt: float = 0.02,
         translation_weight: float = 1.0,
-        regularisation: float = 1e-4,
+        regularisation: float = 1e-2,
         safety_weight: float = 100.0,
         attitude_weight: float = 1000.0,
         accel_box: float = BIG,

@@ -1,0 +1,136 @@
+"""The force QP: exact where nothing binds, every limit kept where the mission asks too much."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from payloadstl.barriers import BallTerm, CompositeBarrier, Constant
+from payloadstl.barriers.compose import INACTIVE
+from payloadstl.control.allocation import AttitudeGains, SixDofAllocation
+from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow, capability
+from payloadstl.control.hocbf_qp import HOCBFOptions
+from payloadstl.model.payload import PayloadModel, PayloadState
+from payloadstl.model.rigid_body import euler_zyx_to_matrix
+from payloadstl.params import SystemParams
+
+pytest.importorskip("daqp")
+
+PARAMS = SystemParams.paper()
+MODEL = PayloadModel(PARAMS)
+SHARE = PARAMS.total_mass * PARAMS.gravity / PARAMS.n_uavs
+LIMITS = ForceLimits(0.25 * SHARE, tuple(0.9 * u.max_thrust for u in PARAMS.uavs))
+
+
+def _qp(safety=()):
+    return ForceQP(MODEL, HOCBFOptions(), LIMITS, safety, dt=0.02, accel_box=4.0)
+
+
+def _state(rng, tilt=0.15, yaw=1.0):
+    s = PayloadState.hover(PARAMS, (0.0, 0.0, 3.0))
+    rot = euler_zyx_to_matrix(*rng.uniform(-tilt, tilt, 2), rng.uniform(-yaw, yaw))
+    return dataclasses.replace(
+        s, rotation=rot, velocity=rng.normal(size=3), angular_velocity=0.2 * rng.normal(size=3)
+    )
+
+
+def _wanting(direction, t=0.0):
+    """A barrier whose row asks for a large acceleration along ``direction`` (a far, shrinking ball)."""
+    c = tuple(3.0 + 20.0 * np.asarray(direction, dtype=float))
+    return CompositeBarrier([BallTerm(c, Constant(0.5))]).eval((0.0, 0.0, 3.0), t)
+
+
+def test_unconstrained_equals_the_six_dof_allocation():
+    alloc = SixDofAllocation(MODEL, AttitudeGains())
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        # away from every limit: small tilt and yaw errors, a small acceleration
+        state = _state(rng, 0.05, 0.05)
+        state = dataclasses.replace(state, velocity=np.zeros(3), angular_velocity=np.zeros(3))
+        v = tuple(0.3 * rng.normal(size=3))
+        f_ref = alloc.forces(state, v)
+        res = _qp().solve(state, INACTIVE, v, alloc.angular_acceleration(state), (0, 0, 0), f_ref, f_ref)
+        np.testing.assert_allclose(res.forces, f_ref, atol=1e-6)
+        a, _ = MODEL.accelerations(state, res.forces)
+        np.testing.assert_allclose(a, v, atol=1e-6)  # the model gives the payload what was asked
+
+
+def test_every_limit_holds_when_the_row_asks_too_much():
+    alloc = SixDofAllocation(MODEL, AttitudeGains())
+    rng = np.random.default_rng(7)
+    qp = _qp()
+    prev = None
+    lim = LIMITS
+    for k in range(60):
+        state = _state(rng)
+        bv = _wanting(rng.normal(size=3), t=float(k))
+        f_ref = alloc.forces(state, (0.0, 0.0, 0.0))
+        f_prev = f_ref if prev is None else prev
+        w = alloc.angular_acceleration(state)
+        res = qp.solve(state, bv, (0.0, 0.0, 0.0), w, (0.5, -0.3, 0.2), f_prev, f_ref)
+        f = res.forces
+        norms = np.linalg.norm(f, axis=1)
+        tilt = np.degrees(np.arccos(f[:, 2] / norms))
+        assert np.all(norms <= np.array(lim.max_force) + 1e-6)
+        assert np.all(f[:, 2] >= lim.min_lift - 1e-6)
+        assert np.all(tilt <= math.degrees(lim.max_tilt) + 1e-6)
+        if prev is not None:
+            # z within the rate, the horizontal within the turn rate (or the static bounds when
+            # the previous force lies outside them, which a solve never leaves)
+            assert np.all(np.abs(f[:, 2] - f_prev[:, 2]) <= lim.max_rate * 0.02 + 1e-6)
+            turn = lim.max_turn * 0.02 * np.maximum(f_prev[:, 2], lim.min_lift)
+            assert np.all(np.abs(f[:, :2] - f_prev[:, :2]) <= turn[:, None] + 1e-6)
+        assert res.status >= 1 and res.slack > 0  # the row gives way, the limits do not
+        prev = f
+
+
+def test_forces_are_continuous_in_the_disturbance_estimate():
+    alloc = SixDofAllocation(MODEL, AttitudeGains())
+    rng = np.random.default_rng(11)
+    state = _state(rng)
+    bv = _wanting((1.0, 0.2, -0.1))
+    f_ref = alloc.forces(state, (0.0, 0.0, 0.0))
+    w = alloc.angular_acceleration(state)
+    base = _qp().solve(state, bv, (0.0, 0.0, 0.0), w, (1.0, 0.0, 0.0), f_ref, f_ref).forces
+    moved = _qp().solve(state, bv, (0.0, 0.0, 0.0), w, (1.0 + 1e-15, 0.0, 0.0), f_ref, f_ref).forces
+    assert np.max(np.abs(moved - base)) < 1e-6  # before: up to 25 N for a 1e-15 change
+
+
+def test_the_ground_row_outranks_the_mission_row():
+    ground = SafetyRow((0.0, 0.0, -1.0), -0.3, "ground")
+    state = PayloadState.hover(PARAMS, (0.0, 0.0, 0.6))
+    state = dataclasses.replace(state, velocity=np.array([0.0, 0.0, -1.5]))
+    alloc = SixDofAllocation(MODEL, AttitudeGains())
+    bv = _wanting((0.0, 0.0, -1.0))  # the mission pulls into the ground
+    f_ref = alloc.forces(state, (0.0, 0.0, -2.0))
+    hover = np.tile([0.0, 0.0, SHARE], (4, 1))
+    res = _qp((ground,)).solve(state, bv, (0.0, 0.0, -2.0), np.zeros(3), (0, 0, 0), hover, f_ref)
+    # h = z - 0.3 = 0.3, h' = -1.5: the row needs h'' >= 4 * 1.5 - 4 * 0.3 = 4.8 m/s^2 up; within
+    # one step the rate bound allows 4 x 1.2 N more than hover: up at the bound, not down
+    assert res.accel[2] == pytest.approx(4 * LIMITS.max_rate * 0.02 / PARAMS.total_mass, rel=1e-3)
+    assert res.slack > 0 and res.safety_slack > 0  # neither row can be met at once; the ground wins
+    without = _qp().solve(state, bv, (0.0, 0.0, -2.0), np.zeros(3), (0, 0, 0), hover, f_ref)
+    assert without.accel[2] < 0.0  # without the row the mission pulls it down
+
+
+def test_level_capability_by_the_torque_balance():
+    cap = capability(MODEL, LIMITS, headings=1)  # along +x
+    # a level payload accelerating sideways: the horizontal force's torque about the composite
+    # CoM, F_h (h_uav - c_z), is held by a thrust differential across the 0.5 m spread
+    cz = float(MODEL.c[2])
+    h = float(MODEL.s[0, 2]) - cz
+    f_zmax = LIMITS.max_force[0] * math.cos(LIMITS.max_tilt)
+    diff = min(f_zmax - SHARE, SHARE - LIMITS.min_lift)  # per UAV, up on one side, down on the other
+    torque = 4 * diff * 0.25
+    estimate = torque / h / PARAMS.total_mass
+    assert cap.horizontal == pytest.approx(estimate, rel=1e-6)
+    # diagonally only two UAVs hold the torque, at 0.35 m: the smallest over headings is lower
+    assert capability(MODEL, LIMITS).horizontal < cap.horizontal < 4.39  # 4.39: the total thrust alone
+    assert cap.up > cap.horizontal and cap.down == pytest.approx(0.75 * PARAMS.gravity, rel=1e-6)
+    heavy = dataclasses.replace(PARAMS, payload=dataclasses.replace(PARAMS.payload, mass=2.0))
+    share = heavy.total_mass * heavy.gravity / 4
+    cap_heavy = capability(PayloadModel(heavy), dataclasses.replace(LIMITS, min_lift=0.25 * share))
+    assert cap_heavy.horizontal < cap.horizontal
