@@ -29,9 +29,13 @@ def _pyplot() -> Any:
 def envelopes(
     terms: list[dict[str, Any]], t: np.ndarray
 ) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, str]]:
-    """Per ball term and axis: (axis, times, lower, upper, label) of ``center +- Gamma(t)``."""
+    """Per ball or tube term and axis: (axis, times, lower, upper, label) of ``center +- Gamma(t)``
+    (a tube's moving centre and radius from its samples, then the stop it holds)."""
     out = []
     for term in terms:
+        if term.get("kind") == "tube":
+            out += _tube_envelopes(term, t)
+            continue
         if term.get("kind") != "ball":
             continue
         gamma = temporal_from_dict(term["gamma"])
@@ -44,6 +48,23 @@ def envelopes(
         for axis in range(3):
             c = term["center"][axis]
             out.append((axis, ts, c - g, c + g, term["label"]))
+    return out
+
+
+def _tube_envelopes(
+    term: dict[str, Any], t: np.ndarray
+) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, str]]:
+    smp = term["samples"]
+    t_on, t_end = term["t_on"], min(term["t_end"], float(t[-1]))
+    ts = t[(t >= t_on) & (t <= t_end)]
+    if ts.size == 0:
+        return []
+    st = np.asarray(smp["t"], dtype=float)
+    g = np.interp(ts, st, np.asarray(smp["gamma"], dtype=float))
+    out = []
+    for axis, name in enumerate("xyz"):
+        c = np.interp(ts, st, np.asarray(smp[name], dtype=float))  # before and after: the ends
+        out.append((axis, ts, c - g, c + g, term["label"]))
     return out
 
 
@@ -128,6 +149,11 @@ def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary
     for term in summary.barrier_terms:  # obstacles (outside-ball terms) the payload must avoid
         if term.get("kind") == "outside":
             sphere(term["center"], term["radius"], "tab:red")
+    tubes = [term for term in summary.barrier_terms if term.get("kind") == "tube"]
+    for k, term in enumerate(tubes):  # the planned paths of the tubes
+        smp = term["samples"]
+        ax.plot(smp["x"], smp["y"], smp["z"], color="tab:orange", lw=1.0, ls="--",
+                label="planned tube centre" if k == 0 else None)  # fmt: skip
     ax.set_box_aspect(tuple(np.maximum(ends[1] - ends[0], 0.5)))  # metres look like metres
     box = summary.safe_box
     if box:
