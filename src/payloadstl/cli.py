@@ -256,6 +256,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"warning: {flight.reason}; the partial trace is in {path}",
             file=sys.stderr,
         )
+    elif not summary.satisfied and summary.conjuncts:  # name the conjunct that binds
+        low = min(summary.conjuncts, key=lambda c: c.robustness)
+        print(f"binding conjunct: {low.spec} (robustness {low.robustness:+.3f} m)")
     print(f"report: {path / 'report.html'}")
     code = signals.exit_code()
     if code is not None:

@@ -64,11 +64,13 @@ class ControllerSection:
     )
     authority: float = setting(0.6, "share of the total thrust the acceleration box may use", gt=0, le=1)
     uav_authority: float = setting(
-        0.9, "share of each UAV's thrust its force may use (v is scaled down beyond)", gt=0, le=1
+        0.9, "share of each UAV's thrust its force may use (force QP bound; acceleration QP: v scaled down)",
+        gt=0,
+        le=1,
     )
     min_lift: float = setting(
         0.25,
-        "each UAV's upward force is kept at least this share of its hover share (v scaled down)",
+        "each UAV's upward force is kept at least this share of its hover share (force QP bound)",
         ge=0,
         le=0.9,
     )
