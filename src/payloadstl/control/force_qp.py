@@ -155,6 +155,8 @@ class ForceQP:
         self.n = n
         g = model.mass_matrix_inv @ model.B  # (6, 3N)
         self._gt, self._gr = g[:3], g[3:]
+        self._g3 = g.reshape(6, n, 3)  # per UAV block, for G blkdiag(R0^T)
+        self._minv = model.mass_matrix_inv
         self._wt, self._eps = translation_weight, regularisation
         ns = len(self.safety)
         # forces, mission slack, safety slacks, attitude slack (3), trust-region slack
@@ -168,6 +170,12 @@ class ForceQP:
         self._cone = np.array([[math.cos(a), math.sin(a), -tan_in] for a in angles])
         self._zmax = np.array([f * math.cos(limits.max_tilt) for f in limits.max_force])
         self._xymax = np.array([f * math.sin(limits.max_tilt) for f in limits.max_force])
+        self._static_lo = np.column_stack([-self._xymax, -self._xymax, np.full(n, limits.min_lift)])
+        self._static_hi = np.column_stack([self._xymax, self._xymax, self._zmax])
+        self._eps_eye = 2.0 * regularisation * np.eye(3 * n)
+        self._rate = np.full((n, 3), limits.max_rate * self.dt)  # per-step bound, column 2 fixed
+        self._normals = np.array([r.normal for r in self.safety], dtype=float).reshape(-1, 3)
+        self._offsets = np.array([r.offset for r in self.safety], dtype=float)
         # general rows: mission, safety, attitude (3), cones
         self._att = 1 + ns  # first attitude row
         self._box0 = self._att + 3  # trust-region rows: 2 per axis
@@ -209,12 +217,11 @@ class ForceQP:
     def maps(self, state: PayloadState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(A_t (3, 3N), c_t (3,), A_r (3, 3N), c_r (3,))`` at ``state`` (see module docstring)."""
         r = state.rotation
-        n = self.n
-        c = self.model.mass_matrix_inv @ self.model.b0(state)
+        (_, _, _), (_, _, _), (r20, r21, r22) = r.tolist()
+        c = self._minv @ np.array(self.model.b0_terms(r20, r21, r22, *state.angular_velocity.tolist()))
         # G blkdiag(R0^T): each (3, 3) block G_i becomes G_i R0^T
-        gt = (self._gt.reshape(3, n, 3) @ r.T).reshape(3, 3 * n)
-        gr = (self._gr.reshape(3, n, 3) @ r.T).reshape(3, 3 * n)
-        return r @ gt, r @ c[:3], gr, c[3:]
+        g = (self._g3 @ r.T).reshape(6, -1)
+        return r @ g[:3], r @ c[:3], g[3:], c[3:]
 
     def solve(
         self,
@@ -236,70 +243,63 @@ class ForceQP:
         t0 = time.perf_counter()
         n, ns = self.n, len(self.safety)
         nf = 3 * n
+        nv = self.nv
         at, ct, ar, cr = self.maps(state)
-        dx, dy, dz = d_hat
-        ct_d = ct + np.array([dx, dy, dz])
-        # cost
+        ct_d = ct + np.asarray(d_hat, dtype=float)
+        vn = np.asarray(v_nom, dtype=float)
+        bl, bu, a = self._bl, self._bu, self._a
+        # cost: 2 (w_t A_t^T A_t + eps I), -2 (w_t A_t^T (v_nom - c_t - d) + eps F_ref)
         h, f = self._h, self._f
-        h[:nf, :nf] = 2.0 * (self._wt * at.T @ at + self._eps * np.eye(nf))
-        target_t = np.asarray(v_nom, dtype=float) - ct_d
+        h[:nf, :nf] = (2.0 * self._wt) * (at.T @ at) + self._eps_eye
         fr = np.asarray(f_ref, dtype=float).reshape(-1)
-        f[:nf] = -2.0 * (self._wt * at.T @ target_t + self._eps * fr)
+        f[:nf] = (-2.0 * self._wt) * (at.T @ (vn - ct_d)) - (2.0 * self._eps) * fr
         # attitude rows: A_r F + sigma = w'_des - c_r
-        a = self._a
-        a[self._att : self._att + 3, :nf] = ar
+        att = self._att
+        a[att : att + 3, :nf] = ar
         target_r = np.asarray(w_des, dtype=float) - cr
-        row = self.nv + self._att
-        self._bl[row : row + 3] = target_r
-        self._bu[row : row + 3] = target_r
+        bl[nv + att : nv + att + 3] = target_r
+        bu[nv + att : nv + att + 3] = target_r
         # trust region: |a - v_nom| <= T per axis (soft, above the mission row)
-        box = self.accel_box
-        row = self.nv + self._box0
-        for k in range(3):
-            a[self._box0 + 2 * k, :nf] = at[k]
-            a[self._box0 + 2 * k + 1, :nf] = at[k]
-            self._bu[row + 2 * k] = v_nom[k] + box - ct_d[k]
-            self._bl[row + 2 * k + 1] = v_nom[k] - box - ct_d[k]
+        b0 = self._box0
+        a[b0 : b0 + 6 : 2, :nf] = at
+        a[b0 + 1 : b0 + 6 : 2, :nf] = at
+        rel = vn - ct_d
+        bu[nv + b0 : nv + b0 + 6 : 2] = rel + self.accel_box
+        bl[nv + b0 + 1 : nv + b0 + 6 : 2] = rel - self.accel_box
         # mission row
         vel = state.velocity
-        rdot = (float(vel[0]), float(vel[1]), float(vel[2]))
         psi1 = math.inf
         if bv.active:
-            grad, rhs, psi1 = hocbf_row(bv, rdot, self.options)
+            grad, rhs, psi1 = hocbf_row(bv, (float(vel[0]), float(vel[1]), float(vel[2])), self.options)
             g = np.asarray(grad)
             a[0, :nf] = g @ at
-            self._bl[self.nv] = rhs - float(g @ ct_d)
+            bl[nv] = rhs - float(g @ ct_d)
         else:
             a[0, :nf] = 0.0
-            self._bl[self.nv] = -BIG
+            bl[nv] = -BIG
         # safety rows: h = offset - n . r >= 0, h'' + (k1 + k2) h' + k1 k2 h >= 0
-        k1, k2 = self.safety_gains
-        pos = state.position
-        for k, safe in enumerate(self.safety):
-            nvec = np.asarray(safe.normal)
-            hval = safe.offset - float(nvec @ pos)
-            hdot = -float(nvec @ vel)
-            a[1 + k, :nf] = -(nvec @ at)
-            self._bl[self.nv + 1 + k] = float(nvec @ ct_d) - (k1 + k2) * hdot - k1 * k2 * hval
-        # bounds: thrust interval, rate, cone extent
+        if ns:
+            k1, k2 = self.safety_gains
+            normals = self._normals
+            a[1 : 1 + ns, :nf] = -(normals @ at)
+            hval = self._offsets - normals @ state.position
+            bl[nv + 1 : nv + 1 + ns] = normals @ (ct_d + (k1 + k2) * vel) - (k1 * k2) * hval
+        # bounds: thrust interval, rate, turn rate, cone extent
         lim = self.limits
         prev = np.asarray(f_prev, dtype=float).reshape(n, 3)
         step = lim.max_rate * self.dt
-        lo = np.empty((n, 3))
-        hi = np.empty((n, 3))
-        turn = np.minimum(step, lim.max_turn * self.dt * np.maximum(prev[:, 2], lim.min_lift))[:, None]
-        lo[:, :2] = np.maximum(prev[:, :2] - turn, -self._xymax[:, None])
-        hi[:, :2] = np.minimum(prev[:, :2] + turn, self._xymax[:, None])
-        lo[:, 2] = np.maximum(prev[:, 2] - step, lim.min_lift)
-        hi[:, 2] = np.minimum(prev[:, 2] + step, self._zmax)
+        turn = np.minimum(step, (lim.max_turn * self.dt) * np.maximum(prev[:, 2], lim.min_lift))
+        rate = self._rate
+        rate[:, 0] = turn
+        rate[:, 1] = turn
+        lo = np.maximum(prev - rate, self._static_lo)
+        hi = np.minimum(prev + rate, self._static_hi)
         empty = lo > hi  # the previous force outside the static limits: static bounds only
         if empty.any():
-            static_lo = np.column_stack([-self._xymax, -self._xymax, np.full(n, lim.min_lift)])
-            static_hi = np.column_stack([self._xymax, self._xymax, self._zmax])
-            lo = np.where(empty, static_lo, lo)
-            hi = np.where(empty, static_hi, hi)
-        self._bl[:nf] = lo.reshape(-1)
-        self._bu[:nf] = hi.reshape(-1)
+            lo = np.where(empty, self._static_lo, lo)
+            hi = np.where(empty, self._static_hi, hi)
+        bl[:nf] = lo.reshape(-1)
+        bu[:nf] = hi.reshape(-1)
         if self._model is None:
             self._model = self._daqp.Model()
             flag, _ = self._model.setup(h, f, a, self._bu, self._bl)
@@ -319,11 +319,10 @@ class ForceQP:
             s_safe = max([0.0, *(float(v) for v in x[nf + 1 : nf + 1 + ns])])
         acc = at @ forces.reshape(-1) + ct_d
         tol = 1e-6
-        change = np.abs(forces - prev)
-        at_rate = int(np.sum((change[:, 2] >= step - tol) | np.any(change[:, :2] >= turn - tol, axis=1)))
-        tilt_ok = forces[:, :2] @ self._cone[:, :2].T + forces[:, 2:3] * self._cone[None, :, 2]
-        at_cone = int(np.sum(np.any(tilt_ok >= -tol, axis=1)))
-        at_thrust = int(np.sum((forces[:, 2] <= lim.min_lift + tol) | (forces[:, 2] >= self._zmax - tol)))
+        at_rate = int(((np.abs(forces - prev) >= rate - tol).any(axis=1)).sum())
+        at_cone = int(((forces @ self._cone.T) >= -tol).any(axis=1).sum())
+        fz = forces[:, 2]
+        at_thrust = int(((fz <= lim.min_lift + tol) | (fz >= self._zmax - tol)).sum())
         return ForceResult(
             forces,
             (float(acc[0]), float(acc[1]), float(acc[2])),
