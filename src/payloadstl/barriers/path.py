@@ -11,7 +11,7 @@ keeps a clearance from each obstacle, seeded so that a compiled mission is repla
 shortens it with OMPL's path simplifier, rounds its corners with a C^2 cubic spline
 (scipy's ``CubicSpline``, chord-length parameter u) through points a corner length
 before and after each vertex (the longest of 2, 1, 0.5, 0.25, 0.1 m whose curve keeps the
-clearance, checked every 5 cm), and keeps the quickest of a few seeds (length plus a cost
+clearance, checked every 5 cm), and keeps the quickest of three seeds (0.5 s each at most) (length plus a cost
 of its sharpest bend). The planner inflates the clearance by 0.25 m away from the ends so
 that rounding has room.
 
@@ -319,8 +319,8 @@ def plan_leg(
     radius: Callable[[float], float],
     need: float,
     where: str,
-    seeds: int = 4,
-    time_limit: float = 2.0,
+    seeds: int = 3,
+    time_limit: float = 0.5,
 ) -> LegPlan:
     """A path from ``start`` to ``goal`` (world m) keeping ``radius(progress) + need`` from every
     obstacle, progress in [0, 1] along the path, and ``need`` inside every wall.

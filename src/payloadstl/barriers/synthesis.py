@@ -99,6 +99,9 @@ class SynthesisOptions:
     ground: float | None = None
 
 
+#: Longest leg a tube is planned for, m.
+MAX_LEG = 1e5
+
 #: Share of a tube's path over which its radius shrinks from the start, and to the end.
 TUBE_SHRINK = 0.25
 
@@ -501,6 +504,11 @@ def _tube(
     g0 = slack + opts.tube_margin
     cruise = max(target, min(opts.tube_radius, g0))
     goal = np.asarray(lit.center, dtype=float)
+    straight = float(np.linalg.norm(goal - point))
+    if not math.isfinite(straight) or straight > MAX_LEG:
+        raise DeadlineError(
+            f"'{sources[0]}': the leg to {lit.text} is {straight:.3g} m long, beyond any flight"
+        )
     where = f"'{sources[0]}'"
     if opts.ground is not None:  # above the ground with the clearance, but where an end lies lower
         floor = min(opts.ground + opts.clearance, float(point[2]), float(goal[2]))
@@ -533,7 +541,9 @@ def _tube(
             f"{t_min:.1f} s, the window gives {max(window, 0.0):.1f} s (t = {t_on:g} to {t_arrive:g} s)"
         )
     delay = min(opts.fade, 0.5 * (window - t_min)) if t_on > 0 else 0.0
-    timing = rest_to_rest(length, t_on + delay, v_lim, a_lim, JERK_RATE * a_lim, duration=window - delay)
+    # a long window is not crawled through: at most three times the quickest plus 5 s, then it holds
+    duration = min(window - delay, 3.0 * t_min + 5.0)
+    timing = rest_to_rest(length, t_on + delay, v_lim, a_lim, JERK_RATE * a_lim, duration=duration)
     t_off = t_end if opts.deactivate else math.inf
     return TubeTerm(
         path=path,

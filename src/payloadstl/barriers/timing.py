@@ -105,6 +105,8 @@ def rest_to_rest(
     """
     if not (length >= 0 and math.isfinite(length)):
         raise TimingError(f"path length must be finite and >= 0, got {length!r}")
+    if duration is not None and not (duration >= 0 and math.isfinite(duration)):
+        raise TimingError(f"duration must be finite and >= 0, got {duration!r}")
     if length < 1e-9:
         end = t0 + (duration or 0.0)
         return JerkProfile((t0, max(end, t0 + 1e-9)), (0.0,), (0.0,), (0.0,), (0.0,), 0.0)
@@ -116,7 +118,10 @@ def rest_to_rest(
     if duration is not None:
         inp.minimum_duration = float(duration)
     traj = rk.Trajectory(1)
-    result = rk.Ruckig(1).calculate(inp, traj)
+    try:
+        result = rk.Ruckig(1).calculate(inp, traj)
+    except ValueError as exc:  # an error code the binding has no name for (invalid input)
+        result = str(exc)
     if result not in (rk.Result.Working, rk.Result.Finished):
         raise TimingError(
             f"no jerk-limited profile over {length:.2f} m with v <= {max_velocity:.2f} m/s, "
