@@ -521,7 +521,7 @@ def _tube(
     path = leg.path
     length = path.length
     # b >= 0 at arrival already puts the payload within r* = R / 2 of the stop: a short lead
-    lead = min(opts.lead_time, 0.1 * max(need - t_on, 0.0))
+    lead = min(opts.lead_time, 0.05 * max(need - t_on, 0.0))
     t_arrive = need - lead
     window = t_arrive - t_on
     box = next((a for a in (opts.tube_accel_limit, opts.accel_limit) if a is not None), opts.fallback_accel)
@@ -535,15 +535,23 @@ def _tube(
         if t_min <= window:
             break
     if t_min > window + 1e-9:
-        raise DeadlineError(
-            f"'{sources[0]}': the leg from {_point(point)} to {lit.text}{around} is "
-            f"{length:.1f} m long; at v <= {v_lim:.2f} m/s and a <= {a_lim:.2f} m/s^2 it needs "
-            f"{t_min:.1f} s, the window gives {max(window, 0.0):.1f} s (t = {t_on:g} to {t_arrive:g} s)"
-        )
-    delay = min(opts.fade, 0.5 * (window - t_min)) if t_on > 0 else 0.0
-    # a long window is not crawled through: at most three times the quickest plus 5 s, then it holds
-    duration = min(window - delay, 3.0 * t_min + 5.0)
-    timing = rest_to_rest(length, t_on + delay, v_lim, a_lim, JERK_RATE * a_lim, duration=duration)
+        # the quickest profile may still arrive in time for the tolerance: at the deadline the
+        # tube ball (centre still short of the stop, radius about r*) must lie within 0.9 R
+        quickest = rest_to_rest(length, t_on, v_lim, a_lim, JERK_RATE * a_lim)
+        short = length - quickest.eval(need)[0]
+        g_need = tube_radius(quickest.eval(need)[0] / length, g0, cruise, target, TUBE_SHRINK)[0]
+        if not (length > 0 and short + g_need <= 0.9 * lit.radius):
+            raise DeadlineError(
+                f"'{sources[0]}': the leg from {_point(point)} to {lit.text}{around} is "
+                f"{length:.1f} m long; at v <= {v_lim:.2f} m/s and a <= {a_lim:.2f} m/s^2 it needs "
+                f"{t_min:.1f} s, the window gives {max(window, 0.0):.1f} s (t = {t_on:g} to {t_arrive:g} s)"
+            )
+        timing = quickest  # inside the tolerance by the deadline, at the centre a little later
+    else:
+        delay = min(opts.fade, 0.5 * (window - t_min)) if t_on > 0 else 0.0
+        # a long window is not crawled through: at most three times the quickest plus 5 s, then it holds
+        duration = min(window - delay, 3.0 * t_min + 5.0)
+        timing = rest_to_rest(length, t_on + delay, v_lim, a_lim, JERK_RATE * a_lim, duration=duration)
     t_off = t_end if opts.deactivate else math.inf
     return TubeTerm(
         path=path,

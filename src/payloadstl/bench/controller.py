@@ -18,7 +18,7 @@ from payloadstl.control.allocation import make_allocation
 from payloadstl.control.hocbf_qp import HOCBFQP, acceleration_limit, hocbf_row
 from payloadstl.control.mission import MissionController
 from payloadstl.errors import BackendUnavailable
-from payloadstl.flight import build_barrier, fly
+from payloadstl.flight import build_barrier, flight_accel_limit, fly, force_qp_of
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.params import SystemParams
 from payloadstl.scenario import load_scenario
@@ -36,15 +36,24 @@ class ControllerBenchResult:
     max_v_diff: float | None
     by_n_uavs: dict[str, float]
     by_terms: dict[str, float]
+    #: the default controller since version 3: one QP over the UAV forces (control/force_qp.py)
+    force_p50_us: float | None = None
+    force_p99_us: float | None = None
 
     def to_json(self) -> dict[str, object]:
         return asdict(self)
 
     def lines(self) -> list[str]:
-        out = [
-            "Controller step at 50 Hz (barrier + QP + 6-DOF allocation), delivery spec, N = 4",
-            f"  payloadstl (daqp): p50 {self.p50_us:7.1f} us   p99 {self.p99_us:7.1f} us",
-        ]
+        out = ["Controller step at 50 Hz, delivery spec, N = 4"]
+        if self.force_p50_us is not None:
+            out.append(
+                f"  force QP (default: barrier + nominal + observer + QP over the UAV forces): "
+                f"p50 {self.force_p50_us:7.1f} us   p99 {self.force_p99_us:7.1f} us"
+            )
+        out.append(
+            f"  acceleration QP + 6-DOF allocation (version 2, daqp): p50 {self.p50_us:7.1f} us   "
+            f"p99 {self.p99_us:7.1f} us"
+        )
         if self.cvxpy_p50_us is not None:
             out.append(
                 f"  cvxpy (same QP):   p50 {self.cvxpy_p50_us:7.1f} us   p99 {self.cvxpy_p99_us:7.1f} us   "
@@ -177,7 +186,24 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
         ]
         c = _controller(params, CompositeBarrier(terms), sc, "6dof")
         by_terms[str(m)] = _percentiles(_time_controller(c, states[:100], 1))[0]
-    return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms)
+    force = _force_controller(params, barrier, sc)
+    f50, f99 = _percentiles(_time_controller(force, states, repeat))
+    return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms, f50, f99)
+
+
+def _force_controller(params: SystemParams, barrier: CompositeBarrier, sc) -> MissionController:
+    model = PayloadModel(params)
+    share = params.total_mass * params.gravity / params.n_uavs
+    hocbf = sc.controller.hocbf()
+    return MissionController(
+        barrier,
+        HOCBFQP(hocbf, flight_accel_limit(sc)),
+        make_allocation(model, "6dof"),
+        sc.controller.nominal_options(),
+        params.n_uavs,
+        limits=sc.controller.command_limits(),
+        force_qp=force_qp_of(sc, model, hocbf, share),
+    )
 
 
 __all__ = ["ControllerBenchResult", "run_controller_bench"]
