@@ -214,6 +214,15 @@ class ForceQP:
         self.safety_gains = (options.k1, options.k2)
 
     # ------------------------------------------------------------------ pieces
+    def _binding(self, forces: np.ndarray, prev: np.ndarray, rate: np.ndarray) -> tuple[int, int, int]:
+        """UAVs at their rate or turn bound, on their cone, at their thrust bound."""
+        tol = 1e-6
+        at_rate = int(((np.abs(forces - prev) >= rate - tol).any(axis=1)).sum())
+        at_cone = int(((forces @ self._cone.T) >= -tol).any(axis=1).sum())
+        fz = forces[:, 2]
+        at_thrust = int(((fz <= self.limits.min_lift + tol) | (fz >= self._zmax - tol)).sum())
+        return at_rate, at_cone, at_thrust
+
     def maps(self, state: PayloadState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(A_t (3, 3N), c_t (3,), A_r (3, 3N), c_r (3,))`` at ``state`` (see module docstring)."""
         r = state.rotation
@@ -248,24 +257,7 @@ class ForceQP:
         ct_d = ct + np.asarray(d_hat, dtype=float)
         vn = np.asarray(v_nom, dtype=float)
         bl, bu, a = self._bl, self._bu, self._a
-        # cost: 2 (w_t A_t^T A_t + eps I), -2 (w_t A_t^T (v_nom - c_t - d) + eps F_ref)
-        h, f = self._h, self._f
-        h[:nf, :nf] = (2.0 * self._wt) * (at.T @ at) + self._eps_eye
         fr = np.asarray(f_ref, dtype=float).reshape(-1)
-        f[:nf] = (-2.0 * self._wt) * (at.T @ (vn - ct_d)) - (2.0 * self._eps) * fr
-        # attitude rows: A_r F + sigma = w'_des - c_r
-        att = self._att
-        a[att : att + 3, :nf] = ar
-        target_r = np.asarray(w_des, dtype=float) - cr
-        bl[nv + att : nv + att + 3] = target_r
-        bu[nv + att : nv + att + 3] = target_r
-        # trust region: |a - v_nom| <= T per axis (soft, above the mission row)
-        b0 = self._box0
-        a[b0 : b0 + 6 : 2, :nf] = at
-        a[b0 + 1 : b0 + 6 : 2, :nf] = at
-        rel = vn - ct_d
-        bu[nv + b0 : nv + b0 + 6 : 2] = rel + self.accel_box
-        bl[nv + b0 + 1 : nv + b0 + 6 : 2] = rel - self.accel_box
         # mission row
         vel = state.velocity
         psi1 = math.inf
@@ -300,6 +292,40 @@ class ForceQP:
             hi = np.where(empty, self._static_hi, hi)
         bl[:nf] = lo.reshape(-1)
         bu[:nf] = hi.reshape(-1)
+        # the exact allocation of the request, when it keeps every limit and meets every row, is
+        # the optimum (zero tracking, attitude and regularisation cost, zero slacks): no solve
+        fr3 = fr.reshape(n, 3)
+        if (
+            bool(np.all(fr3 >= lo - 1e-12))
+            and bool(np.all(fr3 <= hi + 1e-12))
+            and bool(np.all(fr3 @ self._cone.T <= 1e-12))
+            and float(a[0, :nf] @ fr) >= bl[nv] - 1e-12
+            and (not ns or bool(np.all(a[1 : 1 + ns, :nf] @ fr >= bl[nv + 1 : nv + 1 + ns] - 1e-12)))
+            and bool(np.all(np.abs(ar @ fr + cr - np.asarray(w_des, dtype=float)) <= 1e-9))
+            and bool(np.all(np.abs(at @ fr + ct_d - vn) <= self.accel_box))
+        ):
+            acc = at @ fr + ct_d
+            return ForceResult(
+                fr3.copy(), (float(acc[0]), float(acc[1]), float(acc[2])), 0.0, 0.0, 1,
+                (time.perf_counter() - t0) * 1e6, psi1, *self._binding(fr3, prev, rate),
+            )  # fmt: skip
+        # cost: 2 (w_t A_t^T A_t + eps I), -2 (w_t A_t^T (v_nom - c_t - d) + eps F_ref)
+        h, f = self._h, self._f
+        h[:nf, :nf] = (2.0 * self._wt) * (at.T @ at) + self._eps_eye
+        f[:nf] = (-2.0 * self._wt) * (at.T @ (vn - ct_d)) - (2.0 * self._eps) * fr
+        # attitude rows: A_r F + sigma = w'_des - c_r
+        att = self._att
+        a[att : att + 3, :nf] = ar
+        target_r = np.asarray(w_des, dtype=float) - cr
+        bl[nv + att : nv + att + 3] = target_r
+        bu[nv + att : nv + att + 3] = target_r
+        # trust region: |a - v_nom| <= T per axis (soft, above the mission row)
+        b0 = self._box0
+        a[b0 : b0 + 6 : 2, :nf] = at
+        a[b0 + 1 : b0 + 6 : 2, :nf] = at
+        rel = vn - ct_d
+        bu[nv + b0 : nv + b0 + 6 : 2] = rel + self.accel_box
+        bl[nv + b0 + 1 : nv + b0 + 6 : 2] = rel - self.accel_box
         if self._model is None:
             self._model = self._daqp.Model()
             flag, _ = self._model.setup(h, f, a, self._bu, self._bl)
@@ -318,11 +344,7 @@ class ForceQP:
             slack = max(0.0, float(x[nf]))
             s_safe = max([0.0, *(float(v) for v in x[nf + 1 : nf + 1 + ns])])
         acc = at @ forces.reshape(-1) + ct_d
-        tol = 1e-6
-        at_rate = int(((np.abs(forces - prev) >= rate - tol).any(axis=1)).sum())
-        at_cone = int(((forces @ self._cone.T) >= -tol).any(axis=1).sum())
-        fz = forces[:, 2]
-        at_thrust = int(((fz <= lim.min_lift + tol) | (fz >= self._zmax - tol)).sum())
+        at_rate, at_cone, at_thrust = self._binding(forces, prev, rate)
         return ForceResult(
             forces,
             (float(acc[0]), float(acc[1]), float(acc[2])),
