@@ -25,7 +25,7 @@ import numpy as np
 
 from payloadstl.errors import ParameterError
 from payloadstl.model.payload import PayloadModel, PayloadState
-from payloadstl.model.rigid_body import euler_zyx_to_matrix, hat, vee
+from payloadstl.model.rigid_body import euler_zyx_to_matrix, vee
 from payloadstl.registry import Registry
 
 #: A desired payload acceleration, world frame, m/s^2: an array (3,) or a 3-tuple.
@@ -232,12 +232,18 @@ ALLOCATIONS: Registry[Callable[..., Allocation]] = Registry("allocation")
 
 
 def rotation_vector_to_matrix(w: tuple[float, float, float]) -> np.ndarray:
-    """Rodrigues: the rotation by angle |w| (rad) about w / |w|."""
-    theta = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    """Rodrigues: the rotation by angle |w| (rad) about w / |w| (scalar code: a 50 Hz path)."""
+    wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+    theta = math.sqrt(wx * wx + wy * wy + wz * wz)
     if theta < 1e-12:
-        return np.eye(3) + hat(np.array(w, dtype=float))
-    k = hat(np.array(w, dtype=float) / theta)
-    return np.eye(3) + math.sin(theta) * k + (1.0 - math.cos(theta)) * (k @ k)
+        return np.array([[1.0, -wz, wy], [wz, 1.0, -wx], [-wy, wx, 1.0]])
+    kx, ky, kz = wx / theta, wy / theta, wz / theta
+    s, c = math.sin(theta), 1.0 - math.cos(theta)
+    return np.array([
+        [1.0 - c * (ky * ky + kz * kz), -s * kz + c * kx * ky, s * ky + c * kx * kz],
+        [s * kz + c * kx * ky, 1.0 - c * (kx * kx + kz * kz), -s * kx + c * ky * kz],
+        [-s * ky + c * kx * kz, s * kx + c * ky * kz, 1.0 - c * (kx * kx + ky * ky)],
+    ])  # fmt: skip
 
 
 def _six_dof(model: PayloadModel, **kwargs: float) -> SixDofAllocation:

@@ -296,13 +296,13 @@ class ForceQP:
         # the optimum (zero tracking, attitude and regularisation cost, zero slacks): no solve
         fr3 = fr.reshape(n, 3)
         if (
-            bool(np.all(fr3 >= lo - 1e-12))
-            and bool(np.all(fr3 <= hi + 1e-12))
-            and bool(np.all(fr3 @ self._cone.T <= 1e-12))
+            (fr3 >= lo - 1e-12).all()
+            and (fr3 <= hi + 1e-12).all()
+            and (fr3 @ self._cone.T <= 1e-12).all()
             and float(a[0, :nf] @ fr) >= bl[nv] - 1e-12
-            and (not ns or bool(np.all(a[1 : 1 + ns, :nf] @ fr >= bl[nv + 1 : nv + 1 + ns] - 1e-12)))
-            and bool(np.all(np.abs(ar @ fr + cr - np.asarray(w_des, dtype=float)) <= 1e-9))
-            and bool(np.all(np.abs(at @ fr + ct_d - vn) <= self.accel_box))
+            and (not ns or (a[1 : 1 + ns, :nf] @ fr >= bl[nv + 1 : nv + 1 + ns] - 1e-12).all())
+            and (np.abs(ar @ fr + cr - w_des) <= 1e-9).all()
+            and (np.abs(at @ fr + ct_d - vn) <= self.accel_box).all()
         ):
             acc = at @ fr + ct_d
             return ForceResult(
