@@ -72,7 +72,7 @@ class SynthesisOptions:
     gamma_margin: float = 1.0
     halfspace_margin: float = 0.25
     accel_limit: float | None = None
-    accel_fraction: float = 0.65
+    accel_fraction: float = 0.8
     deactivate: bool = True
     eps_fraction: float = 0.5
     #: smooth-min sharpness eta (1/m); 0: the smallest of ETA_LADDER whose under-approximation

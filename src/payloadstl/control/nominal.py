@@ -41,6 +41,11 @@ class NominalOptions:
             raise ScenarioError(f"controller.nominal must be {NOMINALS.describe()}, got {self.kind!r}")
 
 
+#: Least PD gains (1/s^2, 1/s) while a tube's centre moves: tracking a moving point with its
+#: feed-forward, not approaching a fixed one; critically damped (kd^2 = 4 kp).
+TUBE_KP = 1.0
+TUBE_KD = 2.0
+
 #: ``(options, state, barrier, dominant term index, t) -> v_nom`` (t in s)
 NominalFn = Callable[[NominalOptions, PayloadState, CompositeBarrier, int, float], Vec3]
 
@@ -68,17 +73,20 @@ def pd_nominal(
 ) -> Vec3:
     """PD toward the dominant waypoint's centre (a tube's moving centre), the pull capped at ``max_accel``."""
     term = moving_tube(barrier, t) or (barrier.terms[dominant] if dominant >= 0 else None)
+    kp = n.kp
     if isinstance(term, TubeTerm):
         (cx, cy, cz), (dx, dy, dz), (ax, ay, az) = term.reference(t)
         vx, vy, vz = state.velocity.tolist()
-        damp = (ax + n.kd * (dx - vx), ay + n.kd * (dy - vy), az + n.kd * (dz - vz))
+        kd = max(n.kd, TUBE_KD)  # a moving centre is tracked, not approached
+        kp = max(kp, TUBE_KP)
+        damp = (ax + kd * (dx - vx), ay + kd * (dy - vy), az + kd * (dz - vz))
     elif isinstance(term, BallTerm):
         damp = damped_nominal(n, state, barrier, dominant)
         cx, cy, cz = term.center
     else:
         return damped_nominal(n, state, barrier, dominant)
     rx, ry, rz = state.position.tolist()
-    px, py, pz = n.kp * (cx - rx), n.kp * (cy - ry), n.kp * (cz - rz)
+    px, py, pz = kp * (cx - rx), kp * (cy - ry), kp * (cz - rz)
     norm = math.sqrt(px * px + py * py + pz * pz)
     if norm > n.max_accel:
         f = n.max_accel / norm
