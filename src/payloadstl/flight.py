@@ -353,7 +353,9 @@ def force_qp_of(sc: Scenario, model: PayloadModel, hocbf: HOCBFOptions, share: f
     """The force QP of a scenario: its UAVs' limits and the implicit safety rows."""
     c = sc.controller
     rows = safety_rows(sc) if c.safety_rows else ()
-    box = flight_accel_limit(sc)
+    # the trust region: what the UAVs can give a level payload (the box allowed the vertical,
+    # cheap in thrust, 4 m/s^2 of kicks when a row could not be met sideways)
+    box = reach_accel_limit(sc, flight_accel_limit(sc))
     return ForceQP(model, hocbf, force_limits_of(sc, share), rows, dt=1.0 / c.rate_hz, accel_box=box)
 
 
