@@ -85,7 +85,7 @@ def test_an_obstacle_on_the_line_makes_a_tube_that_keeps_clear(tmp_path):
     ]
     assert min(gap) > 0.0  # the whole tube ball stays outside the obstacle
     _, amax = tube.timing.peak()
-    assert amax <= 0.65 * 1.7 + 1e-9
+    assert amax <= SynthesisOptions().accel_fraction * 1.7 + 1e-9
 
 
 @pytest.mark.slow

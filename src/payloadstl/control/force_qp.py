@@ -30,7 +30,8 @@ give way. Priorities by weight: the payload's attitude first (its slack sigma we
 CoM, so tilting the payload adds to its translational acceleration, and an
 unconstrained trade would tilt it over to meet an infeasible row), then the safety rows
 (100 times the mission row), then the trust region (10 times), then the mission row, then
-the nominal. The trust region keeps the acceleration within the box ``T`` of the nominal:
+the nominal. The trust region keeps the acceleration within ``T`` of the nominal (the
+flight sets the level capability, :func:`capability`):
 without it, a mission row that cannot be met pulls on any direction with leverage, however
 small its share of the gradient (the vertical, cheap in thrust, took 5 m/s^2 to raise b
 by centimetres and the payload bounced), as the acceleration QP's box did.
