@@ -53,8 +53,9 @@ class ControllerSection:
     max_lean: float = setting(20.0, "6dof: largest lean of the attitude reference", unit="deg", ge=0, le=45)
     tilt_time: float = setting(
         0.2,
-        "force QP, 6dof: time constant of the attitude reference's tilt toward the UAVs' total force "
-        "(accelerating without a thrust differential, as a quadrotor; 0: off; docs/controller.md)",
+        "force QP, 6dof: time constant of the attitude reference's tilt toward a moving tube's planned "
+        "acceleration, 0.5 s ahead (accelerating without a thrust differential, as a quadrotor; 0: off, "
+        "and tubes are timed with the level capability; docs/controller.md)",
         unit="s",
         ge=0,
         le=60,
