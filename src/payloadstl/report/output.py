@@ -175,6 +175,28 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
+def _term_row(term: dict[str, Any]) -> str:
+    """One barrier term of summary.json as a table row (a tube with its planned path)."""
+    kind = term.get("kind", "?")
+    how = ""
+    if kind == "tube":
+        t0, t1 = term["moves"]
+        how = (
+            f"centre moves {_fmt(term['length'])} m along a planned path from t = {_fmt(t0)} to "
+            f"{_fmt(t1)} s; radius {_fmt(term['radius_start'])} -> {_fmt(term['radius_cruise'])} -> "
+            f"{_fmt(term['radius_end'])} m"
+        )
+    elif kind == "ball" and isinstance(term.get("gamma"), dict):
+        how = "Gamma " + ", ".join(f"{k} = {_fmt(v)}" for k, v in term["gamma"].items())
+    elif kind == "outside":
+        how = f"obstacle, radius {_fmt(term.get('radius'))} m"
+    label = html.escape(str(term.get("label", "")))
+    return (
+        f"<tr><td>{html.escape(str(kind))}</td><td><code>{label}</code></td>"
+        f"<td>{_fmt(term.get('t_on'))} - {_fmt(term.get('t_end'))}</td><td>{how}</td></tr>"
+    )
+
+
 def write_report(run_dir: Path, summary: RunSummary) -> Path:
     """report.html: verdict, robustness per conjunct, QP statistics and the figures."""
     verdict = "SATISFIED" if summary.satisfied else "VIOLATED"
@@ -192,7 +214,7 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
         ("min b", summary.min_b),
         ("infeasible steps (slack used)", f"{summary.infeasible_steps} of {summary.control_steps}"),
         ("recovery steps (b < 0 for 0.5 s: back into the safe set)", summary.recovery_steps),
-        ("thrust-limited steps (v scaled down)", summary.thrust_limited_steps),
+        ("thrust-limited steps (acceleration QP: v scaled down)", summary.thrust_limited_steps),
         ("compiled slack (min b at required points) [m]", summary.compiled_slack),
         ("smooth-min sharpness eta [1/m]", summary.sharpness),
         ("solver failures", summary.solver_failures),
@@ -208,6 +230,7 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
         ("controller", ", ".join(f"{k}={v}" for k, v in summary.controller.items())),
     ]
     stat_rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in stats)
+    term_rows = "".join(_term_row(t) for t in summary.barrier_terms)
     figs = "".join(
         f'<figure><img src="{name}" alt="{name}"><figcaption>{name}</figcaption></figure>'
         for name in ("trajectory.png", "barrier.png", "path3d.png")
@@ -230,6 +253,8 @@ pre {{ background: #f6f8fa; padding: 1em; overflow-x: auto; }}
 <h2>Specification</h2><pre>{html.escape(summary.spec)}</pre>
 <table><tr><th></th><th>robustness</th><th>conjunct</th></tr>{rows}</table>
 <h2>Controller</h2><table>{stat_rows}</table>
+<h2>Barrier terms</h2>
+<table><tr><th>kind</th><th>literal</th><th>active [s]</th><th>how</th></tr>{term_rows}</table>
 <h2>Figures</h2>{figs}{video}
 <p><small>payloadstl {html.escape(summary.version)}; seed {summary.seed}</small></p>
 </body></html>
