@@ -349,13 +349,18 @@ def force_limits_of(sc: Scenario, share: float) -> ForceLimits:
     )
 
 
+#: Least half-width of the force QP's trust region around the nominal, m/s^2 (a heavy system's
+#: level capability, 0.6 m/s^2 for n3-heavy, left the rows no room: 9 s of recovery).
+TRUST_FLOOR = 1.0
+
+
 def force_qp_of(sc: Scenario, model: PayloadModel, hocbf: HOCBFOptions, share: float) -> ForceQP:
     """The force QP of a scenario: its UAVs' limits and the implicit safety rows."""
     c = sc.controller
     rows = safety_rows(sc) if c.safety_rows else ()
     # the trust region: what the UAVs can give a level payload (the box allowed the vertical,
     # cheap in thrust, 4 m/s^2 of kicks when a row could not be met sideways)
-    box = reach_accel_limit(sc, flight_accel_limit(sc))
+    box = max(TRUST_FLOOR, reach_accel_limit(sc, flight_accel_limit(sc)))
     return ForceQP(model, hocbf, force_limits_of(sc, share), rows, dt=1.0 / c.rate_hz, accel_box=box)
 
 
