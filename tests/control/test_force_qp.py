@@ -52,7 +52,7 @@ def test_unconstrained_equals_the_six_dof_allocation():
         state = dataclasses.replace(state, velocity=np.zeros(3), angular_velocity=np.zeros(3))
         v = tuple(0.3 * rng.normal(size=3))
         f_ref = alloc.forces(state, v)
-        res = _qp().solve(state, INACTIVE, v, alloc.angular_acceleration(state), (0, 0, 0), f_ref, f_ref)
+        res = _qp().solve(state, INACTIVE, v, (0, 0, 0), f_ref, f_ref)
         np.testing.assert_allclose(res.forces, f_ref, atol=1e-6)
         a, _ = MODEL.accelerations(state, res.forces)
         np.testing.assert_allclose(a, v, atol=1e-6)  # the model gives the payload what was asked
@@ -69,8 +69,7 @@ def test_every_limit_holds_when_the_row_asks_too_much():
         bv = _wanting(rng.normal(size=3), t=float(k))
         f_ref = alloc.forces(state, (0.0, 0.0, 0.0))
         f_prev = f_ref if prev is None else prev
-        w = alloc.angular_acceleration(state)
-        res = qp.solve(state, bv, (0.0, 0.0, 0.0), w, (0.5, -0.3, 0.2), f_prev, f_ref)
+        res = qp.solve(state, bv, (0.0, 0.0, 0.0), (0.5, -0.3, 0.2), f_prev, f_ref)
         f = res.forces
         norms = np.linalg.norm(f, axis=1)
         tilt = np.degrees(np.arccos(f[:, 2] / norms))
@@ -93,9 +92,8 @@ def test_forces_are_continuous_in_the_disturbance_estimate():
     state = _state(rng)
     bv = _wanting((1.0, 0.2, -0.1))
     f_ref = alloc.forces(state, (0.0, 0.0, 0.0))
-    w = alloc.angular_acceleration(state)
-    base = _qp().solve(state, bv, (0.0, 0.0, 0.0), w, (1.0, 0.0, 0.0), f_ref, f_ref).forces
-    moved = _qp().solve(state, bv, (0.0, 0.0, 0.0), w, (1.0 + 1e-15, 0.0, 0.0), f_ref, f_ref).forces
+    base = _qp().solve(state, bv, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), f_ref, f_ref).forces
+    moved = _qp().solve(state, bv, (0.0, 0.0, 0.0), (1.0 + 1e-15, 0.0, 0.0), f_ref, f_ref).forces
     assert np.max(np.abs(moved - base)) < 1e-6  # before: up to 25 N for a 1e-15 change
 
 
@@ -107,12 +105,12 @@ def test_the_ground_row_outranks_the_mission_row():
     bv = _wanting((0.0, 0.0, -1.0))  # the mission pulls into the ground
     f_ref = alloc.forces(state, (0.0, 0.0, -2.0))
     hover = np.tile([0.0, 0.0, SHARE], (4, 1))
-    res = _qp((ground,)).solve(state, bv, (0.0, 0.0, -2.0), np.zeros(3), (0, 0, 0), hover, f_ref)
+    res = _qp((ground,)).solve(state, bv, (0.0, 0.0, -2.0), (0, 0, 0), hover, f_ref)
     # h = z - 0.3 = 0.3, h' = -1.5: the row needs h'' >= 4 * 1.5 - 4 * 0.3 = 4.8 m/s^2 up; within
     # one step the rate bound allows 4 x 1.2 N more than hover: up at the bound, not down
     assert res.accel[2] == pytest.approx(4 * LIMITS.max_rate * 0.02 / PARAMS.total_mass, rel=1e-3)
     assert res.slack > 0 and res.safety_slack > 0  # neither row can be met at once; the ground wins
-    without = _qp().solve(state, bv, (0.0, 0.0, -2.0), np.zeros(3), (0, 0, 0), hover, f_ref)
+    without = _qp().solve(state, bv, (0.0, 0.0, -2.0), (0, 0, 0), hover, f_ref)
     assert without.accel[2] < 0.0  # without the row the mission pulls it down
 
 

@@ -10,7 +10,7 @@ with ``A_t = R0 G_t blkdiag(R0^T)``, ``A_r = G_r blkdiag(R0^T)``, ``G = M^{-1} B
 
     min  w_t |A_t F + c_t + d - v_nom|^2 + eps |F - F_ref|^2 + rho_a |sigma|^2
          + rho s^2 + rho_1 s + sum_k (rho_k s_k^2 + rho_k1 s_k) + rho_T (s_T^2 + s_T)
-    s.t. A_r F + c_r + sigma = w'_des                           (attitude, first)
+    s.t. A_r F + c_r + sigma = w'_des = A_r F_ref + c_r         (attitude, first)
          grad b . (A_t F + c_t + d) + s >= rhs                  (the mission's HOCBF row)
          |A_t F + c_t + d - v_nom|_i <= T + s_T                 (trust region, per axis)
          -n_k . (A_t F + c_t + d) + s_k >= rhs_k                (safety: ground, envelope)
@@ -20,10 +20,11 @@ with ``A_t = R0 G_t blkdiag(R0^T)``, ``A_r = G_r blkdiag(R0^T)``, ``G = M^{-1} B
          s, s_k >= 0
 
 ``d`` is the disturbance observer's estimate (feed-forward inside the limits, no cap),
-``F_ref`` the exact 6-DOF allocation of ``(v_nom - d, w'_des)`` (so that, away from every
-limit, the QP returns exactly what the 6-DOF allocation would: ``eps`` only picks among
-the exact solutions). The cone is inscribed in the circular one, so every UAV's tilt is at
-most theta and ``|F_i| <= f_max``. The limits are bounds and rows of the same problem: a
+``F_ref`` the allocation's forces for ``v_nom - d`` and ``w'_des = A_r F_ref + c_r`` the
+angular acceleration they give (the 6-DOF allocation's attitude PD exactly; the paper's
+translational allocation keeps its zero dynamics), so that, away from every limit, the QP
+returns exactly what the allocation would: ``eps`` only picks among the exact solutions.
+The cone is inscribed in the circular one, so every UAV's tilt is at most theta and ``|F_i| <= f_max``. The limits are bounds and rows of the same problem: a
 mission that cannot be met makes the slacks grow continuously; the actuator limits never
 give way. Priorities by weight: the payload's attitude first (its slack sigma weighs
 ``attitude_weight`` times the mission row's: the payload origin is not the composite
@@ -155,7 +156,6 @@ class ForceQP:
         self.safety = tuple(safety)
         self.n = n
         g = model.mass_matrix_inv @ model.B  # (6, 3N)
-        self._gt, self._gr = g[:3], g[3:]
         self._g3 = g.reshape(6, n, 3)  # per UAV block, for G blkdiag(R0^T)
         self._minv = model.mass_matrix_inv
         self._wt, self._eps = translation_weight, regularisation
@@ -238,23 +238,23 @@ class ForceQP:
         state: PayloadState,
         bv: BarrierValue,
         v_nom: tuple[float, float, float],
-        w_des: np.ndarray,
         d_hat: tuple[float, float, float],
         f_prev: np.ndarray,
         f_ref: np.ndarray,
     ) -> ForceResult:
         """UAV forces (world, N, (N, 3)) for the estimated ``state``.
 
-        ``v_nom`` the nominal payload acceleration (world, m/s^2), ``w_des`` the desired
-        angular acceleration (body, rad/s^2), ``d_hat`` the disturbance estimate (world,
-        m/s^2), ``f_prev`` the previous forces (rate bound), ``f_ref`` the exact 6-DOF
-        allocation of ``(v_nom - d_hat, w_des)``.
+        ``v_nom`` the nominal payload acceleration (world, m/s^2), ``d_hat`` the disturbance
+        estimate (world, m/s^2), ``f_prev`` the previous forces (rate bound), ``f_ref`` the
+        allocation's forces for ``v_nom - d_hat``. The attitude target is the angular
+        acceleration ``f_ref`` gives: the 6-DOF allocation's attitude PD (exact), or the
+        zero dynamics of the paper's translational allocation.
         """
         t0 = time.perf_counter()
         n, ns = self.n, len(self.safety)
         nf = 3 * n
         nv = self.nv
-        at, ct, ar, cr = self.maps(state)
+        at, ct, ar, _ = self.maps(state)
         ct_d = ct + np.asarray(d_hat, dtype=float)
         vn = np.asarray(v_nom, dtype=float)
         bl, bu, a = self._bl, self._bu, self._a
@@ -302,7 +302,6 @@ class ForceQP:
             and (fr3 @ self._cone.T <= 1e-12).all()
             and float(a[0, :nf] @ fr) >= bl[nv] - 1e-12
             and (not ns or (a[1 : 1 + ns, :nf] @ fr >= bl[nv + 1 : nv + 1 + ns] - 1e-12).all())
-            and (np.abs(ar @ fr + cr - w_des) <= 1e-9).all()
             and (np.abs(at @ fr + ct_d - vn) <= self.accel_box).all()
         ):
             acc = at @ fr + ct_d
@@ -317,7 +316,7 @@ class ForceQP:
         # attitude rows: A_r F + sigma = w'_des - c_r
         att = self._att
         a[att : att + 3, :nf] = ar
-        target_r = np.asarray(w_des, dtype=float) - cr
+        target_r = ar @ fr  # w'_des - c_r, with w'_des = A_r F_ref + c_r
         bl[nv + att : nv + att + 3] = target_r
         bu[nv + att : nv + att + 3] = target_r
         # trust region: |a - v_nom| <= T per axis (soft, above the mission row)

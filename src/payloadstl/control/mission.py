@@ -116,7 +116,6 @@ class MissionController:
         self._adapt = getattr(allocation, "adapt", None)  # a lean-adapting allocation (6dof)
         self._follow = getattr(allocation, "follow", None)  # a reference that tilts with the force
         self.force_qp = force_qp
-        self._w_des = getattr(allocation, "angular_acceleration", None)
         self.reset()
 
     def reset(self) -> None:
@@ -231,21 +230,18 @@ class MissionController:
             and self._negative_since is not None
             and t - self._negative_since >= lim.recovery_after
         )
-        if recovery and self.force_qp is not None and self.nominal.kind == "pd":
-            # back into the safe set: ascend b (capped) on top of the PD toward the target, which
-            # damps the velocity relative to it (a funnel or tube keeps moving: damping to rest
-            # let it run ahead of the payload)
+        if recovery:  # back into the safe set: ascend b (capped) ...
             gx, gy, gz = bv.grad
             gn = math.sqrt(gx * gx + gy * gy + gz * gz)
             push = min(self.nominal.max_accel, 4.0 * self.nominal.kp * -bv.b) / gn if gn > 0 else 0.0
-            px, py, pz = self.nominal_accel(state, bv.dominant, t)
-            v_nom = (px + push * gx, py + push * gy, pz + push * gz)
-        elif recovery:  # back into the safe set: ascend b (capped), damped
-            kd = max(self.nominal.kd, 1.0)
-            gx, gy, gz = bv.grad
-            gn = math.sqrt(gx * gx + gy * gy + gz * gz)
-            push = min(self.nominal.max_accel, 4.0 * self.nominal.kp * -bv.b) / gn if gn > 0 else 0.0
-            v_nom = (push * gx - kd * vel[0], push * gy - kd * vel[1], push * gz - kd * vel[2])
+            if self.force_qp is not None and self.nominal.kind == "pd":
+                # ... on top of the PD toward the target, which damps the velocity relative to
+                # it (a funnel or tube keeps moving: damping to rest let it run ahead)
+                bx, by, bz = self.nominal_accel(state, bv.dominant, t)
+            else:  # ... damped to rest (version 2)
+                kd = max(self.nominal.kd, 1.0)
+                bx, by, bz = -kd * vel[0], -kd * vel[1], -kd * vel[2]
+            v_nom = (bx + push * gx, by + push * gy, bz + push * gz)
         else:
             v_nom = self.nominal_accel(state, bv.dominant, t)
             if self._obstacles and self.nominal.kind != "zero":
@@ -272,12 +268,11 @@ class MissionController:
         dh = self._d_hat
         target = (v_nom[0] - dh[0], v_nom[1] - dh[1], v_nom[2] - dh[2])
         f_ref = self.allocation.forces(state, target)
-        w_des = self._w_des(state) if self._w_des is not None else np.zeros(3)
         f_prev = f_ref if self._f_prev is None else self._f_prev
         # in recovery the nominal (ascending b, damped) flies the payload back within the limits:
         # the mission row, infeasible there, would outweigh the damping and leave the payload
         # orbiting its stop with the tangential velocity it had
-        res = fqp.solve(state, INACTIVE if recovery else bv, v_nom, w_des, dh, f_prev, f_ref)
+        res = fqp.solve(state, INACTIVE if recovery else bv, v_nom, dh, f_prev, f_ref)
         psi1 = hocbf_row(bv, (vel[0], vel[1], vel[2]), fqp.options)[2] if recovery and bv.active else res.psi1
         forces = res.forces
         adapt = self._adapt
@@ -300,36 +295,27 @@ class MissionController:
         )  # fmt: skip
         return UAVCommand(forces, self.yaw), rec, None
 
-    def _observe(self, t: float, vel: list[float], frozen: bool) -> None:
-        """First-order estimate of d = r'' - (model acceleration of the forces sent), no cap.
+    def _observe(self, t: float, vel: list[float], frozen: bool, cap: float = math.inf) -> None:
+        """First-order estimate of d = r'' - u from the velocity estimate (time constant
+        ``observer_time``), each component within ``cap`` (m/s^2).
 
-        The forces sent are within the UAVs' limits, so the model acceleration is what they
-        give: the estimate does not wind up against the limits. Frozen on contact (a hub's
-        reaction is not a disturbance to cancel).
+        With the force QP, u is the model acceleration of the forces sent, which are within
+        the UAVs' limits: the estimate does not wind up against them and needs no cap. Frozen
+        on contact (a hub's reaction is not a disturbance to cancel).
         """
         if self._vel_prev is not None and t > self._t_prev and not frozen:
             h = t - self._t_prev
             k = min(1.0, h / self.limits.observer_time)
             dh, vp, up = self._d_hat, self._vel_prev, self._sent_prev
-            self._d_hat = (
-                dh[0] + k * ((vel[0] - vp[0]) / h - up[0] - dh[0]),
-                dh[1] + k * ((vel[1] - vp[1]) / h - up[1] - dh[1]),
-                dh[2] + k * ((vel[2] - vp[2]) / h - up[2] - dh[2]),
+            self._d_hat = tuple(  # type: ignore[assignment]
+                min(cap, max(-cap, dh[i] + k * ((vel[i] - vp[i]) / h - up[i] - dh[i]))) for i in range(3)
             )
         self._vel_prev = (vel[0], vel[1], vel[2])
 
     def _cancel_disturbance(self, t: float, vel: list[float], v: tuple[float, float, float]) -> tuple:
         """Update the disturbance estimate d = r'' - u (first order, time constant ``observer_time``)
         from the velocity estimate, and return the acceleration to ask of the allocation, v - d."""
-        if self._vel_prev is not None and t > self._t_prev:
-            h = t - self._t_prev
-            k = min(1.0, h / self.limits.observer_time)
-            cap = 0.5 * self.qp.accel_limit
-            dh, vp, up = self._d_hat, self._vel_prev, self._sent_prev
-            self._d_hat = tuple(  # type: ignore[assignment]
-                min(cap, max(-cap, dh[i] + k * ((vel[i] - vp[i]) / h - up[i] - dh[i]))) for i in range(3)
-            )
-        self._vel_prev = (vel[0], vel[1], vel[2])
+        self._observe(t, vel, False, cap=0.5 * self.qp.accel_limit)  # version 2: capped at half the box
         dh = self._d_hat
         return (v[0] - dh[0], v[1] - dh[1], v[2] - dh[2])
 
