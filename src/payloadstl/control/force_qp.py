@@ -24,7 +24,8 @@ with ``A_t = R0 G_t blkdiag(R0^T)``, ``A_r = G_r blkdiag(R0^T)``, ``G = M^{-1} B
 angular acceleration they give (the 6-DOF allocation's attitude PD exactly; the paper's
 translational allocation keeps its zero dynamics), so that, away from every limit, the QP
 returns exactly what the allocation would: ``eps`` only picks among the exact solutions.
-The cone is inscribed in the circular one, so every UAV's tilt is at most theta and ``|F_i| <= f_max``. The limits are bounds and rows of the same problem: a
+The cone is inscribed in the circular one, so every UAV's tilt is at most theta and
+``|F_i| <= f_max``. The limits are bounds and rows of the same problem: a
 mission that cannot be met makes the slacks grow continuously; the actuator limits never
 give way. Priorities by weight: the payload's attitude first (its slack sigma weighs
 ``attitude_weight`` times the mission row's: the payload origin is not the composite
