@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from payloadstl.barriers.explicit import explicit_barrier
-from payloadstl.barriers.fragment import OutsideBall
+from payloadstl.barriers.fragment import Ball, OutsideBall
 from payloadstl.barriers.synthesis import CompiledBarrier, TermPlan, compile_spec
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.command import UAVCommand
@@ -189,17 +189,18 @@ def flight_accel_limit(sc: Scenario) -> float:
 TILT_SHARE = 0.6
 
 
-def reach_accel_limits(sc: Scenario, accel_limit: float) -> tuple[float, float]:
+def reach_accel_limits(sc: Scenario, accel_limit: float, level: float | None = None) -> tuple[float, float]:
     """``(funnel, tube)`` accelerations the synthesis plans with (m/s^2).
 
     The funnel's deadline check and the PD nominal use the level capability
     (:func:`reach_accel_limit`); a tube, whose planned acceleration the attitude reference
     tilts toward ahead of time (``controller.tilt_time > 0``), may use a share (``TILT_SHARE``) of what
-    the tilted system gives sideways, ``g tan(max_lean)``, within the box and the vertical capability.
+    the tilted system gives sideways, ``g tan(max_lean)``, within the box. ``level`` is
+    :func:`reach_accel_limit`, computed when not given.
     """
-    level = reach_accel_limit(sc, accel_limit)
+    level = reach_accel_limit(sc, accel_limit) if level is None else level
     c = sc.controller
-    if not (c.graceful and c.qp == "force" and c.tilt_time > 0):
+    if not (c.force_qp and c.tilt_time > 0):
         return level, level
     tilted = TILT_SHARE * sc.params.gravity * math.tan(math.radians(c.max_lean))
     return level, min(accel_limit, max(level, tilted))
@@ -210,8 +211,7 @@ def reach_accel_limit(sc: Scenario, accel_limit: float) -> float:
     the force QP no more than the UAVs can give the level payload in any direction
     (:func:`capability`; on tall rods the sideways one is the smallest, by the torque of the
     forces' lever arm above the composite CoM)."""
-    c = sc.controller
-    if not (c.graceful and c.qp == "force"):
+    if not sc.controller.force_qp:
         return accel_limit
     params = sc.params
     share = params.total_mass * params.gravity / params.n_uavs
@@ -228,22 +228,22 @@ def nominal_of(sc: Scenario, reach: float) -> NominalOptions:
     the level payload (``reach``, m/s^2) with the force QP: a payload pulled faster than it can
     brake overshoots its stop."""
     n = sc.controller.nominal_options()
-    c = sc.controller
-    if c.graceful and c.qp == "force":
+    if sc.controller.force_qp:
         n = replace(n, max_accel=min(n.max_accel, NOMINAL_SHARE * reach))
     return n
 
 
-def build_barrier(sc: Scenario, accel_limit: float) -> CompiledBarrier:
+def build_barrier(sc: Scenario, accel_limit: float, level: float | None = None) -> CompiledBarrier:
     """The mission barrier: synthesised from the spec, or the scenario's explicit terms.
 
-    Deadlines are checked, and tubes timed, against :func:`reach_accel_limits`.
+    Deadlines are checked, and tubes timed, against :func:`reach_accel_limits` (``level``:
+    :func:`reach_accel_limit`, computed when not given).
     """
     if sc.gamma.mode == "explicit":
         return CompiledBarrier(explicit_barrier(sc.gamma.terms), ())
     target = sc.fragment if sc.fragment is not None else sc.formula  # the latter raises the reason
-    ground = ground_height(sc) if sc.controller.graceful and sc.controller.qp == "force" else None
-    opts = sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit), ground=ground)
+    ground = ground_height(sc) if sc.controller.force_qp else None
+    opts = sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit, level), ground=ground)
     return compile_spec(target, np.asarray(sc.initial.position), sc.duration, opts)
 
 
@@ -293,14 +293,10 @@ def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
     """
     start = np.asarray(sc.initial.position, dtype=float)
     points = [start]
-    if sc.fragment is not None:
-        for ball in sc.fragment.waypoints():
-            c = np.asarray(ball.center)
-            points += [c - ball.radius, c + ball.radius]
-        for q in sc.fragment.requirements:
-            if isinstance(q.literal, OutsideBall):
-                c = np.asarray(q.literal.center)
-                points += [c - q.literal.radius, c + q.literal.radius]
+    for q in sc.fragment.requirements if sc.fragment is not None else ():
+        if isinstance(q.literal, Ball | OutsideBall):  # stops and obstacles
+            c = np.asarray(q.literal.center)
+            points += [c - q.literal.radius, c + q.literal.radius]
     for term in sc.gamma.terms if sc.gamma.mode == "explicit" else ():
         points.append(np.asarray(term.center))
     pts = np.array(points)
@@ -354,13 +350,18 @@ def force_limits_of(sc: Scenario, share: float) -> ForceLimits:
 TRUST_FLOOR = 1.0
 
 
-def force_qp_of(sc: Scenario, model: PayloadModel, hocbf: HOCBFOptions, share: float) -> ForceQP:
-    """The force QP of a scenario: its UAVs' limits and the implicit safety rows."""
+def force_qp_of(
+    sc: Scenario, model: PayloadModel, hocbf: HOCBFOptions, share: float, level: float | None = None
+) -> ForceQP:
+    """The force QP of a scenario: its UAVs' limits and the implicit safety rows (``level``:
+    :func:`reach_accel_limit`, computed when not given)."""
     c = sc.controller
     rows = safety_rows(sc) if c.safety_rows else ()
     # the trust region: what the UAVs can give a level payload (the box allowed the vertical,
     # cheap in thrust, 4 m/s^2 of kicks when a row could not be met sideways)
-    box = max(TRUST_FLOOR, reach_accel_limit(sc, flight_accel_limit(sc)))
+    if level is None:
+        level = reach_accel_limit(sc, flight_accel_limit(sc))
+    box = max(TRUST_FLOOR, level)
     return ForceQP(model, hocbf, force_limits_of(sc, share), rows, dt=1.0 / c.rate_hz, accel_box=box)
 
 
@@ -397,7 +398,8 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
     check_disturbances(sc, backend)
     params = sc.params
     accel = flight_accel_limit(sc)
-    compiled = build_barrier(sc, accel)
+    level = reach_accel_limit(sc, accel)  # one capability LP per flight
+    compiled = build_barrier(sc, accel, level)
     hocbf = controller_options(sc, compiled)
     if hocbf.alpha == "linear" and sc.gamma.mode == "synthesised":
         compiled.check_floor(hocbf.margin / (hocbf.k1 * hocbf.k2))
@@ -409,13 +411,13 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
     allocation = make_allocation(
         model, c.allocation, yaw_ref=yaw0, kp=c.attitude_kp, kd=c.attitude_kd,
         lean_time=c.lean_time if c.graceful else 0.0, max_lean=math.radians(c.max_lean),
-        tilt_time=c.tilt_time if c.graceful and c.qp == "force" else 0.0,
+        tilt_time=c.tilt_time if c.force_qp else 0.0,
     )  # fmt: skip
     controller = MissionController(
         compiled.barrier,
         qp,
         allocation,
-        nominal_of(sc, reach_accel_limit(sc, accel)),
+        nominal_of(sc, level),
         params.n_uavs,
         yaw0,
         force_limits=[sc.controller.uav_authority * u.max_thrust for u in params.uavs]
@@ -423,7 +425,7 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
         else None,
         limits=sc.controller.command_limits(),
         min_lift=sc.controller.min_lift * share,
-        force_qp=force_qp_of(sc, model, hocbf, share) if c.graceful and c.qp == "force" else None,
+        force_qp=force_qp_of(sc, model, hocbf, share, level) if c.force_qp else None,
     )
     state0 = PayloadState.hover(params, sc.initial.position, yaw=yaw0)
     obs = backend.reset(state0, seed=sc.seed)

@@ -120,6 +120,11 @@ class ControllerSection:
         "(false: the paper's plain QP output)",
     )
 
+    @property
+    def force_qp(self) -> bool:
+        """Whether the flight uses the force QP (``qp = "force"`` and ``graceful``)."""
+        return self.graceful and self.qp == "force"
+
     def hocbf(self) -> HOCBFOptions:
         """The QP's constraint and cost settings."""
         return HOCBFOptions(
