@@ -466,7 +466,7 @@ def _plan(
         reach = target + opts.tube_margin + opts.clearance
         blocked = [s for s in spheres if segment_clearance(point, lit.center, s) < reach]
         if blocked or funnel_error is not None:
-            tube = _tube(g, lit, sources, point, slack, target, t_on, need, t_end, spheres, walls, opts)
+            tube = _tube(lit, sources, point, slack, target, t_on, need, t_end, spheres, walls, opts)
             t0, t1 = tube.timing.t0, tube.timing.t1
             return TermPlan(lit, sources, t_on, t0, t1, min(t_end, horizon), Constant(target),
                             tube.radius_start, target, tube_peak_accel(tube), tube)  # fmt: skip
@@ -487,7 +487,6 @@ def tube_peak_accel(tube: TubeTerm, step: float = 0.05) -> float:
 
 
 def _tube(
-    g: _Group,
     lit: Ball,
     sources: tuple[str, ...],
     point: np.ndarray,

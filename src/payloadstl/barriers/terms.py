@@ -244,7 +244,10 @@ class TubeTerm:
 
     def reference(self, t: float) -> tuple[Vec3, Vec3, Vec3]:
         """``(c, c', c'')`` of the centre at time t: world m, m/s, m/s^2."""
-        s, sd, sdd = self.timing.eval(t)
+        return self._centre(self.timing.eval(t))
+
+    def _centre(self, law: tuple[float, float, float]) -> tuple[Vec3, Vec3, Vec3]:
+        s, sd, sdd = law
         p, pu, puu = self.path.eval(s)
         sd2 = sd * sd
         return (
@@ -260,17 +263,21 @@ class TubeTerm:
 
     def radius(self, t: float) -> tuple[float, float, float]:
         """``(Gamma, Gamma', Gamma'')`` at time t: m, m/s, m/s^2."""
+        return self._radius(self.timing.eval(t))
+
+    def _radius(self, law: tuple[float, float, float]) -> tuple[float, float, float]:
         length = self.timing.length
         if length <= 0.0:
             return self.radius_end, 0.0, 0.0
-        s, sd, sdd = self.timing.eval(t)
+        s, sd, sdd = law
         g, gx, gxx = tube_radius(s / length, self.radius_start, self.cruise(), self.radius_end, self.shrink)
         # chain rule with x = s / L
         return g, gx * sd / length, (gxx * sd * sd / length + gx * sdd) / length
 
     def eval(self, r: Vec3, t: float) -> TermValue:
-        (cx, cy, cz), (vx, vy, vz), (ax, ay, az) = self.reference(t)
-        g, dg, ddg = self.radius(t)
+        law = self.timing.eval(t)  # s(t) once for the centre and the radius
+        (cx, cy, cz), (vx, vy, vz), (ax, ay, az) = self._centre(law)
+        g, dg, ddg = self._radius(law)
         dx, dy, dz = r[0] - cx, r[1] - cy, r[2] - cz
         d = math.sqrt(dx * dx + dy * dy + dz * dz + self.eps * self.eps)
         if d < EPS:
