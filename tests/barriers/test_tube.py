@@ -138,3 +138,13 @@ def test_around_sphere_is_the_tangent_arc_tangent_path(offset):
     assert length == pytest.approx(ta + tb + r * ang, rel=1e-4)
     # on the side of the segment: the detour bulges away from the centre
     assert np.sign(np.mean(pts[:, 1])) == (-np.sign(offset) if offset else np.sign(np.mean(pts[:, 1])))
+
+
+def test_around_sphere_with_the_ball_behind_the_start():
+    # found by `payloadstl bench missions --seed 42`: the ball's centre projects before the
+    # start, and a filter for "the far side" rejected both tangent paths (ValueError)
+    a, b = np.array([9.053, -5.362, 2.491]), np.array([8.424, -1.809, 4.288])
+    c, r = np.array([6.276, -5.147, 1.511]), 2.9231590369666867
+    pts = around_sphere(a, b, c, r, step=0.01)
+    np.testing.assert_allclose(pts[0], a) and np.testing.assert_allclose(pts[-1], b)
+    assert np.all(np.linalg.norm(pts - c, axis=1) >= r - 1e-9)

@@ -201,8 +201,9 @@ def around_sphere(a: Point, b: Point, center: Point, radius: float, step: float 
     """The shortest path from a to b outside a ball (world m), as points every ``step`` m.
 
     In the plane through a, b and the centre (the vertical plane's horizontal detour when
-    the centre lies on the segment): the tangent from a to the circle, the arc around it on
-    the side nearer the segment, the tangent to b. Both ends must lie outside the ball.
+    the centre lies on the segment): the tangent from a to the circle, the arc around it,
+    the tangent to b; of the consistent tangent-arc-tangent paths (one on each side) the
+    shorter. Both ends must lie outside the ball.
 
     Raises
     ------
@@ -245,9 +246,6 @@ def around_sphere(a: Point, b: Point, center: Point, radius: float, step: float 
                     continue
                 if (length - pb2[0]) * tb_dir[0] + (0.0 - pb2[1]) * tb_dir[1] <= 0:
                     continue
-                mid = ta + 0.5 * sweep
-                if cy + radius * math.sin(mid) > cy + 1e-12 and cy > 1e-12:
-                    continue  # the far side
                 total = math.hypot(*pa2) + abs(sweep) * radius + math.hypot(length - pb2[0], pb2[1])
                 pts = [(0.0, 0.0)]
                 n_arc = max(2, math.ceil(abs(sweep) * radius / step))
@@ -256,7 +254,7 @@ def around_sphere(a: Point, b: Point, center: Point, radius: float, step: float 
                 pts.append((length, 0.0))
                 if best is None or total < best[0]:
                     best = (total, pts)
-    if best is None:  # pragma: no cover - two tangents from outside always give a path
+    if best is None:
         raise ValueError("no tangent path")
     return np.array([pa + x * u + y * e2 for x, y in best[1]])
 
@@ -372,9 +370,13 @@ def plan_leg(
         ball = blocking[0]
         ends = min(math.dist(a, ball.center), math.dist(b, ball.center))
         reach = min(ball.radius + full + 0.1, 0.99 * ends)
-        if reach > ball.radius:
+        try:
+            around = around_sphere(a, b, ball.center, reach) if reach > ball.radius else None
+        except ValueError:  # degenerate geometry: leave it to the sampling planner
+            around = None
+        if around is not None:
             for spacing in (1.0, 0.5, 0.25):
-                path = _fitted(around_sphere(a, b, ball.center, reach), spacing)
+                path = _fitted(around, spacing)
                 margin, k = check(path)
                 if margin >= -0.02:
                     return LegPlan(path, margin, k, False)

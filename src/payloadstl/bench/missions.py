@@ -23,7 +23,8 @@ with ``payloadstl run FILE``). The generator's distributions (docs/controller.md
 Outcomes: **satisfied**; **violated** with the payload safe (completed, robustness < 0);
 **refused** (the compiler or the flight refused the mission before flying: a miss, since
 the windows leave room); **lost** (diverged: a UAV tipped past 90 deg, the payload fell,
-ran away or stopped being finite; or the payload went below the ground z = 0).
+ran away or stopped being finite; or the payload went below the ground z = 0); **error**
+(an exception that is not a refusal: a bug, kept to replay; the batch goes on).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-OUTCOMES = ("satisfied", "violated", "refused", "lost")
+OUTCOMES = ("satisfied", "violated", "refused", "lost", "error")
 #: Shortest reach window, s: a 3 m hop at 1.5 m/s (2 s) would need 3 m/s^2 from rest to rest.
 MIN_REACH = 5.0
 
@@ -194,6 +195,9 @@ def fly_mission(
     except PayloadSTLError as exc:
         return MissionOutcome(draw.name, "refused", math.nan, str(exc).splitlines()[0][:300], draw.obstacles,
                               time.perf_counter() - t0)  # fmt: skip
+    except Exception as exc:  # a bug: counted and kept to replay, the batch goes on
+        why = f"{type(exc).__name__}: {exc}"[:300]
+        return MissionOutcome(draw.name, "error", math.nan, why, draw.obstacles, time.perf_counter() - t0)
     z = flight.trace["z"]
     rho = summarise(flight).robustness
     if flight.status is FlightStatus.DIVERGED or float(z.min()) < -0.05:
