@@ -243,7 +243,8 @@ def build_barrier(sc: Scenario, accel_limit: float, level: float | None = None) 
         return CompiledBarrier(explicit_barrier(sc.gamma.terms), ())
     target = sc.fragment if sc.fragment is not None else sc.formula  # the latter raises the reason
     ground = ground_height(sc) if sc.controller.force_qp else None
-    opts = sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit, level), ground=ground)
+    gains = (sc.controller.k1, sc.controller.k2)
+    opts = sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit, level), ground=ground, class_k=gains)
     return compile_spec(target, np.asarray(sc.initial.position), sc.duration, opts)
 
 

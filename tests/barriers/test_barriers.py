@@ -231,7 +231,7 @@ def test_delivery_synthesis_plan():
 def test_deadline_that_acceleration_cannot_meet_is_reported():
     # neither the funnel nor a timed tube: the message says what the leg needs and what it has
     with pytest.raises(DeadlineError, match=r"needs [\d.]+ s, the window gives [\d.]+ s"):
-        compile_spec(DELIVERY, np.zeros(3), 90.0, SynthesisOptions(accel_limit=0.2))
+        compile_spec(DELIVERY, np.zeros(3), 90.0, SynthesisOptions(accel_limit=0.1))
     with pytest.raises(DeadlineError, match=r"needs .* m/s\^2"):  # the funnel's reason without tubes
         compile_spec(DELIVERY, np.zeros(3), 90.0, SynthesisOptions(accel_limit=0.2, tubes=False))
 

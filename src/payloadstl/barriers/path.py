@@ -117,14 +117,19 @@ class GeometricPath:
         n = max(2, math.ceil(self.length / step) + 1)
         return np.array([self.eval(u)[0] for u in np.linspace(0.0, self.length, n)])
 
+    def curvature(self, step: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+        """``(u, |p''(u)|)`` every ``step`` m of parameter, both ends included (m, 1/m)."""
+        n = max(2, math.ceil(self.length / step) + 1)
+        us = np.linspace(0.0, self.length, n)
+        out = np.empty(n)
+        for i, u in enumerate(us):
+            dd = self.eval(float(u))[2]
+            out[i] = math.sqrt(dd[0] ** 2 + dd[1] ** 2 + dd[2] ** 2)
+        return us, out
+
     def max_curvature(self, step: float = 0.05) -> float:
         """Largest |p''| along the curve (1/m; the curvature when |p'| = 1)."""
-        n = max(2, math.ceil(self.length / step) + 1)
-        best = 0.0
-        for u in np.linspace(0.0, self.length, n):
-            dd = self.eval(float(u))[2]
-            best = max(best, math.sqrt(dd[0] ** 2 + dd[1] ** 2 + dd[2] ** 2))
-        return best
+        return float(self.curvature(step)[1].max())
 
 
 def _point(p: Point) -> str:

@@ -57,13 +57,19 @@ class GammaSection:
             raise ValueError("gamma.mode = 'explicit' needs [[gamma.terms]]")
 
     def synthesis(
-        self, accel_limit: float | None, tube_accel_limit: float | None = None, ground: float | None = None
+        self,
+        accel_limit: float | None,
+        tube_accel_limit: float | None = None,
+        ground: float | None = None,
+        class_k: tuple[float, float] = (2.0, 2.0),
     ) -> SynthesisOptions:
         """Synthesis options; ``accel_limit`` (m/s^2) is used to check deadlines if enabled,
-        ``tube_accel_limit`` (m/s^2) to time the tubes, ``ground`` (z, m) to plan above."""
+        ``tube_accel_limit`` (m/s^2) to time the tubes, ``ground`` (z, m) to plan above,
+        ``class_k`` the controller's HOCBF gains (k1, k2, 1/s) the tubes' radii are shaped for."""
         return SynthesisOptions(
             tube_accel_limit=tube_accel_limit,
             ground=ground,
+            class_k=class_k,
             tubes=self.tubes,
             radius_fraction=self.radius_fraction,
             lead_time=self.lead_time,

@@ -24,7 +24,7 @@ Deadlines that need more than 80 % of the acceleration limit are reported.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -41,10 +41,10 @@ from payloadstl.barriers.fragment import (
     analyse,
     resolve_end,
 )
-from payloadstl.barriers.path import Sphere, Wall, plan_leg, segment_clearance
+from payloadstl.barriers.path import PathError, Sphere, Wall, plan_leg, segment_clearance
 from payloadstl.barriers.temporal import SMOOTHSTEP_MAX_ACCEL, Constant, SmoothStep, TemporalFunction
 from payloadstl.barriers.terms import BallTerm, HalfSpaceTerm, OutsideBallTerm, TubeTerm, tube_radius
-from payloadstl.barriers.timing import minimum_time, rest_to_rest
+from payloadstl.barriers.timing import curve_speed_cap, minimum_time, rest_to_rest
 from payloadstl.errors import SpecError
 from payloadstl.stl.syntax import Formula
 
@@ -73,6 +73,9 @@ class SynthesisOptions:
     halfspace_margin: float = 0.25
     accel_limit: float | None = None
     accel_fraction: float = 0.8
+    #: a funnel needing more than this share of accel_limit becomes a tube (a PD pulled hard
+    #: toward a stop overshoots it; a timed centre brakes it in time)
+    funnel_fraction: float = 0.5
     deactivate: bool = True
     eps_fraction: float = 0.5
     #: smooth-min sharpness eta (1/m); 0: the smallest of ETA_LADDER whose under-approximation
@@ -97,6 +100,9 @@ class SynthesisOptions:
     #: the ground the planned paths keep above (z, m; None: not planned for); the flight's
     #: implicit ground row keeps the payload above it
     ground: float | None = None
+    #: the controller's HOCBF gains (k1, k2, 1/s): a tube's radius shrinks no faster than the
+    #: HOCBF row can follow with the payload on the centre (:func:`tube_shrink_shares`)
+    class_k: tuple[float, float] = (2.0, 2.0)
 
 
 #: Longest leg a tube is planned for, m.
@@ -107,6 +113,11 @@ TUBE_SHRINK = 0.25
 
 #: Jerk limit of a tube's time law per unit of its acceleration limit, 1/s (full tilt in 0.25 s).
 JERK_RATE = 4.0
+
+#: Shares of a tube's path its radius may take to shrink from the start, and to the end.
+SHRINK_LADDER = (0.25, 0.35, 0.5)
+#: Share of the barrier's value at the centre the shrink may use up (the rest: tracking error).
+SHRINK_BUDGET = 0.5
 
 
 def _point(p: np.ndarray | tuple[float, ...]) -> str:
@@ -465,7 +476,8 @@ def _plan(
     if isinstance(lit, Ball) and opts.tubes and gamma0 > target and reachable:
         reach = target + opts.tube_margin + opts.clearance
         blocked = [s for s in spheres if segment_clearance(point, lit.center, s) < reach]
-        if blocked or funnel_error is not None:
+        hurried = opts.accel_limit is not None and needed > opts.funnel_fraction * opts.accel_limit
+        if blocked or funnel_error is not None or hurried:
             tube = _tube(lit, sources, point, slack, target, t_on, need, t_end, spheres, walls, opts)
             t0, t1 = tube.timing.t0, tube.timing.t1
             return TermPlan(lit, sources, t_on, t0, t1, min(t_end, horizon), Constant(target),
@@ -486,7 +498,46 @@ def tube_peak_accel(tube: TubeTerm, step: float = 0.05) -> float:
     return best
 
 
+#: Thinner tubes tried in turn when a leg's tube cannot be planned or timed: (cruise radius,
+#: clearance) in m. The obstacle terms stay in the barrier, so a thin tube risks the reach, not
+#: the payload; a shorter detour with gentler bends often makes a window the default misses.
+THIN_TUBES = ((0.3, 0.15),)
+
+
 def _tube(
+    lit: Ball,
+    sources: tuple[str, ...],
+    point: np.ndarray,
+    slack: float,
+    target: float,
+    t_on: float,
+    need: float,
+    t_end: float,
+    spheres: list[Sphere],
+    walls: list[Wall],
+    opts: SynthesisOptions,
+) -> TubeTerm:
+    """A tube from ``point`` to the ball's centre, the default one or else a thinner one."""
+    args = (lit, sources, point, slack, target, t_on, need, t_end, spheres, walls)
+    try:
+        return _tube_once(*args, opts)
+    except (DeadlineError, PathError) as first:
+        tried = []
+        for radius, clear in THIN_TUBES:
+            if radius >= opts.tube_radius and clear >= opts.clearance:
+                continue
+            thin = replace(opts, tube_radius=min(radius, opts.tube_radius), clearance=min(clear, opts.clearance))
+            tried.append(f"radius {thin.tube_radius:g} m and clearance {thin.clearance:g} m")
+            try:
+                return _tube_once(*args, thin)
+            except (DeadlineError, PathError):
+                continue
+        if not tried:
+            raise
+        raise type(first)(f"{first}; a thinner tube ({', '.join(tried)}) does not make it either") from None
+
+
+def _tube_once(
     lit: Ball,
     sources: tuple[str, ...],
     point: np.ndarray,
@@ -524,12 +575,12 @@ def _tube(
     t_arrive = need - lead
     window = t_arrive - t_on
     box = next((a for a in (opts.tube_accel_limit, opts.accel_limit) if a is not None), opts.fallback_accel)
-    curv = path.max_curvature()
+    u_grid, kappa = path.curvature()
     around = "" if leg.straight else f" around '{spheres[leg.nearest].text}'" if leg.nearest >= 0 else ""
-    for share in (opts.tube_accel_fraction, opts.accel_fraction):
+    for share in (opts.tube_accel_fraction, opts.accel_fraction, 1.0):
         a_lim = share * box
-        # lateral acceleration kappa v^2 within the same budget (it peaks where s'' ~ 0)
-        v_lim = opts.max_speed if curv <= 1e-9 else min(opts.max_speed, math.sqrt(a_lim / curv))
+        # lateral acceleration kappa s'^2 within the same budget, averaged over a short burst
+        v_lim = curve_speed_cap(u_grid, kappa, opts.max_speed, a_lim, JERK_RATE * a_lim)
         t_min = minimum_time(length, v_lim, a_lim, JERK_RATE * a_lim)
         if t_min <= window:
             break
@@ -552,7 +603,7 @@ def _tube(
         duration = min(window - delay, 3.0 * t_min + 5.0)
         timing = rest_to_rest(length, t_on + delay, v_lim, a_lim, JERK_RATE * a_lim, duration=duration)
     t_off = t_end if opts.deactivate else math.inf
-    return TubeTerm(
+    tube = TubeTerm(
         path=path,
         timing=timing,
         radius_start=g0,
@@ -567,6 +618,51 @@ def _tube(
         fade_in=opts.fade if t_on > 0 else 0.0,
         fade_out=opts.fade,
     )
+    return tube_shrink_shares(tube, opts.class_k)
+
+
+def _shrink_deficit(tube: TubeTerm, k1: float, k2: float, step: float = 0.02) -> tuple[float, float]:
+    """Worst deficit of the HOCBF row with the payload on the centre, in the first and second half.
+
+    There ``b = Gamma - eps`` and the row ``b'' + (k1 + k2) b' + k1 k2 b >= 0`` involves the radius
+    alone: a radius that shrinks faster makes the row infeasible wherever the payload is, and near
+    the centre, where the barrier's gradient vanishes, the QP answers with a large acceleration in
+    whatever direction the payload happens to lie. Only ``SHRINK_BUDGET`` of ``k1 k2 b`` is
+    counted (the rest covers tracking). Deficits in m/s^2, 0 when the row holds.
+    """
+    t0, t1 = tube.timing.t0, tube.timing.t1
+    n = max(2, math.ceil((t1 - t0) / step) + 1)
+    ts = np.linspace(t0, t1, n)
+    s, sd, sdd = tube.timing.sample(ts)
+    length = max(tube.timing.length, 1e-12)
+    se = tube.shrink if math.isnan(tube.shrink_end) else tube.shrink_end
+    worst = [0.0, 0.0]
+    for x, v, a in zip(s / length, sd / length, sdd / length, strict=True):
+        g, gx, gxx = tube_radius(float(x), tube.radius_start, tube.cruise(), tube.radius_end, tube.shrink, se)
+        dg, ddg = gx * v, gxx * v * v + gx * a
+        phi = ddg + (k1 + k2) * dg + SHRINK_BUDGET * k1 * k2 * (g - tube.eps)
+        k = 0 if x < 0.5 else 1
+        worst[k] = max(worst[k], -phi)
+    return worst[0], worst[1]
+
+
+def tube_shrink_shares(tube: TubeTerm, class_k: tuple[float, float]) -> TubeTerm:
+    """The tube with the shortest shrinks of :data:`SHRINK_LADDER` its HOCBF row can follow.
+
+    Each end's share grows along the ladder until the row holds with the payload on the
+    centre (:func:`_shrink_deficit`); at the ladder's end the longest is kept (the row gives
+    way there, softly, and the flight records it).
+    """
+    k1, k2 = class_k
+    ladder = [x for x in SHRINK_LADDER if x > tube.shrink]
+    start, end = tube.shrink, tube.shrink
+    for share in ladder:
+        start_def, end_def = _shrink_deficit(replace(tube, shrink=start, shrink_end=end), k1, k2)
+        if start_def <= 0.0 and end_def <= 0.0:
+            break
+        start = share if start_def > 0.0 else start
+        end = share if end_def > 0.0 else end
+    return replace(tube, shrink=start, shrink_end=end)
 
 
 def _term(p: TermPlan, opts: SynthesisOptions) -> BallTerm | OutsideBallTerm | HalfSpaceTerm | TubeTerm:

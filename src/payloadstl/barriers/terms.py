@@ -195,20 +195,22 @@ class HalfSpaceTerm:
 
 
 def tube_radius(
-    x: float, start: float, cruise: float, end: float, shrink: float
+    x: float, start: float, cruise: float, end: float, shrink: float, shrink_end: float | None = None
 ) -> tuple[float, float, float]:
     """A tube's radius and its first two derivatives in the progress x in [0, 1] (m, m, m).
 
-    ``start -> cruise`` over ``[0, shrink]``, ``cruise -> end`` over ``[1 - shrink, 1]``,
-    each along the quintic smoothstep; ``shrink <= 0.5``.
+    ``start -> cruise`` over ``[0, shrink]``, ``cruise -> end`` over ``[1 - shrink_end, 1]``
+    (``shrink_end`` None: ``shrink``), each along the quintic smoothstep; each share in
+    (0, 1]. Where the two overlap the changes add (still C^2, and monotone when both shrink).
     """
+    se = shrink if shrink_end is None else shrink_end
     a, da, dda = smoothstep(x / shrink)
-    b, db, ddb = smoothstep((x - 1.0 + shrink) / shrink)
-    k = 1.0 / shrink
+    b, db, ddb = smoothstep((x - 1.0 + se) / se)
+    k, ke = 1.0 / shrink, 1.0 / se
     return (
         start + (cruise - start) * a + (end - cruise) * b,
-        ((cruise - start) * da + (end - cruise) * db) * k,
-        ((cruise - start) * dda + (end - cruise) * ddb) * k * k,
+        (cruise - start) * da * k + (end - cruise) * db * ke,
+        (cruise - start) * dda * k * k + (end - cruise) * ddb * ke * ke,
     )
 
 
@@ -241,6 +243,8 @@ class TubeTerm:
     fade_in: float = 0.0
     fade_out: float = 0.0
     target: bool = field(default=True)
+    #: share of the path over which the radius shrinks to its end value (nan: ``shrink``)
+    shrink_end: float = math.nan
 
     def reference(self, t: float) -> tuple[Vec3, Vec3, Vec3]:
         """``(c, c', c'')`` of the centre at time t: world m, m/s, m/s^2."""
@@ -270,7 +274,8 @@ class TubeTerm:
         if length <= 0.0:
             return self.radius_end, 0.0, 0.0
         s, sd, sdd = law
-        g, gx, gxx = tube_radius(s / length, self.radius_start, self.cruise(), self.radius_end, self.shrink)
+        se = self.shrink if math.isnan(self.shrink_end) else self.shrink_end
+        g, gx, gxx = tube_radius(s / length, self.radius_start, self.cruise(), self.radius_end, self.shrink, se)
         # chain rule with x = s / L
         return g, gx * sd / length, (gxx * sd * sd / length + gx * sdd) / length
 

@@ -63,6 +63,24 @@ class JerkProfile:
             a + h * j,
         )
 
+    def sample(self, times: Any) -> tuple[Any, Any, Any]:
+        """``(s, s', s'')`` at each time of an array (s): three arrays like ``times``."""
+        import numpy as np
+
+        t = np.asarray(times, dtype=float)
+        knots = np.asarray(self.t)
+        k = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(self.j) - 1)
+        h = t - knots[k]
+        j, a, v, p = (np.asarray(x)[k] for x in (self.j, self.a, self.v, self.p))
+        s = p + h * (v + h * (0.5 * a + h * j / 6.0))
+        sd = v + h * (a + 0.5 * h * j)
+        sdd = a + h * j
+        before, after = t <= knots[0], t >= knots[-1]
+        s = np.where(before, 0.0, np.where(after, self.length, s))
+        sd = np.where(before | after, 0.0, sd)
+        sdd = np.where(before | after, 0.0, sdd)
+        return s, sd, sdd
+
     def peak(self) -> tuple[float, float]:
         """Largest speed (m/s) and acceleration magnitude (m/s^2) of the profile."""
         vmax = max(abs(x) for x in self.v)
@@ -145,3 +163,56 @@ def minimum_time(length: float, max_velocity: float, max_acceleration: float, ma
     """The time-optimal duration (s) over ``length`` (m) from rest to rest under the limits."""
     prof = rest_to_rest(length, 0.0, max_velocity, max_acceleration, max_jerk)
     return prof.t1 - prof.t0
+
+
+#: Time over which a lateral acceleration is averaged when a curve caps the speed, s: a burst
+#: shorter than the payload's response moves it by at most (excess) t^2 / 2 off the centre.
+LATERAL_AVERAGE = 0.5
+
+
+def curve_speed_cap(
+    u: Any,
+    kappa: Any,
+    max_velocity: float,
+    max_acceleration: float,
+    max_jerk: float,
+    average: float = LATERAL_AVERAGE,
+    step: float = 0.02,
+) -> float:
+    """The largest speed cap (m/s) whose quickest profile keeps the lateral acceleration in budget.
+
+    Along a curve of curvature ``kappa`` (1/m) sampled at parameters ``u`` (m, from 0 to
+    the length), the lateral acceleration is ``kappa(s) s'^2``. A single cap
+    ``sqrt(a / max kappa)`` keeps it within ``max_acceleration`` everywhere but crawls the
+    whole leg for one sharp bend, often near an end where the profile is slow anyway. Here
+    the cap is the largest (bisection, to 1 %) for which the quickest profile's lateral
+    acceleration, averaged over ``average`` seconds, stays within ``max_acceleration``;
+    never below the single cap, never above ``max_velocity``.
+    """
+    import numpy as np
+
+    u, kappa = np.asarray(u, dtype=float), np.asarray(kappa, dtype=float)
+    length = float(u[-1])
+    k_max = float(kappa.max()) if kappa.size else 0.0
+    floor = max_velocity if k_max <= 1e-9 else min(max_velocity, math.sqrt(max_acceleration / k_max))
+    if floor >= max_velocity or length < 1e-9:
+        return floor
+    width = max(1, round(average / step))
+
+    def ok(v: float) -> bool:
+        prof = rest_to_rest(length, 0.0, v, max_acceleration, max_jerk)
+        times = np.arange(0.0, prof.t1 + step, step)
+        s, sd, _ = prof.sample(times)
+        lateral = np.interp(s, u, kappa) * sd * sd
+        if lateral.size > width:
+            c = np.concatenate([[0.0], np.cumsum(lateral)])
+            lateral = (c[width:] - c[:-width]) / width
+        return bool(lateral.max() <= max_acceleration * (1 + 1e-9))
+
+    if ok(max_velocity):
+        return max_velocity
+    lo, hi = floor, max_velocity
+    while hi - lo > 0.01 * lo:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
