@@ -526,7 +526,9 @@ def _tube(
         for radius, clear in THIN_TUBES:
             if radius >= opts.tube_radius and clear >= opts.clearance:
                 continue
-            thin = replace(opts, tube_radius=min(radius, opts.tube_radius), clearance=min(clear, opts.clearance))
+            thin = replace(
+                opts, tube_radius=min(radius, opts.tube_radius), clearance=min(clear, opts.clearance)
+            )
             tried.append(f"radius {thin.tube_radius:g} m and clearance {thin.clearance:g} m")
             try:
                 return _tube_once(*args, thin)

@@ -275,7 +275,8 @@ class TubeTerm:
             return self.radius_end, 0.0, 0.0
         s, sd, sdd = law
         se = self.shrink if math.isnan(self.shrink_end) else self.shrink_end
-        g, gx, gxx = tube_radius(s / length, self.radius_start, self.cruise(), self.radius_end, self.shrink, se)
+        start, end = self.radius_start, self.radius_end
+        g, gx, gxx = tube_radius(s / length, start, self.cruise(), end, self.shrink, se)
         # chain rule with x = s / L
         return g, gx * sd / length, (gxx * sd * sd / length + gx * sdd) / length
 
