@@ -383,9 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--count", type=int, default=200, help="missions: how many to generate and fly")
     p.add_argument("--seed", type=int, default=0, help="missions: seed of the generator")
-    p.add_argument(
-        "--backend", default="analytic", choices=BACKENDS.names(), help="missions: the simulator"
-    )
+    p.add_argument("--backend", default="analytic", choices=BACKENDS.names(), help="missions: the simulator")
     p.add_argument("--workers", type=int, default=2, help="missions: processes flying in parallel")
     p.add_argument("--keep", help="missions: folder for the missed missions' scenario files")
     p.add_argument(

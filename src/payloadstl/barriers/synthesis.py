@@ -434,8 +434,7 @@ def _plan(
         # must hold from activation: the predicate itself, checked at the predicted point
         if lit.value(point) - slack <= 0 and need <= 1e-9:
             raise DeadlineError(
-                f"'{sources[0]}' requires {lit.text} from t = 0, but the start {_point(start)} "
-                f"violates it"
+                f"'{sources[0]}' requires {lit.text} from t = 0, but the start {_point(start)} violates it"
             )
         exact = Constant(lit.bound)
         return TermPlan(lit, sources, t_on, t_on, t_on, t_end, exact, exact.value, exact.value, 0.0)

@@ -65,7 +65,8 @@ class ControllerSection:
     )
     authority: float = setting(0.6, "share of the total thrust the acceleration box may use", gt=0, le=1)
     uav_authority: float = setting(
-        0.9, "share of each UAV's thrust its force may use (force QP bound; acceleration QP: v scaled down)",
+        0.9,
+        "share of each UAV's thrust its force may use (force QP bound; acceleration QP: v scaled down)",
         gt=0,
         le=1,
     )
