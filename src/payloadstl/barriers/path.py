@@ -11,7 +11,9 @@ keeps a clearance from each obstacle, seeded so that a compiled mission is repla
 shortens it with OMPL's path simplifier, rounds its corners with a C^2 cubic spline
 (scipy's ``CubicSpline``, chord-length parameter u) through points a corner length
 before and after each vertex (the longest of 2, 1, 0.5, 0.25, 0.1 m whose curve keeps the
-clearance, checked every 5 cm), and keeps the quickest of three seeds (0.5 s each at most) (length plus a cost
+clearance, checked every 5 cm), and keeps the quickest of three seeds (each stopped after
+``iterations`` planner iterations, so that a compiled mission does not depend on the
+machine's load) (length plus a cost
 of its sharpest bend). The planner inflates the clearance by 0.25 m away from the ends so
 that rounding has room.
 
@@ -167,6 +169,10 @@ def _ompl() -> Any:
     return base, geometric, util
 
 
+#: Wall-clock cap on one OMPL query, s (a safety net: the iteration count ends it first).
+OMPL_TIME_CAP = 20.0
+
+
 def _ompl_path(
     start: np.ndarray,
     goal: np.ndarray,
@@ -174,7 +180,7 @@ def _ompl_path(
     lo: np.ndarray,
     hi: np.ndarray,
     seed: int,
-    time_limit: float,
+    iterations: int,
 ) -> np.ndarray | None:
     ob, og, ou = _ompl()
     ou.RNG.setSeed(seed)
@@ -193,7 +199,16 @@ def _ompl_path(
         s0[i], s1[i] = float(start[i]), float(goal[i])
     ss.setStartAndGoalStates(s0, s1)
     ss.setPlanner(og.RRTConnect(si))
-    solved = ss.solve(time_limit)
+    calls = [0]
+
+    def enough() -> bool:  # RRT-Connect asks once per iteration: a count, not a clock
+        calls[0] += 1
+        return calls[0] > iterations
+
+    stop = ob.plannerOrTerminationCondition(
+        ob.PlannerTerminationCondition(enough), ob.timedPlannerTerminationCondition(OMPL_TIME_CAP)
+    )
+    solved = ss.solve(stop)
     if not ss.haveExactSolutionPath() or not solved:
         return None
     path = ss.getSolutionPath()
@@ -323,7 +338,7 @@ def plan_leg(
     need: float,
     where: str,
     seeds: int = 3,
-    time_limit: float = 0.5,
+    iterations: int = 1500,
 ) -> LegPlan:
     """A path from ``start`` to ``goal`` (world m) keeping ``radius(progress) + need`` from every
     obstacle, progress in [0, 1] along the path, and ``need`` inside every wall.
@@ -417,7 +432,7 @@ def plan_leg(
     best_cost = math.inf
     for spare in (0.25, 0.0):
         for seed in range(1, seeds + 1):
-            poly = _ompl_path(a, b, validity(spare), lo, hi, seed, time_limit)
+            poly = _ompl_path(a, b, validity(spare), lo, hi, seed, iterations)
             if poly is None:
                 continue
             for corner in (2.0, 1.0, 0.5, 0.25, 0.1):
