@@ -9,8 +9,9 @@ import pytest
 
 from payloadstl.barriers import CompositeBarrier, Constant
 from payloadstl.barriers.path import GeometricPath, Sphere, around_sphere, plan_leg
+from payloadstl.barriers.synthesis import DeadlineError, SynthesisOptions, compile_spec, tube_shrink_shares
 from payloadstl.barriers.terms import BallTerm, OutsideBallTerm, TubeTerm
-from payloadstl.barriers.timing import minimum_time, rest_to_rest
+from payloadstl.barriers.timing import curve_speed_cap, minimum_time, rest_to_rest
 
 pytest.importorskip("ruckig")
 
@@ -23,10 +24,11 @@ def _curve() -> GeometricPath:
     return GeometricPath.through(pts, d0 / np.linalg.norm(d0), d1 / np.linalg.norm(d1))
 
 
-def _tube(eps: float = 0.2) -> TubeTerm:
+def _tube(eps: float = 0.2, shrink_end: float = math.nan) -> TubeTerm:
     path = _curve()
     timing = rest_to_rest(path.length, 2.0, 2.0, 1.5, 3.0, duration=8.0)
-    return TubeTerm(path, timing, 1.2, 0.4, tuple(path.eval(path.length)[0]), 0.7, 0.3, eps, "tube", t_on=1.0)
+    end = tuple(path.eval(path.length)[0])
+    return TubeTerm(path, timing, 1.2, 0.4, end, 0.7, 0.3, eps, "tube", t_on=1.0, shrink_end=shrink_end)
 
 
 def test_profile_is_rest_to_rest_and_c2():
@@ -61,9 +63,10 @@ def test_path_derivatives():
     np.testing.assert_allclose(path.eval(path.length)[0], [8, 4, 2])
 
 
-@pytest.mark.parametrize("t", [0.5, 2.3, 4.0, 6.1, 9.7, 12.0])
-def test_tube_term_derivatives(t):
-    term = _tube()
+@pytest.mark.parametrize("shrink_end", [math.nan, 0.5])
+@pytest.mark.parametrize("t", [0.5, 2.3, 4.0, 6.1, 8.5, 9.7, 12.0])
+def test_tube_term_derivatives(t, shrink_end):
+    term = _tube(shrink_end=shrink_end)
     r = (2.0, 1.5, 2.2)
     ev = term.eval(r, t)
 
@@ -148,3 +151,111 @@ def test_around_sphere_with_the_ball_behind_the_start():
     pts = around_sphere(a, b, c, r, step=0.01)
     np.testing.assert_allclose(pts[0], a) and np.testing.assert_allclose(pts[-1], b)
     assert np.all(np.linalg.norm(pts - c, axis=1) >= r - 1e-9)
+
+
+def test_sample_matches_eval():
+    prof = rest_to_rest(6.0, 1.0, 2.0, 1.5, 3.0, duration=7.0)
+    ts = np.linspace(0.0, 9.0, 37)
+    s, sd, sdd = prof.sample(ts)
+    np.testing.assert_allclose(np.column_stack([s, sd, sdd]), [prof.eval(float(t)) for t in ts], atol=1e-12)
+
+
+def _arc(radius: float, sweep: float) -> GeometricPath:
+    """A circular arc of constant curvature 1 / radius (m) in the plane z = 2."""
+    q = np.linspace(0.0, sweep, 80)
+    pts = np.column_stack([radius * np.sin(q), radius * (1.0 - np.cos(q)), np.full(q.size, 2.0)])
+    return GeometricPath.through(
+        pts, np.array([1.0, 0.0, 0.0]), np.array([np.cos(sweep), np.sin(sweep), 0.0])
+    )
+
+
+def test_speed_cap_on_a_constant_bend_is_sqrt_a_over_kappa():
+    # a 10 m arc of radius 2 m: the cruise runs on the bend, so the cap is the single one
+    path = _arc(2.0, 5.0)
+    u, kappa = path.curvature()
+    cap = curve_speed_cap(u, kappa, 3.0, 1.0, 4.0)
+    assert cap == pytest.approx(math.sqrt(1.0 * 2.0), rel=0.03)
+    assert curve_speed_cap(*GeometricPath.straight((0, 0, 0), (9, 0, 0)).curvature(), 3.0, 1.0, 4.0) == 3.0
+
+
+def test_speed_cap_ignores_a_sharp_bend_where_the_profile_is_slow():
+    # a 0.1 m radius hook in the first 15 cm, then 8 m straight: the single cap would be
+    # sqrt(a / 10) = 0.32 m/s for the whole leg
+    hook = np.array([[0.1 * math.sin(q), 0.1 * (1 - math.cos(q)), 2.0] for q in np.linspace(0, 1.5, 12)])
+    tail = hook[-1] + np.outer(np.linspace(0.05, 8.0, 40), [math.cos(1.5), math.sin(1.5), 0.0])
+    pts = np.vstack([hook, tail])
+    path = GeometricPath.through(
+        pts, np.array([1.0, 0.0, 0.0]), np.array([math.cos(1.5), math.sin(1.5), 0.0])
+    )
+    u, kappa = path.curvature()
+    single = math.sqrt(1.0 / kappa.max())
+    cap = curve_speed_cap(u, kappa, 3.0, 1.0, 4.0)
+    assert cap > 4 * single
+    # and the cap's quickest profile keeps the averaged lateral acceleration in budget
+    prof = rest_to_rest(path.length, 0.0, cap, 1.0, 4.0)
+    ts = np.arange(0.0, prof.t1, 0.02)
+    s, sd, _ = prof.sample(ts)
+    lateral = np.interp(s, u, kappa) * sd**2
+    c = np.concatenate([[0.0], np.cumsum(lateral)])
+    assert ((c[25:] - c[:-25]) / 25).max() <= 1.0 + 1e-6
+
+
+def _short_fast_tube() -> TubeTerm:
+    """A 3 m straight leg flown in 3 s whose radius shrinks from 1.2 m to 0.5 m and to 0.2 m."""
+    path = GeometricPath.straight((0.0, 0.0, 2.0), (3.0, 0.0, 2.0))
+    timing = rest_to_rest(3.0, 0.0, 3.0, 2.0, 8.0, duration=3.0)
+    return TubeTerm(path, timing, 1.2, 0.2, (3.0, 0.0, 2.0), 0.5, 0.25, 0.1, "fast")
+
+
+def _row_on_centre(tube: TubeTerm, k1: float, k2: float) -> float:
+    """Smallest b'' + (k1 + k2) b' + k1 k2 b / 2 with the payload on the centre, by finite differences."""
+    worst = math.inf
+    for t in np.linspace(tube.timing.t0 + 0.01, tube.timing.t1 - 0.01, 200):
+
+        def b(tt: float) -> float:
+            return tube.eval(tube.reference(tt)[0], tt).b
+
+        d1 = (b(t + 1e-4) - b(t - 1e-4)) / 2e-4
+        d2 = (b(t + 1e-3) - 2 * b(t) + b(t - 1e-3)) / 1e-6
+        worst = min(worst, d2 + (k1 + k2) * d1 + 0.5 * k1 * k2 * b(t))
+    return worst
+
+
+def test_radius_shrinks_no_faster_than_the_row_follows():
+    tube = _short_fast_tube()
+    assert _row_on_centre(tube, 2.0, 2.0) < -0.5  # a quarter of the path is too quick here
+    shaped = tube_shrink_shares(tube, (2.0, 2.0))
+    assert shaped.shrink > tube.shrink
+    assert _row_on_centre(shaped, 2.0, 2.0) > _row_on_centre(tube, 2.0, 2.0) + 0.5
+    # a tube the row already follows is left as it is
+    slow = TubeTerm(tube.path, rest_to_rest(3.0, 0.0, 1.0, 0.3, 1.2, duration=20.0), 0.6, 0.4,
+                    (3.0, 0.0, 2.0), 0.5, 0.25, 0.1, "slow")  # fmt: skip
+    assert _row_on_centre(slow, 2.0, 2.0) > 0
+    assert tube_shrink_shares(slow, (2.0, 2.0)) == slow
+
+
+def _gap_spec(w: float):
+    """6 m to a stop between two balls 1 m apart at their surfaces, within w seconds."""
+    from payloadstl.stl.parse import parse
+
+    stop = "dist(x, y, z, 6, 0, 2) <= 0.5"
+    balls = " and ".join(f"always[0:{w + 5}](dist(x, y, z, 3, {y}, 2) >= 1.0)" for y in (1.5, -1.5))
+    return parse(f"eventually[0:{w}]({stop}) and always[{w}:{w + 5}]({stop}) and {balls}")
+
+
+def test_a_thinner_tube_through_a_gap_before_refusing(monkeypatch):
+    import payloadstl.barriers.synthesis as synthesis
+
+    opts = SynthesisOptions(accel_limit=2.0)
+    compiled = compile_spec(_gap_spec(5.0), np.array([0.0, 0.0, 2.0]), 10.0, opts)
+    (tube,) = compiled.tubes()
+    assert tube.radius_cruise == pytest.approx(0.3)
+    assert tube.path.length == pytest.approx(6.0, abs=1e-6)  # straight through the 1 m gap
+    # the default tube (1.6 m wide with its clearance) goes around both balls: 8.2 m, too long
+    monkeypatch.setattr(synthesis, "THIN_TUBES", ())
+    with pytest.raises(DeadlineError, match=r"8\.2 m long"):
+        compile_spec(_gap_spec(5.0), np.array([0.0, 0.0, 2.0]), 10.0, opts)
+    # with room in the window the default tube is kept
+    monkeypatch.undo()
+    (wide,) = compile_spec(_gap_spec(8.0), np.array([0.0, 0.0, 2.0]), 13.0, opts).tubes()
+    assert wide.radius_cruise == pytest.approx(0.5)

@@ -663,6 +663,8 @@ def tube_shrink_shares(tube: TubeTerm, class_k: tuple[float, float]) -> TubeTerm
             break
         start = share if start_def > 0.0 else start
         end = share if end_def > 0.0 else end
+    if start == end == tube.shrink:
+        return tube
     return replace(tube, shrink=start, shrink_end=end)
 
 
