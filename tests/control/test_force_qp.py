@@ -13,6 +13,7 @@ from payloadstl.barriers.compose import INACTIVE
 from payloadstl.control.allocation import AttitudeGains, SixDofAllocation
 from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow, capability
 from payloadstl.control.hocbf_qp import HOCBFOptions
+from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.model.rigid_body import euler_zyx_to_matrix
 from payloadstl.params import SystemParams
@@ -132,3 +133,48 @@ def test_level_capability_by_the_torque_balance():
     share = heavy.total_mass * heavy.gravity / 4
     cap_heavy = capability(PayloadModel(heavy), dataclasses.replace(LIMITS, min_lift=0.25 * share))
     assert cap_heavy.horizontal < cap.horizontal
+
+
+@pytest.mark.skipif(not JIT_AVAILABLE, reason="numba not installed: the reference runs")
+@pytest.mark.parametrize("case", ["normal", "saturated", "inactive", "outside"])
+def test_compiled_setup_equals_the_reference(case):
+    """The compiled set-up writes the reference's matrices and bounds, and takes its decisions."""
+    alloc = SixDofAllocation(MODEL, AttitudeGains())
+    rows = (SafetyRow((0.0, 0.0, -1.0), -0.3, "ground"), SafetyRow((1.0, 0.0, 0.0), 10.0, "wall"))
+    fast = ForceQP(MODEL, HOCBFOptions(), LIMITS, rows, dt=0.02, accel_box=1.5, compiled=True)
+    ref = ForceQP(MODEL, HOCBFOptions(), LIMITS, rows, dt=0.02, accel_box=1.5, compiled=False)
+    assert fast.compiled and not ref.compiled
+    rng = np.random.default_rng({"normal": 1, "saturated": 2, "inactive": 3, "outside": 4}[case])
+    prev = None
+    shortcuts = 0
+    statuses: list[int] = []
+    for k in range(40):
+        if case == "normal":  # level flight, a small request, the row satisfied: mostly no solve
+            state = dataclasses.replace(_state(rng, 0.02, 0.02), velocity=0.1 * rng.normal(size=3))
+            bv = CompositeBarrier([BallTerm((0.1, 0.0, 3.0), Constant(2.0))]).eval((0.0, 0.0, 3.0), 0.0)
+            v = tuple(0.2 * rng.normal(size=3))
+        else:
+            state = _state(rng)
+            bv = INACTIVE if case == "inactive" else _wanting(rng.normal(size=3), t=float(k))
+            v = tuple(2.0 * rng.normal(size=3))
+        d = tuple(0.3 * rng.normal(size=3))
+        f_ref = alloc.forces(state, (v[0] - d[0], v[1] - d[1], v[2] - d[2]))
+        f_prev = f_ref if prev is None else prev
+        if case == "outside":  # a previous force beyond the static limits
+            f_prev = f_prev * np.array([3.0, 3.0, 2.5])
+        a = fast.solve(state, bv, v, d, f_prev, f_ref)
+        b = ref.solve(state, bv, v, d, f_prev, f_ref)
+        shortcuts += a.solve_us >= 0 and fast._model is None
+        for name in ("_h", "_f", "_a", "_bl", "_bu"):
+            np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=1e-11, atol=1e-9)
+        # the same QP to rounding; its solution moves by ~1e-8 N with that rounding (weights span 1e5)
+        np.testing.assert_allclose(a.forces, b.forces, atol=1e-6)
+        np.testing.assert_allclose(a.accel, b.accel, atol=1e-6)
+        assert (a.status, a.at_rate, a.at_cone, a.at_thrust) == (b.status, b.at_rate, b.at_cone, b.at_thrust)
+        assert a.slack == pytest.approx(b.slack, abs=1e-6, nan_ok=True)
+        statuses.append(a.status)
+        prev = a.forces
+    if case == "normal":
+        assert shortcuts > 0  # the allocation itself was returned without a solve
+    if case != "outside":  # there the bounds and cones may leave nothing: both clip alike
+        assert statuses.count(1) >= 30, str(statuses)  # solved (or exact), not the clipped fallback

@@ -8,10 +8,9 @@ The payload's accelerations are affine in the UAV forces F (world, N, stacked (3
 with ``A_t = R0 G_t blkdiag(R0^T)``, ``A_r = G_r blkdiag(R0^T)``, ``G = M^{-1} B`` and
 ``c = M^{-1} b0`` (docs/model.md). The QP (daqp; cost ``1/2 x^T H x + f^T x``)::
 
-    min  w_t |A_t F + c_t + d - v_nom|^2 + eps |F - F_ref|^2 + rho_a |sigma|^2
+    min  w_t |A_t F + c_t + d - v_nom|^2 + eps |F - F_ref|^2 + rho_a |A_r (F - F_ref)|^2
          + rho s^2 + rho_1 s + sum_k (rho_k s_k^2 + rho_k1 s_k) + rho_T (s_T^2 + s_T)
-    s.t. A_r F + c_r + sigma = w'_des = A_r F_ref + c_r         (attitude, first)
-         grad b . (A_t F + c_t + d) + s >= rhs                  (the mission's HOCBF row)
+    s.t. grad b . (A_t F + c_t + d) + s >= rhs                  (the mission's HOCBF row)
          |A_t F + c_t + d - v_nom|_i <= T + s_T                 (trust region, per axis)
          -n_k . (A_t F + c_t + d) + s_k >= rhs_k                (safety: ground, envelope)
          F_i in the polyhedral tilt cone: a_j . F_i,xy <= tan(theta) cos(pi/m) F_i,z
@@ -27,7 +26,8 @@ returns exactly what the allocation would: ``eps`` only picks among the exact so
 The cone is inscribed in the circular one, so every UAV's tilt is at most theta and
 ``|F_i| <= f_max``. The limits are bounds and rows of the same problem: a
 mission that cannot be met makes the slacks grow continuously; the actuator limits never
-give way. Priorities by weight: the payload's attitude first (its slack sigma weighs
+give way. Priorities by weight: the payload's attitude first (the soft equality
+``A_r F + c_r = w'_des = A_r F_ref + c_r``, its slack eliminated into the cost, weighs
 ``attitude_weight`` times the mission row's: the payload origin is not the composite
 CoM, so tilting the payload adds to its translational acceleration, and an
 unconstrained trade would tilt it over to meet an infeasible row), then the safety rows
@@ -37,6 +37,9 @@ flight sets the level capability, :func:`capability`):
 without it, a mission row that cannot be met pulls on any direction with leverage, however
 small its share of the gradient (the vertical, cheap in thrust, took 5 m/s^2 to raise b
 by centimetres and the payload bounced), as the acceleration QP's box did.
+
+The set-up of each step is compiled (:mod:`payloadstl.control.force_kernels`) when numba is
+installed; :meth:`ForceQP._setup_reference` is the numpy reference it is tested against.
 """
 
 from __future__ import annotations
@@ -50,8 +53,10 @@ from typing import Any
 import numpy as np
 
 from payloadstl.barriers.compose import BarrierValue
+from payloadstl.control.force_kernels import INPUT_SIZE, force_readout, force_setup
 from payloadstl.control.hocbf_qp import HOCBFOptions, hocbf_row
 from payloadstl.errors import BackendUnavailable, ScenarioError
+from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 from payloadstl.model.payload import PayloadModel, PayloadState
 
 BIG = 1e30
@@ -143,6 +148,7 @@ class ForceQP:
         attitude_weight: float = 1000.0,
         accel_box: float = BIG,
         trust_weight: float = 10.0,
+        compiled: bool | None = None,
     ) -> None:
         try:
             import daqp
@@ -161,10 +167,9 @@ class ForceQP:
         self._minv = model.mass_matrix_inv
         self._wt, self._eps = translation_weight, regularisation
         ns = len(self.safety)
-        # forces, mission slack, safety slacks, attitude slack (3), trust-region slack
-        self.nv = 3 * n + 1 + ns + 3 + 1
-        self._sig = 3 * n + 1 + ns  # index of the attitude slack
-        self._tr = self._sig + 3  # index of the trust-region slack
+        # variables: forces, mission slack, safety slacks, trust-region slack
+        self.nv = 3 * n + 1 + ns + 1
+        self._tr = 3 * n + 1 + ns  # index of the trust-region slack
         self.accel_box = float(accel_box)
         faces = limits.faces
         tan_in = math.tan(limits.max_tilt) * math.cos(math.pi / faces)
@@ -174,13 +179,14 @@ class ForceQP:
         self._xymax = np.array([f * math.sin(limits.max_tilt) for f in limits.max_force])
         self._static_lo = np.column_stack([-self._xymax, -self._xymax, np.full(n, limits.min_lift)])
         self._static_hi = np.column_stack([self._xymax, self._xymax, self._zmax])
+        self._static = np.ascontiguousarray(np.stack([self._static_lo, self._static_hi]))
         self._eps_eye = 2.0 * regularisation * np.eye(3 * n)
+        self._rho_att = attitude_weight * options.slack_weight
         self._rate = np.full((n, 3), limits.max_rate * self.dt)  # per-step bound, column 2 fixed
         self._normals = np.array([r.normal for r in self.safety], dtype=float).reshape(-1, 3)
         self._offsets = np.array([r.offset for r in self.safety], dtype=float)
-        # general rows: mission, safety, attitude (3), cones
-        self._att = 1 + ns  # first attitude row
-        self._box0 = self._att + 3  # trust-region rows: 2 per axis
+        # general rows: mission, safety, trust region (2 per axis), cones
+        self._box0 = 1 + ns
         self._cone0 = self._box0 + 6
         self.m_rows = self._cone0 + faces * n
         self._a = np.zeros((self.m_rows, self.nv))
@@ -190,14 +196,12 @@ class ForceQP:
         for k in range(ns):
             self._a[1 + k, 3 * n + 1 + k] = 1.0
         for k in range(3):
-            self._a[self._att + k, self._sig + k] = 1.0
             self._a[self._box0 + 2 * k, self._tr] = -1.0  # a_k - s <= v_k + T
             self._a[self._box0 + 2 * k + 1, self._tr] = 1.0  # a_k + s >= v_k - T
         self._bu = np.full(self.nv + self.m_rows, BIG)
         self._bl = np.full(self.nv + self.m_rows, -BIG)
         self._bu[self.nv + self._cone0 :] = 0.0  # cone rows: <= 0
-        self._bl[3 * n : self._sig] = 0.0  # mission and safety slacks >= 0
-        self._bl[self._tr] = 0.0
+        self._bl[3 * n : self.nv] = 0.0  # slacks >= 0
         self._h = np.zeros((self.nv, self.nv))
         self._f = np.zeros(self.nv)
         self._h[3 * n, 3 * n] = 2.0 * options.slack_weight
@@ -206,11 +210,18 @@ class ForceQP:
             j = 3 * n + 1 + k
             self._h[j, j] = 2.0 * safety_weight * options.slack_weight
             self._f[j] = safety_weight * options.slack_weight_linear
-        for k in range(3):
-            j = self._sig + k
-            self._h[j, j] = 2.0 * attitude_weight * options.slack_weight
         self._h[self._tr, self._tr] = 2.0 * trust_weight * options.slack_weight
         self._f[self._tr] = trust_weight * options.slack_weight_linear
+        # the compiled set-up's inputs and constants (force_kernels)
+        self.compiled = JIT_AVAILABLE if compiled is None else bool(compiled and JIT_AVAILABLE)
+        self._inp = np.zeros(INPUT_SIZE)
+        self._consts = np.array([
+            options.k1, options.k2, limits.max_rate * self.dt, limits.max_turn * self.dt, limits.min_lift,
+            self.accel_box, translation_weight, regularisation, self._rho_att, BIG,
+        ])  # fmt: skip
+        self._g3c = np.ascontiguousarray(self._g3)
+        self._minvc = np.ascontiguousarray(self._minv)
+        self._work = np.zeros((7, max(3, 3 * n)))
         self._daqp = daqp
         self._model: Any = None
         self.safety_gains = (options.k1, options.k2)
@@ -252,6 +263,92 @@ class ForceQP:
         zero dynamics of the paper's translational allocation.
         """
         t0 = time.perf_counter()
+        n, ns, nf = self.n, len(self.safety), 3 * self.n
+        prev = np.asarray(f_prev, dtype=float).reshape(n, 3)
+        fr3 = np.asarray(f_ref, dtype=float).reshape(n, 3)
+        psi1 = math.inf
+        grad, rhs = (0.0, 0.0, 0.0), 0.0
+        if bv.active:
+            vel = state.velocity
+            grad, rhs, psi1 = hocbf_row(bv, (float(vel[0]), float(vel[1]), float(vel[2])), self.options)
+        if self.compiled:
+            inp = self._inp
+            r = state.rotation
+            (r20, r21, r22) = r[2].tolist()
+            inp[0:9] = r.reshape(-1)
+            inp[9:15] = self.model.b0_terms(r20, r21, r22, *state.angular_velocity.tolist())
+            inp[15:18] = d_hat
+            inp[18:21] = v_nom
+            inp[21:24] = grad
+            inp[24] = rhs
+            inp[25] = 1.0 if bv.active else 0.0
+            inp[26:29] = state.position
+            inp[29:32] = state.velocity
+            fr3 = np.ascontiguousarray(fr3)
+            prev = np.ascontiguousarray(prev)
+            shortcut = force_setup(
+                inp, fr3, prev, self._consts, self._g3c, self._minvc, self._normals, self._offsets,
+                self._cone, self._static, self._a, self._h, self._f, self._bl, self._bu, self._work,
+            )  # fmt: skip
+        else:
+            shortcut = self._setup_reference(state, bv.active, grad, rhs, v_nom, d_hat, prev, fr3)
+        if shortcut:
+            return self._result(fr3.copy(), prev, 0.0, 0.0, 1, (time.perf_counter() - t0) * 1e6, psi1)
+        if self._model is None:
+            self._model = self._daqp.Model()
+            flag, _ = self._model.setup(self._h, self._f, self._a, self._bu, self._bl)
+            if flag < 0:
+                raise ScenarioError(f"daqp setup failed with exit flag {flag}")
+        else:
+            self._model.update(H=self._h, f=self._f, A=self._a, bupper=self._bu, blower=self._bl)
+        x, _, flag, _ = self._model.solve()
+        solve_us = (time.perf_counter() - t0) * 1e6
+        if flag < 0 or not np.all(np.isfinite(x)):
+            # the forces of the exact allocation, kept inside the bounds (counted as a failure)
+            lo, hi = self._bl[:nf].reshape(n, 3), self._bu[:nf].reshape(n, 3)
+            return self._result(np.clip(fr3, lo, hi), prev, math.nan, math.nan, int(flag), solve_us, psi1)
+        slack = max(0.0, float(x[nf]))
+        s_safe = max([0.0, *(float(v) for v in x[nf + 1 : nf + 1 + ns])])
+        return self._result(x[:nf].reshape(n, 3).copy(), prev, slack, s_safe, int(flag), solve_us, psi1)
+
+    def _result(
+        self,
+        forces: np.ndarray,
+        prev: np.ndarray,
+        slack: float,
+        s_safe: float,
+        flag: int,
+        us: float,
+        psi1: float,
+    ) -> ForceResult:
+        """The result of a step: the acceleration of ``forces`` and the limits they are at."""
+        if self.compiled:
+            ax, ay, az, at_rate, at_cone, at_thrust = force_readout(
+                np.ascontiguousarray(forces.reshape(-1)), prev, self._cone, self._zmax, self.limits.min_lift,
+                self._work,
+            )  # fmt: skip
+            acc = (ax, ay, az)
+        else:
+            at, ct_d, rate = self._ref_at, self._ref_ctd, self._ref_rate
+            a = at @ forces.reshape(-1) + ct_d
+            acc = (float(a[0]), float(a[1]), float(a[2]))
+            at_rate, at_cone, at_thrust = self._binding(forces, prev, rate)
+        return ForceResult(forces, acc, slack, s_safe, flag, us, psi1, at_rate, at_cone, at_thrust)
+
+    def _setup_reference(
+        self,
+        state: PayloadState,
+        active: bool,
+        grad: tuple[float, float, float],
+        rhs: float,
+        v_nom: tuple[float, float, float],
+        d_hat: tuple[float, float, float],
+        prev: np.ndarray,
+        fr3: np.ndarray,
+    ) -> bool:
+        """The QP of one step, written with numpy into ``_h, _f, _a, _bl, _bu`` (the reference
+        of :func:`payloadstl.control.force_kernels.force_setup`); True when the allocation's
+        forces keep every limit and row, and are then the optimum (no solve)."""
         n, ns = self.n, len(self.safety)
         nf = 3 * n
         nv = self.nv
@@ -259,12 +356,9 @@ class ForceQP:
         ct_d = ct + np.asarray(d_hat, dtype=float)
         vn = np.asarray(v_nom, dtype=float)
         bl, bu, a = self._bl, self._bu, self._a
-        fr = np.asarray(f_ref, dtype=float).reshape(-1)
-        # mission row
+        fr = fr3.reshape(-1)
         vel = state.velocity
-        psi1 = math.inf
-        if bv.active:
-            grad, rhs, psi1 = hocbf_row(bv, (float(vel[0]), float(vel[1]), float(vel[2])), self.options)
+        if active:
             g = np.asarray(grad)
             a[0, :nf] = g @ at
             bl[nv] = rhs - float(g @ ct_d)
@@ -280,10 +374,9 @@ class ForceQP:
             bl[nv + 1 : nv + 1 + ns] = normals @ (ct_d + (k1 + k2) * vel) - (k1 * k2) * hval
         # bounds: thrust interval, rate, turn rate, cone extent
         lim = self.limits
-        prev = np.asarray(f_prev, dtype=float).reshape(n, 3)
         step = lim.max_rate * self.dt
         turn = np.minimum(step, (lim.max_turn * self.dt) * np.maximum(prev[:, 2], lim.min_lift))
-        rate = self._rate
+        rate = self._rate.copy()
         rate[:, 0] = turn
         rate[:, 1] = turn
         lo = np.maximum(prev - rate, self._static_lo)
@@ -294,9 +387,9 @@ class ForceQP:
             hi = np.where(empty, self._static_hi, hi)
         bl[:nf] = lo.reshape(-1)
         bu[:nf] = hi.reshape(-1)
+        self._ref_at, self._ref_ctd, self._ref_rate = at, ct_d, rate
         # the exact allocation of the request, when it keeps every limit and meets every row, is
         # the optimum (zero tracking, attitude and regularisation cost, zero slacks): no solve
-        fr3 = fr.reshape(n, 3)
         if (
             (fr3 >= lo - 1e-12).all()
             and (fr3 <= hi + 1e-12).all()
@@ -305,21 +398,13 @@ class ForceQP:
             and (not ns or (a[1 : 1 + ns, :nf] @ fr >= bl[nv + 1 : nv + 1 + ns] - 1e-12).all())
             and (np.abs(at @ fr + ct_d - vn) <= self.accel_box).all()
         ):
-            acc = at @ fr + ct_d
-            return ForceResult(
-                fr3.copy(), (float(acc[0]), float(acc[1]), float(acc[2])), 0.0, 0.0, 1,
-                (time.perf_counter() - t0) * 1e6, psi1, *self._binding(fr3, prev, rate),
-            )  # fmt: skip
-        # cost: 2 (w_t A_t^T A_t + eps I), -2 (w_t A_t^T (v_nom - c_t - d) + eps F_ref)
+            return True
+        # cost: 2 (w_t A_t^T A_t + rho_a A_r^T A_r + eps I), -2 (w_t A_t^T (v_nom - c_t - d)
+        # + (rho_a A_r^T A_r + eps I) F_ref): the attitude target is A_r F_ref
         h, f = self._h, self._f
-        h[:nf, :nf] = (2.0 * self._wt) * (at.T @ at) + self._eps_eye
-        f[:nf] = (-2.0 * self._wt) * (at.T @ (vn - ct_d)) - (2.0 * self._eps) * fr
-        # attitude rows: A_r F + sigma = w'_des - c_r
-        att = self._att
-        a[att : att + 3, :nf] = ar
-        target_r = ar @ fr  # w'_des - c_r, with w'_des = A_r F_ref + c_r
-        bl[nv + att : nv + att + 3] = target_r
-        bu[nv + att : nv + att + 3] = target_r
+        h_att = (2.0 * self._rho_att) * (ar.T @ ar) + self._eps_eye
+        h[:nf, :nf] = (2.0 * self._wt) * (at.T @ at) + h_att
+        f[:nf] = (-2.0 * self._wt) * (at.T @ (vn - ct_d)) - h_att @ fr
         # trust region: |a - v_nom| <= T per axis (soft, above the mission row)
         b0 = self._box0
         a[b0 : b0 + 6 : 2, :nf] = at
@@ -327,37 +412,7 @@ class ForceQP:
         rel = vn - ct_d
         bu[nv + b0 : nv + b0 + 6 : 2] = rel + self.accel_box
         bl[nv + b0 + 1 : nv + b0 + 6 : 2] = rel - self.accel_box
-        if self._model is None:
-            self._model = self._daqp.Model()
-            flag, _ = self._model.setup(h, f, a, self._bu, self._bl)
-            if flag < 0:
-                raise ScenarioError(f"daqp setup failed with exit flag {flag}")
-        else:
-            self._model.update(H=h, f=f, A=a, bupper=self._bu, blower=self._bl)
-        x, _, flag, _ = self._model.solve()
-        solve_us = (time.perf_counter() - t0) * 1e6
-        if flag < 0 or not np.all(np.isfinite(x)):
-            # the forces of the exact allocation, kept inside the bounds (counted as a failure)
-            forces = np.clip(fr.reshape(n, 3), lo, hi)
-            slack, s_safe = math.nan, math.nan
-        else:
-            forces = x[:nf].reshape(n, 3).copy()
-            slack = max(0.0, float(x[nf]))
-            s_safe = max([0.0, *(float(v) for v in x[nf + 1 : nf + 1 + ns])])
-        acc = at @ forces.reshape(-1) + ct_d
-        at_rate, at_cone, at_thrust = self._binding(forces, prev, rate)
-        return ForceResult(
-            forces,
-            (float(acc[0]), float(acc[1]), float(acc[2])),
-            slack,
-            s_safe,
-            int(flag),
-            solve_us,
-            psi1,
-            at_rate,
-            at_cone,
-            at_thrust,
-        )
+        return False
 
 
 @dataclass(frozen=True)

@@ -20,18 +20,8 @@ from typing import Any
 
 import numpy as np
 
-try:  # optional: the pure-Python reference runs without it
-    from numba import njit
-
-    AVAILABLE = True
-except ImportError:  # pragma: no cover - exercised on machines without numba
-    AVAILABLE = False
-
-    def njit(*args: Any, **kwargs: Any) -> Any:  # type: ignore[no-redef]
-        def deco(fn: Any) -> Any:
-            return fn
-
-        return deco if not args or not callable(args[0]) else args[0]
+from payloadstl.jit import AVAILABLE as AVAILABLE
+from payloadstl.jit import njit
 
 
 @njit(cache=True, inline="always")

@@ -1,0 +1,207 @@
+"""The force QP's per-step set-up and read-out, compiled with numba (:mod:`payloadstl.jit`).
+
+:meth:`payloadstl.control.force_qp.ForceQP.solve` writes the QP of one 50 Hz step with
+numpy (the readable reference, :meth:`ForceQP._setup_reference`); :func:`force_setup` writes
+the same matrices and bounds, in place, on plain arrays in one call (about forty small numpy
+operations otherwise), and :func:`force_readout` the acceleration of the forces chosen and the
+counts of UAVs at their limits. Results agree with the reference to rounding
+(``tests/control/test_force_qp.py``). Without numba these are plain Python (slow): the QP then
+uses the reference.
+
+Layout (``ForceQP``): variables ``[F (3N), s, s_k (ns), s_T]``; rows ``[mission, safety (ns),
+trust region (6: upper, lower per axis), cones (faces N)]``; ``bl, bu`` hold the variable
+bounds first, then the rows'.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from payloadstl.jit import njit
+
+#: ``inp`` of :func:`force_setup`: R0 row-major (9), b0 (6), d (3), v_nom (3), grad b (3), rhs,
+#: active (1 or 0), position (3), velocity (3).
+INPUT_SIZE = 32
+#: ``consts``: k1, k2, force step, turn per newton, min lift, trust half-width, w_t, eps, rho_att, BIG.
+CONST_SIZE = 10
+
+
+@njit(cache=True)
+def force_setup(
+    inp: np.ndarray,
+    fr: np.ndarray,
+    prev: np.ndarray,
+    consts: np.ndarray,
+    g3: np.ndarray,
+    minv: np.ndarray,
+    normals: np.ndarray,
+    offsets: np.ndarray,
+    cone: np.ndarray,
+    static: np.ndarray,
+    a: np.ndarray,
+    h: np.ndarray,
+    f: np.ndarray,
+    bl: np.ndarray,
+    bu: np.ndarray,
+    work: np.ndarray,
+) -> bool:
+    """Fill ``a, h, f, bl, bu`` for one step; True when ``fr`` keeps every limit and row (no solve).
+
+    ``fr, prev`` (N, 3) the allocation's and the previous forces (N); ``g3`` (6, N, 3) the
+    blocks of ``M^-1 B``; ``static`` (2, N, 3) the static lower and upper force bounds;
+    ``work`` (3 + 6 + 6 N, ...) receives ``c_t + d`` (row 0, first 3), ``A_t`` (rows 1-3) and the
+    step's force bounds ``lo, hi`` and rate (rows 4, 5, 6, as N x 3 flattened).
+    """
+    n = fr.shape[0]
+    nf = 3 * n
+    ns = normals.shape[0]
+    nv = nf + 1 + ns + 1
+    k1, k2, step, turn, min_lift = consts[0], consts[1], consts[2], consts[3], consts[4]
+    box, wt, eps, rho, big = consts[5], consts[6], consts[7], consts[8], consts[9]
+    r = inp[0:9]
+    # c = M^-1 b0; c_t = R0 c[:3] + d
+    c = np.zeros(6)
+    for i in range(6):
+        acc = 0.0
+        for j in range(6):
+            acc += minv[i, j] * inp[9 + j]
+        c[i] = acc
+    ctd = work[0, 0:3]
+    for p in range(3):
+        ctd[p] = r[3 * p] * c[0] + r[3 * p + 1] * c[1] + r[3 * p + 2] * c[2] + inp[15 + p]
+    # g = G blkdiag(R0^T): g[k, i, j] = sum_m g3[k, i, m] R[j, m]; A_t = R0 g[:3], A_r = g[3:]
+    g = np.empty((6, nf))
+    for k in range(6):
+        for i in range(n):
+            for j in range(3):
+                rj = 3 * j
+                g[k, 3 * i + j] = g3[k, i, 0] * r[rj] + g3[k, i, 1] * r[rj + 1] + g3[k, i, 2] * r[rj + 2]
+    at = work[1:4, 0:nf]
+    for p in range(3):
+        for col in range(nf):
+            at[p, col] = r[3 * p] * g[0, col] + r[3 * p + 1] * g[1, col] + r[3 * p + 2] * g[2, col]
+    vn0, vn1, vn2 = inp[18], inp[19], inp[20]
+    # mission row
+    if inp[25] > 0.5:
+        gx, gy, gz = inp[21], inp[22], inp[23]
+        for col in range(nf):
+            a[0, col] = gx * at[0, col] + gy * at[1, col] + gz * at[2, col]
+        bl[nv] = inp[24] - (gx * ctd[0] + gy * ctd[1] + gz * ctd[2])
+    else:
+        for col in range(nf):
+            a[0, col] = 0.0
+        bl[nv] = -big
+    # safety rows: -n . (A_t F + c_t + d) + s_k >= n . ((k1 + k2) v) - k1 k2 h ... (see ForceQP)
+    for k in range(ns):
+        nx, ny, nz = normals[k, 0], normals[k, 1], normals[k, 2]
+        for col in range(nf):
+            a[1 + k, col] = -(nx * at[0, col] + ny * at[1, col] + nz * at[2, col])
+        hval = offsets[k] - (nx * inp[26] + ny * inp[27] + nz * inp[28])
+        vel = (k1 + k2) * (nx * inp[29] + ny * inp[30] + nz * inp[31])
+        bl[nv + 1 + k] = nx * ctd[0] + ny * ctd[1] + nz * ctd[2] + vel - k1 * k2 * hval
+    # bounds: thrust interval, rate, turn rate
+    lo = work[4, 0:nf]
+    hi = work[5, 0:nf]
+    rate = work[6, 0:nf]
+    for i in range(n):
+        tr = min(step, turn * max(prev[i, 2], min_lift))
+        for j in range(3):
+            q = 3 * i + j
+            rq = step if j == 2 else tr
+            rate[q] = rq
+            lo_q = max(prev[i, j] - rq, static[0, i, j])
+            hi_q = min(prev[i, j] + rq, static[1, i, j])
+            if lo_q > hi_q:  # the previous force outside the static limits: static bounds only
+                lo_q, hi_q = static[0, i, j], static[1, i, j]
+            lo[q], hi[q] = lo_q, hi_q
+            bl[q], bu[q] = lo_q, hi_q
+    # the exact allocation, when it keeps every limit and meets every row, is the optimum
+    ok = True
+    for i in range(n):
+        for j in range(3):
+            q = 3 * i + j
+            if fr[i, j] < lo[q] - 1e-12 or fr[i, j] > hi[q] + 1e-12:
+                ok = False
+        for face in range(cone.shape[0]):
+            if fr[i, 0] * cone[face, 0] + fr[i, 1] * cone[face, 1] + fr[i, 2] * cone[face, 2] > 1e-12:
+                ok = False
+    if ok:
+        for row in range(1 + ns):
+            val = 0.0
+            for i in range(n):
+                for j in range(3):
+                    val += a[row, 3 * i + j] * fr[i, j]
+            if val < bl[nv + row] - 1e-12:
+                ok = False
+    if ok:
+        for p in range(3):
+            val = ctd[p] - inp[18 + p]
+            for i in range(n):
+                for j in range(3):
+                    val += at[p, 3 * i + j] * fr[i, j]
+            if abs(val) > box:
+                ok = False
+    if ok:
+        return True
+    # cost: H = 2 (w_t A_t^T A_t + rho A_r^T A_r + eps I), f = -2 w_t A_t^T (v_nom - c_t - d)
+    # - 2 (rho A_r^T A_r + eps I) F_ref (the attitude target is A_r F_ref)
+    rel0, rel1, rel2 = vn0 - ctd[0], vn1 - ctd[1], vn2 - ctd[2]
+    for p in range(nf):
+        f[p] = -2.0 * wt * (at[0, p] * rel0 + at[1, p] * rel1 + at[2, p] * rel2)
+    for p in range(nf):
+        for q in range(p, nf):
+            att = 2.0 * rho * (g[3, p] * g[3, q] + g[4, p] * g[4, q] + g[5, p] * g[5, q])
+            if p == q:
+                att += 2.0 * eps
+            val = att + 2.0 * wt * (at[0, p] * at[0, q] + at[1, p] * at[1, q] + at[2, p] * at[2, q])
+            h[p, q] = val
+            h[q, p] = val
+            f[p] -= att * fr[q // 3, q % 3]
+            if q != p:
+                f[q] -= att * fr[p // 3, p % 3]
+    # trust region: |A_t F + c_t + d - v_nom| <= T per axis, rows b0 + 2k (upper) and b0 + 2k + 1
+    b0 = 1 + ns
+    rel = (rel0, rel1, rel2)
+    for k in range(3):
+        for col in range(nf):
+            a[b0 + 2 * k, col] = at[k, col]
+            a[b0 + 2 * k + 1, col] = at[k, col]
+        bu[nv + b0 + 2 * k] = rel[k] + box
+        bl[nv + b0 + 2 * k + 1] = rel[k] - box
+    return False
+
+
+@njit(cache=True)
+def force_readout(
+    x: np.ndarray, prev: np.ndarray, cone: np.ndarray, zmax: np.ndarray, min_lift: float, work: np.ndarray
+) -> tuple[float, float, float, int, int, int]:
+    """``(r0'' (3, world m/s^2), at_rate, at_cone, at_thrust)`` of the forces ``x[:3N]``.
+
+    ``work`` as :func:`force_setup` left it (``c_t + d``, ``A_t``, the step's rate).
+    """
+    n = prev.shape[0]
+    nf = 3 * n
+    acc = np.zeros(3)
+    for p in range(3):
+        val = work[0, p]
+        for col in range(nf):
+            val += work[1 + p, col] * x[col]
+        acc[p] = val
+    tol = 1e-6
+    at_rate = 0
+    at_cone = 0
+    at_thrust = 0
+    for i in range(n):
+        hit = False
+        for j in range(3):
+            if abs(x[3 * i + j] - prev[i, j]) >= work[6, 3 * i + j] - tol:
+                hit = True
+        at_rate += 1 if hit else 0
+        on = False
+        for face in range(cone.shape[0]):
+            if x[3 * i] * cone[face, 0] + x[3 * i + 1] * cone[face, 1] + x[3 * i + 2] * cone[face, 2] >= -tol:
+                on = True
+        at_cone += 1 if on else 0
+        fz = x[3 * i + 2]
+        at_thrust += 1 if (fz <= min_lift + tol or fz >= zmax[i] - tol) else 0
+    return acc[0], acc[1], acc[2], at_rate, at_cone, at_thrust
