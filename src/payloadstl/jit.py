@@ -1,8 +1,9 @@
 """numba's ``njit`` when numba is installed, else a decorator that leaves the function as it is.
 
 numba is optional (``pip install 'payloadstl[fast]'``). Compiled modules (``sim/kernels.py``,
-``control/force_kernels.py``) write their hot loops once, on plain arrays; without numba
-:data:`AVAILABLE` is False and their callers run the readable numpy reference instead.
+``control/kernels.py``, ``barriers/kernels.py``) write their hot loops once, on plain
+arrays; without numba :data:`AVAILABLE` is False and their callers run the readable
+reference instead.
 """
 
 from __future__ import annotations

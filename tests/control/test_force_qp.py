@@ -178,3 +178,21 @@ def test_compiled_setup_equals_the_reference(case):
         assert shortcuts > 0  # the allocation itself was returned without a solve
     if case != "outside":  # there the bounds and cones may leave nothing: both clip alike
         assert statuses.count(1) >= 30, str(statuses)  # solved (or exact), not the clipped fallback
+
+
+@pytest.mark.skipif(not JIT_AVAILABLE, reason="numba not installed: the reference runs")
+@pytest.mark.parametrize("params", [PARAMS, SystemParams.regular(3, 0.4), SystemParams.regular(6, 0.45)])
+def test_compiled_allocation_equals_the_reference(params):
+    model = PayloadModel(params)
+    alloc = SixDofAllocation(model, AttitudeGains(tilt_time=0.2), yaw_ref=0.3)
+    assert alloc.compiled
+    rng = np.random.default_rng(5)
+    for k in range(30):
+        s = PayloadState.hover(params, (0.0, 0.0, 3.0))
+        rot = euler_zyx_to_matrix(*rng.uniform(-0.3, 0.3, 2), rng.uniform(-1.0, 1.0))
+        state = dataclasses.replace(s, rotation=rot, angular_velocity=0.5 * rng.normal(size=3))
+        if k % 3 == 0:
+            alloc.follow(tuple(rng.normal(size=3)), 0.02)  # a tilted reference
+        v = tuple(2.0 * rng.normal(size=3))
+        fast, ref = alloc.forces(state, v), alloc.forces_reference(state, v)
+        np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12)

@@ -27,8 +27,12 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
+from payloadstl.barriers.kernels import OUT_SIZE, composite_eval, pack
 from payloadstl.barriers.temporal import smoothstep
-from payloadstl.barriers.terms import ZERO3, Term
+from payloadstl.barriers.terms import ZERO3, Term, TubeTerm
+from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 
 
 @dataclass(frozen=True)
@@ -84,7 +88,7 @@ class CompositeBarrier:
         Sharpness of the smooth min, 1/m (1: the paper's).
     """
 
-    def __init__(self, terms: Sequence[Term], eta: float = 1.0) -> None:
+    def __init__(self, terms: Sequence[Term], eta: float = 1.0, compiled: bool | None = None) -> None:
         if not (eta > 0 and math.isfinite(eta)):
             raise ValueError(f"smooth-min sharpness eta must be positive, got {eta!r}")
         self.terms = tuple(terms)
@@ -94,12 +98,44 @@ class CompositeBarrier:
             (k, term, term.t_on + term.fade_in, term.t_off, getattr(term, "target", False))
             for k, term in enumerate(self.terms)
         )
+        #: the tubes (moving centres) among the terms, for the nominal and the tilt preview
+        self.tube_terms = tuple(term for term in self.terms if isinstance(term, TubeTerm))
+        # all terms at once in compiled code (barriers/kernels.py) when numba is installed and
+        # every term is of a kind it knows; else term by term (eval_reference)
+        use = JIT_AVAILABLE if compiled is None else bool(compiled and JIT_AVAILABLE)
+        self._packed = pack(self.terms) if use and self.terms else None
+        if self._packed is not None:
+            self._r = np.zeros(3)
+            self._scratch = np.zeros((len(self.terms), 20))
+            self._out = np.zeros(OUT_SIZE)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether :meth:`eval` runs the compiled kernel (else :meth:`eval_reference`)."""
+        return self._packed is not None
 
     def __len__(self) -> int:
         return len(self.terms)
 
     def eval(self, r: Sequence[float], t: float) -> BarrierValue:
         """Value and derivatives at position ``r`` (3,) and time ``t``."""
+        pk = self._packed
+        if pk is None:
+            return self.eval_reference(r, t)
+        rr = self._r
+        rr[0], rr[1], rr[2] = float(r[0]), float(r[1]), float(r[2])
+        out = self._out
+        composite_eval(pk.terms, pk.knots, pk.coef, pk.profiles, self.eta, rr, float(t), self._scratch, out)
+        o = out.tolist()
+        if o[15] == 0.0:
+            return INACTIVE
+        return BarrierValue(
+            o[0], (o[1], o[2], o[3]), (o[4], o[5], o[6], o[7], o[8], o[9]), o[10], o[11],
+            (o[12], o[13], o[14]), True, int(o[16]),
+        )  # fmt: skip
+
+    def eval_reference(self, r: Sequence[float], t: float) -> BarrierValue:
+        """:meth:`eval` term by term in Python (the reference of the compiled kernel)."""
         rr = (float(r[0]), float(r[1]), float(r[2]))
         eta = self.eta
         vals = []

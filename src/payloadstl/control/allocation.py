@@ -23,7 +23,9 @@ from typing import Protocol
 
 import numpy as np
 
+from payloadstl.control.kernels import six_dof_forces
 from payloadstl.errors import ParameterError
+from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.model.rigid_body import euler_zyx_to_matrix, vee
 from payloadstl.registry import Registry
@@ -108,6 +110,12 @@ class SixDofAllocation:
         self.level = euler_zyx_to_matrix(0.0, 0.0, yaw_ref)
         self._b_pinv = np.linalg.pinv(model.B)
         self._m = tuple(tuple(float(v) for v in row) for row in model.mass_matrix)
+        # the compiled forces() (control/kernels.py) when numba is installed
+        self.compiled = JIT_AVAILABLE
+        self._mass_a = np.ascontiguousarray(model.mass_matrix, dtype=float)
+        self._b_pinv_c = np.ascontiguousarray(self._b_pinv)
+        self._v_a = np.zeros(3)
+        self._b0_a = np.zeros(6)
         p = model.params
         self._xy_list = [(float(u.attachment[0]), float(u.attachment[1])) for u in p.uavs]
         height = float(np.mean([u.lever_arm[2] for u in p.uavs]))
@@ -161,6 +169,7 @@ class SixDofAllocation:
     def _set_reference(self, r_ref: np.ndarray) -> None:
         self.r_ref = r_ref
         self._rref = tuple(tuple(float(v) for v in row) for row in r_ref)  # scalar copy for forces()
+        self._rref_a = np.ascontiguousarray(r_ref, dtype=float)
 
     def adapt(self, state: PayloadState, forces: np.ndarray, dt: float) -> None:
         """Lean the attitude reference against the torque of the UAVs' thrust differential.
@@ -197,6 +206,21 @@ class SixDofAllocation:
         return -self.gains.kp * e_r - self.gains.kd * state.angular_velocity
 
     def forces(self, state: PayloadState, v: Vector3) -> np.ndarray:
+        if not self.compiled:
+            return self.forces_reference(state, v)
+        rot = state.rotation
+        r2 = rot[2]
+        omega = state.angular_velocity
+        va, b0 = self._v_a, self._b0_a
+        va[0], va[1], va[2] = v[0], v[1], v[2]
+        b0[:] = self.model.b0_terms(float(r2[0]), float(r2[1]), float(r2[2]), *omega.tolist())
+        out = np.empty((self.model.n, 3))
+        six_dof_forces(np.ascontiguousarray(rot), np.ascontiguousarray(omega, dtype=float), va, self._rref_a,
+                       self._mass_a, b0, self._b_pinv_c, self.gains.kp, self.gains.kd, out)  # fmt: skip
+        return out
+
+    def forces_reference(self, state: PayloadState, v: Vector3) -> np.ndarray:
+        """:meth:`forces` in Python (the reference of the compiled kernel)."""
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = state.rotation.tolist()
         p, q, rr = state.angular_velocity.tolist()
         vx, vy, vz = (float(c) for c in v)

@@ -38,7 +38,7 @@ without it, a mission row that cannot be met pulls on any direction with leverag
 small its share of the gradient (the vertical, cheap in thrust, took 5 m/s^2 to raise b
 by centimetres and the payload bounced), as the acceleration QP's box did.
 
-The set-up of each step is compiled (:mod:`payloadstl.control.force_kernels`) when numba is
+The set-up of each step is compiled (:mod:`payloadstl.control.kernels`) when numba is
 installed; :meth:`ForceQP._setup_reference` is the numpy reference it is tested against.
 """
 
@@ -53,8 +53,8 @@ from typing import Any
 import numpy as np
 
 from payloadstl.barriers.compose import BarrierValue
-from payloadstl.control.force_kernels import INPUT_SIZE, force_readout, force_setup
 from payloadstl.control.hocbf_qp import HOCBFOptions, hocbf_row
+from payloadstl.control.kernels import INPUT_SIZE, force_readout, force_setup
 from payloadstl.errors import BackendUnavailable, ScenarioError
 from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 from payloadstl.model.payload import PayloadModel, PayloadState
@@ -212,7 +212,7 @@ class ForceQP:
             self._f[j] = safety_weight * options.slack_weight_linear
         self._h[self._tr, self._tr] = 2.0 * trust_weight * options.slack_weight
         self._f[self._tr] = trust_weight * options.slack_weight_linear
-        # the compiled set-up's inputs and constants (force_kernels)
+        # the compiled set-up's inputs and constants (control/kernels.py)
         self.compiled = JIT_AVAILABLE if compiled is None else bool(compiled and JIT_AVAILABLE)
         self._inp = np.zeros(INPUT_SIZE)
         self._consts = np.array([
@@ -274,18 +274,14 @@ class ForceQP:
         if self.compiled:
             inp = self._inp
             r = state.rotation
-            (r20, r21, r22) = r[2].tolist()
-            inp[0:9] = r.reshape(-1)
-            inp[9:15] = self.model.b0_terms(r20, r21, r22, *state.angular_velocity.tolist())
-            inp[15:18] = d_hat
-            inp[18:21] = v_nom
-            inp[21:24] = grad
-            inp[24] = rhs
-            inp[25] = 1.0 if bv.active else 0.0
-            inp[26:29] = state.position
-            inp[29:32] = state.velocity
-            fr3 = np.ascontiguousarray(fr3)
-            prev = np.ascontiguousarray(prev)
+            rl = r.ravel().tolist()
+            b0 = self.model.b0_terms(rl[6], rl[7], rl[8], *state.angular_velocity.tolist())
+            inp[:] = [*rl, *b0, *d_hat, *v_nom, *grad, rhs, 1.0 if bv.active else 0.0,
+                      *state.position.tolist(), *state.velocity.tolist()]  # fmt: skip
+            if not fr3.flags.c_contiguous:
+                fr3 = np.ascontiguousarray(fr3)
+            if not prev.flags.c_contiguous:
+                prev = np.ascontiguousarray(prev)
             shortcut = force_setup(
                 inp, fr3, prev, self._consts, self._g3c, self._minvc, self._normals, self._offsets,
                 self._cone, self._static, self._a, self._h, self._f, self._bl, self._bu, self._work,
@@ -303,12 +299,12 @@ class ForceQP:
             self._model.update(H=self._h, f=self._f, A=self._a, bupper=self._bu, blower=self._bl)
         x, _, flag, _ = self._model.solve()
         solve_us = (time.perf_counter() - t0) * 1e6
-        if flag < 0 or not np.all(np.isfinite(x)):
+        if flag < 0 or not math.isfinite(float(x.sum())):
             # the forces of the exact allocation, kept inside the bounds (counted as a failure)
             lo, hi = self._bl[:nf].reshape(n, 3), self._bu[:nf].reshape(n, 3)
             return self._result(np.clip(fr3, lo, hi), prev, math.nan, math.nan, int(flag), solve_us, psi1)
         slack = max(0.0, float(x[nf]))
-        s_safe = max([0.0, *(float(v) for v in x[nf + 1 : nf + 1 + ns])])
+        s_safe = max(0.0, float(x[nf + 1 : nf + 1 + ns].max())) if ns else 0.0
         return self._result(x[:nf].reshape(n, 3).copy(), prev, slack, s_safe, int(flag), solve_us, psi1)
 
     def _result(
@@ -324,9 +320,8 @@ class ForceQP:
         """The result of a step: the acceleration of ``forces`` and the limits they are at."""
         if self.compiled:
             ax, ay, az, at_rate, at_cone, at_thrust = force_readout(
-                np.ascontiguousarray(forces.reshape(-1)), prev, self._cone, self._zmax, self.limits.min_lift,
-                self._work,
-            )  # fmt: skip
+                forces.reshape(-1), prev, self._cone, self._zmax, self.limits.min_lift, self._work
+            )
             acc = (ax, ay, az)
         else:
             at, ct_d, rate = self._ref_at, self._ref_ctd, self._ref_rate
@@ -347,7 +342,7 @@ class ForceQP:
         fr3: np.ndarray,
     ) -> bool:
         """The QP of one step, written with numpy into ``_h, _f, _a, _bl, _bu`` (the reference
-        of :func:`payloadstl.control.force_kernels.force_setup`); True when the allocation's
+        of :func:`payloadstl.control.kernels.force_setup`); True when the allocation's
         forces keep every limit and row, and are then the optimum (no solve)."""
         n, ns = self.n, len(self.safety)
         nf = 3 * n

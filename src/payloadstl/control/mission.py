@@ -307,9 +307,12 @@ class MissionController:
             h = t - self._t_prev
             k = min(1.0, h / self.limits.observer_time)
             dh, vp, up = self._d_hat, self._vel_prev, self._sent_prev
-            self._d_hat = tuple(  # type: ignore[assignment]
-                min(cap, max(-cap, dh[i] + k * ((vel[i] - vp[i]) / h - up[i] - dh[i]))) for i in range(3)
-            )
+            d0 = dh[0] + k * ((vel[0] - vp[0]) / h - up[0] - dh[0])
+            d1 = dh[1] + k * ((vel[1] - vp[1]) / h - up[1] - dh[1])
+            d2 = dh[2] + k * ((vel[2] - vp[2]) / h - up[2] - dh[2])
+            if cap < math.inf:
+                d0, d1, d2 = (min(cap, max(-cap, d)) for d in (d0, d1, d2))
+            self._d_hat = (d0, d1, d2)
         self._vel_prev = (vel[0], vel[1], vel[2])
 
     def _cancel_disturbance(self, t: float, vel: list[float], v: tuple[float, float, float]) -> tuple:

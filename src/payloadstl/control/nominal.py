@@ -98,9 +98,7 @@ def moving_tube(barrier: CompositeBarrier, t: float) -> TubeTerm | None:
     """The tube whose centre is moving at t (the latest to start), if any: the nominal tracks it
     rather than the stop it leaves, whose term may still dominate while it fades out."""
     best = None
-    for term in barrier.terms:
-        if not isinstance(term, TubeTerm):
-            continue
+    for term in barrier.tube_terms:
         moving = term.t_on <= t <= term.t_off and term.timing.t0 <= t
         if moving and (best is None or term.timing.t0 > best.timing.t0):
             best = term

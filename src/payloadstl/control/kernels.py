@@ -1,12 +1,14 @@
-"""The force QP's per-step set-up and read-out, compiled with numba (:mod:`payloadstl.jit`).
+"""The 50 Hz control path compiled with numba (:mod:`payloadstl.jit`): the force QP's per-step
+set-up and read-out, and the 6-DOF allocation.
 
 :meth:`payloadstl.control.force_qp.ForceQP.solve` writes the QP of one 50 Hz step with
 numpy (the readable reference, :meth:`ForceQP._setup_reference`); :func:`force_setup` writes
 the same matrices and bounds, in place, on plain arrays in one call (about forty small numpy
 operations otherwise), and :func:`force_readout` the acceleration of the forces chosen and the
 counts of UAVs at their limits. Results agree with the reference to rounding
-(``tests/control/test_force_qp.py``). Without numba these are plain Python (slow): the QP then
-uses the reference.
+(``tests/control/test_force_qp.py``). :func:`six_dof_forces` is
+:meth:`payloadstl.control.allocation.SixDofAllocation.forces_reference` on arrays. Without
+numba these are plain Python (slow): the callers then use the references.
 
 Layout (``ForceQP``): variables ``[F (3N), s, s_k (ns), s_T]``; rows ``[mission, safety (ns),
 trust region (6: upper, lower per axis), cones (faces N)]``; ``bl, bu`` hold the variable
@@ -205,3 +207,49 @@ def force_readout(
         fz = x[3 * i + 2]
         at_thrust += 1 if (fz <= min_lift + tol or fz >= zmax[i] - tol) else 0
     return acc[0], acc[1], acc[2], at_rate, at_cone, at_thrust
+
+
+@njit(cache=True)
+def six_dof_forces(
+    rot: np.ndarray,
+    omega: np.ndarray,
+    v: np.ndarray,
+    rref: np.ndarray,
+    mass: np.ndarray,
+    b0: np.ndarray,
+    bpinv: np.ndarray,
+    kp: float,
+    kd: float,
+    out: np.ndarray,
+) -> None:
+    """UAV forces (world N, (N, 3) into ``out``) for the payload acceleration ``v`` (world m/s^2):
+    ``pinv(B) (M [R0^T v; w'_des] - b0)`` rotated to the world, with the attitude PD
+    ``w'_des = -kp vee(Rref^T R0 - R0^T Rref) / 2 - kd omega`` (allocation.SixDofAllocation)."""
+    # m = Rref^T R0 (only the needed entries)
+    m01 = rref[0, 0] * rot[0, 1] + rref[1, 0] * rot[1, 1] + rref[2, 0] * rot[2, 1]
+    m02 = rref[0, 0] * rot[0, 2] + rref[1, 0] * rot[1, 2] + rref[2, 0] * rot[2, 2]
+    m10 = rref[0, 1] * rot[0, 0] + rref[1, 1] * rot[1, 0] + rref[2, 1] * rot[2, 0]
+    m12 = rref[0, 1] * rot[0, 2] + rref[1, 1] * rot[1, 2] + rref[2, 1] * rot[2, 2]
+    m20 = rref[0, 2] * rot[0, 0] + rref[1, 2] * rot[1, 0] + rref[2, 2] * rot[2, 0]
+    m21 = rref[0, 2] * rot[0, 1] + rref[1, 2] * rot[1, 1] + rref[2, 2] * rot[2, 1]
+    a = np.empty(6)
+    a[3] = -kp * 0.5 * (m21 - m12) - kd * omega[0]
+    a[4] = -kp * 0.5 * (m02 - m20) - kd * omega[1]
+    a[5] = -kp * 0.5 * (m10 - m01) - kd * omega[2]
+    for i in range(3):
+        a[i] = rot[0, i] * v[0] + rot[1, i] * v[1] + rot[2, i] * v[2]
+    rhs = np.empty(6)
+    for k in range(6):
+        acc = 0.0
+        for j in range(6):
+            acc += mass[k, j] * a[j]
+        rhs[k] = acc - b0[k]
+    n = out.shape[0]
+    for i in range(n):
+        u0 = u1 = u2 = 0.0
+        for k in range(6):
+            u0 += bpinv[3 * i, k] * rhs[k]
+            u1 += bpinv[3 * i + 1, k] * rhs[k]
+            u2 += bpinv[3 * i + 2, k] * rhs[k]
+        for p in range(3):
+            out[i, p] = u0 * rot[p, 0] + u1 * rot[p, 1] + u2 * rot[p, 2]
