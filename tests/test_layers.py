@@ -1,7 +1,7 @@
 """The package's import layering, checked over the AST (lazy and type-only imports included).
 
-Layers, lowest first: ``errors``, ``jit``, ``registry``, ``schema``, ``params``; ``stl``; ``model``;
-``barriers``; ``control``; ``sim``; then the top: ``scenario``, ``flight``, ``report``,
+Layers, lowest first: ``errors``, ``jit``, ``draws``, ``registry``, ``schema``, ``params``;
+``stl``; ``model``; ``barriers``; ``control``; ``sim``; then the top: ``scenario``, ``flight``, ``report``,
 ``bench``, ``cli``. A module may import its own layer and the ones below it.
 """
 
@@ -16,12 +16,13 @@ import pytest
 import payloadstl
 
 SRC = Path(payloadstl.__file__).parent
-BASE = {"errors", "registry", "schema", "params", "jit", "__init__"}
+BASE = {"errors", "registry", "schema", "params", "jit", "draws", "__init__"}
 TOP = {"scenario", "flight", "campaign", "report", "bench", "cli", "examples", "__main__"}
 #: package -> the first-level names under payloadstl it may import (besides itself)
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "jit": set(),
+    "draws": {"errors"},
     "registry": {"errors"},
     "schema": {"errors"},
     "params": {"errors", "schema"},

@@ -23,6 +23,7 @@ from payloadstl.sim.backend import BACKENDS
 EXIT_OK = 0  # ran (a violated spec included) and the run folder is written
 EXIT_BAD_INPUT = 2  # bad input: one line on stderr, nothing flown or nothing changed
 EXIT_DIVERGED = 3  # the flight stopped as diverged; its partial trace is written
+EXIT_RUN_ERRORS = 4  # a campaign ran, but some runs could not fly (listed, not counted)
 EXIT_SIGINT = 130  # stopped by Ctrl-C; the partial trace is written
 EXIT_SIGTERM = 143  # stopped by SIGTERM; the partial trace is written
 
@@ -293,19 +294,46 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         sets=tuple(args.set or []),
         backend=args.backend,
     )
-    if args.keep_worst < 0:
-        raise CampaignError(f"--keep-worst must be >= 0, got {args.keep_worst}")
-    with _CampaignBar(f"campaign {args.scenario}", sys.stderr.isatty()) as bar:
+    with _Signals(), _CampaignBar(f"campaign {args.scenario}", sys.stderr.isatty()) as bar:
         result = run_campaign(
             spec, args.out, workers=args.workers, scheduler=args.scheduler, progress=bar,
             keep_worst=args.keep_worst, figures=not args.no_figures,
         )  # fmt: skip
     print("\n".join(result.lines()))
-    return EXIT_OK
+    return EXIT_RUN_ERRORS if result.errors else EXIT_OK
+
+
+class _FalsifyBar:
+    """tqdm bar of a falsification with the lowest robustness so far (silent without a terminal)."""
+
+    def __init__(self, label: str, enabled: bool) -> None:
+        self.label, self.enabled = label, enabled
+        self.bar: Any = None
+
+    def __enter__(self) -> _FalsifyBar:
+        return self
+
+    def __call__(self, done: int, total: int, best: float) -> None:
+        if not self.enabled:
+            return
+        if self.bar is None:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                sys.stderr.write(f"\r{self.label}: {done}/{total} flights, lowest {best:+.3f} m")
+                sys.stderr.flush()
+                return
+            self.bar = tqdm(total=total, desc=self.label, unit="flight", file=sys.stderr)
+        self.bar.update(done - self.bar.n)
+        self.bar.set_postfix_str(f"lowest robustness {best:+.3f} m")
+
+    def __exit__(self, *exc: object) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def cmd_falsify(args: argparse.Namespace) -> int:
-    from payloadstl.campaign import CampaignSpec, Distribution, falsify
+    from payloadstl.campaign import CampaignSpec, Distribution, FalsifyInterrupted, falsify
 
     spec = CampaignSpec(
         scenario=args.scenario,
@@ -315,7 +343,15 @@ def cmd_falsify(args: argparse.Namespace) -> int:
         sets=tuple(args.set or []),
         backend=args.backend,
     )
-    print("\n".join(falsify(spec, args.budget, args.out).lines()))
+    try:
+        with _Signals(), _FalsifyBar(f"falsify {args.scenario}", sys.stderr.isatty()) as bar:
+            result = falsify(spec, args.budget, args.out, progress=bar)
+    except FalsifyInterrupted as exc:
+        print("\n".join(exc.result.lines()))
+        print(f"payloadstl falsify: interrupted; the best so far is in {Path(args.out) / 'falsify.json'}",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_SIGTERM if isinstance(exc.__cause__, Terminated) else EXIT_SIGINT
+    print("\n".join(result.lines()))
     return EXIT_OK
 
 

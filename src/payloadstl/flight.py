@@ -14,7 +14,7 @@ import enum
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
-from payloadstl.sim.options import SceneObject
+from payloadstl.sim.options import AirOptions, SceneObject
 from payloadstl.stl import Trace
 
 #: Columns of trace.csv before the per-UAV ones. ``b_active`` is 1 when a barrier term is
@@ -380,8 +380,13 @@ def check_disturbances(sc: Scenario, backend: Backend) -> None:
     """Refuse a scenario whose ``[disturbance]`` switches on what ``backend`` does not model."""
     models: frozenset[str] = getattr(backend, "disturbances", frozenset())
     missing = {k: v for k, v in sc.disturbance.active().items() if k not in models}
+    if "wind" not in models:  # no air at all: every [air] key off its default is not flown
+        default = AirOptions()
+        off = [f.name for f in fields(AirOptions) if getattr(sc.air, f.name) != getattr(default, f.name)]
+        if off:
+            missing["air"] = ", ".join(f"air.{k} = {getattr(sc.air, k)}" for k in off)
     if missing:
-        what = ", ".join(f"disturbance.{v}" for v in missing.values())
+        what = ", ".join(v if k == "air" else f"disturbance.{v}" for k, v in missing.items())
         hint = "set sensors.ideal = false" if backend.name == "mujoco" else "fly it with --backend mujoco"
         raise ScenarioError(
             f"{sc.source or sc.name}: the {backend.name} backend does not model {' or '.join(missing)} "

@@ -23,6 +23,7 @@ from typing import Any
 from payloadstl.barriers.fragment import Fragment, FragmentError, analyse
 from payloadstl.barriers.settings import GammaSection
 from payloadstl.control.settings import ControllerSection
+from payloadstl.draws import CampaignError, Distribution
 from payloadstl.errors import ParameterError, ScenarioError, SpecError
 from payloadstl.params import SystemParams
 from payloadstl.schema import Source, dump_section, load_section, setting
@@ -117,7 +118,6 @@ class RunSection:
 def _parse_vary(items: Any) -> tuple[str, ...]:
     if not isinstance(items, list) or not all(isinstance(v, str) for v in items):
         raise ValueError(' must be a list of "KEY=uniform(a,b)" strings')
-    from payloadstl.campaign import CampaignError, Distribution
 
     for v in items:
         try:
@@ -161,6 +161,8 @@ class Scenario:
     disturbance: DisturbanceSection = setting(default_factory=DisturbanceSection)
     campaign: CampaignSection = setting(default_factory=CampaignSection)
     source: str = field(default="", compare=False)
+    #: the ``--set`` overrides applied to the file (provenance: run folders record them)
+    overrides: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
         check_timing(self.controller.rate_hz, self.backend.dt, self.duration)
@@ -321,6 +323,7 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()
     data.setdefault("name", path.stem)
     sc: Scenario = load_section(Scenario, data, Source(where, text, frozenset(overridden)))
     object.__setattr__(sc, "source", where)
+    object.__setattr__(sc, "overrides", tuple(overrides))
     _ = sc.params, sc.formula  # validate now: errors name the file
     if sc.disturbance.rotor_fault_uav > sc.params.n_uavs:
         raise ScenarioError(

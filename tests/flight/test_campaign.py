@@ -84,6 +84,7 @@ def test_campaign_records_resume_and_worker_independence(tmp_path):
     # a stopped campaign (two rows lost) continues where it stopped
     partial = tmp_path / "b"
     partial.mkdir()
+    shutil.copy(tmp_path / "a" / "manifest.json", partial / "manifest.json")
     with open(partial / "results.csv", "w", newline="") as handle:
         lines = (tmp_path / "a" / "results.csv").read_text().splitlines()
         handle.write("\n".join(lines[:3]) + "\n")
@@ -235,9 +236,10 @@ def test_the_campaign_section_gives_the_defaults(tmp_path, capsys):
         "1",
         "--set",
         "duration=1",
-        "--set",
-        "backend.name=ideal",
     ]
+    # the ideal plant models neither turbulence nor rotor faults: refused before flying
+    assert main([*args, "--set", "backend.name=ideal", "--workers", "1", "--out", str(out)]) == 2
+    assert "ideal backend does not model" in capsys.readouterr().err and not out.exists()
     assert main([*args, "--workers", "1", "--out", str(out)]) == 0
     header = (out / "results.csv").read_text().splitlines()[0].split(",")
     assert "disturbance.wind_speed" in header and "disturbance.rotor_fault_uav" in header

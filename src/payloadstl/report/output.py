@@ -23,7 +23,16 @@ if TYPE_CHECKING:
 
 #: Every file a run folder may hold; a folder with anything else is not replaced.
 RUN_FILES = frozenset(
-    {"trace.csv", "summary.json", "report.html", "trajectory.png", "barrier.png", "path3d.png", "video.mp4"}
+    {
+        "trace.csv",
+        "summary.json",
+        "scenario.toml",
+        "report.html",
+        "trajectory.png",
+        "barrier.png",
+        "path3d.png",
+        "video.mp4",
+    }
 )
 
 
@@ -103,6 +112,10 @@ def write_run(
     os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; a run folder is not
     try:
         flight.trace.to_csv(tmp / "trace.csv")
+        from payloadstl.scenario import dump_scenario
+
+        # provenance: the scenario as flown (overrides applied), loadable with `payloadstl run`
+        (tmp / "scenario.toml").write_text(dump_scenario(flight.scenario), encoding="utf-8")
         summary = summarise(flight)
         (tmp / "summary.json").write_text(json.dumps(summary.to_json(), indent=2) + "\n", encoding="utf-8")
         if figures:

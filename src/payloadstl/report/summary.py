@@ -8,7 +8,7 @@ the figures and the CLI render a RunSummary; nothing re-reads the disk to print.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -88,6 +88,11 @@ class RunSummary:
     trace_satisfied: bool | None = None
     recovery_steps: int = 0
     thrust_limited_steps: int = 0
+    #: provenance: the scenario file (or shipped name) and the --set overrides flown
+    source: str = ""
+    overrides: tuple[str, ...] = ()
+    #: what was flown besides the mission: the disturbances and air the scenario switched on
+    disturbances: dict[str, str] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of summary.json (an infinite robustness is null)."""
@@ -103,7 +108,7 @@ class RunSummary:
                 ]
             elif f.name == "waypoints":
                 value = [{**w.__dict__, "center": list(w.center)} for w in value]
-            elif f.name == "barrier_terms":
+            elif f.name in ("barrier_terms", "overrides"):
                 value = list(value)
             elif f.name == "safe_box" and value is not None:
                 value = [list(value[0]), list(value[1])]
@@ -120,7 +125,7 @@ class RunSummary:
                 f"{source}: not a run summary (expected a JSON object, got {type(data).__name__})"
             )
         optional = {"status", "compiled_slack", "sharpness", "trace_satisfied"}  # newer than 0.1.0
-        optional |= {"recovery_steps", "thrust_limited_steps"}
+        optional |= {"recovery_steps", "thrust_limited_steps", "source", "overrides", "disturbances"}
         missing = [f.name for f in fields(cls) if f.name not in data and f.name not in optional]
         if missing:
             raise SummaryError(f"{source}: not a run summary (missing key {missing[0]!r})")
@@ -149,6 +154,8 @@ class RunSummary:
             box = kw["safe_box"]
             kw["safe_box"] = None if box is None else (tuple(map(float, box[0])), tuple(map(float, box[1])))
             kw["controller"] = dict(kw["controller"])
+            kw["overrides"] = tuple(str(o) for o in kw.get("overrides", ()))
+            kw["disturbances"] = {str(k): str(v) for k, v in dict(kw.get("disturbances", {})).items()}
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise SummaryError(f"{source}: malformed run summary ({type(exc).__name__}: {exc})") from None
         return cls(**kw)
@@ -197,6 +204,33 @@ def _term_entry(term: Any, duration: float) -> dict[str, Any]:
     return {"label": d.pop("label"), "t_on": d.pop("t_on"), "t_end": end, **d}
 
 
+def flown_disturbances(sc: Any) -> dict[str, str]:
+    """What the scenario switched on besides the mission: ``[disturbance]`` kinds (with their
+    values and, for a rotor fault, when and where) and every ``[air]`` key off its default."""
+    from dataclasses import fields as dc_fields
+
+    from payloadstl.sim.options import AirOptions
+
+    out = dict(sc.disturbance.active())
+    d = sc.disturbance
+    if "rotor_fault" in out:
+        out["rotor_fault"] += (
+            f" from t = {d.rotor_fault_time:g} s on UAV {d.rotor_fault_uav}, rotor {d.rotor_fault_rotor}"
+        )
+    if d.control_latency > 0:
+        out["latency"] = f"control_latency = {d.control_latency:g}"
+    if d.payload_mass_scale != 1.0:
+        out["payload_mass"] = f"payload_mass_scale = {d.payload_mass_scale:g}"
+    if d.inertia_scale != 1.0:
+        out["inertia"] = f"inertia_scale = {d.inertia_scale:g}"
+    default = AirOptions()
+    for f in dc_fields(AirOptions):
+        value = getattr(sc.air, f.name)
+        if value != getattr(default, f.name):
+            out[f"air.{f.name}"] = f"{f.name} = {value}"
+    return out
+
+
 def summarise(flight: Flight) -> RunSummary:
     """The summary of a flight: robustness (payloadstl.stl on the trace), QP stats, timing."""
     sc = flight.scenario
@@ -209,6 +243,9 @@ def summarise(flight: Flight) -> RunSummary:
     solve = tr["solve_us"]
     c = sc.controller
     return RunSummary(
+        source=sc.source,
+        overrides=tuple(sc.overrides),
+        disturbances=flown_disturbances(sc),
         scenario=sc.name,
         description=sc.description,
         backend=flight.backend,

@@ -1,0 +1,267 @@
+"""Monte-Carlo campaigns: many seeded missions with drawn disturbances, on Dask distributed.
+
+Each run is a pure function of (scenario, seed, draw): it loads the scenario with the
+drawn values as ``--set`` overrides, builds its own backend, flies and returns a small
+record (:func:`run_one`). Draws come from a generator seeded by (seed_start, run index),
+so results do not depend on the number of workers or the order runs finish. The request
+is checked whole before the first flight (:func:`payloadstl.campaign.spec.validate`), the
+manifest written, the folder locked; records are appended to ``results.csv`` as they
+arrive (:class:`payloadstl.campaign.results.ResultsFile`); a rerun with the same settings
+and ``out`` skips the seeds already there, so a stopped campaign continues where it
+stopped. A task whose worker dies is retried once; if it fails again its record says
+``error`` with the message (not counted in the rate).
+
+Dask is an extra (``pip install 'payloadstl[campaign]'``), imported only here.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from payloadstl.campaign.results import (
+    RESULT_COLUMNS,
+    CampaignResult,
+    Manifest,
+    ResultsFile,
+    check_campaign_out,
+    lowest,
+    read_rows,
+    summarise,
+    version,
+    write_manifest,
+)
+from payloadstl.campaign.spec import CampaignSpec, validate
+from payloadstl.draws import CampaignError
+from payloadstl.errors import BackendUnavailable, PayloadSTLError
+
+#: Seconds a ``--scheduler`` has to answer.
+SCHEDULER_TIMEOUT = 5.0
+
+
+def run_one(
+    scenario: str, overrides: Sequence[str], backend: str | None, keep_failure: str | None = None
+) -> dict[str, Any]:
+    """Fly one run; a small record (never raises for a flight's own failure).
+
+    ``keep_failure``: a folder where the run folder (trace, summary, report; no figures) of a
+    run that does not satisfy its spec is written.
+    """
+    from payloadstl.flight import backend_for, fly
+    from payloadstl.report.summary import summarise as summarise_run
+    from payloadstl.scenario import load_scenario
+
+    t0 = time.perf_counter()
+    try:
+        sc = load_scenario(scenario, list(overrides))
+        flight = fly(sc, backend_for(sc, backend))
+        s = summarise_run(flight)
+        if keep_failure is not None and not s.satisfied:
+            from payloadstl.report import write_run
+
+            write_run(flight, keep_failure, figures=False, force=True)
+        return {
+            "robustness": s.robustness,
+            "satisfied": s.satisfied,
+            "completed": s.completed,
+            "status": s.status,
+            "min_b": s.min_b,
+            "infeasible_steps": s.infeasible_steps,
+            "recovery_steps": s.recovery_steps,
+            "wall_s": time.perf_counter() - t0,
+            "error": "",
+        }
+    except PayloadSTLError as exc:
+        return error_record(str(exc), time.perf_counter() - t0)
+
+
+def error_record(message: str, wall: float) -> dict[str, Any]:
+    """The record of a run that could not fly."""
+    return {
+        "robustness": math.nan, "satisfied": False, "completed": False, "status": "error", "min_b": None,
+        "infeasible_steps": 0, "recovery_steps": 0, "wall_s": wall, "error": message.splitlines()[0][:300],
+    }  # fmt: skip
+
+
+def manifest_of(spec: CampaignSpec) -> Manifest:
+    """The manifest of ``spec``: its resolved scenario (the fixed ``--set`` applied) and settings."""
+    from payloadstl.scenario import dump_scenario, load_scenario
+
+    sc = load_scenario(spec.scenario, list(spec.sets))
+    return Manifest(
+        spec.scenario, dump_scenario(sc), tuple(d.text for d in spec.vary), tuple(spec.sets), spec.seed_start,
+        spec.backend or sc.backend.name, version(),
+    )  # fmt: skip
+
+
+def _client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT:g}s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise CampaignError(
+                f"--scheduler {scheduler}: no Dask scheduler answered in {SCHEDULER_TIMEOUT:g} s "
+                f"({type(exc).__name__}); start one (dask scheduler) or use --workers"
+            ) from None
+    cluster = LocalCluster(
+        n_workers=workers or 2, threads_per_worker=1, processes=True, dashboard_address=":0"
+    )
+    return Client(cluster), cluster
+
+
+def _close(client: Any, cluster: Any) -> None:
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)  # closing races heartbeats: harmless, but noisy
+    try:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    finally:
+        quiet.setLevel(level)
+
+
+def run_campaign(
+    spec: CampaignSpec,
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[int, int, int], None] | None = None,
+    keep_worst: int = 3,
+    figures: bool = True,
+) -> CampaignResult:
+    """Fly the campaign on Dask (a LocalCluster of ``workers`` processes, or ``scheduler``).
+
+    ``progress(done, total, satisfied)`` is called after each record. Runs that fail keep
+    their folder in ``out/failures``; the ``keep_worst`` lowest satisfied runs are flown
+    again into ``out/worst``; ``figures`` writes the campaign figures and report.html.
+    Raises :class:`CampaignError` (or the scenario's error) for bad input before anything
+    is flown or written.
+    """
+    try:
+        from dask.distributed import as_completed
+    except ImportError:
+        raise BackendUnavailable("campaigns need Dask: pip install 'payloadstl[campaign]'") from None
+    if workers is not None and not 1 <= workers <= 1024:
+        raise CampaignError(f"--workers must be between 1 and 1024, got {workers}")
+    if keep_worst < 0:
+        raise CampaignError(f"--keep-worst must be >= 0, got {keep_worst}")
+    validate(spec)
+    out = Path(out)
+    manifest = manifest_of(spec)
+    check_campaign_out(out, manifest)  # before anything is written
+
+    def locked() -> None:  # again with the folder held: a campaign that started meanwhile
+        check_campaign_out(out, manifest)
+        write_manifest(out, manifest)
+
+    columns = ["seed", *(d.key for d in spec.vary), *RESULT_COLUMNS]
+    t0 = time.perf_counter()
+    new_runs = 0
+    with ResultsFile(out, columns, on_lock=locked) as results:
+        existing = results.rows()
+        done = {int(r["seed"]) for r in existing}
+        todo = [i for i in range(spec.runs) if spec.seed_start + i not in done]
+        if todo:
+            client, cluster = _client(workers, scheduler)
+            try:
+                futures = {
+                    client.submit(
+                        run_one, spec.scenario, spec.overrides(i), spec.backend,
+                        str(out / "failures" / f"seed-{spec.seed_start + i}"), retries=1, pure=False,
+                    ): i
+                    for i in todo
+                }  # fmt: skip
+                mine = [r for r in existing if int(r["seed"]) - spec.seed_start < spec.runs]
+                n_done, n_ok = len(mine), sum(r["satisfied"] == "True" for r in mine)
+                if progress is not None:
+                    progress(n_done, spec.runs, n_ok)  # the bar starts before the first run ends
+                for fut in as_completed(futures):
+                    i = futures[fut]
+                    try:
+                        rec = fut.result()
+                    except Exception as exc:
+                        rec = error_record(f"{type(exc).__name__}: {exc}", 0.0)
+                    results.append({"seed": spec.seed_start + i, **spec.draws(i), **rec})
+                    new_runs += 1
+                    n_done += 1
+                    n_ok += bool(rec["satisfied"])
+                    if progress is not None:
+                        progress(n_done, spec.runs, n_ok)
+            finally:
+                _close(client, cluster)
+        result = summarise(out, campaign_rows(spec, out), time.perf_counter() - t0, new_runs, manifest)
+        if keep_worst > 0:
+            keep_lowest(spec, out, keep_worst)
+        if figures:
+            report_campaign(spec, out, result)
+    return result
+
+
+def campaign_rows(spec: CampaignSpec, out: Path) -> list[dict[str, str]]:
+    """The rows of results.csv that belong to ``spec`` (a rerun with fewer --runs ignores the rest)."""
+    return [r for r in read_rows(out / "results.csv") if 0 <= int(r["seed"]) - spec.seed_start < spec.runs]
+
+
+def keep_lowest(spec: CampaignSpec, out: str | Path, k: int) -> list[Path]:
+    """Run folders (no figures) of the ``k`` lowest-robustness satisfied runs in ``out/worst``.
+
+    The workers keep only the folders of runs that fail (``out/failures``); which satisfied
+    runs are the lowest is known only at the end, so those are flown again here (a run is a
+    pure function of its seed and draw: the same trace). Folders already there are kept.
+    """
+    from payloadstl.flight import backend_for, fly
+    from payloadstl.report import write_run
+    from payloadstl.scenario import load_scenario
+
+    out = Path(out)
+    rows = [r for r in campaign_rows(spec, out) if r["satisfied"] == "True"]
+    kept = []
+    for r in lowest(rows)[:k]:
+        seed = int(r["seed"])
+        folder = out / "worst" / f"seed-{seed}"
+        if not (folder / "summary.json").is_file():
+            sc = load_scenario(spec.scenario, spec.overrides(seed - spec.seed_start))
+            write_run(fly(sc, backend_for(sc, spec.backend)), folder, figures=False, force=True)
+        kept.append(folder)
+    return kept
+
+
+def report_campaign(spec: CampaignSpec, out: str | Path, result: CampaignResult) -> Path:
+    """Figures and report.html of a campaign folder (see :mod:`payloadstl.report.campaign`)."""
+    from payloadstl.report.campaign import plot_campaign, write_campaign_report
+
+    out = Path(out)
+    rows = campaign_rows(spec, out)
+    order = lowest(rows)
+    kept: list[Path] = []
+    for r in order:
+        for sub in ("failures", "worst"):
+            folder = out / sub / f"seed-{r['seed']}"
+            if (folder / "summary.json").is_file() and len(kept) < 4:
+                kept.append(folder)
+    flown = [r for r in rows if r["status"] != "error"]  # an error is not a robustness of 0
+    figures = plot_campaign(out, flown, [d.key for d in spec.vary], kept)
+    replays = [
+        (int(r["seed"]), r["robustness"], r["status"], spec.replay(int(r["seed"]) - spec.seed_start))
+        for r in order[:5]
+    ]
+    return write_campaign_report(out, {"scenario": spec.scenario, **result.to_json()}, replays, figures)
+
+
+__all__ = [
+    "campaign_rows",
+    "error_record",
+    "keep_lowest",
+    "manifest_of",
+    "report_campaign",
+    "run_campaign",
+    "run_one",
+]
