@@ -73,7 +73,6 @@ def validate(spec: CampaignSpec) -> None:
     if both:
         raise CampaignError(f"{', '.join(both)}: both fixed by --set and drawn by --vary; keep one")
     base = [*spec.sets, f"seed={spec.seed_start}"]
-    first = {d.key: d.support()[0] for d in spec.vary}
 
     def check(values: dict[str, Any], what: str) -> None:
         sets = [*base, *(override(k, v) for k, v in values.items())]
@@ -85,10 +84,10 @@ def validate(spec: CampaignSpec) -> None:
                 raise
             raise CampaignError(f"{what}: {str(exc).splitlines()[0]}") from None
 
-    check(first, "")  # the fixed settings alone: the scenario's own error, as `run` gives it
-    for d in spec.vary:
+    check({}, "")  # the fixed settings alone: the scenario's own error, as `run` gives it
+    for d in spec.vary:  # each key over its support, the others as the scenario has them
         for value in d.support():
-            check({**first, d.key: value}, f"--vary {d.text} can draw {d.key} = {value!r}")
+            check({d.key: value}, f"--vary {d.text} can draw {d.key} = {value!r}")
 
 
 __all__ = ["MAX_RUNS", "CampaignSpec", "validate"]
