@@ -16,6 +16,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 demo: $(STAMP)
 	$(BIN)/payloadstl demo
+	@echo "payloadstl is installed in $(VENV): run '. $(VENV)/bin/activate' to use it (or call $(BIN)/payloadstl)"
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests bench docs

@@ -207,7 +207,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides.append(f"seed={args.seed}")
     sc = load_scenario(args.scenario, overrides)
     stamp = f"{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
-    out = Path(args.out) if args.out else Path("runs") / f"{safe_run_name(sc.name)}-{stamp}"
+    if args.out:
+        out = Path(args.out)
+    else:  # a new folder: a second run in the same second gets -2, -3, ...
+        out = base = Path("runs") / f"{safe_run_name(sc.name)}-{stamp}"
+        k = 1
+        while out.exists():
+            k += 1
+            out = base.with_name(f"{base.name}-{k}")
     check_output(out, args.force)  # before a flight is spent on it
     if args.video:
         from payloadstl.report.video import prepare_gl
@@ -356,10 +363,13 @@ def cmd_falsify(args: argparse.Namespace) -> int:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    from payloadstl.scenario import list_scenarios
+    from payloadstl.scenario import scenario_infos
 
-    for name, description in list_scenarios():
-        print(f"{name:<16} {description}")
+    infos = scenario_infos()
+    width = max(len(i.name) for i in infos)
+    print(f"{'scenario':<{width}}  {'backend':<8} {'duration':>8}  {'N':>2}  description")
+    for i in infos:
+        print(f"{i.name:<{width}}  {i.backend:<8} {i.duration:>7g}s  {i.n_uavs:>2}  {i.description}")
     return EXIT_OK
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -24,7 +25,7 @@ from payloadstl.barriers.fragment import Fragment, FragmentError, analyse
 from payloadstl.barriers.settings import GammaSection
 from payloadstl.control.settings import ControllerSection
 from payloadstl.draws import CampaignError, Distribution
-from payloadstl.errors import ParameterError, ScenarioError, SpecError
+from payloadstl.errors import ParameterError, PayloadSTLError, ScenarioError, SpecError
 from payloadstl.params import SystemParams
 from payloadstl.schema import Source, dump_section, load_section, setting
 from payloadstl.sim.options import AirOptions, BackendSection, DisturbanceSection, SensorOptions
@@ -257,6 +258,29 @@ def list_scenarios() -> list[tuple[str, str]]:
     return out
 
 
+@dataclass(frozen=True)
+class ScenarioInfo:
+    """One line of ``payloadstl list``: a shipped scenario's name, backend, duration (s), UAVs."""
+
+    name: str
+    description: str
+    backend: str
+    duration: float
+    n_uavs: int
+
+
+def scenario_infos() -> list[ScenarioInfo]:
+    """Every shipped scenario, loaded (a file that does not load is listed with its error)."""
+    out = []
+    for name, description in list_scenarios():
+        try:
+            sc = load_scenario(name)
+            out.append(ScenarioInfo(name, description, sc.backend.name, sc.duration, sc.params.n_uavs))
+        except PayloadSTLError as exc:
+            out.append(ScenarioInfo(name, f"(does not load: {str(exc).splitlines()[0]})", "?", math.nan, 0))
+    return out
+
+
 def resolve(name_or_path: str) -> Path:
     """A shipped scenario by name, or a TOML file by path."""
     path = Path(name_or_path)
@@ -347,3 +371,22 @@ def dump_scenario(sc: Scenario) -> str:
     """The fully resolved scenario as TOML: every key, defaults included, each with its doc."""
     head = f"# payloadstl scenario {sc.name!r}, resolved from {sc.source or 'defaults'}\n"
     return head + dump_section(sc) + "\n"
+
+
+def key_unit(key: str) -> str:
+    """The unit of a dotted scenario key as the schema states it (``"m/s"``), "" if none or unknown."""
+    from payloadstl.schema import is_section, settings_of
+
+    cls: type = Scenario
+    parts = key.split(".")
+    for k, part in enumerate(parts):
+        for f, s, tp in settings_of(cls):
+            if f.name != part:
+                continue
+            if is_section(tp) and k < len(parts) - 1:
+                cls = tp
+                break
+            return s.unit if k == len(parts) - 1 else ""
+        else:
+            return ""
+    return ""

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from payloadstl.report.plots import _pyplot, envelopes
+from payloadstl.scenario import key_unit
 
 
 def _number(text: str) -> float:
@@ -58,16 +59,20 @@ def plot_campaign(
     shown = np.where(np.isfinite(rho), rho, floor)  # -inf drawn at the lowest finite value
     # histogram: the satisfied runs alone (their spread is what a user tunes against), then all
     fig, (left, right) = plt.subplots(1, 2, figsize=(10.5, 3.6), dpi=110)
+    from matplotlib.ticker import MaxNLocator
+
     if ok.any():
         left.hist(shown[ok], bins=30, color="tab:green")
-    left.set_xlabel("robustness (m), satisfied runs")
+    left.set_xlabel("robustness [m], satisfied runs")
     left.set_ylabel("runs")
+    left.yaxis.set_major_locator(MaxNLocator(integer=True))
     left.set_title(f"{int(ok.sum())} of {len(rows)} satisfied", fontsize=9)
     if shown.size:
         right.hist([shown[ok], shown[~ok]], bins=40, stacked=True, color=["tab:green", "tab:red"],
                    label=["satisfied", "not satisfied"])  # fmt: skip
     right.axvline(0.0, color="k", lw=0.8)
-    right.set_xlabel("robustness (m), all runs (-inf drawn at the lowest finite value)")
+    right.set_xlabel("robustness [m], all runs that flew (-inf drawn at the lowest finite value)")
+    right.set_ylabel("runs")
     right.set_yscale("log")
     right.legend(fontsize=8)
     fig.tight_layout()
@@ -85,8 +90,10 @@ def plot_campaign(
             ax.scatter(x[~ok], shown[~ok], s=14, color="tab:red", marker="x")
             ax.axhline(0.0, color="k", lw=0.6)
             vector = any(r.get(key, "").startswith("[") for r in rows)
-            ax.set_xlabel(f"|{key}|" if vector else key, fontsize=8)
-            ax.set_ylabel("robustness (m)", fontsize=8)
+            unit = key_unit(key)
+            label = f"|{key}|" if vector else key
+            ax.set_xlabel(f"{label} [{unit}]" if unit else label, fontsize=8)
+            ax.set_ylabel("robustness [m]", fontsize=8)
         for ax in list(axes.flat)[len(keys) :]:
             ax.set_visible(False)
         fig.tight_layout()
@@ -101,16 +108,25 @@ def plot_campaign(
         runs = [(folder, *load_run(folder)) for folder in kept]
         # the envelopes over the longest trace (a run that stopped early would cut them)
         _, longest, ref = max(runs, key=lambda r: float(r[1]["t"][-1]) if len(r[1]["t"]) else 0.0)
+        # scaled to the flown paths: a far-off envelope (a funnel's start) is cut at their extent
+        span = []
+        for col in ("x", "y", "z"):
+            lo_v = min(float(np.nanmin(tr[col])) for _, tr, _ in runs)
+            hi_v = max(float(np.nanmax(tr[col])) for _, tr, _ in runs)
+            pad = 0.15 * (hi_v - lo_v) + 0.5
+            span.append((lo_v - pad, hi_v + pad))
         for a, ts, lo, hi, _ in envelopes(list(ref.barrier_terms), longest["t"]):
-            axes[a].fill_between(ts, lo, hi, color="tab:green", alpha=0.15, lw=0)
+            lo_c, hi_c = np.maximum(lo, span[a][0]), np.minimum(hi, span[a][1])
+            axes[a].fill_between(ts, lo_c, hi_c, color="tab:green", alpha=0.15, lw=0)
         for folder, trace, summary in runs:
             for axis, col in enumerate(("x", "y", "z")):
                 axes[axis].plot(
                     trace["t"], trace[col], lw=0.9, label=f"{folder.name} ({summary.robustness:+.3f} m)"
                 )
         for axis, col in enumerate(("x", "y", "z")):
-            axes[axis].set_xlabel("t (s)")
-            axes[axis].set_ylabel(f"{col} (m)")
+            axes[axis].set_xlabel("t [s]")
+            axes[axis].set_ylabel(f"{col} [m]")
+            axes[axis].set_ylim(*span[axis])
         axes[0].legend(fontsize=7)
         fig.suptitle("lowest-robustness runs against the envelopes center +- Gamma(t)", fontsize=9)
         fig.tight_layout()
@@ -129,23 +145,51 @@ def write_campaign_report(out: Path, summary: dict[str, Any], replays: Sequence[
     e = html.escape
     rate = summary.get("rate", 0.0)
     lo, hi = summary.get("wilson_95", (0.0, 1.0))
+
+    def num(v: Any) -> str:
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            return e(str(v))
+        return f"{x:+.3f}" if math.isfinite(x) else e(str(v))
+
     rows = "".join(
-        f"<tr><td>{seed}</td><td>{e(rho)}</td><td>{e(status)}</td><td><code>{e(cmd)}</code></td></tr>"
+        f"<tr><td>{seed}</td><td>{num(rho)}</td><td>{e(status)}</td><td><code>{e(cmd)}</code></td></tr>"
         for seed, rho, status, cmd in replays
     )
-    quant = ", ".join(f"{k} {v}" for k, v in summary.get("robustness_quantiles", {}).items())
+    quant = ", ".join(f"{k} {num(v)}" for k, v in summary.get("robustness_quantiles", {}).items()) or "none"
     name = e(str(summary.get("scenario", "")))
-    head = "<tr><th>seed</th><th>robustness (m)</th><th>status</th><th>replay</th></tr>"
+    head = "<tr><th>seed</th><th>robustness [m]</th><th>status</th><th>replay</th></tr>"
     images = "".join(f'<h2>{e(f)}</h2><img src="{e(f)}" style="max-width:100%">' for f in figures)
-    failures = e(json.dumps(summary.get("failures_by_status", {})))
+    failures = ", ".join(f"{e(k)}: {v}" for k, v in summary.get("failures_by_status", {}).items()) or "none"
+    errors = summary.get("errors", [])
+    error_rows = "".join(f"<tr><td>{x['seed']}</td><td>{e(str(x['message']))}</td></tr>" for x in errors)
+    error_html = (
+        f"<h2>Runs that could not fly ({len(errors)}, not counted)</h2>"
+        f"<table><tr><th>seed</th><th>message</th></tr>{error_rows}</table>"
+        if errors
+        else ""
+    )
+    m = summary.get("manifest") or {}
+    prov = [
+        ("scenario", m.get("scenario", summary.get("scenario", ""))),
+        ("drawn (--vary)", "; ".join(m.get("vary", [])) or "none"),
+        ("fixed (--set)", "; ".join(m.get("sets", [])) or "none"),
+        ("first seed", m.get("seed_start", "")),
+        ("backend", m.get("backend", "")),
+        ("payloadstl", m.get("version", "")),
+    ]
+    prov_rows = "".join(f"<tr><th>{e(k)}</th><td>{e(str(v))}</td></tr>" for k, v in prov)
     body = f"""<!doctype html><html><head><meta charset="utf-8"><title>campaign {name}</title>
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}td,th{{padding:2px 8px;text-align:left}}
 code{{font-size:85%}}</style></head><body>
 <h1>Campaign: {name}</h1>
 <p><b>{summary.get("satisfied", 0)} of {summary.get("runs", 0)} satisfied</b> ({100 * rate:.1f} %, Wilson 95 %
 [{100 * lo:.1f} %, {100 * hi:.1f} %]); failures by status: {failures}.</p>
-<p>Robustness quantiles (m): {e(quant)}. Wall time {summary.get("wall_s", 0):.0f} s this call,
+<p>Robustness quantiles [m]: {quant}. Wall time {summary.get("wall_s", 0):.0f} s this call,
 {summary.get("mean_run_wall_s", 0):.1f} s per run.</p>
+<h2>What was flown (manifest.json)</h2><table>{prov_rows}</table>
+{error_html}
 <h2>Lowest runs</h2><table>{head}{rows}</table>
 {images}
 </body></html>

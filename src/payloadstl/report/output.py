@@ -224,7 +224,7 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
     stats = [
         ("backend", summary.backend),
         ("completed", f"{summary.completed} ({summary.message})"),
-        ("min b", summary.min_b),
+        ("min b [m]", "none active" if summary.min_b is None else summary.min_b),
         ("infeasible steps (slack used)", f"{summary.infeasible_steps} of {summary.control_steps}"),
         ("recovery steps (b < 0 for 0.5 s: back into the safe set)", summary.recovery_steps),
         ("thrust-limited steps (acceleration QP: v scaled down)", summary.thrust_limited_steps),
@@ -240,9 +240,24 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
         ("acceleration box [m/s^2]", summary.accel_limit),
         ("wall time [s]", summary.wall_s),
         ("real-time factor", summary.real_time_factor),
-        ("controller", ", ".join(f"{k}={v}" for k, v in summary.controller.items())),
     ]
     stat_rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in stats)
+    stat_rows += (
+        "<tr><th>controller settings</th><td>"
+        + ", ".join(f"{html.escape(str(k))} = {_fmt(v)}" for k, v in summary.controller.items())
+        + "</td></tr>"
+    )
+    provenance = [
+        ("scenario file", summary.source or summary.scenario),
+        ("overrides (--set)", "; ".join(summary.overrides) or "none"),
+        ("backend", summary.backend),
+        ("seed", summary.seed),
+        ("payloadstl", summary.version),
+        ("disturbances flown", "; ".join(f"{k}: {v}" for k, v in summary.disturbances.items()) or "none"),
+        ("events", "; ".join(f"t = {e['t']:g} s: {e['what']}" for e in summary.events) or "none"),
+        ("replay", "payloadstl run scenario.toml (in this folder)"),
+    ]
+    prov_rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in provenance)
     term_rows = "".join(_term_row(t) for t in summary.barrier_terms)
     figs = "".join(
         f'<figure><img src="{name}" alt="{name}"><figcaption>{name}</figcaption></figure>'
@@ -265,6 +280,7 @@ pre {{ background: #f6f8fa; padding: 1em; overflow-x: auto; }}
 (payloadstl.stl on the flown trace)</p>
 <h2>Specification</h2><pre>{html.escape(summary.spec)}</pre>
 <table><tr><th></th><th>robustness</th><th>conjunct</th></tr>{rows}</table>
+<h2>What was flown</h2><table>{prov_rows}</table>
 <h2>Controller</h2><table>{stat_rows}</table>
 <h2>Barrier terms</h2>
 <table><tr><th>kind</th><th>literal</th><th>active [s]</th><th>how</th></tr>{term_rows}</table>

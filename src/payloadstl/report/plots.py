@@ -68,29 +68,42 @@ def _tube_envelopes(
     return out
 
 
+def _fmt_m(v: float) -> str:
+    """A length for a title: 3 significant digits, infinities as inf."""
+    return f"{v:.3g}" if np.isfinite(v) else ("inf" if v > 0 else "-inf")
+
+
 def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary) -> list[str]:
     """Write trajectory.png, barrier.png, path3d.png into ``run_dir``; returns the file names."""
     plt = _pyplot()
+    names = [_trajectory(plt, run_dir, trace, summary), _barrier(plt, run_dir, trace, summary),
+             _path3d(plt, run_dir, trace, summary)]  # fmt: skip
+    return names
+
+
+def _trajectory(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary) -> str:
+    """x, y, z against t: the Gamma envelopes (grey), each stop's tolerance over its hold
+    window (green band) and the deadline of its reach (green dotted), disturbance events (red)."""
     t = trace["t"]
     terms = list(summary.barrier_terms)
-    names = []
-    # trajectory with envelopes (paper Fig. 3)
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), dpi=110)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), dpi=110)
     env = envelopes(terms, t)
     for axis, (ax, col) in enumerate(zip(axes, ("x", "y", "z"), strict=True)):
+        lo_v, hi_v = float(np.nanmin(trace[col])), float(np.nanmax(trace[col]))
+        for w in summary.waypoints:
+            lo_v, hi_v = min(lo_v, w.center[axis] - w.radius), max(hi_v, w.center[axis] + w.radius)
+        pad = 0.15 * (hi_v - lo_v) + 0.3
         for a, ts, lo, hi, _ in env:
             if a == axis:
-                span = hi - lo
-                ax.fill_between(
-                    ts,
-                    np.maximum(lo, trace[col].min() - 0.3 * (span.min() + 5)),
-                    np.minimum(hi, trace[col].max() + 0.3 * (span.min() + 5)),
-                    color="0.6",
-                    alpha=0.35,
-                    lw=0,
-                )
+                ax.fill_between(ts, np.maximum(lo, lo_v - pad), np.minimum(hi, hi_v + pad), color="0.6",
+                                alpha=0.3, lw=0)  # fmt: skip
         for w in summary.waypoints:
-            ax.plot([w.t_from, w.t_to], [w.center[axis]] * 2, color="tab:green", lw=1, ls="--")
+            c, r = w.center[axis], w.radius
+            ax.fill_between([w.t_from, w.t_to], [c - r] * 2, [c + r] * 2, color="tab:green", alpha=0.25, lw=0)
+            ax.plot([w.t_from, w.t_to], [c] * 2, color="tab:green", lw=0.8, ls="--")
+            ax.axvline(w.t_from, color="tab:green", lw=0.6, ls=":")
+        for ev in summary.events:
+            ax.axvline(ev["t"], color="tab:red", lw=0.9, ls="-.")
         ax.plot(t, trace[col], color="tab:blue", lw=1.4, label=f"{col} (truth)")
         if f"{col}_est" in trace:
             ax.plot(t, trace[f"{col}_est"], color="tab:orange", lw=0.8, ls=":", label=f"{col} (estimate)")
@@ -98,15 +111,33 @@ def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary
         ax.set_ylabel(f"{col} [m]")
         ax.grid(alpha=0.3)
         ax.set_xlim(t[0], t[-1])
-    axes[0].legend(loc="best", fontsize=8)
-    fig.suptitle(
-        f"{summary.scenario}: payload position; grey = Gamma envelopes (centre +- Gamma(t))", fontsize=10
-    )
+        ax.set_ylim(lo_v - pad, hi_v + pad)
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[Any] = [Line2D([], [], color="tab:blue", lw=1.4, label="payload")]
+    if any(f"{c}_est" in trace for c in "xyz"):
+        handles.append(Line2D([], [], color="tab:orange", lw=0.8, ls=":", label="estimate"))
+    if env:
+        handles.append(Patch(color="0.6", alpha=0.3, label="barrier envelope (centre +- Gamma)"))
+    if summary.waypoints:
+        handles.append(Patch(color="tab:green", alpha=0.25, label="stop +- tolerance over its hold window"))
+        handles.append(Line2D([], [], color="tab:green", lw=0.6, ls=":", label="reach deadline"))
+    for ev in summary.events:
+        handles.append(
+            Line2D([], [], color="tab:red", lw=0.9, ls="-.", label=f"t = {ev['t']:g} s: {ev['what']}")
+        )
+    axes[0].legend(handles=handles, loc="best", fontsize=7)
+    fig.suptitle(f"{summary.scenario}: payload position against the mission", fontsize=10)
     fig.tight_layout()
     fig.savefig(run_dir / "trajectory.png")
     plt.close(fig)
-    names.append("trajectory.png")
-    # barrier (paper Fig. 4)
+    return "trajectory.png"
+
+
+def _barrier(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary) -> str:
+    """b(x(t), t) over the flight (paper Fig. 4), infeasible steps marked."""
+    t = trace["t"]
     fig, ax = plt.subplots(figsize=(7, 3.4), dpi=110)
     active = trace["b_active"] > 0 if "b_active" in trace else np.isfinite(trace["b"])
     b = np.where(active, trace["b"], np.nan)  # no line where no term is active
@@ -115,6 +146,8 @@ def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary
     infeasible = trace["slack"] > 1e-6
     if infeasible.any():
         ax.plot(t[infeasible], b[infeasible], "rx", ms=3, label="slack used (infeasible step)")
+    for ev in summary.events:
+        ax.axvline(ev["t"], color="tab:red", lw=0.9, ls="-.", label=f"{ev['what']}")
     finite = b[np.isfinite(b)]
     if finite.size:
         top = np.percentile(finite, 99)
@@ -122,21 +155,29 @@ def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary
             min(-0.2, float(finite.min()) - 0.1), max(1.0, min(float(finite.max()), 3 * top + 0.1)) * 1.05
         )
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("b(x, t)")
-    min_b = "none active" if summary.min_b is None else f"{summary.min_b:.3f}"
+    ax.set_ylabel("b(x, t) [m]")
+    min_b = "none active" if summary.min_b is None else f"{summary.min_b:.3f} m"
     ax.set_title(f"time-varying barrier; min b = {min_b}", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(run_dir / "barrier.png")
     plt.close(fig)
-    names.append("barrier.png")
-    # 3-D path
-    fig = plt.figure(figsize=(6.5, 5.2), dpi=110)
+    return "barrier.png"
+
+
+def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary) -> str:
+    """The 3-D path with equal metres on every axis: stops (tolerance spheres), obstacles,
+    the planned tube centres and the safe box, each in the legend when present."""
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import MaxNLocator
+
+    fig = plt.figure(figsize=(7.2, 6.0), dpi=110)
     ax = fig.add_subplot(projection="3d")
-    ax.plot(trace["x"], trace["y"], trace["z"], color="tab:blue", lw=1.4, label="payload path")
+    ax.plot(trace["x"], trace["y"], trace["z"], color="tab:blue", lw=1.4)
+    handles = [Line2D([], [], color="tab:blue", lw=1.4, label="payload path")]
     u, v = np.mgrid[0 : 2 * np.pi : 24j, 0 : np.pi : 12j]
-    ends = [np.array([trace[c].min() for c in "xyz"]), np.array([trace[c].max() for c in "xyz"])]
+    ends = [np.array([np.nanmin(trace[c]) for c in "xyz"]), np.array([np.nanmax(trace[c]) for c in "xyz"])]
 
     def sphere(c: Any, r: float, color: str) -> None:
         ax.plot_wireframe(c[0] + r * np.cos(u) * np.sin(v), c[1] + r * np.sin(u) * np.sin(v),
@@ -146,28 +187,56 @@ def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary
     for w in summary.waypoints:
         sphere(w.center, w.radius, "tab:green")
         ax.scatter(*w.center, color="tab:green", s=12)
-    for term in summary.barrier_terms:  # obstacles (outside-ball terms) the payload must avoid
-        if term.get("kind") == "outside":
-            sphere(term["center"], term["radius"], "tab:red")
+    if summary.waypoints:
+        handles.append(Line2D([], [], color="tab:green", marker="o", lw=0.5, label="stop (tolerance sphere)"))
+    obstacles = [term for term in summary.barrier_terms if term.get("kind") == "outside"]
+    for term in obstacles:  # outside-ball terms the payload must avoid
+        sphere(term["center"], term["radius"], "tab:red")
+    if obstacles:
+        handles.append(Line2D([], [], color="tab:red", lw=0.5, label=f"obstacle ({len(obstacles)})"))
     tubes = [term for term in summary.barrier_terms if term.get("kind") == "tube"]
-    for k, term in enumerate(tubes):  # the planned paths of the tubes
+    for term in tubes:  # the planned paths of the tubes
         smp = term["samples"]
-        ax.plot(smp["x"], smp["y"], smp["z"], color="tab:orange", lw=1.0, ls="--",
-                label="planned tube centre" if k == 0 else None)  # fmt: skip
-    ax.set_box_aspect(tuple(np.maximum(ends[1] - ends[0], 0.5)))  # metres look like metres
+        ax.plot(smp["x"], smp["y"], smp["z"], color="tab:orange", lw=1.0, ls="--")
+    if tubes:
+        handles.append(Line2D([], [], color="tab:orange", lw=1.0, ls="--", label="planned tube centre"))
     box = summary.safe_box
+    title = f"{summary.scenario}: path"
     if box:
-        lo, hi = np.array(box[0]), np.array(box[1])
-        ax.set_title(
-            f"path, waypoints (green), obstacles (red); safe box {lo.tolist()} .. {hi.tolist()} m", fontsize=9
+        lo, hi = np.array(box[0], dtype=float), np.array(box[1], dtype=float)
+        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+            for i in range(3):  # the 12 edges: along axis i at each corner of the other two
+                j, k = [x for x in range(3) if x != i]
+                for cj in (lo[j], hi[j]):
+                    for ck in (lo[k], hi[k]):
+                        p, q = np.empty(3), np.empty(3)
+                        p[j] = q[j] = cj
+                        p[k] = q[k] = ck
+                        p[i], q[i] = lo[i], hi[i]
+                        ax.plot(*zip(p, q, strict=True), color="0.4", lw=0.6, ls=":")
+            ends[0], ends[1] = np.minimum(ends[0], lo), np.maximum(ends[1], hi)
+            handles.append(Line2D([], [], color="0.4", lw=0.6, ls=":", label="safe box"))
+        title += (
+            "; safe box "
+            + " x ".join(f"[{_fmt_m(a)}, {_fmt_m(b)}]" for a, b in zip(lo, hi, strict=True))
+            + " m"
         )
-    ax.scatter(trace["x"][0], trace["y"][0], trace["z"][0], color="k", s=15, label="start")
+    ax.scatter(trace["x"][0], trace["y"][0], trace["z"][0], color="k", s=15)
+    handles.append(Line2D([], [], color="k", marker="o", lw=0, label="start"))
+    # equal metres: one cube around everything drawn
+    mid, half = 0.5 * (ends[0] + ends[1]), 0.5 * float(np.max(ends[1] - ends[0])) * 1.05 + 0.25
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(5))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.set_title(title, fontsize=9)
+    ax.legend(handles=handles, fontsize=7, loc="upper left")
     fig.tight_layout()
     fig.savefig(run_dir / "path3d.png")
     plt.close(fig)
-    names.append("path3d.png")
-    return names
+    return "path3d.png"

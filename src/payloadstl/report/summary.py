@@ -93,6 +93,8 @@ class RunSummary:
     overrides: tuple[str, ...] = ()
     #: what was flown besides the mission: the disturbances and air the scenario switched on
     disturbances: dict[str, str] = field(default_factory=dict)
+    #: timed disturbance events (a rotor fault, a GPS outage): [{"t": s, "what": text}]
+    events: tuple[dict[str, Any], ...] = ()
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of summary.json (an infinite robustness is null)."""
@@ -108,7 +110,7 @@ class RunSummary:
                 ]
             elif f.name == "waypoints":
                 value = [{**w.__dict__, "center": list(w.center)} for w in value]
-            elif f.name in ("barrier_terms", "overrides"):
+            elif f.name in ("barrier_terms", "overrides", "events"):
                 value = list(value)
             elif f.name == "safe_box" and value is not None:
                 value = [list(value[0]), list(value[1])]
@@ -125,7 +127,14 @@ class RunSummary:
                 f"{source}: not a run summary (expected a JSON object, got {type(data).__name__})"
             )
         optional = {"status", "compiled_slack", "sharpness", "trace_satisfied"}  # newer than 0.1.0
-        optional |= {"recovery_steps", "thrust_limited_steps", "source", "overrides", "disturbances"}
+        optional |= {
+            "recovery_steps",
+            "thrust_limited_steps",
+            "source",
+            "overrides",
+            "disturbances",
+            "events",
+        }
         missing = [f.name for f in fields(cls) if f.name not in data and f.name not in optional]
         if missing:
             raise SummaryError(f"{source}: not a run summary (missing key {missing[0]!r})")
@@ -155,6 +164,7 @@ class RunSummary:
             kw["safe_box"] = None if box is None else (tuple(map(float, box[0])), tuple(map(float, box[1])))
             kw["controller"] = dict(kw["controller"])
             kw["overrides"] = tuple(str(o) for o in kw.get("overrides", ()))
+            kw["events"] = tuple({"t": float(e["t"]), "what": str(e["what"])} for e in kw.get("events", ()))
             kw["disturbances"] = {str(k): str(v) for k, v in dict(kw.get("disturbances", {})).items()}
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise SummaryError(f"{source}: malformed run summary ({type(exc).__name__}: {exc})") from None
@@ -231,6 +241,19 @@ def flown_disturbances(sc: Any) -> dict[str, str]:
     return out
 
 
+def flown_events(sc: Any) -> tuple[dict[str, Any], ...]:
+    """The timed disturbances of a scenario: when a rotor fails, when GPS is lost and back."""
+    d = sc.disturbance
+    out = []
+    if d.rotor_fault < 1.0:
+        what = f"UAV {d.rotor_fault_uav} rotor {d.rotor_fault_rotor} at {100 * d.rotor_fault:.0f} % thrust"
+        out.append({"t": float(d.rotor_fault_time), "what": what})
+    if d.gps_outage_duration > 0:
+        out.append({"t": float(d.gps_outage_start), "what": "GPS lost"})
+        out.append({"t": float(d.gps_outage_start + d.gps_outage_duration), "what": "GPS back"})
+    return tuple(out)
+
+
 def summarise(flight: Flight) -> RunSummary:
     """The summary of a flight: robustness (payloadstl.stl on the trace), QP stats, timing."""
     sc = flight.scenario
@@ -246,6 +269,7 @@ def summarise(flight: Flight) -> RunSummary:
         source=sc.source,
         overrides=tuple(sc.overrides),
         disturbances=flown_disturbances(sc),
+        events=flown_events(sc),
         scenario=sc.name,
         description=sc.description,
         backend=flight.backend,
