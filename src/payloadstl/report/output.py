@@ -120,8 +120,10 @@ def write_run(
         (tmp / "summary.json").write_text(json.dumps(summary.to_json(), indent=2) + "\n", encoding="utf-8")
         if figures:
             from payloadstl.report.plots import plot_run
+            from payloadstl.report.view3d import write_view3d
 
             plot_run(tmp, flight.trace, summary)
+            write_view3d(tmp, flight.trace, summary)
         if video is not None and Path(video).is_file():
             os.replace(video, tmp / "video.mp4")
         write_report(tmp, summary)
@@ -175,8 +177,10 @@ def rebuild_report(run_dir: str | Path, figures: bool = True) -> Path:
     trace, summary = load_run(run_dir)
     if figures:
         from payloadstl.report.plots import plot_run
+        from payloadstl.report.view3d import write_view3d
 
         plot_run(run_dir, trace, summary)
+        write_view3d(run_dir, trace, summary)
     return write_report(run_dir, summary)
 
 
@@ -265,6 +269,11 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
         if (run_dir / name).exists()
     )
     video = '<video src="video.mp4" controls width="640"></video>' if (run_dir / "video.mp4").exists() else ""
+    if (run_dir / "view3d.html").exists():  # plotly, self-contained (the `report` extra)
+        figs = (
+            '<h3>Interactive 3-D view</h3><iframe src="view3d.html" title="interactive 3-D view" '
+            'style="width:100%;height:640px;border:0"></iframe>' + figs
+        )
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>payloadstl run: {html.escape(summary.scenario)}</title>
 <style>

@@ -1,0 +1,101 @@
+"""An interactive 3-D view of a flight (plotly), self-contained and offline: ``view3d.html``.
+
+The payload path (time in its hover text), each stop's tolerance sphere, the obstacles, the
+planned tube centres, the safe box and the start, in equal metres (``aspectmode="data"``).
+plotly.js is written into the file itself (no network needed to open it); report.html
+shows it in a frame. plotly is an extra (``pip install 'payloadstl[report]'``); without it
+the run folder has the static path3d.png only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from payloadstl.report.summary import RunSummary
+
+FILE = "view3d.html"
+
+
+def available() -> bool:
+    """Whether plotly is installed."""
+    try:
+        import plotly  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _sphere(go: Any, c: Any, r: float, color: str, name: str, legend: bool) -> Any:
+    u, v = np.mgrid[0 : 2 * np.pi : 20j, 0 : np.pi : 10j]
+    return go.Surface(
+        x=c[0] + r * np.cos(u) * np.sin(v), y=c[1] + r * np.sin(u) * np.sin(v), z=c[2] + r * np.cos(v),
+        colorscale=[[0, color], [1, color]], showscale=False, opacity=0.25, name=name, showlegend=legend,
+        hoverinfo="name",
+    )  # fmt: skip
+
+
+def write_view3d(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary) -> str | None:
+    """Write ``view3d.html`` into ``run_dir``; its name, or None when plotly is not installed."""
+    try:
+        import plotly.graph_objects as go
+    except ImportError:
+        return None
+    t = np.asarray(trace["t"])
+    step = max(1, t.size // 3000)  # at most a few thousand points: the file stays small
+    data = [
+        go.Scatter3d(
+            x=trace["x"][::step], y=trace["y"][::step], z=trace["z"][::step], mode="lines",
+            name="payload path",
+            line={"color": "#1f77b4", "width": 5},  # one colour: a colour array breaks the legend
+            hovertext=[f"t = {v:.2f} s" for v in t[::step]], hoverinfo="text+x+y+z",
+        ),
+        go.Scatter3d(x=[trace["x"][0]], y=[trace["y"][0]], z=[trace["z"][0]], mode="markers", name="start",
+                     marker={"color": "black", "size": 4}),
+    ]  # fmt: skip
+    for k, w in enumerate(summary.waypoints):
+        data.append(_sphere(go, w.center, w.radius, "green", "stop (tolerance)", k == 0))
+    obstacles = [term for term in summary.barrier_terms if term.get("kind") == "outside"]
+    for k, term in enumerate(obstacles):
+        data.append(_sphere(go, term["center"], term["radius"], "red", "obstacle", k == 0))
+    for k, term in enumerate(term for term in summary.barrier_terms if term.get("kind") == "tube"):
+        smp = term["samples"]
+        line = {"color": "orange", "dash": "dash", "width": 3}
+        data.append(go.Scatter3d(x=smp["x"], y=smp["y"], z=smp["z"], mode="lines", name="planned tube centre",
+                                 line=line, showlegend=k == 0))  # fmt: skip
+    box = summary.safe_box
+    if box and np.all(np.isfinite(box[0])) and np.all(np.isfinite(box[1])):
+        lo, hi = np.array(box[0], dtype=float), np.array(box[1], dtype=float)
+        xs: list[float | None] = []
+        ys: list[float | None] = []
+        zs: list[float | None] = []
+        for i in range(3):
+            j, k2 = [x for x in range(3) if x != i]
+            for cj in (lo[j], hi[j]):
+                for ck in (lo[k2], hi[k2]):
+                    for end in (lo[i], hi[i]):
+                        p = [0.0, 0.0, 0.0]
+                        p[i], p[j], p[k2] = end, cj, ck
+                        xs.append(p[0])
+                        ys.append(p[1])
+                        zs.append(p[2])
+                    xs.append(None)
+                    ys.append(None)
+                    zs.append(None)
+        data.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name="safe box",
+                                 line={"color": "gray", "dash": "dot", "width": 2}))  # fmt: skip
+    fig = go.Figure(data=data)
+    fig.update_layout(
+        title=f"{summary.scenario}: {'satisfied' if summary.satisfied else 'violated'}, robustness "
+        f"{summary.robustness:+.3f} m",
+        scene={"aspectmode": "data", "xaxis_title": "x [m]", "yaxis_title": "y [m]", "zaxis_title": "z [m]"},
+        margin={"l": 0, "r": 0, "t": 40, "b": 0}, legend={"x": 0, "y": 1},
+    )  # fmt: skip
+    fig.write_html(run_dir / FILE, include_plotlyjs=True, full_html=True)
+    return FILE
+
+
+__all__ = ["FILE", "available", "write_view3d"]
