@@ -376,6 +376,11 @@ def cmd_list(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from payloadstl.report.output import rebuild_report
 
+    if (Path(args.run_dir) / "manifest.json").is_file():  # a campaign folder
+        from payloadstl.campaign.runner import rebuild_campaign_report
+
+        print(f"report: {rebuild_campaign_report(args.run_dir)}")
+        return EXIT_OK
     print(f"report: {rebuild_report(args.run_dir)}")
     return EXIT_OK
 
@@ -507,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("list", help="list the shipped scenarios")
     p.set_defaults(func=cmd_list)
 
-    p = sub.add_parser("report", help="rebuild the figures and report.html of a run folder")
+    p = sub.add_parser("report", help="rebuild the figures and report.html of a run or campaign folder")
     p.add_argument("run_dir")
     p.set_defaults(func=cmd_report)
 

@@ -244,3 +244,14 @@ def test_air_on_a_backend_without_air_is_refused(tmp_path, capsys):
                  "--out", str(tmp_path / "w")])  # fmt: skip
     assert code == 2
     assert "does not model air (air.wind" in capsys.readouterr().err and not (tmp_path / "w").exists()
+
+
+@pytest.mark.slow
+def test_report_rebuilds_a_campaign_folder(tmp_path, capsys):
+    out = tmp_path / "c"
+    run_campaign(_spec(runs=2), out, workers=1, keep_worst=0, figures=False)
+    assert not (out / "report.html").exists()
+    assert main(["report", str(out)]) == 0
+    html = (out / "report.html").read_text()
+    assert "What was flown (manifest.json)" in html and "controller.kd=uniform(1.2, 1.8)" in html
+    assert json.loads((out / "summary.json").read_text())["runs"] == 2

@@ -16,6 +16,7 @@ Dask is an extra (``pip install 'payloadstl[campaign]'``), imported only here.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
@@ -205,6 +206,28 @@ def run_campaign(
     return result
 
 
+def rebuild_campaign_report(out: str | Path) -> Path:
+    """Re-make the summary, figures and report.html of a campaign folder from its manifest and
+    results.csv (nothing is flown)."""
+    from payloadstl.draws import Distribution
+
+    out = Path(out)
+    try:
+        manifest = Manifest.from_json(json.loads((out / "manifest.json").read_text(encoding="utf-8")))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CampaignError(
+            f"{out}: not a campaign folder of this payloadstl (manifest.json: {exc})"
+        ) from None
+    rows = read_rows(out / "results.csv")
+    last = max((int(r["seed"]) for r in rows), default=manifest.seed_start)
+    spec = CampaignSpec(
+        manifest.scenario, max(1, last - manifest.seed_start + 1), manifest.seed_start,
+        tuple(Distribution.parse(v) for v in manifest.vary), manifest.sets, manifest.backend,
+    )  # fmt: skip
+    result = summarise(out, campaign_rows(spec, out), 0.0, 0, manifest)
+    return report_campaign(spec, out, result)
+
+
 def campaign_rows(spec: CampaignSpec, out: Path) -> list[dict[str, str]]:
     """The rows of results.csv that belong to ``spec`` (a rerun with fewer --runs ignores the rest)."""
     return [r for r in read_rows(out / "results.csv") if 0 <= int(r["seed"]) - spec.seed_start < spec.runs]
@@ -261,6 +284,7 @@ __all__ = [
     "error_record",
     "keep_lowest",
     "manifest_of",
+    "rebuild_campaign_report",
     "report_campaign",
     "run_campaign",
     "run_one",
