@@ -31,6 +31,7 @@ RUN_FILES = frozenset(
         "trajectory.png",
         "barrier.png",
         "path3d.png",
+        "view3d.html",
         "video.mp4",
     }
 )
