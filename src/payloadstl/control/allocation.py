@@ -115,7 +115,8 @@ class SixDofAllocation:
         self._mass_a = np.ascontiguousarray(model.mass_matrix, dtype=float)
         self._b_pinv_c = np.ascontiguousarray(self._b_pinv)
         self._v_a = np.zeros(3)
-        self._b0_a = np.zeros(6)
+        jb = np.asarray(model.j_bar, dtype=float).reshape(-1)
+        self._mconst = np.array([model.m_total, model.params.gravity, *model.c, *jb], dtype=float)
         p = model.params
         self._xy_list = [(float(u.attachment[0]), float(u.attachment[1])) for u in p.uavs]
         height = float(np.mean([u.lever_arm[2] for u in p.uavs]))
@@ -208,15 +209,11 @@ class SixDofAllocation:
     def forces(self, state: PayloadState, v: Vector3) -> np.ndarray:
         if not self.compiled:
             return self.forces_reference(state, v)
-        rot = state.rotation
-        r2 = rot[2]
-        omega = state.angular_velocity
-        va, b0 = self._v_a, self._b0_a
+        va = self._v_a
         va[0], va[1], va[2] = v[0], v[1], v[2]
-        b0[:] = self.model.b0_terms(float(r2[0]), float(r2[1]), float(r2[2]), *omega.tolist())
         out = np.empty((self.model.n, 3))
-        six_dof_forces(np.ascontiguousarray(rot), np.ascontiguousarray(omega, dtype=float), va, self._rref_a,
-                       self._mass_a, b0, self._b_pinv_c, self.gains.kp, self.gains.kd, out)  # fmt: skip
+        six_dof_forces(state.rotation, state.angular_velocity, va, self._rref_a, self._mass_a, self._mconst,
+                       self._b_pinv_c, self.gains.kp, self.gains.kd, out)  # fmt: skip
         return out
 
     def forces_reference(self, state: PayloadState, v: Vector3) -> np.ndarray:

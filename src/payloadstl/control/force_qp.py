@@ -215,6 +215,9 @@ class ForceQP:
         # the compiled set-up's inputs and constants (control/kernels.py)
         self.compiled = JIT_AVAILABLE if compiled is None else bool(compiled and JIT_AVAILABLE)
         self._inp = np.zeros(INPUT_SIZE)
+        jb = model.j_bar
+        self._mconst = np.array([model.m_total, model.params.gravity, *model.c, *np.asarray(jb).reshape(-1)],
+                                dtype=float)  # fmt: skip
         self._consts = np.array([
             options.k1, options.k2, limits.max_rate * self.dt, limits.max_turn * self.dt, limits.min_lift,
             self.accel_box, translation_weight, regularisation, self._rho_att, BIG,
@@ -273,16 +276,13 @@ class ForceQP:
             grad, rhs, psi1 = hocbf_row(bv, (float(vel[0]), float(vel[1]), float(vel[2])), self.options)
         if self.compiled:
             inp = self._inp
-            r = state.rotation
-            rl = r.ravel().tolist()
-            b0 = self.model.b0_terms(rl[6], rl[7], rl[8], *state.angular_velocity.tolist())
-            inp[:] = [*rl, *b0, *d_hat, *v_nom, *grad, rhs, 1.0 if bv.active else 0.0,
-                      *state.position.tolist(), *state.velocity.tolist()]  # fmt: skip
+            inp[:] = [*d_hat, *v_nom, *grad, rhs, 1.0 if bv.active else 0.0]
             if not fr3.flags.c_contiguous:
                 fr3 = np.ascontiguousarray(fr3)
             if not prev.flags.c_contiguous:
                 prev = np.ascontiguousarray(prev)
             shortcut = force_setup(
+                state.rotation, state.angular_velocity, state.position, state.velocity, self._mconst,
                 inp, fr3, prev, self._consts, self._g3c, self._minvc, self._normals, self._offsets,
                 self._cone, self._static, self._a, self._h, self._f, self._bl, self._bu, self._work,
             )  # fmt: skip

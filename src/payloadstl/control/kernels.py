@@ -21,15 +21,41 @@ import numpy as np
 
 from payloadstl.jit import njit
 
-#: ``inp`` of :func:`force_setup`: R0 row-major (9), b0 (6), d (3), v_nom (3), grad b (3), rhs,
-#: active (1 or 0), position (3), velocity (3).
-INPUT_SIZE = 32
+#: ``inp`` of :func:`force_setup`: d (3), v_nom (3), grad b (3), rhs, active (1 or 0).
+INPUT_SIZE = 11
+#: ``model`` of :func:`force_setup`: m_T, g, c (3), Jbar row-major (9) (PayloadModel.b0_terms).
+MODEL_SIZE = 14
 #: ``consts``: k1, k2, force step, turn per newton, min lift, trust half-width, w_t, eps, rho_att, BIG.
 CONST_SIZE = 10
 
 
+@njit(cache=True, inline="always")
+def _b0(r20: float, r21: float, r22: float, p_: float, q_: float, r_: float, model: np.ndarray) -> np.ndarray:
+    """``b0`` of ``M [a; w'] = b0 + B ubar`` (PayloadModel.b0_terms) from R0's bottom row and the rates."""
+    mt, grav = model[0], model[1]
+    cx, cy, cz = model[2], model[3], model[4]
+    gbx, gby, gbz = -grav * r20, -grav * r21, -grav * r22
+    ucx, ucy, ucz = q_ * cz - r_ * cy, r_ * cx - p_ * cz, p_ * cy - q_ * cx
+    jx = model[5] * p_ + model[6] * q_ + model[7] * r_
+    jy = model[8] * p_ + model[9] * q_ + model[10] * r_
+    jz = model[11] * p_ + model[12] * q_ + model[13] * r_
+    b0 = np.empty(6)
+    b0[0] = mt * (gbx - (q_ * ucz - r_ * ucy))
+    b0[1] = mt * (gby - (r_ * ucx - p_ * ucz))
+    b0[2] = mt * (gbz - (p_ * ucy - q_ * ucx))
+    b0[3] = mt * (cy * gbz - cz * gby) - (q_ * jz - r_ * jy)
+    b0[4] = mt * (cz * gbx - cx * gbz) - (r_ * jx - p_ * jz)
+    b0[5] = mt * (cx * gby - cy * gbx) - (p_ * jy - q_ * jx)
+    return b0
+
+
 @njit(cache=True)
 def force_setup(
+    rot: np.ndarray,
+    omega: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    model: np.ndarray,
     inp: np.ndarray,
     fr: np.ndarray,
     prev: np.ndarray,
@@ -60,17 +86,18 @@ def force_setup(
     nv = nf + 1 + ns + 1
     k1, k2, step, turn, min_lift = consts[0], consts[1], consts[2], consts[3], consts[4]
     box, wt, eps, rho, big = consts[5], consts[6], consts[7], consts[8], consts[9]
-    r = inp[0:9]
+    r = rot.ravel()
+    b0 = _b0(r[6], r[7], r[8], omega[0], omega[1], omega[2], model)
     # c = M^-1 b0; c_t = R0 c[:3] + d
     c = np.zeros(6)
     for i in range(6):
         acc = 0.0
         for j in range(6):
-            acc += minv[i, j] * inp[9 + j]
+            acc += minv[i, j] * b0[j]
         c[i] = acc
     ctd = work[0, 0:3]
     for p in range(3):
-        ctd[p] = r[3 * p] * c[0] + r[3 * p + 1] * c[1] + r[3 * p + 2] * c[2] + inp[15 + p]
+        ctd[p] = r[3 * p] * c[0] + r[3 * p + 1] * c[1] + r[3 * p + 2] * c[2] + inp[p]
     # g = G blkdiag(R0^T): g[k, i, j] = sum_m g3[k, i, m] R[j, m]; A_t = R0 g[:3], A_r = g[3:]
     g = np.empty((6, nf))
     for k in range(6):
@@ -82,13 +109,13 @@ def force_setup(
     for p in range(3):
         for col in range(nf):
             at[p, col] = r[3 * p] * g[0, col] + r[3 * p + 1] * g[1, col] + r[3 * p + 2] * g[2, col]
-    vn0, vn1, vn2 = inp[18], inp[19], inp[20]
+    vn0, vn1, vn2 = inp[3], inp[4], inp[5]
     # mission row
-    if inp[25] > 0.5:
-        gx, gy, gz = inp[21], inp[22], inp[23]
+    if inp[10] > 0.5:
+        gx, gy, gz = inp[6], inp[7], inp[8]
         for col in range(nf):
             a[0, col] = gx * at[0, col] + gy * at[1, col] + gz * at[2, col]
-        bl[nv] = inp[24] - (gx * ctd[0] + gy * ctd[1] + gz * ctd[2])
+        bl[nv] = inp[9] - (gx * ctd[0] + gy * ctd[1] + gz * ctd[2])
     else:
         for col in range(nf):
             a[0, col] = 0.0
@@ -98,9 +125,9 @@ def force_setup(
         nx, ny, nz = normals[k, 0], normals[k, 1], normals[k, 2]
         for col in range(nf):
             a[1 + k, col] = -(nx * at[0, col] + ny * at[1, col] + nz * at[2, col])
-        hval = offsets[k] - (nx * inp[26] + ny * inp[27] + nz * inp[28])
-        vel = (k1 + k2) * (nx * inp[29] + ny * inp[30] + nz * inp[31])
-        bl[nv + 1 + k] = nx * ctd[0] + ny * ctd[1] + nz * ctd[2] + vel - k1 * k2 * hval
+        hval = offsets[k] - (nx * pos[0] + ny * pos[1] + nz * pos[2])
+        vrow = (k1 + k2) * (nx * vel[0] + ny * vel[1] + nz * vel[2])
+        bl[nv + 1 + k] = nx * ctd[0] + ny * ctd[1] + nz * ctd[2] + vrow - k1 * k2 * hval
     # bounds: thrust interval, rate, turn rate
     lo = work[4, 0:nf]
     hi = work[5, 0:nf]
@@ -137,7 +164,7 @@ def force_setup(
                 ok = False
     if ok:
         for p in range(3):
-            val = ctd[p] - inp[18 + p]
+            val = ctd[p] - inp[3 + p]
             for i in range(n):
                 for j in range(3):
                     val += at[p, 3 * i + j] * fr[i, j]
@@ -216,13 +243,14 @@ def six_dof_forces(
     v: np.ndarray,
     rref: np.ndarray,
     mass: np.ndarray,
-    b0: np.ndarray,
+    model: np.ndarray,
     bpinv: np.ndarray,
     kp: float,
     kd: float,
     out: np.ndarray,
 ) -> None:
     """UAV forces (world N, (N, 3) into ``out``) for the payload acceleration ``v`` (world m/s^2):
+    ``model`` as for :func:`force_setup`;
     ``pinv(B) (M [R0^T v; w'_des] - b0)`` rotated to the world, with the attitude PD
     ``w'_des = -kp vee(Rref^T R0 - R0^T Rref) / 2 - kd omega`` (allocation.SixDofAllocation)."""
     # m = Rref^T R0 (only the needed entries)
@@ -238,6 +266,7 @@ def six_dof_forces(
     a[5] = -kp * 0.5 * (m10 - m01) - kd * omega[2]
     for i in range(3):
         a[i] = rot[0, i] * v[0] + rot[1, i] * v[1] + rot[2, i] * v[2]
+    b0 = _b0(rot[2, 0], rot[2, 1], rot[2, 2], omega[0], omega[1], omega[2], model)
     rhs = np.empty(6)
     for k in range(6):
         acc = 0.0
