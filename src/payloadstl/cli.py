@@ -66,6 +66,32 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_monitor(args: argparse.Namespace) -> int:
+    from payloadstl.stl import parse
+    from payloadstl.stl.check import json_float
+    from payloadstl.stl.online import monitor_csv
+
+    text, origin = _read_spec(args.spec)
+    formula = parse(text, origin=origin)
+    bad = 0
+    for item in monitor_csv(formula, sys.stdin):
+        if item.value is None:
+            bad += 1
+            print(f"payloadstl monitor: {item.error}", file=sys.stderr)
+            if args.strict:
+                return EXIT_BAD_INPUT
+            continue
+        v = item.value
+        if args.json:
+            obj = {"t": v.t, "lo": json_float(v.lo), "hi": json_float(v.hi), "verdict": v.verdict}
+            print(json.dumps({**obj, "end": True} if item.end else obj))
+        else:
+            head = "end of input" if item.end else f"t = {v.t:<10g}"
+            print(f"{head} rho in [{_fmt(v.lo)}, {_fmt(v.hi)}]  {v.verdict}")
+        sys.stdout.flush()  # a pipe reader sees each line as it is judged
+    return EXIT_BAD_INPUT if bad and args.strict else EXIT_OK
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from payloadstl.bench.controller import run_controller_bench
     from payloadstl.bench.fuzz import run_fuzz
@@ -418,6 +444,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"payloadstl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser(
+        "monitor", help="judge samples as they come: CSV lines on stdin -> robustness interval"
+    )
+    p.add_argument("--spec", required=True, help="the STL text, or @FILE")
+    p.add_argument("--json", action="store_true", help='one object per sample: {"t", "lo", "hi", "verdict"}')
+    p.add_argument("--strict", action="store_true", help="stop at the first bad line (exit 2)")
+    p.set_defaults(func=cmd_monitor)
 
     p = sub.add_parser("check", help="robustness of a trace against an STL spec")
     p.add_argument("--spec", required=True, help="STL text, or @FILE to read it from a file")

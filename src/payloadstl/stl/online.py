@@ -1,0 +1,526 @@
+"""Online robustness: a streaming STL monitor with robust satisfaction intervals (RoSI).
+
+``OnlineMonitor(formula).update(t, sample)`` takes one sample at a time and returns the
+interval ``[lo, hi]`` that the robustness at the first sample can still take, over every
+way the trace may go on (more samples with any values, or the trace ending now), with the
+interval of every top-level conjunct and a verdict: *satisfied* (``lo > 0``), *violated*
+(``hi < 0``) or *open* (Deshmukh, Donzé, Ghosh, Jin, Juniwal, Seshia, "Robust online
+monitoring of signal temporal logic", FMSD 2017). :meth:`OnlineMonitor.finish` ends the
+trace: the value is then exactly the offline monitor's (:func:`payloadstl.stl.robustness`).
+
+Each subformula keeps the values that can no longer change ("final": its window lies
+inside the samples seen): a state formula's at once, ``always``/``eventually[a:b]``'s once
+the samples reach ``t + b``, computed with a monotonic wedge (Lemire's streaming min/max:
+each child value enters and leaves the wedge once, amortised O(1) per sample whatever the
+window's length); ``until[a:b]`` scans its window (O(window) per final value). The
+interval of a value not yet final combines the final values (folded in once, incrementally,
+for the values the verdict asks about) and the children's intervals over the part still
+moving: with the semantics of the offline monitor, a sample not seen yet may hold any value,
+or not come at all (then a window is cut at the trace end, as offline). For the usual
+mission (temporal operators over state formulas, e.g. the delivery spec) every update is
+O(1) per operator; a temporal operator nested inside another costs O(inner window) per
+update until the verdict is decided. Samples are kept (memory O(samples)).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+
+from payloadstl.errors import SpecError
+from payloadstl.stl.functions import FUNCTIONS
+from payloadstl.stl.parse import parse
+from payloadstl.stl.syntax import (
+    Always,
+    And,
+    BinOp,
+    Call,
+    Const,
+    Eventually,
+    Expr,
+    Formula,
+    Implies,
+    Neg,
+    Not,
+    Or,
+    Predicate,
+    Until,
+    Var,
+)
+
+INF = math.inf
+Interval = tuple[float, float]
+
+VERDICTS = ("satisfied", "violated", "open")
+
+
+@dataclass(frozen=True)
+class OnlineValue:
+    """The robustness interval after a sample (m for distance predicates), its verdict, and
+    the interval of each top-level conjunct (``(text, lo, hi)``)."""
+
+    t: float
+    lo: float
+    hi: float
+    verdict: str
+    conjuncts: tuple[tuple[str, float, float], ...]
+
+
+def verdict_of(lo: float, hi: float) -> str:
+    """satisfied when every continuation satisfies (lo > 0), violated when none does (hi < 0)."""
+    if lo > 0.0:
+        return "satisfied"
+    if hi < 0.0:
+        return "violated"
+    return "open"
+
+
+# ---------------------------------------------------------------- expressions
+
+
+def _compile_expr(e: Expr) -> Callable[[Mapping[str, float]], float]:
+    if isinstance(e, Var):
+        name = e.name
+        return lambda s: s[name]
+    if isinstance(e, Const):
+        v = float(e.value)
+        return lambda s: v
+    if isinstance(e, Neg):
+        f = _compile_expr(e.arg)
+        return lambda s: -f(s)
+    if isinstance(e, BinOp):
+        left, right = _compile_expr(e.left), _compile_expr(e.right)
+        op = e.op
+        if op == "+":
+            return lambda s: left(s) + right(s)
+        if op == "-":
+            return lambda s: left(s) - right(s)
+        if op == "*":
+            return lambda s: left(s) * right(s)
+
+        def div(s: Mapping[str, float]) -> float:
+            d = right(s)
+            return left(s) / d if d != 0.0 else math.copysign(INF, left(s)) if left(s) != 0.0 else math.nan
+
+        return div
+    if isinstance(e, Call):
+        args = [_compile_expr(a) for a in e.args]
+        fn = FUNCTIONS[e.name].evaluate
+        return lambda s: float(fn([a(s) for a in args]))
+    raise TypeError(f"not an expression: {e!r}")
+
+
+# ---------------------------------------------------------------- nodes
+
+
+class _Node:
+    """One subformula: its final values (index = sample) and its interval at any sample."""
+
+    def __init__(self, formula: Formula, children: Sequence[_Node]) -> None:
+        self.formula = formula
+        self.children = tuple(children)
+        self.finals: list[float] = []
+
+    def advance(self, m: _Monitor, ended: bool) -> None:
+        """Append every value that has become final (children advanced first)."""
+        raise NotImplementedError
+
+    def interval(self, m: _Monitor, i: int) -> Interval:
+        """[lo, hi] of this subformula's value at sample i given the samples seen."""
+        if i < len(self.finals):
+            v = self.finals[i]
+            return v, v
+        key = (id(self), i)
+        got = m.memo.get(key)
+        if got is None:
+            got = self._open(m, i)
+            m.memo[key] = got
+        return got
+
+    def _open(self, m: _Monitor, i: int) -> Interval:
+        raise NotImplementedError
+
+
+class _Predicate(_Node):
+    def __init__(self, formula: Predicate) -> None:
+        super().__init__(formula, ())
+        lhs, rhs = _compile_expr(formula.lhs), _compile_expr(formula.rhs)
+        op = formula.op
+        if op in ("<=", "<"):
+            self.value = lambda s: rhs(s) - lhs(s)
+        elif op in (">=", ">"):
+            self.value = lambda s: lhs(s) - rhs(s)
+        elif op == "==":
+            self.value = lambda s: -abs(lhs(s) - rhs(s))
+        else:
+            self.value = lambda s: abs(lhs(s) - rhs(s))
+
+    def advance(self, m: _Monitor, ended: bool) -> None:
+        while len(self.finals) < len(m.t):
+            i = len(self.finals)
+            v = self.value(m.samples[i])
+            if not math.isfinite(v):
+                where = f"at t = {m.t[i]:g} (sample {i})"
+                raise SpecError(f"predicate '{self.formula}' is undefined ({v}) {where}")
+            self.finals.append(v)
+
+    def _open(self, m: _Monitor, i: int) -> Interval:
+        return (-INF, INF)  # a sample not seen yet
+
+
+class _Boolean(_Node):
+    def __init__(self, formula: Formula, children: Sequence[_Node]) -> None:
+        super().__init__(formula, children)
+        if isinstance(formula, Not):
+            self.kind = "not"
+        elif isinstance(formula, And):
+            self.kind = "and"
+        elif isinstance(formula, Or):
+            self.kind = "or"
+        else:
+            self.kind = "implies"
+
+    def _value(self, vals: Sequence[float]) -> float:
+        if self.kind == "not":
+            return -vals[0]
+        if self.kind == "and":
+            return min(vals)
+        if self.kind == "or":
+            return max(vals)
+        return max(-vals[0], vals[1])
+
+    def advance(self, m: _Monitor, ended: bool) -> None:
+        upto = min(len(c.finals) for c in self.children)
+        while len(self.finals) < upto:
+            i = len(self.finals)
+            self.finals.append(self._value([c.finals[i] for c in self.children]))
+
+    def _open(self, m: _Monitor, i: int) -> Interval:
+        ivs = [c.interval(m, i) for c in self.children]
+        if self.kind == "not":
+            lo, hi = ivs[0]
+            return -hi, -lo
+        if self.kind == "and":
+            return min(x[0] for x in ivs), min(x[1] for x in ivs)
+        if self.kind == "or":
+            return max(x[0] for x in ivs), max(x[1] for x in ivs)
+        (alo, ahi), (blo, bhi) = ivs
+        return max(-ahi, blo), max(-alo, bhi)
+
+
+class _Window(_Node):
+    """always (min) or eventually (max) over [t + a, t + b]."""
+
+    def __init__(self, formula: Always | Eventually, child: _Node) -> None:
+        super().__init__(formula, (child,))
+        self.a, self.b = float(formula.a), float(formula.b)
+        self.is_min = isinstance(formula, Always)
+        self.identity = INF if self.is_min else -INF
+        self.wedge: deque[int] = deque()  # child indices, values monotone (min: increasing)
+        self.next = 0  # next child index to enter the wedge
+        # incremental aggregates of the final child values for queried samples: i -> (upto, agg)
+        self.folds: dict[int, tuple[int, float]] = {}
+
+    def _better(self, x: float, y: float) -> bool:
+        return x <= y if self.is_min else x >= y
+
+    def advance(self, m: _Monitor, ended: bool) -> None:
+        child = self.children[0]
+        n = len(m.t)
+        while len(self.finals) < n:
+            i = len(self.finals)
+            start, end = m.t[i] + self.a - m.tol, m.t[i] + self.b + m.tol
+            if not ended and m.t[-1] < end - 2 * m.tol:
+                return  # samples inside the window may still come
+            # every known sample with t <= end must be final in the child
+            last = m.last_at_or_before(end)
+            if last >= len(child.finals):
+                return
+            vals = child.finals
+            while self.next <= last:
+                j = self.next
+                while self.wedge and self._better(vals[j], vals[self.wedge[-1]]):
+                    self.wedge.pop()
+                self.wedge.append(j)
+                self.next += 1
+            while self.wedge and m.t[self.wedge[0]] < start:
+                self.wedge.popleft()
+            self.finals.append(vals[self.wedge[0]] if self.wedge else self.identity)
+            self.folds.pop(i, None)
+
+    def _open(self, m: _Monitor, i: int) -> Interval:
+        if i >= len(m.t):
+            return (-INF, INF)  # a sample not seen yet
+        child = self.children[0]
+        start, end = m.t[i] + self.a - m.tol, m.t[i] + self.b + m.tol
+        first = m.first_at_or_after(start)
+        last = m.last_at_or_before(end)
+        open_end = m.t[-1] < end - 2 * m.tol  # samples inside the window may still come
+        # final child values in [first, min(last, nf - 1)]: folded once, extended as they come
+        nf = len(child.finals)
+        upto, agg = self.folds.get(i, (first, self.identity))
+        upto = max(upto, first)  # no sample before the window's start is folded in
+        stop = min(last, nf - 1)
+        vals = child.finals
+        op = min if self.is_min else max
+        for j in range(upto, stop + 1):
+            agg = op(agg, vals[j])
+        self.folds[i] = (max(upto, stop + 1), agg)
+        lo = hi = agg
+        for j in range(max(first, nf), last + 1):  # the part of the window still moving
+            clo, chi = child.interval(m, j)
+            lo, hi = op(lo, clo), op(hi, chi)
+        if open_end:  # more samples may come into the window: any value, or none
+            if self.is_min:
+                lo = -INF
+            else:
+                hi = INF
+        return lo, hi
+
+
+class _Until(_Node):
+    """phi until[a:b] psi: max over t' in the window of min(psi(t'), min phi over [t, t'))."""
+
+    def __init__(self, formula: Until, left: _Node, right: _Node) -> None:
+        super().__init__(formula, (left, right))
+        self.a, self.b = float(formula.a), float(formula.b)
+
+    def advance(self, m: _Monitor, ended: bool) -> None:
+        phi, psi = self.children
+        n = len(m.t)
+        while len(self.finals) < n:
+            i = len(self.finals)
+            end = m.t[i] + self.b + m.tol
+            if not ended and m.t[-1] < end - 2 * m.tol:
+                return
+            last = m.last_at_or_before(end)
+            if last >= len(psi.finals) or last >= len(phi.finals):
+                return
+            first = m.first_at_or_after(m.t[i] + self.a - m.tol)
+            running, best = INF, -INF
+            for k in range(i, last + 1):
+                if k >= first:
+                    best = max(best, min(psi.finals[k], running))
+                running = min(running, phi.finals[k])
+            self.finals.append(best)
+
+    def _open(self, m: _Monitor, i: int) -> Interval:
+        if i >= len(m.t):
+            return (-INF, INF)
+        phi, psi = self.children
+        end = m.t[i] + self.b + m.tol
+        first = m.first_at_or_after(m.t[i] + self.a - m.tol)
+        last = m.last_at_or_before(end)
+        open_end = m.t[-1] < end - 2 * m.tol
+        run_lo = run_hi = INF
+        best_lo = best_hi = -INF
+        for k in range(i, last + 1):
+            plo, phi_hi = phi.interval(m, k)
+            if k >= first:
+                slo, shi = psi.interval(m, k)
+                best_lo = max(best_lo, min(slo, run_lo))
+                best_hi = max(best_hi, min(shi, run_hi))
+            run_lo, run_hi = min(run_lo, plo), min(run_hi, phi_hi)
+        if open_end:  # a later t' with psi = +inf needs phi up to it: at most min phi so far
+            best_hi = max(best_hi, run_hi)
+        return best_lo, best_hi
+
+
+def _build(f: Formula) -> _Node:
+    if isinstance(f, Predicate):
+        return _Predicate(f)
+    if isinstance(f, Not | And | Or | Implies):
+        return _Boolean(f, [_build(c) for c in f.children()])
+    if isinstance(f, Always | Eventually):
+        return _Window(f, _build(f.arg))
+    if isinstance(f, Until):
+        return _Until(f, _build(f.left), _build(f.right))
+    raise TypeError(f"not an STL formula: {f!r}")
+
+
+class _Monitor:
+    """The samples seen and the per-update memo (shared by the nodes)."""
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.samples: list[dict[str, float]] = []
+        self.memo: dict[tuple[int, int], Interval] = {}
+        self.tol = 1e-9
+
+    def last_at_or_before(self, time: float) -> int:
+        """Index of the last sample with t <= time (-1 if none)."""
+        return bisect.bisect_right(self.t, time) - 1
+
+    def first_at_or_after(self, time: float) -> int:
+        """Index of the first sample with t >= time (len(t) if none)."""
+        return bisect.bisect_left(self.t, time)
+
+
+class OnlineMonitor:
+    """A streaming monitor of one formula (see module docstring).
+
+    Parameters
+    ----------
+    formula : Formula or str
+        The specification (the project's STL text or a parsed formula).
+    signals : sequence of str, optional
+        The signal names every sample must carry (default: the formula's variables).
+    """
+
+    def __init__(self, formula: Formula | str, signals: Sequence[str] | None = None) -> None:
+        self.formula = parse(formula) if isinstance(formula, str) else formula
+        tops = self.formula.args if isinstance(self.formula, And) else (self.formula,)
+        self._root = _build(self.formula)
+        # the top-level conjuncts are the root's children when the root is a conjunction
+        self._tops = self._root.children if isinstance(self.formula, And) else (self._root,)
+        self._top_text = tuple(str(c) for c in tops)
+        self._nodes = self._postorder(self._root)
+        self._m = _Monitor()
+        names: set[str] = set()
+        for node in self._nodes:
+            if isinstance(node.formula, Predicate):
+                names |= _variables(node.formula)
+        self.signals = tuple(signals) if signals is not None else tuple(sorted(names))
+        missing = sorted(names - set(self.signals))
+        if missing:
+            have = ", ".join(self.signals) or "none"
+            raise SpecError(f"the spec uses signal(s) {', '.join(missing)}, the samples have {have}")
+        self._ended = False
+
+    @staticmethod
+    def _postorder(node: _Node) -> list[_Node]:
+        out: list[_Node] = []
+
+        def walk(n: _Node) -> None:
+            for c in n.children:
+                walk(c)
+            out.append(n)
+
+        walk(node)
+        return out
+
+    @property
+    def samples(self) -> int:
+        return len(self._m.t)
+
+    def update(self, t: float, sample: Mapping[str, float]) -> OnlineValue:
+        """Take the sample at time ``t`` (s, increasing) and return the interval at the first sample.
+
+        Raises
+        ------
+        SpecError
+            For a time not after the previous one, a missing or non-finite signal.
+        """
+        if self._ended:
+            raise SpecError("the trace has ended (finish() was called): no more samples")
+        m = self._m
+        t = float(t)
+        if not math.isfinite(t) or (m.t and t <= m.t[-1]):
+            prev = f" after t = {m.t[-1]:g}" if m.t else ""
+            raise SpecError(f"sample time {t!r} must be finite and increasing{prev}")
+        values: dict[str, float] = {}
+        for name in self.signals:
+            if name not in sample:
+                raise SpecError(f"sample at t = {t:g} has no signal {name!r}")
+            v = float(sample[name])
+            if not math.isfinite(v):
+                raise SpecError(f"signal {name!r} is not finite ({v}) at t = {t:g}")
+            values[name] = v
+        m.t.append(t)
+        m.samples.append(values)
+        scale = max(1.0, abs(t), abs(m.t[0]))
+        m.tol = 1e-9 * scale
+        return self._value(ended=False)
+
+    def finish(self) -> OnlineValue:
+        """End the trace: the value is the offline monitor's on the samples seen."""
+        if not self._m.t:
+            raise SpecError("no samples: nothing to monitor")
+        self._ended = True
+        return self._value(ended=True)
+
+    def _value(self, ended: bool) -> OnlineValue:
+        m = self._m
+        m.memo.clear()
+        for node in self._nodes:
+            node.advance(m, ended)
+        lo, hi = self._root.interval(m, 0)
+        tops = zip(self._top_text, self._tops, strict=True)
+        conj = tuple((text, *node.interval(m, 0)) for text, node in tops)
+        return OnlineValue(m.t[-1], lo, hi, verdict_of(lo, hi), conj)
+
+
+def _variables(f: Predicate) -> set[str]:
+    out: set[str] = set()
+
+    def walk(e: Expr) -> None:
+        if isinstance(e, Var):
+            out.add(e.name)
+        for c in e.children():
+            walk(c)
+
+    walk(f.lhs)
+    walk(f.rhs)
+    return out
+
+
+@dataclass(frozen=True)
+class StreamLine:
+    """One input line of :func:`monitor_csv`: its value, or why it was skipped (``error``)."""
+
+    line: int
+    value: OnlineValue | None = None
+    error: str = ""
+    end: bool = False  # the value at the end of the input (the trace ended: exact)
+
+
+def monitor_csv(formula: Formula | str, lines: Iterable[str]) -> Iterator[StreamLine]:
+    """Monitor CSV text line by line: the header (``t`` and the signal names), then samples.
+
+    Yields one :class:`StreamLine` per data line: the interval after it, or the reason it
+    was skipped (not numbers, a time not after the last, a missing signal), and a last one
+    for the end of the input (``finish``: the offline value) when any sample was taken.
+
+    Raises
+    ------
+    SpecError
+        For a header without ``t`` or without a signal the spec uses.
+    """
+    it = iter(lines)
+    header_line = next(it, None)
+    if header_line is None:
+        raise SpecError("no input: the first line must be the CSV header (t and the signal names)")
+    header = [h.strip() for h in header_line.strip().split(",")]
+    if "t" not in header:
+        raise SpecError(f"line 1: the CSV header must have a column t, got {', '.join(header)}")
+    names = [h for h in header if h != "t"]
+    mon = OnlineMonitor(formula, names)
+    k_t = header.index("t")
+    number = 1
+    for number, raw in enumerate(it, start=2):
+        text = raw.strip()
+        if not text:
+            continue
+        cells = [c.strip() for c in text.split(",")]
+        if len(cells) != len(header):
+            why = f"{len(cells)} values, the header has {len(header)}"
+            yield StreamLine(number, error=f"line {number}: {why}")
+            continue
+        try:
+            vals = [float(c) for c in cells]
+        except ValueError:
+            yield StreamLine(number, error=f"line {number}: not numbers: {text[:60]!r}")
+            continue
+        sample = {h: v for h, v in zip(header, vals, strict=True) if h != "t"}
+        try:
+            yield StreamLine(number, mon.update(vals[k_t], sample))
+        except SpecError as exc:
+            yield StreamLine(number, error=f"line {number}: {exc}")
+    if mon.samples:
+        yield StreamLine(number + 1, mon.finish(), end=True)
+
+
+__all__ = ["VERDICTS", "OnlineMonitor", "OnlineValue", "StreamLine", "monitor_csv", "verdict_of"]

@@ -1,0 +1,124 @@
+"""The streaming monitor: its interval holds the final robustness at every prefix, and equals
+the offline monitor when the trace ends."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from payloadstl.errors import SpecError
+from payloadstl.stl import parse, robustness
+from payloadstl.stl.online import OnlineMonitor, verdict_of
+from payloadstl.stl.syntax import And
+
+from stl_reference import formulas, nonuniform_traces, uniform_traces
+
+
+def _fly(phi, trace):
+    mon = OnlineMonitor(phi, ["x", "y"])
+    values = [
+        mon.update(float(t), {"x": x, "y": y})
+        for t, x, y in zip(trace["t"], trace["x"], trace["y"], strict=True)
+    ]
+    return values, mon.finish()
+
+
+def _same(a: float, b: float) -> bool:
+    return a == b or (math.isinf(a) and a == b) or abs(a - b) <= 1e-12 * max(1.0, abs(b))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(formulas(step=1.0), st.one_of(uniform_traces(1.0), nonuniform_traces()))
+def test_interval_contains_the_final_value_and_closes_on_it(phi, trace):
+    try:
+        offline = robustness(phi, trace)
+    except SpecError:  # an expression undefined on the trace: the online monitor says so too
+        with pytest.raises(SpecError):
+            _fly(phi, trace)
+        return
+    values, final = _fly(phi, trace)
+    for v in values:
+        assert v.lo <= offline <= v.hi or (math.isinf(offline) and offline in (v.lo, v.hi))
+        assert v.lo <= v.hi
+    assert final.lo == final.hi and _same(final.lo, offline)
+    # the intervals only narrow as samples come
+    for prev, nxt in itertools.pairwise(values):
+        assert nxt.lo >= prev.lo - 1e-12 and nxt.hi <= prev.hi + 1e-12
+
+
+@settings(max_examples=100, deadline=None)
+@given(uniform_traces(0.5, max_len=30, min_len=2))
+def test_conjuncts_and_verdicts(trace):
+    phi = parse("eventually[0:3](x >= 1) and always[0:4](y <= 5) and always[1:2](x > -8)")
+    values, final = _fly(phi, trace)
+    assert isinstance(phi, And)
+    for v in values:
+        assert [c[0] for c in v.conjuncts] == [str(c) for c in phi.args]
+        assert v.lo == min(c[1] for c in v.conjuncts) and v.hi == min(c[2] for c in v.conjuncts)
+        assert v.verdict == verdict_of(v.lo, v.hi)
+    # decided as soon as the semantics allow: a bounded spec is exact once its horizon is seen
+    for v in values:
+        if v.t >= 4.0:
+            assert v.lo == v.hi
+    assert final.verdict == ("satisfied" if final.lo > 0 else "violated" if final.lo < 0 else "open")
+
+
+def test_a_window_is_decided_early_when_it_can_be():
+    mon = OnlineMonitor("eventually[0:10](x >= 1)")
+    assert mon.update(0.0, {"x": 0.0}).verdict == "open"
+    v = mon.update(0.1, {"x": 3.0})
+    assert v.verdict == "satisfied" and v.lo == 2.0 and v.hi == math.inf  # more may come, and be higher
+    mon = OnlineMonitor("always[0:10](x <= 1)")
+    mon.update(0.0, {"x": 0.0})
+    v = mon.update(0.1, {"x": 4.0})
+    assert v.verdict == "violated" and v.hi == -3.0 and v.lo == -math.inf
+
+
+def test_bad_samples_are_refused():
+    mon = OnlineMonitor("always[0:1](x <= 1)")
+    mon.update(0.0, {"x": 0.0})
+    for t, s, what in [(0.0, {"x": 1.0}, "increasing"), (0.1, {}, "no signal 'x'"),
+                       (0.1, {"x": math.nan}, "not finite")]:  # fmt: skip
+        with pytest.raises(SpecError, match=what):
+            mon.update(t, s)
+    mon.finish()
+    with pytest.raises(SpecError, match="ended"):
+        mon.update(1.0, {"x": 0.0})
+
+
+def test_flight_length_trace_is_exact_at_the_end():
+    rng = np.random.default_rng(1)
+    n = 2000
+    t = np.arange(n) * 0.02
+    trace = {"t": t, "x": np.cumsum(rng.normal(size=n)) * 0.05, "y": rng.normal(size=n)}
+    phi = parse("eventually[5:15](x <= 0.5) and always[15:25](abs(x) <= 3) and always[0:40](y <= 4)")
+    _, final = _fly(phi, trace)
+    assert final.lo == robustness(phi, trace)
+
+
+def test_the_monitor_command_reads_a_pipe(monkeypatch, capsys):
+    import io
+    import json
+
+    from payloadstl.cli import main
+
+    text = "t,x\n0,0\n0.1,3\nbad,line\n0.2,0.5\n"
+    monkeypatch.setattr("sys.stdin", io.StringIO(text))
+    assert main(["monitor", "--spec", "eventually[0:0.2](x >= 1)", "--json"]) == 0
+    out, err = capsys.readouterr()
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert [r["verdict"] for r in rows] == ["open", "satisfied", "satisfied", "satisfied"]
+    assert rows[0] == {"t": 0.0, "lo": -1.0, "hi": "inf", "verdict": "open"}
+    assert rows[-1]["end"] is True and rows[-1]["lo"] == rows[-1]["hi"] == 2.0
+    assert "line 4: not numbers" in err
+    monkeypatch.setattr("sys.stdin", io.StringIO(text))
+    assert main(["monitor", "--spec", "eventually[0:0.2](x >= 1)", "--strict"]) == 2
+    assert "line 4" in capsys.readouterr().err
+    monkeypatch.setattr("sys.stdin", io.StringIO("x,y\n1,2\n"))
+    assert main(["monitor", "--spec", "always[0:1](x <= 1)"]) == 2
+    assert "column t" in capsys.readouterr().err
