@@ -51,10 +51,19 @@ def test_every_readme_command_runs_as_written(tmp_path, capsys, monkeypatch):
     (tmp_path / "src").symlink_to(ROOT / "src")  # the README's relative paths (examples)
     monkeypatch.chdir(tmp_path)
     ran = 0
+    import io
+
     for line in readme_commands():
-        argv = _short(shlex.split(line))
+        words = shlex.split(line)
+        stdin = None
+        if "<" in words:  # `< FILE`: the file on standard input
+            k = words.index("<")
+            words, stdin = words[:k] + words[k + 2 :], words[k + 1]
+        argv = _short(words)
         if argv is None:
             continue
+        if stdin is not None:
+            monkeypatch.setattr("sys.stdin", io.StringIO(Path(stdin).read_text()))
         code = main(argv)
         err = capsys.readouterr().err
         assert code in (0, 3), f"{line}: exit {code}: {err[-400:]}"

@@ -122,3 +122,25 @@ def test_the_monitor_command_reads_a_pipe(monkeypatch, capsys):
     monkeypatch.setattr("sys.stdin", io.StringIO("x,y\n1,2\n"))
     assert main(["monitor", "--spec", "always[0:1](x <= 1)"]) == 2
     assert "column t" in capsys.readouterr().err
+
+
+def test_a_run_folder_shows_the_interval_closing(tmp_path):
+    import csv
+    import json
+
+    from payloadstl.cli import main
+
+    out = tmp_path / "r"
+    assert main(["run", "toy-full", "--backend", "ideal", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    rho = float(summary["robustness"])
+    with (out / "monitor.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == summary["control_steps"]
+    for r in rows:  # every prefix's interval holds the flown robustness
+        assert float(r["rho_lo"]) <= rho + 1e-9 and rho <= float(r["rho_hi"]) + 1e-9
+    assert summary["online_verdict"] == ("satisfied" if summary["satisfied"] else "violated")
+    assert summary["decided_at"] is not None and 0 <= summary["decided_at"] <= float(rows[-1]["t"])
+    assert (out / "monitor.png").stat().st_size > 0 and 'src="monitor.png"' in (
+        out / "report.html"
+    ).read_text()

@@ -8,6 +8,7 @@ import os
 import re
 import shutil
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -32,6 +33,8 @@ RUN_FILES = frozenset(
         "barrier.png",
         "path3d.png",
         "view3d.html",
+        "monitor.csv",
+        "monitor.png",
         "video.mp4",
     }
 )
@@ -118,12 +121,15 @@ def write_run(
         # provenance: the scenario as flown (overrides applied), loadable with `payloadstl run`
         (tmp / "scenario.toml").write_text(dump_scenario(flight.scenario), encoding="utf-8")
         summary = summarise(flight)
+        online = write_monitor(tmp, flight.trace, summary.spec)
+        summary = replace(summary, decided_at=online.decided_at, online_verdict=online.verdict)
         (tmp / "summary.json").write_text(json.dumps(summary.to_json(), indent=2) + "\n", encoding="utf-8")
         if figures:
-            from payloadstl.report.plots import plot_run
+            from payloadstl.report.plots import plot_monitor, plot_run
             from payloadstl.report.view3d import write_view3d
 
             plot_run(tmp, flight.trace, summary)
+            plot_monitor(tmp, online, summary)
             write_view3d(tmp, flight.trace, summary)
         if video is not None and Path(video).is_file():
             os.replace(video, tmp / "video.mp4")
@@ -177,12 +183,31 @@ def rebuild_report(run_dir: str | Path, figures: bool = True) -> Path:
     run_dir = Path(run_dir)
     trace, summary = load_run(run_dir)
     if figures:
-        from payloadstl.report.plots import plot_run
+        from payloadstl.report.plots import plot_monitor, plot_run
         from payloadstl.report.view3d import write_view3d
 
         plot_run(run_dir, trace, summary)
+        plot_monitor(run_dir, write_monitor(run_dir, trace, summary.spec), summary)
         write_view3d(run_dir, trace, summary)
     return write_report(run_dir, summary)
+
+
+def write_monitor(run_dir: Path, trace: Any, spec: str) -> Any:
+    """The online monitor replayed over the flown trace (``monitor.csv``: t, rho_lo, rho_hi and
+    each top-level conjunct's interval, infinities as inf/-inf); returns its MonitorTrace."""
+    from payloadstl.stl.online import monitor_trace
+
+    mt = monitor_trace(spec, trace)
+    names = ["t", "rho_lo", "rho_hi"]
+    cols = [mt.t, mt.lo, mt.hi]
+    for k, (_, lo, hi) in enumerate(mt.conjuncts, start=1):
+        names += [f"c{k}_lo", f"c{k}_hi"]
+        cols += [lo, hi]
+    rows = np.column_stack(cols).tolist()
+    with (run_dir / "monitor.csv").open("w", encoding="utf-8", newline="") as handle:
+        handle.write(",".join(names) + "\n")
+        handle.writelines(",".join(map(repr, row)) + "\n" for row in rows)
+    return mt
 
 
 def _fmt(v: Any) -> str:
@@ -230,6 +255,10 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
         ("backend", summary.backend),
         ("completed", f"{summary.completed} ({summary.message})"),
         ("min b [m]", "none active" if summary.min_b is None else summary.min_b),
+        (
+            "verdict certain at (online monitor) [s]",
+            "only at the end" if summary.decided_at is None else summary.decided_at,
+        ),
         ("infeasible steps (slack used)", f"{summary.infeasible_steps} of {summary.control_steps}"),
         ("recovery steps (b < 0 for 0.5 s: back into the safe set)", summary.recovery_steps),
         ("thrust-limited steps (acceleration QP: v scaled down)", summary.thrust_limited_steps),
@@ -266,7 +295,7 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
     term_rows = "".join(_term_row(t) for t in summary.barrier_terms)
     figs = "".join(
         f'<figure><img src="{name}" alt="{name}"><figcaption>{name}</figcaption></figure>'
-        for name in ("trajectory.png", "barrier.png", "path3d.png")
+        for name in ("trajectory.png", "barrier.png", "monitor.png", "path3d.png")
         if (run_dir / name).exists()
     )
     video = '<video src="video.mp4" controls width="640"></video>' if (run_dir / "video.mp4").exists() else ""

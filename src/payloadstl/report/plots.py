@@ -240,3 +240,36 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
     fig.savefig(run_dir / "path3d.png")
     plt.close(fig)
     return "path3d.png"
+
+
+def plot_monitor(run_dir: Path, online: Any, summary: RunSummary) -> str:
+    """monitor.png: the robustness interval [lo, hi] after each sample (the online monitor), the
+    moment it decided, and its final value; infinite bounds drawn at the edge of the plot."""
+    plt = _pyplot()
+    t, lo, hi = np.asarray(online.t), np.asarray(online.lo), np.asarray(online.hi)
+    finite = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]])
+    span = (float(finite.min()), float(finite.max())) if finite.size else (-1.0, 1.0)
+    pad = 0.15 * (span[1] - span[0]) + 0.2
+    bottom, top = span[0] - pad, span[1] + pad
+    fig, ax = plt.subplots(figsize=(7, 3.4), dpi=110)
+    ax.fill_between(t, np.clip(lo, bottom, top), np.clip(hi, bottom, top), color="tab:blue", alpha=0.25, lw=0,
+                    label="robustness interval [lo, hi]")  # fmt: skip
+    ax.plot(t, np.clip(lo, bottom, top), color="tab:blue", lw=0.8)
+    ax.plot(t, np.clip(hi, bottom, top), color="tab:blue", lw=0.8)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.axhline(summary.robustness, color="tab:green" if summary.satisfied else "tab:red", lw=0.9, ls="--",
+               label=f"final robustness {summary.robustness:+.3f} m")  # fmt: skip
+    if online.decided_at is not None:
+        ax.axvline(online.decided_at, color="tab:purple", lw=1.0, ls=":",
+                   label=f"{online.verdict} certain at t = {online.decided_at:g} s")  # fmt: skip
+    ax.set_ylim(bottom, top)
+    ax.set_xlim(t[0], t[-1])
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("robustness [m]")
+    ax.set_title("online monitor: what the robustness can still be (inf drawn at the edge)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(run_dir / "monitor.png")
+    plt.close(fig)
+    return "monitor.png"

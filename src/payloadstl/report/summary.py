@@ -95,6 +95,10 @@ class RunSummary:
     disturbances: dict[str, str] = field(default_factory=dict)
     #: timed disturbance events (a rotor fault, a GPS outage): [{"t": s, "what": text}]
     events: tuple[dict[str, Any], ...] = ()
+    #: the online monitor on the flown trace: when the verdict became certain (s; None: only
+    #: the trace's end decided it) and its verdict at the end (satisfied / violated / open)
+    decided_at: float | None = None
+    online_verdict: str = ""
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of summary.json (an infinite robustness is null)."""

@@ -29,6 +29,7 @@ import math
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from payloadstl.errors import SpecError
 from payloadstl.stl.functions import FUNCTIONS
@@ -468,6 +469,49 @@ def _variables(f: Predicate) -> set[str]:
 
 
 @dataclass(frozen=True)
+class MonitorTrace:
+    """The online monitor replayed over a whole trace: one interval per sample.
+
+    ``lo``, ``hi`` (samples,) the root's interval after each sample; ``conjuncts`` the text
+    and (lo, hi) arrays of each top-level conjunct; ``decided_at`` the first time (s) the
+    verdict was certain (None if only the trace's end decided it), ``verdict`` the final one.
+    """
+
+    t: Any
+    lo: Any
+    hi: Any
+    conjuncts: tuple[tuple[str, Any, Any], ...]
+    decided_at: float | None
+    verdict: str
+    robustness: float
+
+
+def monitor_trace(formula: Formula | str, trace: Mapping[str, Any]) -> MonitorTrace:
+    """Replay ``trace`` (columns ``t`` and the spec's signals) through :class:`OnlineMonitor`."""
+    import numpy as np
+
+    mon = OnlineMonitor(formula)
+    t = np.asarray(trace["t"], dtype=float)
+    cols = [np.asarray(trace[name], dtype=float) for name in mon.signals]
+    n = t.size
+    lo, hi = np.empty(n), np.empty(n)
+    k_conj = len(mon._top_text)
+    clo, chi = np.empty((k_conj, n)), np.empty((k_conj, n))
+    decided = None
+    rows = [c.tolist() for c in cols]
+    for k in range(n):
+        v = mon.update(float(t[k]), {name: rows[j][k] for j, name in enumerate(mon.signals)})
+        lo[k], hi[k] = v.lo, v.hi
+        for j, (_, a, b) in enumerate(v.conjuncts):
+            clo[j, k], chi[j, k] = a, b
+        if decided is None and v.verdict != "open":
+            decided = float(t[k])
+    end = mon.finish()
+    conj = tuple((text, clo[j], chi[j]) for j, text in enumerate(mon._top_text))
+    return MonitorTrace(t, lo, hi, conj, decided, end.verdict, end.lo)
+
+
+@dataclass(frozen=True)
 class StreamLine:
     """One input line of :func:`monitor_csv`: its value, or why it was skipped (``error``)."""
 
@@ -523,4 +567,13 @@ def monitor_csv(formula: Formula | str, lines: Iterable[str]) -> Iterator[Stream
         yield StreamLine(number + 1, mon.finish(), end=True)
 
 
-__all__ = ["VERDICTS", "OnlineMonitor", "OnlineValue", "StreamLine", "monitor_csv", "verdict_of"]
+__all__ = [
+    "VERDICTS",
+    "MonitorTrace",
+    "OnlineMonitor",
+    "OnlineValue",
+    "StreamLine",
+    "monitor_csv",
+    "monitor_trace",
+    "verdict_of",
+]
