@@ -360,8 +360,14 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()
 
 
 def _check_waypoints(fragment: Fragment, where: str) -> None:
-    """Waypoint balls must lie inside the safe box(es) of the spec, if it has any."""
+    """Waypoint balls must lie inside the safe box(es) of the spec, if it has any, and reach
+    above the ground (z = 0): a stop wholly under it would fly the payload into the ground."""
     for ball in fragment.waypoints():
+        if ball.center[2] + ball.radius <= 0.0:
+            raise ScenarioError(
+                f"{where}: waypoint {ball.text} lies wholly below the ground (z = 0): its top is at "
+                f"z = {ball.center[2] + ball.radius:g} m; the payload cannot get there"
+            )
         for h in fragment.safe_halfspaces():
             if h.offset - sum(n * c for n, c in zip(h.normal, ball.center, strict=True)) < 0:
                 raise ScenarioError(f"{where}: waypoint {ball.text} lies outside the safe region {h.text}")

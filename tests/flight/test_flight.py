@@ -128,6 +128,15 @@ def test_waypoint_outside_safe_box(tmp_path):
         load_scenario(_write(tmp_path, text))
 
 
+def test_waypoint_under_the_ground_is_refused(tmp_path):
+    spec = "eventually[0:10](dist(x, y, z, 3, 0, -2) <= 0.5)"
+    text = f'duration = 10.0\n[spec]\ntext = "{spec}"\n'
+    with pytest.raises(ScenarioError, match=r"wholly below the ground \(z = 0\)"):
+        load_scenario(_write(tmp_path, text))
+    # a stop reaching above the ground (a landing) is allowed
+    load_scenario(_write(tmp_path, text.replace("-2) <= 0.5", "0.2) <= 0.5")))
+
+
 def test_overrides():
     sc = load_scenario("delivery", ["controller.k1=3", "controller.nominal=damped", 'backend.name="ideal"'])
     assert sc.controller.k1 == 3.0 and sc.controller.nominal == "damped" and sc.backend.name == "ideal"
