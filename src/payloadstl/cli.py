@@ -326,6 +326,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         vary=tuple(Distribution.parse(v) for v in (args.vary or defaults.vary)),
         sets=tuple(args.set or []),
         backend=args.backend,
+        stop_decided=args.stop_decided,
     )
     with _Signals(), _CampaignBar(f"campaign {args.scenario}", sys.stderr.isatty()) as bar:
         result = run_campaign(
@@ -519,6 +520,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="run folders of the K lowest satisfied runs (OUT/worst)",
     )
     p.add_argument("--no-figures", action="store_true", help="skip the campaign figures and report.html")
+    p.add_argument(
+        "--stop-decided",
+        action="store_true",
+        help="stop each run once its verdict is certain (online monitor): the same verdicts, less flight",
+    )
     p.add_argument(
         "--out", required=True, help="campaign folder (results.csv, summary.json); rerun to continue"
     )

@@ -33,6 +33,7 @@ from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
 from payloadstl.sim.options import AirOptions, SceneObject
 from payloadstl.stl import Trace
+from payloadstl.stl.online import OnlineMonitor, OnlineValue
 
 #: Columns of trace.csv before the per-UAV ones. ``b_active`` is 1 when a barrier term is
 #: active; when it is 0 there is no constraint and ``b``, ``psi1`` are written as 0.
@@ -62,6 +63,7 @@ class FlightStatus(enum.Enum):
     DIVERGED = "diverged"  #: stopped: the state left the mission region or is not finite
     STOPPED = "stopped"  #: stopped by the user (Ctrl-C, SIGTERM)
     ERROR = "error"  #: stopped by a simulator error
+    DECIDED = "decided"  #: stopped once the verdict was certain (``stop_decided``)
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,6 +100,8 @@ class Flight:
     accel_limit: float
     compiled: CompiledBarrier
     hocbf: HOCBFOptions
+    #: with ``stop_decided``: the online monitor's value when the flight stopped (or ended)
+    online: OnlineValue | None = None
 
     @property
     def completed(self) -> bool:
@@ -394,8 +398,18 @@ def check_disturbances(sc: Scenario, backend: Backend) -> None:
         )
 
 
-def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | None = None) -> Flight:
+def fly(
+    sc: Scenario,
+    backend: Backend | None = None,
+    *,
+    progress: Progress | None = None,
+    stop_decided: bool = False,
+) -> Flight:
     """Fly the scenario; ``progress(t, duration)`` is called about once per simulated second.
+
+    With ``stop_decided`` the online monitor (:mod:`payloadstl.stl.online`) judges every
+    control step and the flight stops, status ``decided``, as soon as the verdict is certain
+    (its interval, not a value, is then the record: ``Flight.online``).
 
     Raises :class:`ScenarioError` before flying when the scenario switches on a disturbance
     the backend does not model (see :func:`check_disturbances`).
@@ -448,6 +462,8 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
     t_wall = time.perf_counter()
     next_report = 0.0
     t = 0.0
+    monitor, read = _live_monitor(sc, params.n_uavs) if stop_decided else (None, None)
+    online = None
     try:
         for k in range(n_steps):
             t = k * dt
@@ -484,6 +500,13 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
             thrusts.append(obs.rotor_thrusts.sum(axis=1))
             if est_row:
                 est_rows.append(est_row)
+            if monitor is not None and read is not None and why is None:
+                online = monitor.update(t, read(rows[-1], thrusts[-1], est_row))
+                if online.verdict != "open":
+                    status = FlightStatus.DECIDED
+                    reason = (f"decided at t = {t:.2f} s: {online.verdict}, robustness in "
+                              f"[{online.lo:.4g}, {online.hi:.4g}]")  # fmt: skip
+                    break
             if why is not None:
                 status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}"
                 break
@@ -524,4 +547,31 @@ def fly(sc: Scenario, backend: Backend | None = None, *, progress: Progress | No
             columns[name] = est_arr[:, i]
     if progress is not None:
         progress(float(columns["t"][-1]), sc.duration)
-    return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled, hocbf)
+    if monitor is not None and status is FlightStatus.COMPLETED:
+        online = monitor.finish()  # the whole duration: the offline value
+    return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled, hocbf, online)
+
+
+def _live_monitor(sc: Scenario, n_uavs: int) -> tuple[OnlineMonitor, Callable[..., dict[str, float]]]:
+    """The online monitor of the scenario's spec and how to read its signals from one step's row."""
+    index = {name: k for k, name in enumerate(TRACE_COLUMNS)}
+    est_index = {name: k for k, name in enumerate(ESTIMATE_COLUMNS)}
+    mon = OnlineMonitor(sc.formula)
+    where = []
+    for name in mon.signals:
+        if name in index:
+            where.append((name, "row", index[name]))
+        elif name in est_index:
+            where.append((name, "est", est_index[name]))
+        elif name.startswith("uav") and name.endswith("_thrust") and name[3:-7].isdigit():
+            where.append((name, "thrust", int(name[3:-7]) - 1))
+        else:
+            raise ScenarioError(f"{sc.source or sc.name}: the spec's signal {name!r} is not a trace column")
+
+    def read(row: list[float], thrust: np.ndarray, est: list[float]) -> dict[str, float]:
+        out = {}
+        for name, kind, k in where:
+            out[name] = row[k] if kind == "row" else float(thrust[k]) if kind == "thrust" else est[k]
+        return out
+
+    return mon, read

@@ -255,3 +255,32 @@ def test_report_rebuilds_a_campaign_folder(tmp_path, capsys):
     html = (out / "report.html").read_text()
     assert "What was flown (manifest.json)" in html and "controller.kd=uniform(1.2, 1.8)" in html
     assert json.loads((out / "summary.json").read_text())["runs"] == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("goal", "verdict"), [(2.0, "True"), (30.0, "False")])
+def test_stop_decided_gives_the_same_verdicts_in_less_flight(tmp_path, goal, verdict):
+    # a reach whose deadline comes early (3 s): 2 m away it is met and the hold decides it at
+    # 9 s; 30 m away (deadline checks off) it is missed, decided at 3 s; the flights last 12 s
+    scenario = tmp_path / "m.toml"
+    scenario.write_text(
+        'name = "m"\nduration = 12.0\n[initial]\nposition = [0.0, 0.0, 2.0]\n'
+        "[gamma]\ncheck_deadlines = false\n"
+        f'[spec]\ntext = """\neventually[0:3](dist(x, y, z, {goal}, 0, 2) <= 0.3)\n'
+        'and always[6:9](z <= 2.5)\n"""\n[backend]\nname = "ideal"\n'
+    )
+    base = {"scenario": str(scenario), "runs": 3, "seed_start": 1,
+            "vary": (Distribution.parse("controller.kd=uniform(1.5, 2.5)"),)}  # fmt: skip
+    full = run_campaign(CampaignSpec(**base), tmp_path / "full", workers=1, keep_worst=0, figures=False)
+    fast = run_campaign(CampaignSpec(**base, stop_decided=True), tmp_path / "fast", workers=1, keep_worst=0,
+                        figures=False)  # fmt: skip
+    a = {r["seed"]: r for r in _rows(tmp_path / "full" / "results.csv")}
+    b = {r["seed"]: r for r in _rows(tmp_path / "fast" / "results.csv")}
+    assert {r["satisfied"] for r in a.values()} == {verdict}
+    assert {k: r["satisfied"] for k, r in a.items()} == {k: r["satisfied"] for k, r in b.items()}
+    for seed, r in b.items():
+        assert r["status"] == "decided" and float(r["simulated_s"]) < float(a[seed]["simulated_s"])
+        lo, hi = float(r["rho_lo"]), float(r["rho_hi"])
+        assert lo <= float(a[seed]["robustness"]) <= hi  # the interval holds the full flight's value
+    assert fast.decided_runs == 3 and fast.saved_s > 0 and full.decided_runs == 0
+    assert any("stopped once decided" in line for line in fast.lines())

@@ -34,7 +34,7 @@ from payloadstl.stl.check import json_float
 #: Columns of results.csv after the seed and the drawn values.
 RESULT_COLUMNS = (
     "robustness", "satisfied", "completed", "status", "min_b", "infeasible_steps", "recovery_steps",
-    "wall_s", "error",
+    "wall_s", "error", "rho_lo", "rho_hi", "decided_at", "simulated_s", "saved_s",
 )  # fmt: skip
 
 #: What a campaign folder may hold; a folder with anything else is not a campaign's.
@@ -72,6 +72,7 @@ class Manifest:
     seed_start: int
     backend: str
     version: str
+    stop_decided: bool = False
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -82,13 +83,13 @@ class Manifest:
     def from_json(cls, d: dict[str, Any]) -> Manifest:
         return cls(
             str(d["scenario"]), str(d["resolved"]), tuple(d["vary"]), tuple(d["sets"]), int(d["seed_start"]),
-            str(d["backend"]), str(d["version"]),
+            str(d["backend"]), str(d["version"]), bool(d.get("stop_decided", False)),
         )  # fmt: skip
 
     def differences(self, other: Manifest) -> list[str]:
         """What differs from ``other`` (the earlier campaign), one phrase each."""
         out = []
-        for name in ("scenario", "vary", "sets", "seed_start", "backend", "version"):
+        for name in ("scenario", "vary", "sets", "seed_start", "backend", "version", "stop_decided"):
             a, b = getattr(other, name), getattr(self, name)
             if a != b:
                 out.append(f"{name} was {_show(a)}, now {_show(b)}")
@@ -332,6 +333,9 @@ class CampaignResult:
     worst: list[dict[str, Any]] = field(default_factory=list)
     errors: list[dict[str, Any]] = field(default_factory=list)
     manifest: Manifest | None = None
+    #: runs stopped once their verdict was certain (--stop-decided), and the flight time saved (s)
+    decided_runs: int = 0
+    saved_s: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -346,6 +350,8 @@ class CampaignResult:
             "mean_run_wall_s": self.run_wall_s,
             "worst": self.worst,
             "manifest": self.manifest.to_json() if self.manifest is not None else None,
+            "decided_runs": self.decided_runs,
+            "saved_flight_s": self.saved_s,
         }
 
     def lines(self) -> list[str]:
@@ -360,6 +366,11 @@ class CampaignResult:
             ),
             f"failures by status: {self.failures or 'none'}",
         ]
+        if self.decided_runs:
+            out.append(
+                f"stopped once decided: {self.decided_runs} run(s), {self.saved_s:.0f} s of flight saved "
+                "(their robustness is the bound that decided them; quantiles are over the others)"
+            )
         if self.errors:
             first = self.errors[0]
             out.append(
@@ -368,6 +379,13 @@ class CampaignResult:
             )
         out.append(f"results: {self.out / 'results.csv'}")
         return out
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return math.nan
 
 
 def _robustness(r: dict[str, str]) -> float:
@@ -390,7 +408,9 @@ def summarise(
     flown = [r for r in rows if r["status"] != "error"]
     n = len(flown)
     ok = sum(r["satisfied"] == "True" for r in flown)
-    rho = np.array([float(r["robustness"]) for r in flown])
+    # quantiles of robustness values: a run stopped once decided has an interval, not a value
+    rho = np.array([float(r["robustness"]) for r in flown if r["status"] != "decided"])
+    decided = [r for r in flown if r["status"] == "decided"]
     # nearest-rank quantiles: an infinite robustness keeps its value (interpolation gives nan)
     q = (
         {f"p{p}": float(np.percentile(rho, p, method="nearest")) for p in (0, 5, 50, 95, 100)}
@@ -400,17 +420,20 @@ def summarise(
     failures: dict[str, int] = {}
     for r in flown:
         if r["satisfied"] != "True":
-            why = "violated" if r["status"] == "completed" else r["status"]
+            why = "violated" if r["status"] in ("completed", "decided") else r["status"]
             failures[why] = failures.get(why, 0) + 1
     errors = [{"seed": int(r["seed"]), "message": r["error"]} for r in rows if r["status"] == "error"]
     worst = [
         {"seed": int(r["seed"]), "robustness": json_float(_robustness(r)), "status": r["status"]}
         for r in lowest(rows)[:5]
     ]
+    saved = sum(
+        max(0.0, _float(r.get("saved_s", ""))) for r in decided if math.isfinite(_float(r.get("saved_s", "")))
+    )
     result = CampaignResult(
         out, n, ok, ok / n if n else 0.0, wilson(ok, n), q, failures, wall,
         float(np.mean([float(r["wall_s"]) for r in flown])) if flown else 0.0, new_runs,
-        worst, errors, manifest,
+        worst, errors, manifest, len(decided), saved,
     )  # fmt: skip
     (out / "summary.json").write_text(
         json.dumps(result.to_json(), indent=2, allow_nan=False) + "\n", encoding="utf-8"

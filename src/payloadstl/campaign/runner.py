@@ -45,12 +45,17 @@ SCHEDULER_TIMEOUT = 5.0
 
 
 def run_one(
-    scenario: str, overrides: Sequence[str], backend: str | None, keep_failure: str | None = None
+    scenario: str,
+    overrides: Sequence[str],
+    backend: str | None,
+    keep_failure: str | None = None,
+    stop_decided: bool = False,
 ) -> dict[str, Any]:
     """Fly one run; a small record (never raises for a flight's own failure).
 
     ``keep_failure``: a folder where the run folder (trace, summary, report; no figures) of a
-    run that does not satisfy its spec is written.
+    run that does not satisfy its spec is written. ``stop_decided``: stop the flight once its
+    verdict is certain (the record then holds its interval, ``rho_lo``/``rho_hi``).
     """
     from payloadstl.flight import backend_for, fly
     from payloadstl.report.summary import summarise as summarise_run
@@ -59,7 +64,7 @@ def run_one(
     t0 = time.perf_counter()
     try:
         sc = load_scenario(scenario, list(overrides))
-        flight = fly(sc, backend_for(sc, backend))
+        flight = fly(sc, backend_for(sc, backend), stop_decided=stop_decided)
         s = summarise_run(flight)
         if keep_failure is not None and not s.satisfied:
             from payloadstl.report import write_run
@@ -75,6 +80,11 @@ def run_one(
             "recovery_steps": s.recovery_steps,
             "wall_s": time.perf_counter() - t0,
             "error": "",
+            "rho_lo": s.rho_lo,
+            "rho_hi": s.rho_hi,
+            "decided_at": s.decided_at if s.decided_at is not None else "",
+            "simulated_s": s.simulated_s,
+            "saved_s": max(0.0, sc.duration - s.simulated_s) if s.status == "decided" else 0.0,
         }
     except PayloadSTLError as exc:
         return error_record(str(exc), time.perf_counter() - t0)
@@ -95,7 +105,7 @@ def manifest_of(spec: CampaignSpec) -> Manifest:
     sc = load_scenario(spec.scenario, list(spec.sets))
     return Manifest(
         spec.scenario, dump_scenario(sc), tuple(d.text for d in spec.vary), tuple(spec.sets), spec.seed_start,
-        spec.backend or sc.backend.name, version(),
+        spec.backend or sc.backend.name, version(), spec.stop_decided,
     )  # fmt: skip
 
 
@@ -176,7 +186,8 @@ def run_campaign(
                 futures = {
                     client.submit(
                         run_one, spec.scenario, spec.overrides(i), spec.backend,
-                        str(out / "failures" / f"seed-{spec.seed_start + i}"), retries=1, pure=False,
+                        str(out / "failures" / f"seed-{spec.seed_start + i}"), spec.stop_decided,
+                        retries=1, pure=False,
                     ): i
                     for i in todo
                 }  # fmt: skip
@@ -223,6 +234,7 @@ def rebuild_campaign_report(out: str | Path) -> Path:
     spec = CampaignSpec(
         manifest.scenario, max(1, last - manifest.seed_start + 1), manifest.seed_start,
         tuple(Distribution.parse(v) for v in manifest.vary), manifest.sets, manifest.backend,
+        manifest.stop_decided,
     )  # fmt: skip
     result = summarise(out, campaign_rows(spec, out), 0.0, 0, manifest)
     return report_campaign(spec, out, result)

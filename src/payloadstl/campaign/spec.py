@@ -31,6 +31,8 @@ class CampaignSpec:
     vary: tuple[Distribution, ...] = ()
     sets: tuple[str, ...] = ()
     backend: str | None = None
+    #: stop each run once its verdict is certain (the online monitor; docs/campaigns.md)
+    stop_decided: bool = False
 
     def draws(self, index: int) -> dict[str, Any]:
         """The values drawn for run ``index`` (independent of workers and order)."""

@@ -122,7 +122,10 @@ def write_run(
         (tmp / "scenario.toml").write_text(dump_scenario(flight.scenario), encoding="utf-8")
         summary = summarise(flight)
         online = write_monitor(tmp, flight.trace, summary.spec)
-        summary = replace(summary, decided_at=online.decided_at, online_verdict=online.verdict)
+        if summary.status != "decided":  # a flight stopped once decided keeps its own moment
+            summary = replace(summary, decided_at=online.decided_at, online_verdict=online.verdict)
+        else:
+            summary = replace(summary, online_verdict=online.verdict)
         (tmp / "summary.json").write_text(json.dumps(summary.to_json(), indent=2) + "\n", encoding="utf-8")
         if figures:
             from payloadstl.report.plots import plot_monitor, plot_run

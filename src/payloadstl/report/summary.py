@@ -99,6 +99,11 @@ class RunSummary:
     #: the trace's end decided it) and its verdict at the end (satisfied / violated / open)
     decided_at: float | None = None
     online_verdict: str = ""
+    #: the robustness interval of the mission: lo = hi = robustness for a completed flight; a
+    #: flight stopped once decided (``stop_decided``) records the interval it had, and
+    #: ``robustness`` is then the bound that decided it (lo > 0 satisfied, hi < 0 violated)
+    rho_lo: float = math.nan
+    rho_hi: float = math.nan
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of summary.json (an infinite robustness is null)."""
@@ -118,7 +123,7 @@ class RunSummary:
                 value = list(value)
             elif f.name == "safe_box" and value is not None:
                 value = [list(value[0]), list(value[1])]
-            elif f.name in ("min_b", "max_slack", "compiled_slack") and value is not None:
+            elif f.name in ("min_b", "max_slack", "compiled_slack", "rho_lo", "rho_hi") and value is not None:
                 value = json_float(value)
             out[f.name] = value
         return out
@@ -168,6 +173,9 @@ class RunSummary:
             kw["safe_box"] = None if box is None else (tuple(map(float, box[0])), tuple(map(float, box[1])))
             kw["controller"] = dict(kw["controller"])
             kw["overrides"] = tuple(str(o) for o in kw.get("overrides", ()))
+            for key in ("rho_lo", "rho_hi"):
+                if key in kw:
+                    kw[key] = _float_or_inf(kw[key])
             kw["events"] = tuple({"t": float(e["t"]), "what": str(e["what"])} for e in kw.get("events", ()))
             kw["disturbances"] = {str(k): str(v) for k, v in dict(kw.get("disturbances", {})).items()}
         except (KeyError, TypeError, ValueError, IndexError) as exc:
@@ -263,6 +271,14 @@ def summarise(flight: Flight) -> RunSummary:
     sc = flight.scenario
     tr = flight.trace
     checked = check(sc.formula, tr)
+    robustness, satisfied = checked.robustness, checked.satisfied and flight.completed  # a partial flight
+    online = getattr(flight, "online", None)  # does not satisfy a mission, unless its verdict was certain
+    rho_lo = rho_hi = robustness
+    decided_at = None
+    if flight.status.value == "decided" and online is not None:
+        satisfied = online.verdict == "satisfied"
+        robustness = online.lo if satisfied else online.hi  # the bound that decided it
+        rho_lo, rho_hi, decided_at = online.lo, online.hi, online.t
     slack = tr["slack"]
     active = tr["b_active"] > 0 if "b_active" in tr else np.isfinite(tr["b"])
     finite_b = tr["b"][active]
@@ -274,6 +290,9 @@ def summarise(flight: Flight) -> RunSummary:
         overrides=tuple(sc.overrides),
         disturbances=flown_disturbances(sc),
         events=flown_events(sc),
+        rho_lo=rho_lo,
+        rho_hi=rho_hi,
+        decided_at=decided_at,
         scenario=sc.name,
         description=sc.description,
         backend=flight.backend,
@@ -283,8 +302,8 @@ def summarise(flight: Flight) -> RunSummary:
         status=flight.status.value,
         message=flight.reason,
         spec=sc.spec.text.strip(),
-        robustness=checked.robustness,
-        satisfied=checked.satisfied and flight.completed,  # a partial flight does not satisfy a mission
+        robustness=robustness,
+        satisfied=satisfied,
         conjuncts=tuple(Conjunct(x.spec, x.robustness, x.satisfied) for x in checked.conjuncts),
         min_b=float(finite_b.min()) if finite_b.size else None,
         control_steps=int(tr["t"].size),
