@@ -80,8 +80,10 @@ class SystemSection:
 class InitialSection:
     """``[initial]``: the start, at rest and level."""
 
-    position: Vec3 = setting((0.0, 0.0, 0.0), "payload position at t = 0, world frame, z up", unit="m")
-    yaw: float = setting(0.0, "payload and UAV yaw", unit="rad")
+    position: Vec3 = setting(
+        (0.0, 0.0, 0.0), "payload position at t = 0, world frame, z up", unit="m", ge=-1e5, le=1e5
+    )
+    yaw: float = setting(0.0, "payload and UAV yaw", unit="rad", ge=-100.0, le=100.0)
 
 
 @dataclass(frozen=True)
