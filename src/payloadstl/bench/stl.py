@@ -57,7 +57,7 @@ class STLBenchResult:
             f"  window length x10 at 1 kHz changes time by x{self.window_independence:.2f}",
         ]
         if self.online_us is not None:
-            ref = "   RTAMT online: not installed"
+            ref = "   RTAMT online: not measured (not installed, or --no-reference)"
             if self.rtamt_online_us:
                 ratio = self.rtamt_online_us / self.online_us
                 ref = f"   RTAMT online {self.rtamt_online_us:7.1f} us   ratio x{ratio:.1f}"
