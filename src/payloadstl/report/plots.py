@@ -82,8 +82,9 @@ def plot_run(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary
 
 
 def _trajectory(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary) -> str:
-    """x, y, z against t: the Gamma envelopes (grey), each stop's tolerance over its hold
-    window (green band) and the deadline of its reach (green dotted), disturbance events (red)."""
+    """x, y, z against t: the Gamma envelopes (grey), each stop's tolerance while its term holds
+    it (green band, from the synthesis' t*, a little before the spec's window), disturbance
+    events (red)."""
     t = trace["t"]
     terms = list(summary.barrier_terms)
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), dpi=110)
@@ -121,8 +122,12 @@ def _trajectory(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summar
     if env:
         handles.append(Patch(color="0.6", alpha=0.3, label="barrier envelope (centre +- Gamma)"))
     if summary.waypoints:
-        handles.append(Patch(color="tab:green", alpha=0.25, label="stop +- tolerance over its hold window"))
-        handles.append(Line2D([], [], color="tab:green", lw=0.6, ls=":", label="reach deadline"))
+        handles.append(
+            Patch(color="tab:green", alpha=0.25, label="stop +- tolerance while its term holds it")
+        )
+        handles.append(
+            Line2D([], [], color="tab:green", lw=0.6, ls=":", label="held from (the synthesis' t*)")
+        )
     for ev in summary.events:
         handles.append(
             Line2D([], [], color="tab:red", lw=0.9, ls="-.", label=f"t = {ev['t']:g} s: {ev['what']}")
@@ -204,7 +209,9 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
     title = f"{summary.scenario}: path"
     if box:
         lo, hi = np.array(box[0], dtype=float), np.array(box[1], dtype=float)
-        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+        span = float(np.max(ends[1] - ends[0])) + 1.0
+        near = bool(np.max(hi - lo) <= 2.0 * span)  # a box far beyond the flight would shrink it to a dot
+        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and near:
             for i in range(3):  # the 12 edges: along axis i at each corner of the other two
                 j, k = [x for x in range(3) if x != i]
                 for cj in (lo[j], hi[j]):
@@ -220,6 +227,7 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
             "; safe box "
             + " x ".join(f"[{_fmt_m(a)}, {_fmt_m(b)}]" for a, b in zip(lo, hi, strict=True))
             + " m"
+            + ("" if near else " (beyond the view)")
         )
     ax.scatter(trace["x"][0], trace["y"][0], trace["z"][0], color="k", s=15)
     handles.append(Line2D([], [], color="k", marker="o", lw=0, label="start"))
