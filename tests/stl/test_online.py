@@ -144,3 +144,59 @@ def test_a_run_folder_shows_the_interval_closing(tmp_path):
     assert (out / "monitor.png").stat().st_size > 0 and 'src="monitor.png"' in (
         out / "report.html"
     ).read_text()
+
+
+def _horizon(f) -> float:
+    from payloadstl.stl.syntax import Always, Eventually, Predicate, Until
+
+    if isinstance(f, Predicate):
+        return 0.0
+    inner = max((_horizon(c) for c in f.children()), default=0.0)
+    return inner + f.b if isinstance(f, Always | Eventually | Until) else inner
+
+
+def _bounded_without_until(f) -> bool:
+    """Where RTAMT's pastified online monitor means what ours does: bounded windows, no until,
+    and the operands of not/and/or/implies of equal horizon (RTAMT delays a whole formula by its
+    horizon, but does not delay the shorter operand of a boolean: x <= 0 implies always[0:1] x <= 0
+    differs; its offline monitor agrees with ours, tests/stl/test_robustness.py)."""
+    from payloadstl.stl.syntax import Always, Eventually, Predicate, Until
+
+    if isinstance(f, Until) or (isinstance(f, Always | Eventually) and math.isinf(f.b)):
+        return False
+    children = f.children()
+    if not isinstance(f, Predicate | Always | Eventually) and len({_horizon(c) for c in children}) > 1:
+        return False
+    return all(_bounded_without_until(c) for c in children)
+
+
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much]
+)
+@given(formulas(step=1.0).filter(_bounded_without_until), uniform_traces(1.0, max_len=20, min_len=12))
+def test_final_values_equal_rtamts_online_monitor(phi, trace):
+    """RTAMT's online monitor (pastified: its output delayed by the horizon) gives, sample by
+    sample, exactly the values this monitor has made final."""
+    rtamt = pytest.importorskip("rtamt")
+    from payloadstl.stl.rtamt_bridge import rtamt_text
+
+    try:
+        robustness(phi, trace)
+    except SpecError:
+        return
+    spec = rtamt.StlDiscreteTimeOnlineSpecification()
+    spec.declare_var("x", "float")
+    spec.declare_var("y", "float")
+    spec.spec = rtamt_text(phi)
+    spec.parse()
+    spec.pastify()
+    mon = OnlineMonitor(phi, ["x", "y"])
+    h = round(_horizon(phi))
+    theirs = []
+    for k, (x, y) in enumerate(zip(trace["x"].tolist(), trace["y"].tolist(), strict=True)):
+        theirs.append(spec.update(k, [("x", x), ("y", y)]))
+        mon.update(float(k), {"x": x, "y": y})
+    ours = mon.final_values()
+    assert len(ours) == max(0, len(theirs) - h)
+    for k, v in enumerate(ours):
+        assert theirs[k + h] == pytest.approx(v, abs=1e-9)

@@ -439,6 +439,11 @@ class OnlineMonitor:
     def samples(self) -> int:
         return len(self._m.t)
 
+    def final_values(self) -> list[float]:
+        """The robustness signal as far as it can no longer change: its value at each of the first
+        samples whose window the samples seen cover (the root's final values)."""
+        return list(self._root.finals)
+
     def update(self, t: float, sample: Mapping[str, float]) -> OnlineValue:
         """Take the sample at time ``t`` (s, increasing) and return the interval at the first sample.
 
