@@ -404,12 +404,15 @@ def fly(
     *,
     progress: Progress | None = None,
     stop_decided: bool = False,
+    stop_above: float | None = None,
 ) -> Flight:
     """Fly the scenario; ``progress(t, duration)`` is called about once per simulated second.
 
     With ``stop_decided`` the online monitor (:mod:`payloadstl.stl.online`) judges every
     control step and the flight stops, status ``decided``, as soon as the verdict is certain
-    (its interval, not a value, is then the record: ``Flight.online``).
+    (its interval, not a value, is then the record: ``Flight.online``). With ``stop_above``
+    (m) it also stops once the robustness is certain to exceed that value (``lo >
+    stop_above``: a falsification candidate that cannot beat the lowest found so far).
 
     Raises :class:`ScenarioError` before flying when the scenario switches on a disturbance
     the backend does not model (see :func:`check_disturbances`).
@@ -462,7 +465,8 @@ def fly(
     t_wall = time.perf_counter()
     next_report = 0.0
     t = 0.0
-    monitor, read = _live_monitor(sc, params.n_uavs) if stop_decided else (None, None)
+    live = stop_decided or stop_above is not None
+    monitor, read = _live_monitor(sc, params.n_uavs) if live else (None, None)
     online = None
     try:
         for k in range(n_steps):
@@ -502,7 +506,9 @@ def fly(
                 est_rows.append(est_row)
             if monitor is not None and read is not None and why is None:
                 online = monitor.update(t, read(rows[-1], thrusts[-1], est_row))
-                if online.verdict != "open":
+                if (stop_decided and online.verdict != "open") or (
+                    stop_above is not None and online.lo > stop_above
+                ):
                     status = FlightStatus.DECIDED
                     reason = (f"decided at t = {t:.2f} s: {online.verdict}, robustness in "
                               f"[{online.lo:.4g}, {online.hi:.4g}]")  # fmt: skip

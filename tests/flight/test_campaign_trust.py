@@ -284,3 +284,23 @@ def test_stop_decided_gives_the_same_verdicts_in_less_flight(tmp_path, goal, ver
         assert lo <= float(a[seed]["robustness"]) <= hi  # the interval holds the full flight's value
     assert fast.decided_runs == 3 and fast.saved_s > 0 and full.decided_runs == 0
     assert any("stopped once decided" in line for line in fast.lines())
+
+
+@pytest.mark.slow
+def test_falsify_stops_hopeless_candidates(tmp_path):
+    scenario = tmp_path / "m.toml"
+    scenario.write_text(
+        'name = "m"\nduration = 12.0\n[initial]\nposition = [0.0, 0.0, 2.0]\n'
+        '[spec]\ntext = """\neventually[0:3](dist(x, y, z, 2, 0, 2) <= 0.3)\n'
+        'and always[6:9](z <= 2.5)\n"""\n[backend]\nname = "ideal"\n'
+    )
+    spec = CampaignSpec(str(scenario), 1, vary=(Distribution.parse("controller.kd=uniform(1.0, 3.0)"),))
+    res = falsify(spec, 8, tmp_path / "f")
+    assert res.evaluations == 8 and res.stopped_early >= 1 and res.saved_s > 0
+    # the worst draw was flown whole: its robustness is a value, the one a full flight gives
+    sc = load_scenario(str(scenario), list(res.overrides))
+    from payloadstl.stl import check
+
+    assert check(sc.formula, fly(sc).trace).robustness == pytest.approx(res.robustness, abs=1e-12)
+    saved = json.loads((tmp_path / "f" / "falsify.json").read_text())
+    assert saved["stopped_early"] == res.stopped_early

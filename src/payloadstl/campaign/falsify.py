@@ -41,6 +41,9 @@ class FalsifyResult:
     scenario: str = ""
     backend: str | None = None
     interrupted: bool = False
+    #: flights stopped once certain to stay above the lowest so far, and the flight time saved (s)
+    stopped_early: int = 0
+    saved_s: float = 0.0
 
     def replay(self) -> str:
         """The command line that flies the worst draw again, as it can be pasted."""
@@ -59,6 +62,8 @@ class FalsifyResult:
             "scenario": self.scenario,
             "backend": self.backend,
             "interrupted": self.interrupted,
+            "stopped_early": self.stopped_early,
+            "saved_flight_s": self.saved_s,
             "replay": self.replay(),
         }
 
@@ -66,7 +71,8 @@ class FalsifyResult:
         head = "falsify (interrupted)" if self.interrupted else "falsify"
         out = [
             f"{head}: lowest robustness {self.robustness:+.4f} m after {self.evaluations} flights "
-            f"({self.wall_s:.0f} s)",
+            f"({self.wall_s:.0f} s; {self.stopped_early} stopped once hopeless, "
+            f"{self.saved_s:.0f} s of flight saved)",
             "worst draw: " + (", ".join(f"{k} = {v}" for k, v in self.draw.items()) or "none flown"),
         ]
         if self.run_dir is not None:
@@ -107,6 +113,7 @@ def falsify(
     out: str | Path,
     seed: int = 0,
     progress: Callable[[int, int, float], None] | None = None,
+    stop_hopeless: bool = True,
 ) -> FalsifyResult:
     """Search the ``vary`` box for the lowest robustness with differential evolution.
 
@@ -114,8 +121,11 @@ def falsify(
     searched as an index, ``normal`` keys over mu +- 3 sigma, a ``ball`` as its bounding
     cube projected onto the ball. The worst draw is flown again and its run folder written
     to ``out/worst`` so that ``payloadstl run`` replays it. ``progress(done, budget, best)``
-    is called after each flight. On ``KeyboardInterrupt`` the best so far is written to
-    ``out/falsify.json`` (not flown again) and :class:`FalsifyInterrupted` raised with it.
+    is called after each flight. With ``stop_hopeless`` a flight stops once the online monitor
+    is certain its robustness stays above the lowest found so far (its objective is then that
+    lower bound; ``FalsifyResult.stopped_early`` counts them). On ``KeyboardInterrupt`` the
+    best so far is written to ``out/falsify.json`` (not flown again) and
+    :class:`FalsifyInterrupted` raised with it.
     """
     from scipy.optimize import differential_evolution
 
@@ -161,12 +171,20 @@ def falsify(
 
     t0 = time.perf_counter()
     count = [0]
+    stopped, saved = [0], [0.0]
     best: dict[str, Any] = {"rho": math.inf, "draw": {}}
 
     def objective(z: np.ndarray) -> float:
         count[0] += 1
         draw = decode(z)
-        rec = run_one(spec.scenario, overrides(draw), spec.backend)
+        # a candidate certain to stay above the lowest found so far is hopeless: its flight stops
+        # there and its objective is that lower bound (it cannot become the worst draw)
+        above = best["rho"] if math.isfinite(best["rho"]) and stop_hopeless else None
+        rec = run_one(spec.scenario, overrides(draw), spec.backend, stop_above=above)
+        if rec["status"] == "decided":
+            stopped[0] += 1
+            saved[0] += float(rec.get("saved_s") or 0.0)
+            return max(float(rec["rho_lo"]), -1e9)
         rho = float(rec["robustness"]) if rec["status"] != "error" else -1e9
         rho = max(rho, -1e9)  # -inf (a window never met) is the worst, but finite for the optimiser
         if rho < best["rho"]:
@@ -178,7 +196,8 @@ def falsify(
     def result(robustness: float, run_dir: Path | None, interrupted: bool) -> FalsifyResult:
         res = FalsifyResult(
             robustness, best["draw"], tuple(overrides(best["draw"])) if best["draw"] else tuple(spec.sets),
-            count[0], run_dir, time.perf_counter() - t0, spec.scenario, spec.backend, interrupted,
+            count[0], run_dir, time.perf_counter() - t0, spec.scenario, spec.backend, interrupted, stopped[0],
+            saved[0],
         )  # fmt: skip
         out.mkdir(parents=True, exist_ok=True)
         (out / "falsify.json").write_text(json.dumps(res.to_json(), indent=2, allow_nan=False) + "\n",

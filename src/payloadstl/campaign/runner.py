@@ -50,12 +50,14 @@ def run_one(
     backend: str | None,
     keep_failure: str | None = None,
     stop_decided: bool = False,
+    stop_above: float | None = None,
 ) -> dict[str, Any]:
     """Fly one run; a small record (never raises for a flight's own failure).
 
     ``keep_failure``: a folder where the run folder (trace, summary, report; no figures) of a
     run that does not satisfy its spec is written. ``stop_decided``: stop the flight once its
-    verdict is certain (the record then holds its interval, ``rho_lo``/``rho_hi``).
+    verdict is certain (the record then holds its interval, ``rho_lo``/``rho_hi``);
+    ``stop_above``: also once the robustness is certain to exceed that value (m).
     """
     from payloadstl.flight import backend_for, fly
     from payloadstl.report.summary import summarise as summarise_run
@@ -64,7 +66,7 @@ def run_one(
     t0 = time.perf_counter()
     try:
         sc = load_scenario(scenario, list(overrides))
-        flight = fly(sc, backend_for(sc, backend), stop_decided=stop_decided)
+        flight = fly(sc, backend_for(sc, backend), stop_decided=stop_decided, stop_above=stop_above)
         s = summarise_run(flight)
         if keep_failure is not None and not s.satisfied:
             from payloadstl.report import write_run
