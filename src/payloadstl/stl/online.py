@@ -194,7 +194,7 @@ class _Predicate(_Node):
     def advance(self, m: _Monitor, ended: bool) -> None:
         while len(self.finals) < len(m.t):
             i = len(self.finals)
-            v = self.value(m.samples[i])
+            v = self.value(m.latest)  # a predicate is final at once: only the newest sample is read
             if not math.isfinite(v):
                 where = f"at t = {m.t[i]:g} (sample {i})"
                 raise SpecError(f"predicate '{self.formula}' is undefined ({v}) {where}")
@@ -379,7 +379,7 @@ class _Monitor:
 
     def __init__(self) -> None:
         self.t: list[float] = []
-        self.samples: list[dict[str, float]] = []
+        self.latest: dict[str, float] = {}  # the newest sample (older ones are not kept)
         self.memo: dict[tuple[int, int], Interval] = {}
         self.tol = 1e-9
 
@@ -468,7 +468,7 @@ class OnlineMonitor:
                 raise SpecError(f"signal {name!r} is not finite ({v}) at t = {t:g}")
             values[name] = v
         m.t.append(t)
-        m.samples.append(values)
+        m.latest = values
         scale = max(1.0, abs(t), abs(m.t[0]))
         m.tol = 1e-9 * scale
         return self._value(ended=False)
