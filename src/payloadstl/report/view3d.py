@@ -67,8 +67,12 @@ def write_view3d(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSum
         data.append(go.Scatter3d(x=smp["x"], y=smp["y"], z=smp["z"], mode="lines", name="planned tube centre",
                                  line=line, showlegend=k == 0))  # fmt: skip
     box = summary.safe_box
-    if box and np.all(np.isfinite(box[0])) and np.all(np.isfinite(box[1])):
-        lo, hi = np.array(box[0], dtype=float), np.array(box[1], dtype=float)
+    pts = np.column_stack([trace["x"], trace["y"], trace["z"]])
+    span = float(np.max(np.nanmax(pts, axis=0) - np.nanmin(pts, axis=0))) + 1.0
+    lo = np.array(box[0], dtype=float) if box is not None else np.full(3, -np.inf)
+    hi = np.array(box[1], dtype=float) if box is not None else np.full(3, np.inf)
+    finite_box = bool(np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)))
+    if finite_box and float(np.max(hi - lo)) <= 2.0 * span:  # a box far beyond the path would dwarf it
         xs: list[float | None] = []
         ys: list[float | None] = []
         zs: list[float | None] = []
