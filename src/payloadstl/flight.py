@@ -14,7 +14,7 @@ import enum
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
-from payloadstl.sim.options import AirOptions, SceneObject
+from payloadstl.sim.options import SceneObject
 from payloadstl.stl import Trace
 from payloadstl.stl.online import OnlineMonitor, OnlineValue
 
@@ -384,11 +384,9 @@ def check_disturbances(sc: Scenario, backend: Backend) -> None:
     """Refuse a scenario whose ``[disturbance]`` switches on what ``backend`` does not model."""
     models: frozenset[str] = getattr(backend, "disturbances", frozenset())
     missing = {k: v for k, v in sc.disturbance.active().items() if k not in models}
-    if "wind" not in models:  # no air at all: every [air] key off its default is not flown
-        default = AirOptions()
-        off = [f.name for f in fields(AirOptions) if getattr(sc.air, f.name) != getattr(default, f.name)]
-        if off:
-            missing["air"] = ", ".join(f"air.{k} = {getattr(sc.air, k)}" for k in off)
+    off = sc.air.changed() if "wind" not in models else {}  # no air at all: none of [air] is flown
+    if off:
+        missing["air"] = ", ".join(f"air.{k} = {v}" for k, v in off.items())
     if missing:
         what = ", ".join(v if k == "air" else f"disturbance.{v}" for k, v in missing.items())
         hint = "set sensors.ideal = false" if backend.name == "mujoco" else "fly it with --backend mujoco"
@@ -466,7 +464,7 @@ def fly(
     next_report = 0.0
     t = 0.0
     live = stop_decided or stop_above is not None
-    monitor, read = _live_monitor(sc, params.n_uavs) if live else (None, None)
+    monitor, read = _live_monitor(sc) if live else (None, None)
     online = None
     try:
         for k in range(n_steps):
@@ -558,7 +556,7 @@ def fly(
     return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled, hocbf, online)
 
 
-def _live_monitor(sc: Scenario, n_uavs: int) -> tuple[OnlineMonitor, Callable[..., dict[str, float]]]:
+def _live_monitor(sc: Scenario) -> tuple[OnlineMonitor, Callable[..., dict[str, float]]]:
     """The online monitor of the scenario's spec and how to read its signals from one step's row."""
     index = {name: k for k, name in enumerate(TRACE_COLUMNS)}
     est_index = {name: k for k, name in enumerate(ESTIMATE_COLUMNS)}

@@ -276,3 +276,25 @@ def test_modelled_disturbances_fly_on_the_analytic_backend():
                      "disturbance.rotor_fault=0.8"]
     )  # fmt: skip
     assert fly(sc).status.name == "COMPLETED"
+
+
+def test_a_summary_without_the_newer_keys_still_loads(tmp_path):
+    """A run folder written before a key was added to summary.json rebuilds (every key with a
+    default is optional); a key that was always there is still required."""
+    from dataclasses import MISSING, fields
+
+    from payloadstl.report.summary import RunSummary, SummaryError
+
+    out, _ = write_run(fly(load_scenario("toy", ["duration=2"])), tmp_path / "r", figures=False)
+    data = json.loads((out / "summary.json").read_text())
+    newer = [
+        f.name for f in fields(RunSummary) if f.default is not MISSING or f.default_factory is not MISSING
+    ]
+    assert {"decided_at", "rho_lo", "overrides", "events"} <= set(newer)
+    for key in newer:
+        data.pop(key, None)
+    (out / "summary.json").write_text(json.dumps(data))
+    assert rebuild_report(out).name == "report.html"
+    data.pop("spec")
+    with pytest.raises(SummaryError, match="missing key 'spec'"):
+        RunSummary.from_json(data)

@@ -200,3 +200,20 @@ def test_final_values_equal_rtamts_online_monitor(phi, trace):
     assert len(ours) == max(0, len(theirs) - h)
     for k, v in enumerate(ours):
         assert theirs[k + h] == pytest.approx(v, abs=1e-9)
+
+
+def test_every_functions_scalar_form_equals_its_numpy_form():
+    from payloadstl.stl.functions import FUNCTIONS
+
+    rng = np.random.default_rng(3)
+    for name, fn in FUNCTIONS.items():
+        assert fn.scalar is not None, name  # the online monitor would fall back to numpy
+        for n in (1, 2, 3, 4, 6):
+            if not fn.arity_ok(n):
+                continue
+            for _ in range(20):
+                args = rng.normal(size=n).tolist()
+                with np.errstate(invalid="ignore"):  # sqrt of a negative: nan in both forms
+                    want = float(fn.evaluate([np.float64(a) for a in args]))
+                got = fn.scalar(args)
+                assert (math.isnan(want) and math.isnan(got)) or got == want, (name, args)

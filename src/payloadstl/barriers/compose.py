@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from payloadstl.barriers.kernels import OUT_SIZE, composite_eval, pack
+from payloadstl.barriers.kernels import NEGLIGIBLE, OUT_SIZE, composite_eval, pack
 from payloadstl.barriers.temporal import smoothstep
 from payloadstl.barriers.terms import ZERO3, Term, TubeTerm
 from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
@@ -52,9 +52,6 @@ class BarrierValue:
     active: bool
     dominant: int  # index of the waypoint (target) term with the largest weight p_j, -1 if none
 
-
-#: Terms whose weight exp(-(b_j - ln w_j - min)) is below this add nothing in double precision.
-NEGLIGIBLE = 1e-16
 
 INACTIVE = BarrierValue(math.inf, (0.0, 0.0, 0.0), (0.0,) * 6, 0.0, 0.0, (0.0, 0.0, 0.0), False, -1)
 

@@ -25,14 +25,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from payloadstl.barriers.temporal import Constant, Exponential, Linear, SmoothStep
-from payloadstl.barriers.terms import BallTerm, HalfSpaceTerm, OutsideBallTerm, Term, TubeTerm
+from payloadstl.barriers.terms import EPS, BallTerm, HalfSpaceTerm, OutsideBallTerm, Term, TubeTerm
 from payloadstl.jit import njit
 
 WIDTH = 27
 #: ``out`` of :func:`composite_eval`: b, grad (3), hess (6), b_t, b_tt, grad_t (3), active, dominant.
 OUT_SIZE = 17
+#: Terms whose weight exp(-(b_j - ln w_j - min)) is below this add nothing in double precision.
 NEGLIGIBLE = 1e-16
-EPS = 1e-9
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from typing import Protocol
 
 import numpy as np
 
-from payloadstl.control.kernels import six_dof_forces
+from payloadstl.control.kernels import model_constants, six_dof_forces
 from payloadstl.errors import ParameterError
 from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 from payloadstl.model.payload import PayloadModel, PayloadState
@@ -115,8 +115,7 @@ class SixDofAllocation:
         self._mass_a = np.ascontiguousarray(model.mass_matrix, dtype=float)
         self._b_pinv_c = np.ascontiguousarray(self._b_pinv)
         self._v_a = np.zeros(3)
-        jb = np.asarray(model.j_bar, dtype=float).reshape(-1)
-        self._mconst = np.array([model.m_total, model.params.gravity, *model.c, *jb], dtype=float)
+        self._mconst = model_constants(model)
         p = model.params
         self._xy_list = [(float(u.attachment[0]), float(u.attachment[1])) for u in p.uavs]
         height = float(np.mean([u.lever_arm[2] for u in p.uavs]))

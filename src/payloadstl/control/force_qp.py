@@ -54,7 +54,7 @@ import numpy as np
 
 from payloadstl.barriers.compose import BarrierValue
 from payloadstl.control.hocbf_qp import HOCBFOptions, hocbf_row
-from payloadstl.control.kernels import INPUT_SIZE, force_readout, force_setup
+from payloadstl.control.kernels import INPUT_SIZE, force_readout, force_setup, model_constants
 from payloadstl.errors import BackendUnavailable, ScenarioError
 from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 from payloadstl.model.payload import PayloadModel, PayloadState
@@ -163,8 +163,8 @@ class ForceQP:
         self.safety = tuple(safety)
         self.n = n
         g = model.mass_matrix_inv @ model.B  # (6, 3N)
-        self._g3 = g.reshape(6, n, 3)  # per UAV block, for G blkdiag(R0^T)
-        self._minv = model.mass_matrix_inv
+        self._g3 = np.ascontiguousarray(g.reshape(6, n, 3))  # per UAV block, for G blkdiag(R0^T)
+        self._minv = np.ascontiguousarray(model.mass_matrix_inv)
         self._wt, self._eps = translation_weight, regularisation
         ns = len(self.safety)
         # variables: forces, mission slack, safety slacks, trust-region slack
@@ -215,15 +215,11 @@ class ForceQP:
         # the compiled set-up's inputs and constants (control/kernels.py)
         self.compiled = JIT_AVAILABLE if compiled is None else bool(compiled and JIT_AVAILABLE)
         self._inp = np.zeros(INPUT_SIZE)
-        jb = model.j_bar
-        self._mconst = np.array([model.m_total, model.params.gravity, *model.c, *np.asarray(jb).reshape(-1)],
-                                dtype=float)  # fmt: skip
+        self._mconst = model_constants(model)
         self._consts = np.array([
             options.k1, options.k2, limits.max_rate * self.dt, limits.max_turn * self.dt, limits.min_lift,
             self.accel_box, translation_weight, regularisation, self._rho_att, BIG,
         ])  # fmt: skip
-        self._g3c = np.ascontiguousarray(self._g3)
-        self._minvc = np.ascontiguousarray(self._minv)
         self._work = np.zeros((7, max(3, 3 * n)))
         self._daqp = daqp
         self._model: Any = None
@@ -283,7 +279,7 @@ class ForceQP:
                 prev = np.ascontiguousarray(prev)
             shortcut = force_setup(
                 state.rotation, state.angular_velocity, state.position, state.velocity, self._mconst,
-                inp, fr3, prev, self._consts, self._g3c, self._minvc, self._normals, self._offsets,
+                inp, fr3, prev, self._consts, self._g3, self._minv, self._normals, self._offsets,
                 self._cone, self._static, self._a, self._h, self._f, self._bl, self._bu, self._work,
             )  # fmt: skip
         else:

@@ -20,11 +20,21 @@ from __future__ import annotations
 import numpy as np
 
 from payloadstl.jit import njit
+from payloadstl.model.payload import PayloadModel
 
 #: ``inp`` of :func:`force_setup`: d (3), v_nom (3), grad b (3), rhs, active (1 or 0).
 INPUT_SIZE = 11
-#: ``model`` of :func:`force_setup`: m_T, g, c (3), Jbar row-major (9) (PayloadModel.b0_terms).
+#: ``model`` of :func:`force_setup` and :func:`six_dof_forces`: m_T, g, c (3), Jbar row-major (9)
+#: (the constants of PayloadModel.b0_terms; :func:`model_constants`).
 MODEL_SIZE = 14
+
+
+def model_constants(model: PayloadModel) -> np.ndarray:
+    """The payload model's constants as the kernels read them (:data:`MODEL_SIZE` floats)."""
+    jb = np.asarray(model.j_bar, dtype=float).reshape(-1)
+    return np.array([model.m_total, model.params.gravity, *model.c, *jb], dtype=float)
+
+
 #: ``consts``: k1, k2, force step, turn per newton, min lift, trust half-width, w_t, eps, rho_att, BIG.
 CONST_SIZE = 10
 

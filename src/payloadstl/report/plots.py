@@ -68,6 +68,29 @@ def _tube_envelopes(
     return out
 
 
+def box_edges(
+    box: tuple[Any, Any] | None, extent: float
+) -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
+    """The 12 edges (segments, m) of a safe box worth drawing beside a flight ``extent`` m wide:
+    none when the box is unbounded or more than twice as wide (it would shrink the flight to a dot)."""
+    if box is None:
+        return []
+    lo, hi = np.array(box[0], dtype=float), np.array(box[1], dtype=float)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or float(np.max(hi - lo)) > 2.0 * extent:
+        return []
+    out = []
+    for i in range(3):  # along axis i at each corner of the other two
+        j, k = [x for x in range(3) if x != i]
+        for cj in (lo[j], hi[j]):
+            for ck in (lo[k], hi[k]):
+                p, q = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+                p[j] = q[j] = float(cj)
+                p[k] = q[k] = float(ck)
+                p[i], q[i] = float(lo[i]), float(hi[i])
+                out.append(((p[0], p[1], p[2]), (q[0], q[1], q[2])))
+    return out
+
+
 def _fmt_m(v: float) -> str:
     """A length for a title: 3 significant digits, infinities as inf."""
     return f"{v:.3g}" if np.isfinite(v) else ("inf" if v > 0 else "-inf")
@@ -209,25 +232,17 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
     title = f"{summary.scenario}: path"
     if box:
         lo, hi = np.array(box[0], dtype=float), np.array(box[1], dtype=float)
-        span = float(np.max(ends[1] - ends[0])) + 1.0
-        near = bool(np.max(hi - lo) <= 2.0 * span)  # a box far beyond the flight would shrink it to a dot
-        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and near:
-            for i in range(3):  # the 12 edges: along axis i at each corner of the other two
-                j, k = [x for x in range(3) if x != i]
-                for cj in (lo[j], hi[j]):
-                    for ck in (lo[k], hi[k]):
-                        p, q = np.empty(3), np.empty(3)
-                        p[j] = q[j] = cj
-                        p[k] = q[k] = ck
-                        p[i], q[i] = lo[i], hi[i]
-                        ax.plot(*zip(p, q, strict=True), color="0.4", lw=0.6, ls=":")
+        edges = box_edges(box, float(np.max(ends[1] - ends[0])) + 1.0)
+        for p, q in edges:
+            ax.plot(*zip(p, q, strict=True), color="0.4", lw=0.6, ls=":")
+        if edges:
             ends[0], ends[1] = np.minimum(ends[0], lo), np.maximum(ends[1], hi)
             handles.append(Line2D([], [], color="0.4", lw=0.6, ls=":", label="safe box"))
         title += (
             "; safe box "
             + " x ".join(f"[{_fmt_m(a)}, {_fmt_m(b)}]" for a, b in zip(lo, hi, strict=True))
             + " m"
-            + ("" if near else " (beyond the view)")
+            + ("" if edges or not np.all(np.isfinite(np.r_[lo, hi])) else " (beyond the view)")
         )
     ax.scatter(trace["x"][0], trace["y"][0], trace["z"][0], color="k", s=15)
     handles.append(Line2D([], [], color="k", marker="o", lw=0, label="start"))

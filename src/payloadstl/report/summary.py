@@ -8,7 +8,7 @@ the figures and the CLI render a RunSummary; nothing re-reads the disk to print.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -135,14 +135,9 @@ class RunSummary:
             raise SummaryError(
                 f"{source}: not a run summary (expected a JSON object, got {type(data).__name__})"
             )
-        optional = {"status", "compiled_slack", "sharpness", "trace_satisfied"}  # newer than 0.1.0
-        optional |= {
-            "recovery_steps",
-            "thrust_limited_steps",
-            "source",
-            "overrides",
-            "disturbances",
-            "events",
+        # keys newer than 0.1.0: status, and every field with a default (older summaries lack them)
+        optional = {"status"} | {
+            f.name for f in fields(cls) if f.default is not MISSING or f.default_factory is not MISSING
         }
         missing = [f.name for f in fields(cls) if f.name not in data and f.name not in optional]
         if missing:
@@ -229,10 +224,6 @@ def _term_entry(term: Any, duration: float) -> dict[str, Any]:
 def flown_disturbances(sc: Any) -> dict[str, str]:
     """What the scenario switched on besides the mission: ``[disturbance]`` kinds (with their
     values and, for a rotor fault, when and where) and every ``[air]`` key off its default."""
-    from dataclasses import fields as dc_fields
-
-    from payloadstl.sim.options import AirOptions
-
     out = dict(sc.disturbance.active())
     d = sc.disturbance
     if "rotor_fault" in out:
@@ -245,11 +236,7 @@ def flown_disturbances(sc: Any) -> dict[str, str]:
         out["payload_mass"] = f"payload_mass_scale = {d.payload_mass_scale:g}"
     if d.inertia_scale != 1.0:
         out["inertia"] = f"inertia_scale = {d.inertia_scale:g}"
-    default = AirOptions()
-    for f in dc_fields(AirOptions):
-        value = getattr(sc.air, f.name)
-        if value != getattr(default, f.name):
-            out[f"air.{f.name}"] = f"{f.name} = {value}"
+    out.update({f"air.{k}": f"{k} = {v}" for k, v in sc.air.changed().items()})
     return out
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from payloadstl.report.plots import box_edges
 from payloadstl.report.summary import RunSummary
 
 FILE = "view3d.html"
@@ -66,29 +67,17 @@ def write_view3d(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSum
         line = {"color": "orange", "dash": "dash", "width": 3}
         data.append(go.Scatter3d(x=smp["x"], y=smp["y"], z=smp["z"], mode="lines", name="planned tube centre",
                                  line=line, showlegend=k == 0))  # fmt: skip
-    box = summary.safe_box
     pts = np.column_stack([trace["x"], trace["y"], trace["z"]])
-    span = float(np.max(np.nanmax(pts, axis=0) - np.nanmin(pts, axis=0))) + 1.0
-    lo = np.array(box[0], dtype=float) if box is not None else np.full(3, -np.inf)
-    hi = np.array(box[1], dtype=float) if box is not None else np.full(3, np.inf)
-    finite_box = bool(np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)))
-    if finite_box and float(np.max(hi - lo)) <= 2.0 * span:  # a box far beyond the path would dwarf it
+    extent = float(np.max(np.nanmax(pts, axis=0) - np.nanmin(pts, axis=0))) + 1.0
+    edges = box_edges(summary.safe_box, extent)
+    if edges:
         xs: list[float | None] = []
         ys: list[float | None] = []
         zs: list[float | None] = []
-        for i in range(3):
-            j, k2 = [x for x in range(3) if x != i]
-            for cj in (lo[j], hi[j]):
-                for ck in (lo[k2], hi[k2]):
-                    for end in (lo[i], hi[i]):
-                        p = [0.0, 0.0, 0.0]
-                        p[i], p[j], p[k2] = end, cj, ck
-                        xs.append(p[0])
-                        ys.append(p[1])
-                        zs.append(p[2])
-                    xs.append(None)
-                    ys.append(None)
-                    zs.append(None)
+        for p, q in edges:  # one trace, the segments separated by gaps
+            xs += [p[0], q[0], None]
+            ys += [p[1], q[1], None]
+            zs += [p[2], q[2], None]
         data.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name="safe box",
                                  line={"color": "gray", "dash": "dot", "width": 2}))  # fmt: skip
     fig = go.Figure(data=data)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from payloadstl.schema import setting
 from payloadstl.sim.backend import BACKENDS
@@ -100,6 +100,15 @@ class AirOptions:
     uav_drag_area: float = setting(
         0.01, "drag area Cd*A of one UAV frame (rotors excluded)", unit="m^2", ge=0, le=10
     )
+
+    def changed(self) -> dict[str, object]:
+        """The keys set off their defaults, with their values (what a backend without air cannot fly)."""
+        default = AirOptions()
+        return {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if getattr(self, f.name) != getattr(default, f.name)
+        }
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ monitor and the RTAMT bridge all read this table.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -34,6 +35,9 @@ class Function:
     may_be_undefined : bool
         True when the result can be NaN/inf for finite arguments (sqrt of a negative);
         the monitor then reports the sample.
+    scalar : callable, optional
+        The same values on plain floats (the online monitor, one sample at a time, where
+        numpy on a float is slow); None: ``evaluate`` is used.
     """
 
     arity: str
@@ -41,6 +45,7 @@ class Function:
     evaluate: Callable[[Sequence[Values]], Values]
     rtamt: Callable[[Sequence[str]], str]
     may_be_undefined: bool = False
+    scalar: Callable[[Sequence[float]], float] | None = None
 
 
 def _dist(args: Sequence[Values]) -> Values:
@@ -50,6 +55,15 @@ def _dist(args: Sequence[Values]) -> Values:
         d = p - c
         total = total + d * d
     return np.sqrt(total)
+
+
+def _dist_scalar(v: Sequence[float]) -> float:
+    half = len(v) // 2
+    total = 0.0
+    for p, c in zip(v[:half], v[half:], strict=True):
+        d = p - c
+        total = total + d * d
+    return math.sqrt(total)
 
 
 def _rtamt_dist(args: Sequence[str]) -> str:
@@ -67,32 +81,47 @@ def _rtamt_fold(args: Sequence[str], sign: str) -> str:
 
 #: Every function a predicate may call, by name.
 FUNCTIONS: dict[str, Function] = {
-    "abs": Function("one argument", lambda n: n == 1, lambda a: np.abs(a[0]), lambda a: f"abs({a[0]})"),
+    "abs": Function(
+        "one argument",
+        lambda n: n == 1,
+        lambda a: np.abs(a[0]),
+        lambda a: f"abs({a[0]})",
+        scalar=lambda v: abs(v[0]),
+    ),
     "sqrt": Function(
-        "one argument", lambda n: n == 1, lambda a: np.sqrt(a[0]), lambda a: f"sqrt({a[0]})", True
+        "one argument",
+        lambda n: n == 1,
+        lambda a: np.sqrt(a[0]),
+        lambda a: f"sqrt({a[0]})",
+        True,
+        scalar=lambda v: math.sqrt(v[0]) if v[0] >= 0.0 else math.nan,
     ),
     "min": Function(
         "two or more arguments",
         lambda n: n >= 2,
         lambda a: functools.reduce(np.minimum, a),
         lambda a: _rtamt_fold(a, "-"),
+        scalar=min,
     ),
     "max": Function(
         "two or more arguments",
         lambda n: n >= 2,
         lambda a: functools.reduce(np.maximum, a),
         lambda a: _rtamt_fold(a, "+"),
+        scalar=max,
     ),
     "dist": Function(
         "an even number of arguments (point coordinates, then the centre)",
         lambda n: n >= 2 and n % 2 == 0,
         _dist,
         _rtamt_dist,
+        scalar=_dist_scalar,
     ),
     "norminf": Function(
         "one or more arguments",
         lambda n: n >= 1,
         lambda a: functools.reduce(np.maximum, [np.abs(x) for x in a]),
         lambda a: _rtamt_fold([f"abs({x})" for x in a], "+"),
+        scalar=lambda v: max(abs(x) for x in v),
     ),
 }

@@ -82,30 +82,6 @@ def verdict_of(lo: float, hi: float) -> str:
 # ---------------------------------------------------------------- expressions
 
 
-def _dist(v: list[float]) -> float:
-    half = len(v) // 2
-    return math.sqrt(sum((p - c) * (p - c) for p, c in zip(v[:half], v[half:], strict=True)))
-
-
-def _norminf(v: list[float]) -> float:
-    return max(abs(x) for x in v)
-
-
-def _sqrt(v: list[float]) -> float:
-    return math.sqrt(v[0]) if v[0] >= 0.0 else math.nan
-
-
-#: Scalar versions of :data:`FUNCTIONS` entries (same values; tested against the offline monitor).
-_SCALAR: dict[str, Callable[[list[float]], float]] = {
-    "abs": lambda v: abs(v[0]),
-    "sqrt": _sqrt,
-    "min": min,
-    "max": max,
-    "dist": _dist,
-    "norminf": _norminf,
-}
-
-
 def _compile_expr(e: Expr) -> Callable[[Mapping[str, float]], float]:
     if isinstance(e, Var):
         name = e.name
@@ -138,8 +114,8 @@ def _compile_expr(e: Expr) -> Callable[[Mapping[str, float]], float]:
         return div
     if isinstance(e, Call):
         args = [_compile_expr(a) for a in e.args]
-        scalar = _SCALAR.get(e.name)
-        if scalar is not None:  # the table's functions in scalar code (numpy on one float is slow)
+        scalar = FUNCTIONS[e.name].scalar
+        if scalar is not None:  # numpy on one float is slow
             return lambda s: scalar([a(s) for a in args])
         fn = FUNCTIONS[e.name].evaluate
         return lambda s: float(fn([a(s) for a in args]))
