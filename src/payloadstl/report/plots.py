@@ -238,12 +238,17 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
         if edges:
             ends[0], ends[1] = np.minimum(ends[0], lo), np.maximum(ends[1], hi)
             handles.append(Line2D([], [], color="0.4", lw=0.6, ls=":", label="safe box"))
-        title += (
-            "; safe box "
-            + " x ".join(f"[{_fmt_m(a)}, {_fmt_m(b)}]" for a, b in zip(lo, hi, strict=True))
-            + " m"
-            + ("" if edges or not np.all(np.isfinite(np.r_[lo, hi])) else " (beyond the view)")
-        )
+        bounds = []
+        for name, a, b in zip("xyz", lo, hi, strict=True):  # only the bounds the spec sets
+            if np.isfinite(a) and np.isfinite(b):
+                bounds.append(f"{name} in [{_fmt_m(a)}, {_fmt_m(b)}]")
+            elif np.isfinite(a):
+                bounds.append(f"{name} >= {_fmt_m(a)}")
+            elif np.isfinite(b):
+                bounds.append(f"{name} <= {_fmt_m(b)}")
+        if bounds:
+            far = "" if edges or len(bounds) < 3 else " (beyond the view)"
+            title += "; safe region " + ", ".join(bounds) + " m" + far
     ax.scatter(trace["x"][0], trace["y"][0], trace["z"][0], color="k", s=15)
     handles.append(Line2D([], [], color="k", marker="o", lw=0, label="start"))
     # equal metres: one cube around everything drawn
