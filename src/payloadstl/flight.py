@@ -503,7 +503,7 @@ def fly(
             if est_row:
                 est_rows.append(est_row)
             if monitor is not None and read is not None and why is None:
-                online = monitor.update(t, read(rows[-1], thrusts[-1], est_row))
+                online = monitor.update_values(t, read(rows[-1], thrusts[-1], est_row))
                 if (stop_decided and online.verdict != "open") or (
                     stop_above is not None and online.lo > stop_above
                 ):
@@ -556,7 +556,7 @@ def fly(
     return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled, hocbf, online)
 
 
-def _live_monitor(sc: Scenario) -> tuple[OnlineMonitor, Callable[..., dict[str, float]]]:
+def _live_monitor(sc: Scenario) -> tuple[OnlineMonitor, Callable[..., list[float]]]:
     """The online monitor of the scenario's spec and how to read its signals from one step's row."""
     index = {name: k for k, name in enumerate(TRACE_COLUMNS)}
     est_index = {name: k for k, name in enumerate(ESTIMATE_COLUMNS)}
@@ -572,10 +572,11 @@ def _live_monitor(sc: Scenario) -> tuple[OnlineMonitor, Callable[..., dict[str, 
         else:
             raise ScenarioError(f"{sc.source or sc.name}: the spec's signal {name!r} is not a trace column")
 
-    def read(row: list[float], thrust: np.ndarray, est: list[float]) -> dict[str, float]:
-        out = {}
-        for name, kind, k in where:
-            out[name] = row[k] if kind == "row" else float(thrust[k]) if kind == "thrust" else est[k]
-        return out
+    def read(row: list[float], thrust: np.ndarray, est: list[float]) -> list[float]:
+        """The signals' values in the monitor's order."""
+        return [
+            row[k] if kind == "row" else float(thrust[k]) if kind == "thrust" else est[k]
+            for _, kind, k in where
+        ]
 
     return mon, read

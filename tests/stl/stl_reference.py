@@ -97,6 +97,34 @@ def formulas(rtamt_safe: bool = True, step: float = 1.0) -> st.SearchStrategy:
     return st.recursive(pred, extend, max_leaves=8)
 
 
+def flat_formulas(rtamt_safe: bool = False, step: float = 1.0) -> st.SearchStrategy:
+    """Random flat formulas: Boolean combinations of state formulas and of windows over them."""
+    cmp_ops = st.sampled_from(["<=", "<", ">=", ">"] if rtamt_safe else ["<=", "<", ">=", ">", "==", "!="])
+    simple = st.tuples(st.sampled_from(SIGNALS).map(Var), cmp_ops, st.integers(-6, 6).map(Const)).map(
+        lambda a: Predicate(a[0], a[1], a[2])
+    )
+    expr = expressions(rtamt_safe)
+    arithmetic = st.tuples(expr, cmp_ops, expr).map(lambda a: Predicate(a[0], a[1], a[2]))
+
+    def boolean(inner: st.SearchStrategy) -> st.SearchStrategy:
+        return st.one_of(
+            inner.map(Not),
+            st.lists(inner, min_size=2, max_size=3).map(lambda a: And(tuple(a))),
+            st.lists(inner, min_size=2, max_size=3).map(lambda a: Or(tuple(a))),
+            st.tuples(inner, inner).map(lambda a: Implies(*a)),
+        )
+
+    state = st.recursive(st.one_of(simple, simple, arithmetic), boolean, max_leaves=3)
+    iv = intervals(step)
+    window = st.one_of(
+        state,
+        st.tuples(state, iv).map(lambda a: Always(a[0], *a[1])),
+        st.tuples(state, iv).map(lambda a: Eventually(a[0], *a[1])),
+        st.tuples(state, state, iv).map(lambda a: Until(a[0], a[1], *a[2])),
+    )
+    return st.recursive(window, boolean, max_leaves=5)
+
+
 def uniform_traces(step: float = 1.0, max_len: int = 14, min_len: int = 1) -> st.SearchStrategy:
     def build(n: int) -> st.SearchStrategy:
         vals = st.lists(

@@ -16,11 +16,11 @@ from payloadstl.stl import parse, robustness
 from payloadstl.stl.online import OnlineMonitor, verdict_of
 from payloadstl.stl.syntax import And
 
-from stl_reference import formulas, nonuniform_traces, uniform_traces
+from stl_reference import flat_formulas, formulas, nonuniform_traces, uniform_traces
 
 
-def _fly(phi, trace):
-    mon = OnlineMonitor(phi, ["x", "y"])
+def _fly(phi, trace, engine="auto"):
+    mon = OnlineMonitor(phi, ["x", "y"], engine=engine)
     values = [
         mon.update(float(t), {"x": x, "y": y})
         for t, x, y in zip(trace["t"], trace["x"], trace["y"], strict=True)
@@ -49,6 +49,63 @@ def test_interval_contains_the_final_value_and_closes_on_it(phi, trace):
     # the intervals only narrow as samples come
     for prev, nxt in itertools.pairwise(values):
         assert nxt.lo >= prev.lo - 1e-12 and nxt.hi <= prev.hi + 1e-12
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(flat_formulas(), st.one_of(uniform_traces(1.0), uniform_traces(0.3), nonuniform_traces()))
+def test_the_compiled_flat_monitor_equals_the_tree_monitor(phi, trace):
+    """The flat engine (compiled, O(1) memory) gives the tree engine's intervals exactly, at every
+    prefix and at the end; an undefined predicate is the same error at the same sample."""
+    try:
+        tree = _fly(phi, trace, "tree")
+    except SpecError as exc:
+        with pytest.raises(SpecError) as got:
+            _fly(phi, trace, "flat")
+        assert str(got.value) == str(exc)
+        return
+    flat = _fly(phi, trace, "flat")
+    for a, b in zip([*tree[0], tree[1]], [*flat[0], flat[1]], strict=True):
+        assert (a.lo, a.hi, a.verdict, a.conjuncts) == (b.lo, b.hi, b.verdict, b.conjuncts)
+
+
+def test_the_engines_and_their_limits():
+    from payloadstl.stl.functions import FUNCTIONS
+    from payloadstl.stl.online_flat import _CALLS
+
+    assert set(FUNCTIONS) == set(_CALLS)  # every function has a compiled form
+    assert OnlineMonitor("always[0:1](x <= 1) and eventually[0:2](y >= 0)").engine == "flat"
+    assert OnlineMonitor("always[0:5](eventually[0:1](x >= 0))").engine == "tree"
+    assert OnlineMonitor("always[0:1](x <= 1)", keep_signal=True).engine == "tree"
+    with pytest.raises(ValueError, match="inside another"):
+        OnlineMonitor("always[0:5](eventually[0:1](x >= 0))", engine="flat")
+    with pytest.raises(ValueError, match="final_values"):
+        OnlineMonitor("always[0:1](x <= 1)").final_values()
+
+
+@pytest.mark.parametrize("engine", ["flat", "tree"])
+def test_a_refused_sample_leaves_the_monitor_as_it_was(engine):
+    spec = "always[0:10](1 / x <= 5) and eventually[0:10](x >= 3)"
+    mon, ref = OnlineMonitor(spec, engine=engine), OnlineMonitor(spec, engine=engine)
+    for t, x in [(0.0, 1.0), (1.0, 2.0)]:
+        mon.update(t, {"x": x})
+        ref.update(t, {"x": x})
+    with pytest.raises(SpecError, match="undefined"):
+        mon.update(2.0, {"x": 0.0})  # 1 / 0
+    with pytest.raises(SpecError, match="increasing"):
+        mon.update(0.5, {"x": 1.0})
+    for t, x in [(3.0, 4.0), (11.0, 1.0)]:
+        assert mon.update(t, {"x": x}) == ref.update(t, {"x": x})
+    assert mon.samples == ref.samples == 4
+    assert mon.finish() == ref.finish()
+
+
+def test_the_tree_engine_stops_taking_samples_once_decided():
+    mon = OnlineMonitor("always[0:5](eventually[0:1](x >= 0))")
+    for k in range(1000):
+        v = mon.update(k * 0.1, {"x": 1.0})
+    assert v.lo == v.hi == 1.0 and mon.samples == 1000
+    assert len(mon._tree.m.t) < 80  # the horizon (6 s at 10 Hz), not the trace
+    assert mon.finish().lo == 1.0
 
 
 @settings(max_examples=100, deadline=None)
@@ -190,7 +247,7 @@ def test_final_values_equal_rtamts_online_monitor(phi, trace):
     spec.spec = rtamt_text(phi)
     spec.parse()
     spec.pastify()
-    mon = OnlineMonitor(phi, ["x", "y"])
+    mon = OnlineMonitor(phi, ["x", "y"], keep_signal=True)
     h = round(_horizon(phi))
     theirs = []
     for k, (x, y) in enumerate(zip(trace["x"].tolist(), trace["y"].tolist(), strict=True)):

@@ -32,7 +32,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from payloadstl.errors import SpecError
+from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 from payloadstl.stl.functions import FUNCTIONS
+from payloadstl.stl.online_flat import FlatEngine, compile_flat, is_flat
 from payloadstl.stl.parse import parse
 from payloadstl.stl.syntax import (
     Always,
@@ -156,6 +158,7 @@ class _Node:
 class _Predicate(_Node):
     def __init__(self, formula: Predicate) -> None:
         super().__init__(formula, ())
+        self.predicate = formula
         lhs, rhs = _compile_expr(formula.lhs), _compile_expr(formula.rhs)
         op = formula.op
         if op in ("<=", "<"):
@@ -167,14 +170,16 @@ class _Predicate(_Node):
         else:
             self.value = lambda s: abs(lhs(s) - rhs(s))
 
+        self.pending = math.nan
+
+    def take(self, sample: Mapping[str, float], t: float, i: int) -> None:
+        """Compute the value at the newest sample (before it is appended: an undefined value
+        leaves the monitor as it was)."""
+        self.pending = _checked(self.predicate, self.value(sample), t, i)
+
     def advance(self, m: _Monitor, ended: bool) -> None:
-        while len(self.finals) < len(m.t):
-            i = len(self.finals)
-            v = self.value(m.latest)  # a predicate is final at once: only the newest sample is read
-            if not math.isfinite(v):
-                where = f"at t = {m.t[i]:g} (sample {i})"
-                raise SpecError(f"predicate '{self.formula}' is undefined ({v}) {where}")
-            self.finals.append(v)
+        if not ended and len(self.finals) < len(m.t):  # a predicate is final at once
+            self.finals.append(self.pending)
 
     def _open(self, m: _Monitor, i: int) -> Interval:
         return (-INF, INF)  # a sample not seen yet
@@ -338,6 +343,13 @@ class _Until(_Node):
         return best_lo, best_hi
 
 
+def _checked(pred: Predicate, v: float, t: float, i: int) -> float:
+    """``v`` when finite, else the error naming the predicate, the time and the sample."""
+    if not math.isfinite(v):
+        raise SpecError(f"predicate '{pred}' is undefined ({v}) at t = {t:g} (sample {i})")
+    return v
+
+
 def _build(f: Formula) -> _Node:
     if isinstance(f, Predicate):
         return _Predicate(f)
@@ -355,7 +367,6 @@ class _Monitor:
 
     def __init__(self) -> None:
         self.t: list[float] = []
-        self.latest: dict[str, float] = {}  # the newest sample (older ones are not kept)
         self.memo: dict[tuple[int, int], Interval] = {}
         self.tol = 1e-9
 
@@ -368,6 +379,62 @@ class _Monitor:
         return bisect.bisect_left(self.t, time)
 
 
+class _TreeEngine:
+    """Any formula: one node per subformula, final values kept per sample.
+
+    Once the root's value at the first sample is final nothing more is taken (memory stays
+    within the formula's horizon), unless ``keep_signal``: then every sample is kept and the
+    root's final values at later samples are computed too (:meth:`OnlineMonitor.final_values`).
+    """
+
+    def __init__(self, formula: Formula, signals: tuple[str, ...], keep_signal: bool) -> None:
+        self.signals = signals
+        self.root = _build(formula)
+        self.tops = self.root.children if isinstance(formula, And) else (self.root,)
+        self.nodes = _postorder(self.root)
+        self.preds = [n for n in self.nodes if isinstance(n, _Predicate)]
+        self.keep = keep_signal
+        self.m = _Monitor()
+
+    def take(self, t: float, vec: list[float], i: int) -> list[float]:
+        """Sample ``i`` at ``t`` (the signals' values): lo, hi of each top-level conjunct, then
+        the root's lo, hi."""
+        m = self.m
+        if self.keep or not self.root.finals:
+            sample = dict(zip(self.signals, vec, strict=True))
+            for p in self.preds:
+                p.take(sample, t, i)
+            m.t.append(t)
+            m.tol = 1e-9 * max(1.0, abs(t), abs(m.t[0]))
+        return self._intervals(ended=False)
+
+    def end(self) -> list[float]:
+        """The trace ends: the intervals (now single values) as :meth:`take`."""
+        return self._intervals(ended=True)
+
+    def _intervals(self, ended: bool) -> list[float]:
+        m = self.m
+        m.memo.clear()
+        for node in self.nodes:
+            node.advance(m, ended)
+        return [v for node in (*self.tops, self.root) for v in node.interval(m, 0)]
+
+
+def _postorder(node: _Node) -> list[_Node]:
+    out: list[_Node] = []
+
+    def walk(n: _Node) -> None:
+        for c in n.children:
+            walk(c)
+        out.append(n)
+
+    walk(node)
+    return out
+
+
+ENGINES = ("auto", "flat", "tree")
+
+
 class OnlineMonitor:
     """A streaming monitor of one formula (see module docstring).
 
@@ -376,49 +443,68 @@ class OnlineMonitor:
     formula : Formula or str
         The specification (the project's STL text or a parsed formula).
     signals : sequence of str, optional
-        The signal names every sample must carry (default: the formula's variables).
+        The signal names every sample must carry, in the order of :meth:`update_values`
+        (default: the formula's variables, sorted).
+    engine : {"auto", "flat", "tree"}
+        ``flat``: compiled, O(1) time and memory per sample, for formulas with no temporal
+        operator inside another (:mod:`payloadstl.stl.online_flat`); ``tree``: any formula;
+        ``auto`` (default): flat when the formula is.
+    keep_signal : bool
+        Keep every sample and compute the root's final value at each (:meth:`final_values`);
+        uses the tree engine.
     """
 
-    def __init__(self, formula: Formula | str, signals: Sequence[str] | None = None) -> None:
+    def __init__(
+        self,
+        formula: Formula | str,
+        signals: Sequence[str] | None = None,
+        *,
+        engine: str = "auto",
+        keep_signal: bool = False,
+    ) -> None:
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
         self.formula = parse(formula) if isinstance(formula, str) else formula
         tops = self.formula.args if isinstance(self.formula, And) else (self.formula,)
-        self._root = _build(self.formula)
-        # the top-level conjuncts are the root's children when the root is a conjunction
-        self._tops = self._root.children if isinstance(self.formula, And) else (self._root,)
         self._top_text = tuple(str(c) for c in tops)
-        self._nodes = self._postorder(self._root)
-        self._m = _Monitor()
         names: set[str] = set()
-        for node in self._nodes:
-            if isinstance(node.formula, Predicate):
-                names |= _variables(node.formula)
+        self._predicates: list[Predicate] = []
+        for g in _subformulas(self.formula):
+            if isinstance(g, Predicate):
+                names |= _variables(g)
+                self._predicates.append(g)
         self.signals = tuple(signals) if signals is not None else tuple(sorted(names))
         missing = sorted(names - set(self.signals))
         if missing:
             have = ", ".join(self.signals) or "none"
             raise SpecError(f"the spec uses signal(s) {', '.join(missing)}, the samples have {have}")
+        flat = is_flat(self.formula)
+        if engine == "flat" and (not flat or keep_signal):
+            why = "keep_signal needs the tree engine" if flat else "a temporal operator lies inside another"
+            raise ValueError(f"the flat engine cannot monitor this formula: {why}")
+        # without numba the flat kernel runs as plain Python, slower than the tree: auto takes the tree
+        auto_flat = flat and JIT_AVAILABLE
+        use_flat = engine == "flat" or (engine == "auto" and auto_flat and not keep_signal)
+        self.engine = "flat" if use_flat else "tree"
+        self._tree = _TreeEngine(self.formula, self.signals, keep_signal) if not use_flat else None
+        self._engine: _FlatAdapter | _TreeEngine = self._tree or _FlatAdapter(
+            FlatEngine(compile_flat(self.formula, self.signals, tops), len(self.signals)), self.signals
+        )
+        self._n = 0
+        self._last = -INF
         self._ended = False
-
-    @staticmethod
-    def _postorder(node: _Node) -> list[_Node]:
-        out: list[_Node] = []
-
-        def walk(n: _Node) -> None:
-            for c in n.children:
-                walk(c)
-            out.append(n)
-
-        walk(node)
-        return out
 
     @property
     def samples(self) -> int:
-        return len(self._m.t)
+        """Samples taken."""
+        return self._n
 
     def final_values(self) -> list[float]:
         """The robustness signal as far as it can no longer change: its value at each of the first
-        samples whose window the samples seen cover (the root's final values)."""
-        return list(self._root.finals)
+        samples whose window the samples seen cover (needs ``keep_signal=True``)."""
+        if self._tree is None or not self._tree.keep:
+            raise ValueError("final_values() needs OnlineMonitor(..., keep_signal=True)")
+        return list(self._tree.root.finals)
 
     def update(self, t: float, sample: Mapping[str, float]) -> OnlineValue:
         """Take the sample at time ``t`` (s, increasing) and return the interval at the first sample.
@@ -426,45 +512,83 @@ class OnlineMonitor:
         Raises
         ------
         SpecError
-            For a time not after the previous one, a missing or non-finite signal.
+            For a time not after the previous one, a missing or non-finite signal, a predicate
+            undefined at this sample (the monitor is then as it was before the call).
         """
+        t = self._check_time(t)
+        try:
+            vec = [float(sample[name]) for name in self.signals]
+        except KeyError as exc:
+            raise SpecError(f"sample at t = {t:g} has no signal {exc.args[0]!r}") from None
+        return self._take(t, vec)
+
+    def update_values(self, t: float, values: Sequence[float]) -> OnlineValue:
+        """:meth:`update` with the signals' values in the order of :attr:`signals`."""
+        t = self._check_time(t)
+        if len(values) != len(self.signals):
+            raise SpecError(f"sample at t = {t:g} has {len(values)} values, the monitor {len(self.signals)}")
+        return self._take(t, [float(v) for v in values])
+
+    def _check_time(self, t: float) -> float:
         if self._ended:
             raise SpecError("the trace has ended (finish() was called): no more samples")
-        m = self._m
         t = float(t)
-        if not math.isfinite(t) or (m.t and t <= m.t[-1]):
-            prev = f" after t = {m.t[-1]:g}" if m.t else ""
+        if t - t != 0.0 or t <= self._last:
+            prev = f" after t = {self._last:g}" if self._n else ""
             raise SpecError(f"sample time {t!r} must be finite and increasing{prev}")
-        values: dict[str, float] = {}
-        for name in self.signals:
-            if name not in sample:
-                raise SpecError(f"sample at t = {t:g} has no signal {name!r}")
-            v = float(sample[name])
-            if not math.isfinite(v):
+        return t
+
+    def _take(self, t: float, vec: list[float]) -> OnlineValue:
+        for name, v in zip(self.signals, vec, strict=True):
+            if v - v != 0.0:
                 raise SpecError(f"signal {name!r} is not finite ({v}) at t = {t:g}")
-            values[name] = v
-        m.t.append(t)
-        m.latest = values
-        scale = max(1.0, abs(t), abs(m.t[0]))
-        m.tol = 1e-9 * scale
-        return self._value(ended=False)
+        value = self._value(t, self._engine.take(t, vec, self._n))
+        self._n += 1
+        self._last = t
+        return value
 
     def finish(self) -> OnlineValue:
         """End the trace: the value is the offline monitor's on the samples seen."""
-        if not self._m.t:
+        if not self._n:
             raise SpecError("no samples: nothing to monitor")
         self._ended = True
-        return self._value(ended=True)
+        return self._value(self._last, self._engine.end())
 
-    def _value(self, ended: bool) -> OnlineValue:
-        m = self._m
-        m.memo.clear()
-        for node in self._nodes:
-            node.advance(m, ended)
-        lo, hi = self._root.interval(m, 0)
-        tops = zip(self._top_text, self._tops, strict=True)
-        conj = tuple((text, *node.interval(m, 0)) for text, node in tops)
-        return OnlineValue(m.t[-1], lo, hi, verdict_of(lo, hi), conj)
+    def _value(self, t: float, v: list[float]) -> OnlineValue:
+        lo, hi = v[-2], v[-1]
+        conj = tuple([(text, v[2 * k], v[2 * k + 1]) for k, text in enumerate(self._top_text)])
+        return OnlineValue(t, lo, hi, verdict_of(lo, hi), conj)
+
+
+class _FlatAdapter:
+    """The compiled engine behind the tree engine's interface (``take``, ``end``)."""
+
+    def __init__(self, engine: FlatEngine, signals: tuple[str, ...]) -> None:
+        self.engine = engine
+        self.signals = signals
+
+    def take(self, t: float, vec: list[float], i: int) -> list[float]:
+        e = self.engine
+        fl, k = e.fl, e.sig
+        for v in vec:
+            fl[k] = v
+            k += 1
+        bad = e.step(t)
+        if bad >= 0:  # the tree's predicate node words the error (an expression's, or the value's)
+            pred = e.program.predicates[bad]
+            _Predicate(pred).take(dict(zip(self.signals, vec, strict=True)), t, i)
+            raise SpecError(f"predicate '{pred}' is undefined at t = {t:g} (sample {i})")
+        return e.intervals()
+
+    def end(self) -> list[float]:
+        self.engine.step(0.0, ended=True)
+        return self.engine.intervals()
+
+
+def _subformulas(f: Formula) -> Iterator[Formula]:
+    yield f
+    for c in f.children():
+        yield from _subformulas(c)
 
 
 def _variables(f: Predicate) -> set[str]:
