@@ -11,7 +11,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install -q --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install -q -e '.[test,bench,mujoco,fast,campaign,plan,report]'
+	$(BIN)/python -m pip install -q -e '.[test,bench,mujoco,fast,campaign,plan,report,sil]'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -17,7 +17,7 @@ import payloadstl
 
 SRC = Path(payloadstl.__file__).parent
 BASE = {"errors", "registry", "schema", "params", "jit", "draws", "__init__"}
-TOP = {"scenario", "flight", "campaign", "report", "bench", "cli", "examples", "__main__"}
+TOP = {"scenario", "flight", "campaign", "report", "bench", "sil", "cli", "examples", "__main__"}
 #: package -> the first-level names under payloadstl it may import (besides itself)
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),

@@ -272,15 +272,25 @@ def cmd_run(args: argparse.Namespace) -> int:
                 figures=not args.no_figures,
                 video=recorder.path if recorder else None,
                 force=args.force,
+                mcap=args.mcap,
             )
         finally:
             if recorder is not None:
                 recorder.path.unlink(missing_ok=True)  # moved into the run folder unless writing failed
+    _print_flight(flight, summary, path)
+    code = signals.exit_code()
+    if code is not None:
+        return code
+    return EXIT_DIVERGED if flight.status in (FlightStatus.DIVERGED, FlightStatus.ERROR) else EXIT_OK
+
+
+def _print_flight(flight: Any, summary: Any, path: Path) -> None:
+    """The verdict line, a warning for a partial trace or the binding conjunct, the report path."""
     verdict = "SATISFIED" if summary.satisfied else "VIOLATED"
     if not flight.completed:  # robustness of a partial trace is not the mission's verdict
         verdict = f"{flight.status.value.upper()} (partial trace)"
     print(
-        f"{sc.name} on {summary.backend}: {verdict}, robustness {summary.robustness:+.3f} m; "
+        f"{flight.scenario.name} on {summary.backend}: {verdict}, robustness {summary.robustness:+.3f} m; "
         f"min b {_fmt_opt(summary.min_b)}; infeasible steps {summary.infeasible_steps}; "
         f"recovery steps {summary.recovery_steps}; "
         f"{summary.real_time_factor or 0.0:.1f}x real time"
@@ -294,10 +304,96 @@ def cmd_run(args: argparse.Namespace) -> int:
         low = min(summary.conjuncts, key=lambda c: c.robustness)
         print(f"binding conjunct: {low.spec} (robustness {low.robustness:+.3f} m)")
     print(f"report: {path / 'report.html'}")
-    code = signals.exit_code()
-    if code is not None:
-        return code
-    return EXIT_DIVERGED if flight.status in (FlightStatus.DIVERGED, FlightStatus.ERROR) else EXIT_OK
+
+
+def _domain(value: str) -> int:
+    try:
+        d = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a DDS domain id is an integer 0-232, got {value!r}") from None
+    if not 0 <= d <= 232:
+        raise argparse.ArgumentTypeError(f"a DDS domain id is 0-232, got {d}")
+    return d
+
+
+def _drop(value: str) -> float:
+    try:
+        p = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--drop is a probability in [0, 1), got {value!r}") from None
+    if not 0.0 <= p < 1.0:
+        raise argparse.ArgumentTypeError(f"--drop is a probability in [0, 1), got {p}")
+    return p
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from payloadstl.flight import backend_for, check_disturbances
+    from payloadstl.scenario import load_scenario
+    from payloadstl.sil.server import SimOptions, serve, write_report
+
+    sc = load_scenario(args.scenario, list(args.set or []))
+    backend = backend_for(sc, args.backend)
+    check_disturbances(sc, backend)
+    options = SimOptions(mode="realtime" if args.realtime else "lockstep", domain_id=args.domain, drop=args.drop,
+                         drop_seed=sc.seed, node_timeout=args.node_timeout)  # fmt: skip
+    with _Signals():
+        report = serve(sc, backend, options)
+    if args.report:
+        path = Path(args.report)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(report.to_json(), indent=2) + "\n", encoding="utf-8")
+    elif args.out:
+        write_report(report, Path(args.out))
+    print(f"{sc.name} simulator ({report.backend}, {report.mode}): {report.status}: {report.reason}; "
+          f"{report.steps} steps, {report.held} held, {report.failsafe_steps} failsafe, "
+          f"{report.dropped} dropped, {report.deadline_misses} deadline misses")  # fmt: skip
+    return EXIT_OK if report.status == "completed" else EXIT_DIVERGED
+
+
+def cmd_node(args: argparse.Namespace) -> int:
+    from payloadstl.report import write_run
+    from payloadstl.report.output import check_output
+    from payloadstl.scenario import load_scenario
+    from payloadstl.sil.node import fly_node
+
+    sc = load_scenario(args.scenario, list(args.set or []))
+    out = Path(args.out)
+    check_output(out, args.force)
+    with _Signals():
+        flight, remote = fly_node(sc, args.domain, timeout=args.timeout)
+    sil = {"mode": remote.info.mode, "domain_id": args.domain, "node": remote.stats.summary(),
+           "simulator": {"backend": remote.info.backend}}  # fmt: skip
+    path, summary = write_run(flight, out, figures=not args.no_figures, force=args.force, mcap=True, sil=sil)
+    _print_flight(flight, summary, path)
+    return EXIT_OK if flight.completed else EXIT_DIVERGED
+
+
+def cmd_sil(args: argparse.Namespace) -> int:
+    from payloadstl.report import write_run
+    from payloadstl.report.output import check_output
+    from payloadstl.scenario import load_scenario
+    from payloadstl.sil.launch import fly_sil
+
+    overrides = list(args.set or [])
+    sc = load_scenario(args.scenario, overrides)
+    out = Path(args.out)
+    check_output(out, args.force)
+    mode = "realtime" if args.realtime else "lockstep"
+    with _Signals():
+        res = fly_sil(sc, args.scenario, args.backend, domain_id=args.domain, mode=mode, drop=args.drop,
+                      overrides=overrides)  # fmt: skip
+    sil = {"mode": mode, "domain_id": res.domain_id, "node": res.node, "simulator": res.sim}
+    path, summary = write_run(
+        res.flight, out, figures=not args.no_figures, force=args.force, mcap=True, sil=sil
+    )
+    _print_flight(res.flight, summary, path)
+    sim = res.sim
+    lat = sim.get("latency_ms") or {}
+    print(f"simulator: {sim.get('status')}: {sim.get('held', 0)} held, {sim.get('failsafe_steps', 0)} failsafe, "
+          f"{sim.get('dropped', 0)} dropped, {sim.get('deadline_misses', 0)} deadline misses"
+          + (f"; command latency p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms"
+             if lat else ""))  # fmt: skip
+    return EXIT_OK if res.flight.completed else EXIT_DIVERGED
 
 
 def _fmt_opt(value: float | None) -> str:
@@ -493,7 +589,49 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", action="store_true", help="render video.mp4 offscreen (MuJoCo backend)")
     p.add_argument("--fps", type=_fps, default=10.0, help="video frame rate, 1-120 (default 10)")
     p.add_argument("--force", action="store_true", help="replace an earlier run folder at --out")
+    p.add_argument(
+        "--mcap", action="store_true", help="also write flight.mcap (ROS 2 log for Foxglove; sil extra)"
+    )
     p.set_defaults(func=cmd_run)
+
+    sil_help = "the scenario (shipped name or .toml; the node and the simulator must load the same)"
+    p = sub.add_parser("sim", help="serve a simulator over DDS (ROS 2 topics) for a payloadstl node")
+    p.add_argument("scenario", help=sil_help)
+    p.add_argument("--backend", choices=BACKENDS.names(), help="simulator (default: the scenario's)")
+    p.add_argument("--realtime", action="store_true", help="wall-clock periods (default: lockstep)")
+    p.add_argument("--drop", type=_drop, default=0.0, help="inject message loss: drop this share of commands")
+    p.add_argument("--domain", type=_domain, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
+                   help="DDS domain id (default $ROS_DOMAIN_ID or 0)")  # fmt: skip
+    p.add_argument("--node-timeout", type=float, default=3.0, help="s without a command: the node is lost")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    p.add_argument("--report", help="write the simulator's report (JSON) to this file")
+    p.add_argument("--out", help="write sim.json into this folder")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("node", help="fly a scenario as a DDS node against a payloadstl sim")
+    p.add_argument("scenario", help=sil_help)
+    p.add_argument("--domain", type=_domain, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
+                   help="DDS domain id (default $ROS_DOMAIN_ID or 0)")  # fmt: skip
+    p.add_argument("--timeout", type=float, default=5.0, help="s without a state: the simulator is lost")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    p.add_argument("--out", required=True, help="run folder (with flight.mcap and sil.json)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--force", action="store_true", help="replace an earlier run folder at --out")
+    p.set_defaults(func=cmd_node)
+
+    p = sub.add_parser(
+        "sil", help="software in the loop: the simulator and the node as two processes over DDS"
+    )
+    p.add_argument("scenario", help=sil_help)
+    p.add_argument("--backend", choices=BACKENDS.names(), help="simulator (default: the scenario's)")
+    p.add_argument("--realtime", action="store_true", help="wall-clock periods (default: lockstep)")
+    p.add_argument("--drop", type=_drop, default=0.0, help="inject message loss: drop this share of commands")
+    p.add_argument("--domain", type=_domain, help="DDS domain id (default: one from the process id)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    p.add_argument("--out", required=True, help="run folder (with flight.mcap and sil.json)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--force", action="store_true", help="replace an earlier run folder at --out")
+    p.set_defaults(func=cmd_sil)
 
     p = sub.add_parser("campaign", help="fly many seeded missions with drawn disturbances (Dask)")
     p.add_argument("scenario", help="shipped scenario name or a .toml file")

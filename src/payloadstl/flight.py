@@ -403,8 +403,13 @@ def fly(
     progress: Progress | None = None,
     stop_decided: bool = False,
     stop_above: float | None = None,
+    on_step: Callable[[float, OnlineValue, float], None] | None = None,
 ) -> Flight:
     """Fly the scenario; ``progress(t, duration)`` is called about once per simulated second.
+
+    ``on_step(t, interval, b)``, when given, is called every control step with the online
+    monitor's interval after it and the barrier value (nan when no term is active): the SIL
+    node publishes them.
 
     With ``stop_decided`` the online monitor (:mod:`payloadstl.stl.online`) judges every
     control step and the flight stops, status ``decided``, as soon as the verdict is certain
@@ -463,7 +468,7 @@ def fly(
     t_wall = time.perf_counter()
     next_report = 0.0
     t = 0.0
-    live = stop_decided or stop_above is not None
+    live = stop_decided or stop_above is not None or on_step is not None
     monitor, read = _live_monitor(sc) if live else (None, None)
     online = None
     try:
@@ -504,6 +509,8 @@ def fly(
                 est_rows.append(est_row)
             if monitor is not None and read is not None and why is None:
                 online = monitor.update_values(t, read(rows[-1], thrusts[-1], est_row))
+                if on_step is not None:
+                    on_step(t, online, rec.b)
                 if (stop_decided and online.verdict != "open") or (
                     stop_above is not None and online.lo > stop_above
                 ):

@@ -8,6 +8,7 @@ import os
 import re
 import shutil
 import tempfile
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -27,6 +28,8 @@ RUN_FILES = frozenset(
     {
         "trace.csv",
         "summary.json",
+        "flight.mcap",
+        "sil.json",
         "scenario.toml",
         "report.html",
         "trajectory.png",
@@ -102,8 +105,13 @@ def write_run(
     figures: bool = True,
     video: Path | None = None,
     force: bool = False,
+    mcap: bool = False,
+    sil: Mapping[str, Any] | None = None,
 ) -> tuple[Path, RunSummary]:
     """Write the run folder atomically; returns its path and the summary written into it.
+
+    ``mcap`` adds ``flight.mcap`` (:mod:`payloadstl.report.mcap_log`); ``sil`` (a flight over
+    DDS: what the simulator and the node measured) is written as ``sil.json``.
 
     The folder is built under a temporary name beside ``out_dir`` and renamed into place,
     so a crash or a signal never leaves half a run or a temporary folder. ``out_dir``
@@ -127,6 +135,14 @@ def write_run(
         else:
             summary = replace(summary, online_verdict=online.verdict)
         (tmp / "summary.json").write_text(json.dumps(summary.to_json(), indent=2) + "\n", encoding="utf-8")
+        if sil is not None:
+            (tmp / "sil.json").write_text(json.dumps(sil, indent=2) + "\n", encoding="utf-8")
+        if mcap:
+            from payloadstl.report.mcap_log import FILE as MCAP_FILE
+            from payloadstl.report.mcap_log import write_mcap
+
+            uavs = [(u.attachment, u.rod_length) for u in flight.scenario.plant.uavs]
+            write_mcap(tmp / MCAP_FILE, flight.trace, summary, (online.lo, online.hi, online.verdict), uavs)
         if figures:
             from payloadstl.report.plots import plot_monitor, plot_run
             from payloadstl.report.view3d import write_view3d

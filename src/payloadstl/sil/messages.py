@@ -1,0 +1,210 @@
+# mypy: disable-error-code="call-arg"
+"""ROS 2 messages as Cyclone DDS types: the standard ones the flight uses and the project's.
+
+Each type carries ROS 2's DDS name (``pkg::msg::dds_::Type_``) and is ``final`` with plain
+CDR (XCDR1, little endian), the layout ``rmw_cyclonedds`` puts on the wire, so a ROS 2
+node on the same domain reads these topics as ordinary ones (topic names take ROS 2's
+``rt/`` prefix, :func:`ros_topic`). The project's four messages are written as ``.msg``
+files beside this module (``msg/``): :data:`PROJECT_MSGS`. Their layout is tested against
+an independent CDR decoder (rosbags) reading the same bytes.
+
+Needs the ``sil`` extra (``pip install 'payloadstl[sil]'``).
+"""
+
+# no `from __future__ import annotations`: Cyclone DDS reads the field types at run time
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+try:
+    import cyclonedds.idl.annotations as annotate
+    from cyclonedds.idl import IdlStruct
+    from cyclonedds.idl.types import array, float64, int32, sequence, uint32
+except ImportError as exc:  # pragma: no cover - exercised without the extra
+    from payloadstl.errors import BackendUnavailable
+
+    raise BackendUnavailable("software in the loop needs Cyclone DDS: pip install 'payloadstl[sil]'") from exc
+
+MSG_DIR = Path(__file__).with_name("msg")
+#: the project's messages: ROS 2 type name -> its .msg file
+PROJECT_MSGS = {
+    "payloadstl_msgs/msg/UavForceCommand": MSG_DIR / "UavForceCommand.msg",
+    "payloadstl_msgs/msg/PlantState": MSG_DIR / "PlantState.msg",
+    "payloadstl_msgs/msg/Robustness": MSG_DIR / "Robustness.msg",
+    "payloadstl_msgs/msg/SimInfo": MSG_DIR / "SimInfo.msg",
+}
+
+
+def ros_topic(name: str) -> str:
+    """The DDS topic of ROS 2 topic ``name`` (``/clock`` -> ``rt/clock``)."""
+    return "rt/" + name.lstrip("/")
+
+
+# ------------------------------------------------------------------ standard messages
+
+
+@dataclass
+@annotate.final
+class Time(IdlStruct, typename="builtin_interfaces::msg::dds_::Time_"):
+    sec: int32 = 0
+    nanosec: uint32 = 0
+
+    @classmethod
+    def of(cls, t: float) -> "Time":
+        """Simulated time ``t`` (s, >= 0) as seconds and nanoseconds."""
+        sec = math.floor(t)
+        nsec = round((t - sec) * 1e9)
+        if nsec >= 1_000_000_000:
+            sec, nsec = sec + 1, nsec - 1_000_000_000
+        return cls(int(sec), int(nsec))
+
+    def seconds(self) -> float:
+        return self.sec + self.nanosec * 1e-9
+
+
+@dataclass
+@annotate.final
+class Header(IdlStruct, typename="std_msgs::msg::dds_::Header_"):
+    stamp: Time = field(default_factory=Time)
+    frame_id: str = ""
+
+
+@dataclass
+@annotate.final
+class Clock(IdlStruct, typename="rosgraph_msgs::msg::dds_::Clock_"):
+    clock: Time = field(default_factory=Time)
+
+
+@dataclass
+@annotate.final
+class Point(IdlStruct, typename="geometry_msgs::msg::dds_::Point_"):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+
+
+@dataclass
+@annotate.final
+class Vector3(IdlStruct, typename="geometry_msgs::msg::dds_::Vector3_"):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+
+
+@dataclass
+@annotate.final
+class Quaternion(IdlStruct, typename="geometry_msgs::msg::dds_::Quaternion_"):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+    w: float64 = 1.0
+
+
+@dataclass
+@annotate.final
+class Pose(IdlStruct, typename="geometry_msgs::msg::dds_::Pose_"):
+    position: Point = field(default_factory=Point)
+    orientation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+@annotate.final
+class PoseWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::PoseWithCovariance_"):
+    pose: Pose = field(default_factory=Pose)
+    covariance: array[float64, 36] = field(default_factory=lambda: [0.0] * 36)
+
+
+@dataclass
+@annotate.final
+class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
+    linear: Vector3 = field(default_factory=Vector3)
+    angular: Vector3 = field(default_factory=Vector3)
+
+
+@dataclass
+@annotate.final
+class TwistWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
+    twist: Twist = field(default_factory=Twist)
+    covariance: array[float64, 36] = field(default_factory=lambda: [0.0] * 36)
+
+
+@dataclass
+@annotate.final
+class Odometry(IdlStruct, typename="nav_msgs::msg::dds_::Odometry_"):
+    """Pose in ``header.frame_id`` (world, ENU), twist in ``child_frame_id`` (the body, FLU)."""
+
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    pose: PoseWithCovariance = field(default_factory=PoseWithCovariance)
+    twist: TwistWithCovariance = field(default_factory=TwistWithCovariance)
+
+
+# ------------------------------------------------------------------ the project's messages
+
+
+@dataclass
+@annotate.final
+class UavForceCommand(IdlStruct, typename="payloadstl_msgs::msg::dds_::UavForceCommand_"):
+    """``msg/UavForceCommand.msg``: each UAV's force (world ENU, N) and yaw (rad)."""
+
+    header: Header = field(default_factory=Header)
+    seq: uint32 = 0
+    duration: float64 = 0.0
+    forces: sequence[float64] = field(default_factory=list)
+    yaw: sequence[float64] = field(default_factory=list)
+
+
+@dataclass
+@annotate.final
+class PlantState(IdlStruct, typename="payloadstl_msgs::msg::dds_::PlantState_"):
+    """``msg/PlantState.msg``: the multi-body state, exactly (see the .msg file)."""
+
+    header: Header = field(default_factory=Header)
+    seq: uint32 = 0
+    n_uavs: uint32 = 0
+    truth: sequence[float64] = field(default_factory=list)
+    estimate: sequence[float64] = field(default_factory=list)
+    rotor_thrusts: sequence[float64] = field(default_factory=list)
+    contact: bool = False
+    status: str = "ok"
+
+
+@dataclass
+@annotate.final
+class Robustness(IdlStruct, typename="payloadstl_msgs::msg::dds_::Robustness_"):
+    """``msg/Robustness.msg``: the online monitor's interval and the barrier value."""
+
+    header: Header = field(default_factory=Header)
+    lo: float64 = 0.0
+    hi: float64 = 0.0
+    verdict: str = "open"
+    b: float64 = 0.0
+
+
+@dataclass
+@annotate.final
+class SimInfo(IdlStruct, typename="payloadstl_msgs::msg::dds_::SimInfo_"):
+    """``msg/SimInfo.msg``: what the simulator serves."""
+
+    scenario: str = ""
+    backend: str = ""
+    physics_dt: float64 = 0.0
+    period: float64 = 0.0
+    mode: str = "lockstep"
+    disturbances: sequence[str] = field(default_factory=list)
+    n_uavs: uint32 = 0
+
+
+__all__ = [
+    "PROJECT_MSGS",
+    "Clock",
+    "Header",
+    "Odometry",
+    "PlantState",
+    "Pose",
+    "Robustness",
+    "SimInfo",
+    "Time",
+    "UavForceCommand",
+    "ros_topic",
+]

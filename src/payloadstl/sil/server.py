@@ -1,0 +1,281 @@
+"""The simulator as a DDS service (``payloadstl sim``): plant states out, UAV commands in.
+
+One flight: publish ``SimInfo`` (latched), wait for a node, reset the backend to the
+scenario's initial hover, publish plant state 0, then per control period take the command
+that answers the state just sent, step the physics one period with it and publish the next
+state (with ``/clock`` and the odometry streams).
+
+- **Lockstep** (default): the physics waits for each command (up to ``command_timeout`` s of
+  wall time): the flight equals the in-process one exactly.
+- **Real time**: a wall-clock period of ``1 / rate``; a command that has not come by the end
+  of its period is a deadline miss.
+
+A command missing for a period (late, lost, or dropped by ``drop``) is replaced by the last
+one for that period; from the second missing period in a row on, the **failsafe** flies:
+hold the position where it engaged (a PD on the payload's position with gravity
+compensation, the force shared equally, yaw held). No command for ``node_timeout`` s of wall
+time: the node is lost; the failsafe flies ``failsafe_hold`` s more of simulated time, then
+the simulator ends (status ``node-lost``). Counts and latencies are in :class:`SimReport`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from payloadstl.control.command import UAVCommand
+from payloadstl.model.payload import PayloadState
+from payloadstl.params import SystemParams
+from payloadstl.scenario import Scenario
+from payloadstl.sim.backend import Backend
+from payloadstl.sil import dds
+from payloadstl.sil import messages as msg
+from payloadstl.sil.wire import command_of, odometry, payload_odometry, state_vector
+
+MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How the simulator serves (see module docstring); times in s."""
+
+    mode: str = "lockstep"
+    domain_id: int = 0
+    drop: float = 0.0  #: probability a received command is discarded (injected loss)
+    drop_seed: int = 0
+    connect_timeout: float = 30.0  #: wall time to wait for a node
+    command_timeout: float = 2.0  #: lockstep: wall time a command may take before it is missing
+    node_timeout: float = 3.0  #: wall time without any command: the node is lost
+    failsafe_hold: float = 2.0  #: simulated time the failsafe flies once the node is lost
+    failsafe_kp: float = 2.0  #: 1/s^2
+    failsafe_kd: float = 3.0  #: 1/s
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if not 0.0 <= self.drop < 1.0:
+            raise ValueError(f"drop must be in [0, 1), got {self.drop}")
+
+
+@dataclass(frozen=True)
+class SimReport:
+    """What the simulator saw; latencies in ms (real time: state sent -> its command received)."""
+
+    status: str  #: completed, node-lost, no-node, stopped
+    reason: str
+    mode: str
+    backend: str
+    steps: int = 0
+    simulated_s: float = 0.0
+    commands: int = 0
+    dropped: int = 0  #: commands discarded by the injected loss
+    held: int = 0  #: periods flown on the last command (one missing)
+    failsafe_steps: int = 0  #: periods flown by the failsafe
+    failsafe_at: float | None = None  #: simulated time the failsafe first engaged
+    deadline_misses: int = 0
+    latency_ms: dict[str, float] = field(default_factory=dict)  #: p50, p99, max
+    period_jitter_ms: dict[str, float] = field(default_factory=dict)  #: p50, p99, max of |period - T|
+
+    def to_json(self) -> dict[str, object]:
+        return asdict(self)
+
+
+def _stats(xs: list[float]) -> dict[str, float]:
+    if not xs:
+        return {}
+    a = np.asarray(xs) * 1e3
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None) -> SimReport:
+    """Serve one flight of scenario ``sc`` on ``backend`` (see module docstring).
+
+    ``stop`` (optional, a ``threading.Event``-like with ``is_set``) ends the service early
+    (status ``stopped``).
+    """
+    params = backend.params
+    n = params.n_uavs
+    rate = sc.controller.rate_hz
+    period = 1.0 / rate
+    bus = dds.Bus(options.domain_id)
+    w_info, w_state = bus.writer(dds.SIM_INFO), bus.writer(dds.STATE)
+    w_clock, w_odom, w_truth = bus.writer(dds.CLOCK), bus.writer(dds.ODOM), bus.writer(dds.ODOM_TRUTH)
+    w_uavs = [bus.writer(dds.uav_odom(k + 1)) for k in range(n)]
+    r_cmd = bus.reader(dds.COMMAND)
+    models = sorted(getattr(backend, "disturbances", frozenset()))
+    name = str(backend.name)
+    w_info.write(msg.SimInfo(sc.name, name, float(backend.dt), period, options.mode, models, n))
+    mode = options.mode
+    matched = dds.wait_until(
+        lambda: r_cmd.matched() > 0 and len(w_state.get_matched_subscriptions()) > 0, options.connect_timeout
+    )
+    if not matched:
+        return SimReport("no-node", f"no node connected within {options.connect_timeout:g} s", mode, name)
+    state0 = PayloadState.hover(params, sc.initial.position, yaw=sc.initial.yaw)
+    obs = backend.reset(state0, seed=sc.seed)
+    rng = np.random.default_rng(options.drop_seed)
+    share = params.total_mass * params.gravity / n
+    last = UAVCommand(np.tile([0.0, 0.0, share], (n, 1)), np.full(n, sc.initial.yaw))
+    missing_run = 0
+    counts = {"commands": 0, "dropped": 0, "held": 0, "failsafe_steps": 0, "deadline_misses": 0}
+    failsafe_at: float | None = None
+    hold_point: np.ndarray | None = None
+    lost_at: float | None = None
+    latency: list[float] = []
+    jitter: list[float] = []
+    last_heard = time.monotonic()
+    t0_wall = time.monotonic()
+    status, reason = "completed", "completed"
+    k = 0
+
+    def publish(k: int, t: float, status: str = "ok") -> float:
+        truth, est = obs.truth, obs.estimate
+        w_clock.write(msg.Clock(msg.Time.of(t)))
+        w_truth.write(payload_odometry(t, truth))
+        w_odom.write(payload_odometry(t, est))
+        for j, w in enumerate(w_uavs):  # UAV poses: at the rod tips is the backend's business; attitude here
+            w.write(odometry(t, truth.position, truth.uav_rotations[j], truth.velocity,
+                             truth.uav_angular_velocities[j], f"uav{j + 1}"))  # fmt: skip
+        w_state.write(
+            msg.PlantState(
+                msg.Header(msg.Time.of(t), "world"), k, n, state_vector(truth),
+                [] if est is truth else state_vector(est),
+                np.asarray(obs.rotor_thrusts, dtype=float).ravel().tolist(), bool(obs.contact), status,
+            )
+        )  # fmt: skip
+        return time.monotonic()
+
+    sent = publish(0, 0.0)
+    t = 0.0  # simulated time of the state just sent
+    end_t = float(sc.duration) + 0.5 * period
+    try:
+        while t < end_t:
+            if stop is not None and stop.is_set():
+                status, reason = "stopped", f"stopped at t = {t:.2f} s"
+                break
+            cmd = None
+            hold = period
+            if lost_at is None:
+                if options.mode == "realtime":
+                    deadline = t0_wall + t + period
+                else:
+                    deadline = time.monotonic() + options.command_timeout
+                cmd, got_hold, ended = _await_command(r_cmd, k, n, deadline, counts, rng, options.drop)
+                if ended:
+                    status, reason = "completed", f"the node ended the flight at t = {t:.2f} s"
+                    break
+                if cmd is not None:
+                    hold = got_hold
+                    last_heard = time.monotonic()
+                    latency.append(last_heard - sent)
+                elif time.monotonic() - last_heard > options.node_timeout:
+                    lost_at = t
+                if cmd is None and options.mode == "realtime":
+                    counts["deadline_misses"] += 1
+            if cmd is not None:
+                missing_run = 0
+                last = cmd
+            else:
+                missing_run += 1
+                if missing_run == 1 and lost_at is None:
+                    counts["held"] += 1
+                    cmd = last
+                else:
+                    if failsafe_at is None or hold_point is None:
+                        failsafe_at, hold_point = t, obs.truth.position.copy()
+                    counts["failsafe_steps"] += 1
+                    cmd = _failsafe(obs.truth, hold_point, params, sc.initial.yaw, options)
+            if lost_at is not None and t - lost_at >= options.failsafe_hold:
+                status = "node-lost"
+                reason = (
+                    f"no command for {options.node_timeout:g} s (node lost at t = {lost_at:.2f} s): "
+                    f"the failsafe held position for {options.failsafe_hold:g} s, then the simulator stopped"
+                )
+                break
+            try:
+                obs = backend.step(cmd, hold)
+            except FloatingPointError as exc:
+                status, reason = "diverged", f"diverged at t = {t:.2f} s: {exc}"
+                break
+            k += 1
+            t += hold
+            if options.mode == "realtime":
+                tick = t0_wall + t
+                now = time.monotonic()
+                if now < tick:
+                    time.sleep(tick - now)
+                jitter.append(abs(time.monotonic() - tick))
+            sent = publish(k, t, "failsafe" if missing_run > 1 else "ok")
+    except KeyboardInterrupt:
+        status, reason = "stopped", f"stopped at t = {t:.2f} s"
+    finally:
+        with contextlib.suppress(Exception):  # tell a node still waiting that the flight is over
+            publish(k + 1, t, "end")
+    return SimReport(
+        status, reason, mode, name, steps=k, simulated_s=t, commands=counts["commands"],
+        dropped=counts["dropped"], held=counts["held"], failsafe_steps=counts["failsafe_steps"],
+        failsafe_at=failsafe_at, deadline_misses=counts["deadline_misses"],
+        latency_ms=_stats(latency), period_jitter_ms=_stats(jitter),
+    )  # fmt: skip
+
+
+def _await_command(
+    reader: dds.Reader,
+    k: int,
+    n: int,
+    deadline: float,
+    counts: dict[str, int],
+    rng: np.random.Generator,
+    drop: float,
+) -> tuple[UAVCommand | None, float, bool]:
+    """The command answering state ``k`` by ``deadline`` (monotonic): (command, hold, ended)."""
+    while True:
+        left = deadline - time.monotonic()
+        for m in reader.take(max(0.0, min(left, 0.05))):
+            if m.seq != k:
+                continue  # a late answer to an earlier state
+            if m.duration <= 0.0:
+                return None, 0.0, True
+            counts["commands"] += 1
+            if drop > 0.0 and rng.random() < drop:
+                counts["dropped"] += 1
+                continue
+            try:
+                return command_of(m, n), float(m.duration), False
+            except ValueError:
+                continue  # a malformed command is a missing one
+        if time.monotonic() >= deadline:
+            return None, 0.0, False
+
+
+def _failsafe(
+    truth: PayloadState, hold: np.ndarray, params: SystemParams, yaw: float, o: SimOptions
+) -> UAVCommand:
+    """Hold position: M (g e_z + kp (p_hold - p) - kd v), shared equally; yaw held."""
+    n = params.n_uavs
+    m = params.total_mass
+    g = params.gravity
+    p, v = truth.position, truth.velocity
+    a = o.failsafe_kp * (hold - p) - o.failsafe_kd * v
+    a = np.clip(a, -2.0, 2.0)
+    total = m * (np.array([0.0, 0.0, g]) + a)
+    return UAVCommand(np.tile(total / n, (n, 1)), np.full(n, yaw))
+
+
+def write_report(report: SimReport, out: Path) -> Path:
+    """``out/sim.json``."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "sim.json"
+    data = report.to_json()
+    path.write_text(json.dumps(data, indent=2, default=lambda x: None if not math.isfinite(x) else x) + "\n")
+    return path
+
+
+__all__ = ["MODES", "SimOptions", "SimReport", "serve", "write_report"]

@@ -1,0 +1,86 @@
+"""The flight's objects as ROS 2 messages and back: states, commands, odometry.
+
+States travel exactly (float64, rotation matrices row-major) in ``PlantState``, so a flight
+over DDS equals the in-process one; the ROS-facing ``nav_msgs/Odometry`` carries the same
+payload pose as a quaternion (frames: world ENU, body FLU; twist in the body frame, as ROS
+specifies for ``child_frame_id``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from payloadstl.control.command import UAVCommand
+from payloadstl.model.payload import PayloadState
+from payloadstl.model.rigid_body import matrix_to_quat
+from payloadstl.sil import messages as msg
+
+
+def state_vector(s: PayloadState) -> list[float]:
+    """position, rotation (row-major), velocity, angular velocity, then per UAV R and omega."""
+    n = s.n_uavs
+    parts = [s.position, s.rotation.ravel(), s.velocity, s.angular_velocity]
+    for k in range(n):
+        parts += [s.uav_rotations[k].ravel(), s.uav_angular_velocities[k]]
+    return np.concatenate(parts).tolist()
+
+
+def state_of(v: list[float] | np.ndarray, n_uavs: int) -> PayloadState:
+    """The inverse of :func:`state_vector` (raises ValueError for a wrong length)."""
+    a = np.asarray(v, dtype=float)
+    if a.size != 18 + 12 * n_uavs:
+        raise ValueError(f"a state of {n_uavs} UAVs has {18 + 12 * n_uavs} values, got {a.size}")
+    uav = a[18:].reshape(n_uavs, 12)
+    return PayloadState(
+        position=a[0:3],
+        rotation=a[3:12].reshape(3, 3),
+        velocity=a[12:15],
+        angular_velocity=a[15:18],
+        uav_rotations=uav[:, :9].reshape(n_uavs, 3, 3),
+        uav_angular_velocities=uav[:, 9:],
+    )
+
+
+def command_msg(cmd: UAVCommand, seq: int, t: float, hold: float) -> msg.UavForceCommand:
+    """``cmd`` answering plant state ``seq`` at simulated time ``t``, to hold ``hold`` s."""
+    return msg.UavForceCommand(
+        msg.Header(msg.Time.of(t), "world"),
+        seq,
+        float(hold),
+        np.asarray(cmd.forces, dtype=float).ravel().tolist(),
+        np.asarray(cmd.yaw, dtype=float).tolist(),
+    )
+
+
+def command_of(m: msg.UavForceCommand, n_uavs: int) -> UAVCommand:
+    """The command a message carries (raises ValueError for a wrong size or a non-finite value)."""
+    f = np.asarray(m.forces, dtype=float)
+    yaw = np.asarray(m.yaw, dtype=float)
+    if f.size != 3 * n_uavs or yaw.size != n_uavs:
+        raise ValueError(f"a command for {n_uavs} UAVs has {3 * n_uavs} forces and {n_uavs} yaws")
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(yaw))):
+        raise ValueError("a command with a non-finite force or yaw")
+    return UAVCommand(f.reshape(n_uavs, 3), yaw)
+
+
+def odometry(
+    t: float, position: np.ndarray, rotation: np.ndarray, velocity: np.ndarray, omega: np.ndarray, child: str
+) -> msg.Odometry:
+    """nav_msgs/Odometry: pose in the world (ENU), twist in the body frame ``child``."""
+    w, x, y, z = matrix_to_quat(rotation)
+    v_body = rotation.T @ velocity
+    pose = msg.Pose(msg.Point(*map(float, position)), msg.Quaternion(float(x), float(y), float(z), float(w)))
+    twist = msg.Twist(msg.Vector3(*map(float, v_body)), msg.Vector3(*map(float, omega)))
+    return msg.Odometry(
+        msg.Header(msg.Time.of(t), "world"),
+        child,
+        msg.PoseWithCovariance(pose, [0.0] * 36),
+        msg.TwistWithCovariance(twist, [0.0] * 36),
+    )
+
+
+def payload_odometry(t: float, s: PayloadState) -> msg.Odometry:
+    return odometry(t, s.position, s.rotation, s.velocity, s.angular_velocity, "payload")
+
+
+__all__ = ["command_msg", "command_of", "odometry", "payload_odometry", "state_of", "state_vector"]
