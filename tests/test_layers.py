@@ -26,7 +26,7 @@ ALLOWED: dict[str, set[str]] = {
     "registry": {"errors"},
     "schema": {"errors"},
     "params": {"errors", "schema"},
-    "stl": {"errors", "jit"},
+    "stl": {"errors"},
     "model": BASE,
     "barriers": BASE | {"stl", "model"},
     "control": BASE | {"stl", "model", "barriers"},

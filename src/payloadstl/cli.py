@@ -334,8 +334,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario, list(args.set or []))
     backend = backend_for(sc, args.backend)
     check_disturbances(sc, backend)
-    options = SimOptions(mode="realtime" if args.realtime else "lockstep", domain_id=args.domain, drop=args.drop,
-                         drop_seed=sc.seed, node_timeout=args.node_timeout)  # fmt: skip
+    mode = "realtime" if args.realtime else "lockstep"
+    options = SimOptions(mode, args.domain, args.drop, drop_seed=sc.seed, node_timeout=args.node_timeout)
     with _Signals():
         report = serve(sc, backend, options)
     if args.report:
@@ -389,10 +389,10 @@ def cmd_sil(args: argparse.Namespace) -> int:
     _print_flight(res.flight, summary, path)
     sim = res.sim
     lat = sim.get("latency_ms") or {}
-    print(f"simulator: {sim.get('status')}: {sim.get('held', 0)} held, {sim.get('failsafe_steps', 0)} failsafe, "
-          f"{sim.get('dropped', 0)} dropped, {sim.get('deadline_misses', 0)} deadline misses"
-          + (f"; command latency p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms"
-             if lat else ""))  # fmt: skip
+    counts = ", ".join(f"{sim.get(k, 0)} {k.replace('_steps', '').replace('_', ' ')}"
+                       for k in ("held", "failsafe_steps", "dropped", "deadline_misses"))  # fmt: skip
+    timing = f"; command latency p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms"
+    print(f"simulator: {sim.get('status')}: {counts}" + (timing if lat else ""))
     return EXIT_OK if res.flight.completed else EXIT_DIVERGED
 
 

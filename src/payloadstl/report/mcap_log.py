@@ -60,8 +60,12 @@ def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, f
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy)  # fmt: skip
+    return (
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    )
 
 
 def write_mcap(
@@ -85,9 +89,7 @@ def write_mcap(
 
     def stamp(t: float) -> Any:
         sec = math.floor(t)
-        return T["builtin_interfaces/msg/Time"](
-            sec=int(sec), nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000
-        )
+        return T["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=round((t - sec) * 1e9) % 1_000_000_000)
 
     def header(t: float, frame: str = "world") -> Any:
         return T["std_msgs/msg/Header"](stamp=stamp(t), frame_id=frame)
@@ -99,10 +101,13 @@ def write_mcap(
 
     def transform(t: float, parent: str, child: str, p: Any, q: tuple[float, ...]) -> Any:
         return T["geometry_msgs/msg/TransformStamped"](
-            header=header(t, parent), child_frame_id=child,
-            transform=T["geometry_msgs/msg/Transform"](translation=vec(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                                                       rotation=quat(x=q[0], y=q[1], z=q[2], w=q[3])),
-        )  # fmt: skip
+            header=header(t, parent),
+            child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=vec(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                rotation=quat(x=q[0], y=q[1], z=q[2], w=q[3]),
+            ),
+        )
 
     tt = np.asarray(trace["t"], dtype=float)
     n_uavs = sum(1 for k in trace if k.startswith("uav") and k.endswith("_thrust"))
@@ -119,14 +124,22 @@ def write_mcap(
             return chans[topic]
 
         def put(topic: str, typename: str, t: float, message: Any) -> None:
-            ns = int(round(t * 1e9))
-            w.add_message(channel(topic, typename), log_time=ns, data=ts.serialize_cdr(message, typename),
-                          publish_time=ns)  # fmt: skip
+            ns = round(t * 1e9)
+            w.add_message(
+                channel(topic, typename),
+                log_time=ns,
+                data=ts.serialize_cdr(message, typename),
+                publish_time=ns,
+            )
 
         # the scene and the static frames, at the first time stamp
         t0 = float(tt[0])
-        put("/scene", "visualization_msgs/msg/MarkerArray", t0, T["visualization_msgs/msg/MarkerArray"](
-            markers=_markers(T, header(t0), summary, trace)))  # fmt: skip
+        put(
+            "/scene",
+            "visualization_msgs/msg/MarkerArray",
+            t0,
+            T["visualization_msgs/msg/MarkerArray"](markers=_markers(T, header(t0), summary, trace)),
+        )
         if uavs:
             static = []
             for k, (att, length) in enumerate(uavs):
@@ -141,9 +154,13 @@ def write_mcap(
             q = _quat(cols["roll"][i], cols["pitch"][i], cols["yaw"][i])
             v_world = np.array([cols["vx"][i], cols["vy"][i], cols["vz"][i]])
             x, y, z, qw = q
-            r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * qw), 2 * (x * z + y * qw)],
-                          [2 * (x * y + z * qw), 1 - 2 * (x * x + z * z), 2 * (y * z - x * qw)],
-                          [2 * (x * z - y * qw), 2 * (y * z + x * qw), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+            r = np.array(
+                [
+                    [1 - 2 * (y * y + z * z), 2 * (x * y - z * qw), 2 * (x * z + y * qw)],
+                    [2 * (x * y + z * qw), 1 - 2 * (x * x + z * z), 2 * (y * z - x * qw)],
+                    [2 * (x * z - y * qw), 2 * (y * z + x * qw), 1 - 2 * (x * x + y * y)],
+                ]
+            )
             vb = r.T @ v_world
             pose = T["geometry_msgs/msg/Pose"](
                 position=point(x=p[0], y=p[1], z=p[2]), orientation=quat(x=x, y=y, z=z, w=qw)
@@ -151,26 +168,53 @@ def write_mcap(
             twist = T["geometry_msgs/msg/Twist"](
                 linear=vec(x=vb[0], y=vb[1], z=vb[2]), angular=vec(x=0.0, y=0.0, z=0.0)
             )
-            put("/payload/odom", "nav_msgs/msg/Odometry", t, T["nav_msgs/msg/Odometry"](
-                header=header(t), child_frame_id="payload",
-                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
-                twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov)))  # fmt: skip
-            put("/tf", "tf2_msgs/msg/TFMessage", t, T["tf2_msgs/msg/TFMessage"](
-                transforms=[transform(t, "world", "payload", p, q)]))  # fmt: skip
+            put(
+                "/payload/odom",
+                "nav_msgs/msg/Odometry",
+                t,
+                T["nav_msgs/msg/Odometry"](
+                    header=header(t),
+                    child_frame_id="payload",
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
+                    twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov),
+                ),
+            )
+            put(
+                "/tf",
+                "tf2_msgs/msg/TFMessage",
+                t,
+                T["tf2_msgs/msg/TFMessage"](transforms=[transform(t, "world", "payload", p, q)]),
+            )
             b = float(cols["b"][i]) if "b" in cols and cols.get("b_active", np.ones(1))[i] > 0 else math.nan
             if interval is not None:
                 lo, hi = float(interval[0][i]), float(interval[1][i])
                 verdict = "satisfied" if lo > 0 else "violated" if hi < 0 else "open"
-                put("/payloadstl/robustness", "payloadstl_msgs/msg/Robustness", t, T["payloadstl_msgs/msg/Robustness"](
-                    header=header(t), lo=lo, hi=hi, verdict=verdict, b=b))  # fmt: skip
+                put(
+                    "/payloadstl/robustness",
+                    "payloadstl_msgs/msg/Robustness",
+                    t,
+                    T["payloadstl_msgs/msg/Robustness"](header=header(t), lo=lo, hi=hi, verdict=verdict, b=b),
+                )
             if n_uavs:
                 thrust = np.array([cols[f"uav{k + 1}_thrust"][i] for k in range(n_uavs)])
-                put("/payloadstl/uav_thrust", "std_msgs/msg/Float64MultiArray", t, T["std_msgs/msg/Float64MultiArray"](
-                    layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=thrust))  # fmt: skip
+                put(
+                    "/payloadstl/uav_thrust",
+                    "std_msgs/msg/Float64MultiArray",
+                    t,
+                    T["std_msgs/msg/Float64MultiArray"](
+                        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=thrust
+                    ),
+                )
             if "ax_cmd" in cols:
-                put("/payloadstl/virtual_control", "geometry_msgs/msg/Vector3Stamped", t,
-                    T["geometry_msgs/msg/Vector3Stamped"](header=header(t), vector=vec(
-                        x=cols["ax_cmd"][i], y=cols["ay_cmd"][i], z=cols["az_cmd"][i])))  # fmt: skip
+                put(
+                    "/payloadstl/virtual_control",
+                    "geometry_msgs/msg/Vector3Stamped",
+                    t,
+                    T["geometry_msgs/msg/Vector3Stamped"](
+                        header=header(t),
+                        vector=vec(x=cols["ax_cmd"][i], y=cols["ay_cmd"][i], z=cols["az_cmd"][i]),
+                    ),
+                )
         w.finish()
     return Path(path)
 
@@ -183,20 +227,42 @@ def _markers(T: Any, head: Any, summary: RunSummary, trace: Mapping[str, np.ndar
     ident = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
     out: list[Any] = []
 
-    def add(ns: str, kind: int, centre: Any, scale: tuple[float, float, float], rgba: tuple[float, ...],
-            points: list[Any] | None = None) -> None:  # fmt: skip
-        pose = T["geometry_msgs/msg/Pose"](position=point(x=float(centre[0]), y=float(centre[1]), z=float(centre[2])),
-                                           orientation=ident)  # fmt: skip
-        out.append(marker(
-            header=head, ns=ns, id=len(out), type=kind, action=0, pose=pose,
-            scale=T["geometry_msgs/msg/Vector3"](x=scale[0], y=scale[1], z=scale[2]), color=color(
-                r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
-            lifetime=dur, frame_locked=False, points=points or [], colors=[], texture_resource="",
-            texture=T["sensor_msgs/msg/CompressedImage"](header=head, format="", data=np.zeros(0, dtype=np.uint8)),
-            uv_coordinates=[], text="", mesh_resource="",
-            mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, dtype=np.uint8)),
-            mesh_use_embedded_materials=False,
-        ))  # fmt: skip
+    def add(
+        ns: str,
+        kind: int,
+        centre: Any,
+        scale: tuple[float, float, float],
+        rgba: tuple[float, ...],
+        points: list[Any] | None = None,
+    ) -> None:
+        pose = T["geometry_msgs/msg/Pose"](
+            position=point(x=float(centre[0]), y=float(centre[1]), z=float(centre[2])), orientation=ident
+        )
+        out.append(
+            marker(
+                header=head,
+                ns=ns,
+                id=len(out),
+                type=kind,
+                action=0,
+                pose=pose,
+                scale=T["geometry_msgs/msg/Vector3"](x=scale[0], y=scale[1], z=scale[2]),
+                color=color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
+                lifetime=dur,
+                frame_locked=False,
+                points=points or [],
+                colors=[],
+                texture_resource="",
+                texture=T["sensor_msgs/msg/CompressedImage"](
+                    header=head, format="", data=np.zeros(0, dtype=np.uint8)
+                ),
+                uv_coordinates=[],
+                text="",
+                mesh_resource="",
+                mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, dtype=np.uint8)),
+                mesh_use_embedded_materials=False,
+            )
+        )
 
     for w in summary.waypoints:
         d = 2.0 * float(w.radius)

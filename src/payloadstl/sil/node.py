@@ -12,6 +12,7 @@ publishes the online monitor's interval and the barrier value every step
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
@@ -51,8 +52,11 @@ class NodeStats:
         for name, xs in (("wait_ms", self.waits), ("compute_ms", self.computes), ("period_ms", self.periods)):
             if xs:
                 a = np.asarray(xs) * 1e3
-                out[name] = {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-                             "max": float(a.max())}  # fmt: skip
+                out[name] = {
+                    "p50": float(np.percentile(a, 50)),
+                    "p99": float(np.percentile(a, 99)),
+                    "max": float(a.max()),
+                }
         return out
 
 
@@ -93,8 +97,10 @@ class RemoteBackend:
 
         dds.wait_until(arrived, connect_timeout)
         if not infos:
-            raise BackendUnavailable(f"no simulator on DDS domain {domain_id} within {connect_timeout:g} s "
-                                     "(start one with: payloadstl sim SCENARIO)")  # fmt: skip
+            raise BackendUnavailable(
+                f"no simulator on DDS domain {domain_id} within {connect_timeout:g} s "
+                "(start one with: payloadstl sim SCENARIO)"
+            )
         self.info = infos[-1]
         self.name = self.info.backend
         self.dt = float(self.info.physics_dt)
@@ -140,11 +146,13 @@ class RemoteBackend:
             obs = self._await(0)
         except SimulatorLost as exc:  # before the flight: not a stop, an unavailable simulator
             raise BackendUnavailable(exc.what) from None
-        if not (np.array_equal(obs.truth.position, state.position) and
-                np.array_equal(obs.truth.rotation, state.rotation)):  # fmt: skip
+        if not (
+            np.array_equal(obs.truth.position, state.position)
+            and np.array_equal(obs.truth.rotation, state.rotation)
+        ):
             raise BackendUnavailable(
-                f"the simulator starts at {obs.truth.position.tolist()}, the scenario at {state.position.tolist()}: "
-                "is it serving the same scenario?"
+                f"the simulator starts at {obs.truth.position.tolist()}, the scenario at "
+                f"{state.position.tolist()}: is it serving the same scenario?"
             )
         return obs
 
@@ -172,10 +180,8 @@ def fly_node(
     try:
         flight = fly(sc, remote, on_step=remote.publish_robustness)
     finally:
-        try:
+        with contextlib.suppress(Exception):
             remote.end()
-        except Exception:
-            pass
     return flight, remote
 
 

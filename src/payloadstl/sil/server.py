@@ -34,10 +34,10 @@ from payloadstl.control.command import UAVCommand
 from payloadstl.model.payload import PayloadState
 from payloadstl.params import SystemParams
 from payloadstl.scenario import Scenario
-from payloadstl.sim.backend import Backend
 from payloadstl.sil import dds
 from payloadstl.sil import messages as msg
 from payloadstl.sil.wire import command_of, odometry, payload_odometry, state_vector
+from payloadstl.sim.backend import Backend
 
 MODES = ("lockstep", "realtime")
 
@@ -141,15 +141,28 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
         w_truth.write(payload_odometry(t, truth))
         w_odom.write(payload_odometry(t, est))
         for j, w in enumerate(w_uavs):  # UAV poses: at the rod tips is the backend's business; attitude here
-            w.write(odometry(t, truth.position, truth.uav_rotations[j], truth.velocity,
-                             truth.uav_angular_velocities[j], f"uav{j + 1}"))  # fmt: skip
+            w.write(
+                odometry(
+                    t,
+                    truth.position,
+                    truth.uav_rotations[j],
+                    truth.velocity,
+                    truth.uav_angular_velocities[j],
+                    f"uav{j + 1}",
+                )
+            )
         w_state.write(
             msg.PlantState(
-                msg.Header(msg.Time.of(t), "world"), k, n, state_vector(truth),
+                msg.Header(msg.Time.of(t), "world"),
+                k,
+                n,
+                state_vector(truth),
                 [] if est is truth else state_vector(est),
-                np.asarray(obs.rotor_thrusts, dtype=float).ravel().tolist(), bool(obs.contact), status,
+                np.asarray(obs.rotor_thrusts, dtype=float).ravel().tolist(),
+                bool(obs.contact),
+                status,
             )
-        )  # fmt: skip
+        )
         return time.monotonic()
 
     sent = publish(0, 0.0)
@@ -219,11 +232,21 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
         with contextlib.suppress(Exception):  # tell a node still waiting that the flight is over
             publish(k + 1, t, "end")
     return SimReport(
-        status, reason, mode, name, steps=k, simulated_s=t, commands=counts["commands"],
-        dropped=counts["dropped"], held=counts["held"], failsafe_steps=counts["failsafe_steps"],
-        failsafe_at=failsafe_at, deadline_misses=counts["deadline_misses"],
-        latency_ms=_stats(latency), period_jitter_ms=_stats(jitter),
-    )  # fmt: skip
+        status,
+        reason,
+        mode,
+        name,
+        steps=k,
+        simulated_s=t,
+        commands=counts["commands"],
+        dropped=counts["dropped"],
+        held=counts["held"],
+        failsafe_steps=counts["failsafe_steps"],
+        failsafe_at=failsafe_at,
+        deadline_misses=counts["deadline_misses"],
+        latency_ms=_stats(latency),
+        period_jitter_ms=_stats(jitter),
+    )
 
 
 def _await_command(

@@ -32,9 +32,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from payloadstl.errors import SpecError
-from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 from payloadstl.stl.functions import FUNCTIONS
-from payloadstl.stl.online_flat import FlatEngine, compile_flat, is_flat
+from payloadstl.stl.online_flat import COMPILED, FlatEngine, compile_flat, is_flat
 from payloadstl.stl.parse import parse
 from payloadstl.stl.syntax import (
     Always,
@@ -483,7 +482,7 @@ class OnlineMonitor:
             why = "keep_signal needs the tree engine" if flat else "a temporal operator lies inside another"
             raise ValueError(f"the flat engine cannot monitor this formula: {why}")
         # without numba the flat kernel runs as plain Python, slower than the tree: auto takes the tree
-        auto_flat = flat and JIT_AVAILABLE
+        auto_flat = flat and COMPILED
         use_flat = engine == "flat" or (engine == "auto" and auto_flat and not keep_signal)
         self.engine = "flat" if use_flat else "tree"
         self._tree = _TreeEngine(self.formula, self.signals, keep_signal) if not use_flat else None

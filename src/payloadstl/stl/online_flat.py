@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from payloadstl.jit import njit
 from payloadstl.stl.syntax import (
     Always,
     And,
@@ -246,7 +245,6 @@ O_CONSTS, O_WINDOWS, O_PREDS, O_STATES, O_ACC, O_G, O_STACK, O_OUT, O_SIG = rang
 HEADER = 16
 
 
-@njit(cache=True)
 def flat_step(t: float, ended: bool, ints: np.ndarray, fl: np.ndarray) -> int:
     """Take the sample in ``fl`` (or end the trace, ``ended``) and write the intervals.
 
@@ -429,6 +427,15 @@ def flat_step(t: float, ended: bool, ints: np.ndarray, fl: np.ndarray) -> int:
     return -1
 
 
+try:  # numba compiles the kernel when installed (the stl package stands alone: no payloadstl.jit here)
+    from numba import njit
+
+    COMPILED = True
+    flat_step = njit(cache=True)(flat_step)
+except ImportError:  # pragma: no cover - exercised on machines without numba
+    COMPILED = False
+
+
 class FlatEngine:
     """The state of one compiled monitor: :func:`flat_step` over a packed :class:`FlatProgram`.
 
@@ -469,4 +476,4 @@ class FlatEngine:
         return self.fl[self.out : self.out + self.n_out].tolist()
 
 
-__all__ = ["FlatEngine", "FlatProgram", "compile_flat", "flat_step", "is_flat"]
+__all__ = ["COMPILED", "FlatEngine", "FlatProgram", "compile_flat", "flat_step", "is_flat"]
