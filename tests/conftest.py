@@ -12,3 +12,7 @@ from hypothesis import settings
 
 settings.register_profile("ci", derandomize=True, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+# DDS in tests stays on this machine: the shipped loopback configuration (payloadstl/sil), never
+# a configuration from the environment (subprocesses inherit this)
+os.environ.pop("CYCLONEDDS_URI", None)

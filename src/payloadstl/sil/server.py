@@ -8,9 +8,12 @@ state (with ``/clock`` and the odometry streams).
 - **Lockstep** (default): the physics waits for each command (up to ``command_timeout`` s of
   wall time): the flight equals the in-process one exactly.
 - **Real time**: a wall-clock period of ``1 / rate``; a command that has not come by the end
-  of its period is a deadline miss.
+  of its period is a deadline miss. The first ``warmup`` periods (10: 0.2 s) are flown in
+  lockstep, as the node's first steps load its compiled kernels (about 0.2 s each); the
+  clock and the statistics start after them.
 
-A command missing for a period (late, lost, or dropped by ``drop``) is replaced by the last
+A command missing for a period (late, malformed, or dropped by ``drop``: an injected loss is
+known at once, so lockstep does not wait ``command_timeout`` for it) is replaced by the last
 one for that period; from the second missing period in a row on, the **failsafe** flies:
 hold the position where it engaged (a PD on the payload's position with gravity
 compensation, the force shared equally, yaw held). No command for ``node_timeout`` s of wall
@@ -56,6 +59,7 @@ class SimOptions:
     failsafe_hold: float = 2.0  #: simulated time the failsafe flies once the node is lost
     failsafe_kp: float = 2.0  #: 1/s^2
     failsafe_kd: float = 3.0  #: 1/s
+    warmup: int = 10  #: real time: the first periods flown in lockstep (the node compiles, warms caches)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -76,6 +80,7 @@ class SimReport:
     simulated_s: float = 0.0
     commands: int = 0
     dropped: int = 0  #: commands discarded by the injected loss
+    malformed: int = 0  #: commands of the wrong size or with a non-finite value (flown as missing)
     held: int = 0  #: periods flown on the last command (one missing)
     failsafe_steps: int = 0  #: periods flown by the failsafe
     failsafe_at: float | None = None  #: simulated time the failsafe first engaged
@@ -124,7 +129,14 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
     share = params.total_mass * params.gravity / n
     last = UAVCommand(np.tile([0.0, 0.0, share], (n, 1)), np.full(n, sc.initial.yaw))
     missing_run = 0
-    counts = {"commands": 0, "dropped": 0, "held": 0, "failsafe_steps": 0, "deadline_misses": 0}
+    counts = {
+        "commands": 0,
+        "dropped": 0,
+        "malformed": 0,
+        "held": 0,
+        "failsafe_steps": 0,
+        "deadline_misses": 0,
+    }
     failsafe_at: float | None = None
     hold_point: np.ndarray | None = None
     lost_at: float | None = None
@@ -176,21 +188,27 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
             cmd = None
             hold = period
             if lost_at is None:
-                if options.mode == "realtime":
+                paced = options.mode == "realtime" and k > options.warmup
+                if paced:
                     deadline = t0_wall + t + period
-                else:
-                    deadline = time.monotonic() + options.command_timeout
-                cmd, got_hold, ended = _await_command(r_cmd, k, n, deadline, counts, rng, options.drop)
-                if ended:
+                else:  # lockstep, and real time's warm-up (the node's first steps compile and fill caches)
+                    deadline = time.monotonic() + (
+                        options.connect_timeout if k == 0 else options.command_timeout
+                    )
+                kind, cmd, got_hold = _await_command(r_cmd, k, n, deadline, counts, rng, options.drop)
+                if kind == "end":
                     status, reason = "completed", f"the node ended the flight at t = {t:.2f} s"
                     break
                 if cmd is not None:
                     hold = got_hold
                     last_heard = time.monotonic()
-                    latency.append(last_heard - sent)
+                    if k >= options.warmup or options.mode == "lockstep":
+                        latency.append(last_heard - sent)
+                if kind == "ok" and k == options.warmup:  # real time starts now: this state "was sent"
+                    t0_wall = last_heard - t - 0.5 * period  # half a period ago
                 elif time.monotonic() - last_heard > options.node_timeout:
                     lost_at = t
-                if cmd is None and options.mode == "realtime":
+                if kind == "late" and paced:
                     counts["deadline_misses"] += 1
             if cmd is not None:
                 missing_run = 0
@@ -219,7 +237,7 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
                 break
             k += 1
             t += hold
-            if options.mode == "realtime":
+            if options.mode == "realtime" and k > options.warmup:
                 tick = t0_wall + t
                 now = time.monotonic()
                 if now < tick:
@@ -257,25 +275,28 @@ def _await_command(
     counts: dict[str, int],
     rng: np.random.Generator,
     drop: float,
-) -> tuple[UAVCommand | None, float, bool]:
-    """The command answering state ``k`` by ``deadline`` (monotonic): (command, hold, ended)."""
+) -> tuple[str, UAVCommand | None, float]:
+    """The command answering state ``k`` by ``deadline`` (monotonic): (kind, command, hold) with
+    kind ``ok``, ``lost`` (dropped by the injected loss, or malformed: known at once, no wait),
+    ``late`` (the deadline passed) or ``end`` (the node ended the flight)."""
     while True:
         left = deadline - time.monotonic()
         for m in reader.take(max(0.0, min(left, 0.05))):
             if m.seq != k:
                 continue  # a late answer to an earlier state
             if m.duration <= 0.0:
-                return None, 0.0, True
+                return "end", None, 0.0
             counts["commands"] += 1
             if drop > 0.0 and rng.random() < drop:
                 counts["dropped"] += 1
-                continue
+                return "lost", None, 0.0
             try:
-                return command_of(m, n), float(m.duration), False
+                return "ok", command_of(m, n), float(m.duration)
             except ValueError:
-                continue  # a malformed command is a missing one
+                counts["malformed"] += 1
+                return "lost", None, 0.0
         if time.monotonic() >= deadline:
-            return None, 0.0, False
+            return "late", None, 0.0
 
 
 def _failsafe(

@@ -1,0 +1,212 @@
+"""Software in the loop over DDS (loopback only): wire format, lockstep equality, faults, MCAP."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cyclonedds", reason="pip install 'payloadstl[sil]'")
+rosbags_typesys = pytest.importorskip("rosbags.typesys")
+
+from payloadstl.flight import FlightStatus, fly  # noqa: E402
+from payloadstl.scenario import load_scenario  # noqa: E402
+from payloadstl.sil import messages as msg  # noqa: E402
+from payloadstl.sil.launch import fly_sil  # noqa: E402
+
+_DOMAIN = [100 + os.getpid() % 60]
+
+
+def _domain() -> int:
+    """A fresh DDS domain per test (tests never meet each other's participants)."""
+    _DOMAIN[0] += 1
+    return _DOMAIN[0]
+
+
+def _typestore():
+    ts = rosbags_typesys.get_typestore(rosbags_typesys.Stores.ROS2_HUMBLE)
+    for name, path in msg.PROJECT_MSGS.items():
+        ts.register(rosbags_typesys.get_types_from_msg(path.read_text(), name))
+    return ts
+
+
+def test_the_wire_format_is_ros2s_cdr_read_by_an_independent_decoder():
+    """rosbags' CDR decoder (its own ROS 2 type definitions, and the project's .msg files) reads
+    the bytes the DDS types write, with the same values."""
+    ts = _typestore()
+    cmd = msg.UavForceCommand(msg.Header(msg.Time.of(12.34), "world"), 617, 0.02, [1.5, -2.0, 9.81] * 4,
+                              [0.1, 0.2, 0.3, 0.4])  # fmt: skip
+    got = ts.deserialize_cdr(cmd.serialize(), "payloadstl_msgs/msg/UavForceCommand")
+    assert (got.header.stamp.sec, got.header.stamp.nanosec, got.header.frame_id) == (12, 340000000, "world")
+    assert got.seq == 617 and got.duration == 0.02 and got.forces.tolist() == cmd.forces
+    assert got.yaw.tolist() == cmd.yaw
+    state = msg.PlantState(msg.Header(msg.Time.of(0.5), "world"), 3, 2, [0.5] * 42, [], [1.0] * 8, True, "ok")
+    got = ts.deserialize_cdr(state.serialize(), "payloadstl_msgs/msg/PlantState")
+    assert got.n_uavs == 2 and got.truth.tolist() == [0.5] * 42 and got.estimate.size == 0 and got.contact
+    rob = msg.Robustness(msg.Header(msg.Time.of(1.0), "world"), -math.inf, 0.25, "open", 0.7)
+    got = ts.deserialize_cdr(rob.serialize(), "payloadstl_msgs/msg/Robustness")
+    assert got.lo == -math.inf and got.hi == 0.25 and got.verdict == "open"
+    odom = msg.Odometry(msg.Header(msg.Time.of(2.0), "world"), "payload")
+    odom.pose.pose.position.z = 5.0
+    odom.twist.twist.angular.x = 0.125
+    got = ts.deserialize_cdr(odom.serialize(), "nav_msgs/msg/Odometry")
+    assert got.child_frame_id == "payload" and got.pose.pose.position.z == 5.0
+    assert got.twist.twist.angular.x == 0.125 and got.pose.covariance.size == 36
+    clock = ts.deserialize_cdr(msg.Clock(msg.Time.of(3.5)).serialize(), "rosgraph_msgs/msg/Clock")
+    assert (clock.clock.sec, clock.clock.nanosec) == (3, 500000000)
+    assert cmd.serialize()[:2] == b"\x00\x01"  # plain CDR, little endian: what rmw_cyclonedds sends
+
+
+def test_the_shipped_configuration_is_loopback_only():
+    from payloadstl.sil.dds import LOOPBACK_CONFIG
+
+    text = LOOPBACK_CONFIG.read_text()
+    assert '<NetworkInterface address="127.0.0.1"/>' in text and '<Peer address="127.0.0.1"/>' in text
+    assert "<AllowMulticast>false</AllowMulticast>" in text
+    assert "CYCLONEDDS_URI" not in os.environ  # conftest: never a configuration from outside
+
+
+@pytest.mark.parametrize("backend", ["analytic", "mujoco"])
+def test_lockstep_sil_equals_the_in_process_flight(backend):
+    if backend == "mujoco":
+        pytest.importorskip("mujoco")
+    overrides = ["duration=4"]
+    sc = load_scenario("delivery", overrides)
+    res = fly_sil(sc, "delivery", backend, domain_id=_domain(), overrides=overrides)
+    ref = fly(sc, None if backend == sc.backend.name else None) if backend == sc.backend.name else None
+    if ref is None:
+        from payloadstl.flight import backend_for
+
+        ref = fly(sc, backend_for(sc, backend))
+    assert res.flight.status is FlightStatus.COMPLETED and res.sim["status"] == "completed"
+    assert res.sim["held"] == res.sim["failsafe_steps"] == res.sim["dropped"] == 0
+    for name in ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "b", "ax_cmd", "az_cmd"):
+        assert np.array_equal(res.flight.trace[name], ref.trace[name]), name
+    from payloadstl.stl import robustness
+
+    a, b = robustness(sc.formula, res.flight.trace), robustness(sc.formula, ref.trace)
+    assert a == b or abs(a - b) <= 1e-9
+    assert res.sim["steps"] == 200 and res.node["compute_ms"]["p50"] > 0
+
+
+def test_lost_commands_are_held_then_the_failsafe_flies(tmp_path):
+    from payloadstl.cli import main
+
+    out = tmp_path / "run"
+    code = main(["sil", "toy-full", "--backend", "analytic", "--set", "duration=6", "--drop", "0.3",
+                 "--domain", str(_domain()), "--out", str(out), "--no-figures"])  # fmt: skip
+    assert code == 0
+    sil = json.loads((out / "sil.json").read_text())
+    sim = sil["simulator"]
+    assert sim["status"] == "completed" and sim["steps"] == 300
+    assert sim["dropped"] > 40 and sim["held"] > 20 and sim["failsafe_steps"] > 0
+    assert sim["held"] + sim["failsafe_steps"] == sim["dropped"]  # every dropped period is flown on
+    assert (out / "flight.mcap").stat().st_size > 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed"
+
+
+def _spawn(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "payloadstl", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+
+
+def test_a_killed_node_hands_over_to_the_failsafe_and_the_simulator_ends(tmp_path):
+    dom = str(_domain())
+    report = tmp_path / "sim.json"
+    sim = _spawn("sim", "delivery", "--backend", "analytic", "--domain", dom, "--report", str(report),
+                 "--node-timeout", "1")  # fmt: skip
+    node = _spawn("node", "delivery", "--domain", dom, "--out", str(tmp_path / "run"), "--no-figures")
+    try:
+        time.sleep(6.0)  # the node is flying (a 90 s mission: tens of seconds in lockstep)
+        assert node.poll() is None
+        node.kill()
+        node.wait(timeout=10)
+        sim.wait(timeout=30)
+    finally:
+        for p in (sim, node):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert sim.returncode is not None and node.returncode is not None  # nothing left behind
+    rep = json.loads(report.read_text())
+    assert rep["status"] == "node-lost" and "failsafe held position" in rep["reason"]
+    assert rep["failsafe_steps"] >= 90 and rep["failsafe_at"] is not None  # 2 s of failsafe at 50 Hz
+    assert not (tmp_path / "run").exists()  # a killed node writes nothing: the simulator's report says it
+
+
+def test_a_killed_simulator_stops_the_node_cleanly(tmp_path):
+    from payloadstl.sil.node import fly_node
+
+    dom = _domain()
+    sim = _spawn("sim", "delivery", "--backend", "analytic", "--domain", str(dom))
+    killer = threading.Timer(4.0, sim.kill)
+    killer.start()
+    try:
+        flight, _ = fly_node(load_scenario("delivery"), dom, timeout=1.5)
+    finally:
+        killer.cancel()
+        if sim.poll() is None:
+            sim.kill()
+        sim.wait()
+    assert flight.status is FlightStatus.STOPPED
+    assert "simulator stopped answering" in flight.reason
+    assert 0.0 < flight.trace["t"][-1] < 90.0
+    from payloadstl.report import write_run
+
+    path, summary = write_run(flight, tmp_path / "run", figures=False)
+    assert summary.status == "stopped" and "simulator" in json.loads((path / "summary.json").read_text())["message"]
+
+
+def test_real_time_sil_reports_latency_and_deadlines(tmp_path):
+    overrides = ["duration=3"]
+    sc = load_scenario("toy-full", overrides)
+    t0 = time.monotonic()
+    res = fly_sil(sc, "toy-full", "analytic", domain_id=_domain(), mode="realtime", overrides=overrides)
+    wall = time.monotonic() - t0
+    assert res.flight.status is FlightStatus.COMPLETED
+    sim = res.sim
+    assert sim["mode"] == "realtime" and sim["steps"] == 150
+    assert wall >= 3.0  # paced by the wall clock
+    assert set(sim["latency_ms"]) == {"p50", "p99", "max"} and sim["latency_ms"]["p50"] < 20.0
+    assert sim["deadline_misses"] >= 0 and sim["period_jitter_ms"]["p50"] < 20.0
+
+
+def test_flight_mcap_reads_back_with_another_decoder(tmp_path):
+    """flight.mcap (written with rosbags' CDR) read with mcap_ros2's own decoder gives the trace."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    from payloadstl.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "obstacle-near-path", "--set", "duration=8", "--out", str(out), "--no-figures",
+                 "--quiet", "--mcap"]) == 0  # fmt: skip
+    trace = np.genfromtxt(out / "trace.csv", delimiter=",", names=True)
+    mon = np.genfromtxt(out / "monitor.csv", delimiter=",", names=True)
+    by_topic: dict[str, list] = {}
+    for m in read_ros2_messages(str(out / "flight.mcap")):
+        by_topic.setdefault(m.channel.topic, []).append(m)
+    assert {"/payload/odom", "/tf", "/tf_static", "/scene", "/payloadstl/robustness",
+            "/payloadstl/uav_thrust", "/payloadstl/virtual_control"} <= set(by_topic)  # fmt: skip
+    odom = by_topic["/payload/odom"]
+    assert len(odom) == trace.size
+    xs = np.array([m.ros_msg.pose.pose.position.x for m in odom])
+    zs = np.array([m.ros_msg.pose.pose.position.z for m in odom])
+    assert np.array_equal(xs, trace["x"]) and np.array_equal(zs, trace["z"])
+    assert [m.log_time_ns for m in odom[:3]] == [0, 20_000_000, 40_000_000]
+    rob = by_topic["/payloadstl/robustness"]
+    assert np.array_equal([m.ros_msg.lo for m in rob], mon["rho_lo"])
+    assert np.array_equal([m.ros_msg.hi for m in rob], mon["rho_hi"])
+    scene = by_topic["/scene"][0].ros_msg.markers
+    kinds = {mk.ns for mk in scene}
+    assert {"stops", "obstacles"} <= kinds
+    static = by_topic["/tf_static"][0].ros_msg.transforms
+    assert [t.child_frame_id for t in static][:2] == ["rod1", "uav1"]
