@@ -97,6 +97,55 @@ def test_lockstep_sil_equals_the_in_process_flight(backend):
     assert res.sim["steps"] == 200 and res.node["compute_ms"]["p50"] > 0
 
 
+def test_a_subscriber_with_its_own_message_class_reads_what_the_node_sent():
+    """A listener on the domain with its own definition of payloadstl_msgs/Robustness (written
+    here from the .msg file, not the project's class) receives the node's intervals: the same
+    values as the online monitor replayed over the flown trace."""
+    from cyclonedds.core import Policy, Qos
+    from cyclonedds.domain import Domain, DomainParticipant
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+    from cyclonedds.util import duration
+    from independent_msgs import Interval
+
+    from payloadstl.sil.dds import LOOPBACK_CONFIG
+    from payloadstl.stl.online import monitor_trace
+
+    dom = _domain()
+    keep = Domain(dom, LOOPBACK_CONFIG.read_text())  # noqa: F841 - the domain lives while we listen
+    dp = DomainParticipant(dom)
+    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepAll,
+              Policy.DataRepresentation(use_cdrv0_representation=True))  # fmt: skip
+    reader = DataReader(dp, Topic(dp, "rt/payloadstl/robustness", Interval, qos=qos), qos=qos)
+    got: list = []
+    done = threading.Event()
+
+    def listen() -> None:
+        while not done.is_set():
+            got.extend(reader.take(N=256))
+            time.sleep(0.01)
+        got.extend(reader.take(N=4096))
+
+    th = threading.Thread(target=listen)
+    th.start()
+    overrides = ["duration=3"]
+    sc = load_scenario("toy-full", overrides)
+    try:
+        res = fly_sil(sc, "toy-full", "analytic", domain_id=dom, overrides=overrides)
+    finally:
+        time.sleep(0.3)
+        done.set()
+        th.join()
+    got = [m for m in got if isinstance(m, Interval)]  # not the writer's end-of-life notices
+    mt = monitor_trace(sc.formula, res.flight.trace)
+    k_of = {round(float(t) * 50): k for k, t in enumerate(mt.t)}
+    assert len(got) >= 140  # of 151 steps (the listener may match a little after the first ones)
+    for m in got:
+        k = k_of[round((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9) * 50)]
+        assert (m.lo, m.hi) == (mt.lo[k], mt.hi[k])
+        assert m.verdict in ("satisfied", "violated", "open")
+
+
 def test_lost_commands_are_held_then_the_failsafe_flies(tmp_path):
     from payloadstl.cli import main
 
@@ -163,7 +212,10 @@ def test_a_killed_simulator_stops_the_node_cleanly(tmp_path):
     from payloadstl.report import write_run
 
     path, summary = write_run(flight, tmp_path / "run", figures=False)
-    assert summary.status == "stopped" and "simulator" in json.loads((path / "summary.json").read_text())["message"]
+    assert (
+        summary.status == "stopped"
+        and "simulator" in json.loads((path / "summary.json").read_text())["message"]
+    )
 
 
 def test_real_time_sil_reports_latency_and_deadlines(tmp_path):
@@ -182,7 +234,8 @@ def test_real_time_sil_reports_latency_and_deadlines(tmp_path):
 
 def test_flight_mcap_reads_back_with_another_decoder(tmp_path):
     """flight.mcap (written with rosbags' CDR) read with mcap_ros2's own decoder gives the trace."""
-    from mcap_ros2.reader import read_ros2_messages
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
     from payloadstl.cli import main
 
@@ -192,21 +245,23 @@ def test_flight_mcap_reads_back_with_another_decoder(tmp_path):
     trace = np.genfromtxt(out / "trace.csv", delimiter=",", names=True)
     mon = np.genfromtxt(out / "monitor.csv", delimiter=",", names=True)
     by_topic: dict[str, list] = {}
-    for m in read_ros2_messages(str(out / "flight.mcap")):
-        by_topic.setdefault(m.channel.topic, []).append(m)
+    with (out / "flight.mcap").open("rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, channel, message, decoded in reader.iter_decoded_messages():
+            by_topic.setdefault(channel.topic, []).append((message.log_time, decoded))
     assert {"/payload/odom", "/tf", "/tf_static", "/scene", "/payloadstl/robustness",
             "/payloadstl/uav_thrust", "/payloadstl/virtual_control"} <= set(by_topic)  # fmt: skip
     odom = by_topic["/payload/odom"]
     assert len(odom) == trace.size
-    xs = np.array([m.ros_msg.pose.pose.position.x for m in odom])
-    zs = np.array([m.ros_msg.pose.pose.position.z for m in odom])
+    xs = np.array([m.pose.pose.position.x for _, m in odom])
+    zs = np.array([m.pose.pose.position.z for _, m in odom])
     assert np.array_equal(xs, trace["x"]) and np.array_equal(zs, trace["z"])
-    assert [m.log_time_ns for m in odom[:3]] == [0, 20_000_000, 40_000_000]
+    assert [t for t, _ in odom[:3]] == [0, 20_000_000, 40_000_000]
     rob = by_topic["/payloadstl/robustness"]
-    assert np.array_equal([m.ros_msg.lo for m in rob], mon["rho_lo"])
-    assert np.array_equal([m.ros_msg.hi for m in rob], mon["rho_hi"])
-    scene = by_topic["/scene"][0].ros_msg.markers
+    assert np.array_equal([m.lo for _, m in rob], mon["rho_lo"])
+    assert np.array_equal([m.hi for _, m in rob], mon["rho_hi"])
+    scene = by_topic["/scene"][0][1].markers
     kinds = {mk.ns for mk in scene}
     assert {"stops", "obstacles"} <= kinds
-    static = by_topic["/tf_static"][0].ros_msg.transforms
+    static = by_topic["/tf_static"][0][1].transforms
     assert [t.child_frame_id for t in static][:2] == ["rod1", "uav1"]

@@ -21,7 +21,16 @@ from typing import Any
 from payloadstl.sil import messages as msg
 
 try:
-    from cyclonedds.core import InstanceState, Policy, Qos, ReadCondition, SampleState, ViewState, WaitSet
+    from cyclonedds.core import (
+        DDSException,
+        InstanceState,
+        Policy,
+        Qos,
+        ReadCondition,
+        SampleState,
+        ViewState,
+        WaitSet,
+    )
     from cyclonedds.domain import Domain, DomainParticipant
     from cyclonedds.pub import DataWriter
     from cyclonedds.sub import DataReader
@@ -73,6 +82,11 @@ def uav_odom(k: int) -> TopicSpec:
     return TopicSpec(f"/uav{k}/odom", msg.Odometry, SENSOR_QOS)
 
 
+#: the domains this process configured (a domain lives as long as the process: its participants
+#: would go with it)
+_DOMAINS: dict[int, Any] = {}
+
+
 class Bus:
     """One DDS participant and its topics, readers and writers.
 
@@ -87,8 +101,12 @@ class Bus:
             raise ValueError(f"DDS domain id must be 0-232, got {domain_id}")
         self.domain_id = domain_id
         # the user's own configuration if they name one, else loopback only
-        own = os.environ.get("CYCLONEDDS_URI")
-        self._domain = None if own else Domain(domain_id, LOOPBACK_CONFIG.read_text(encoding="utf-8"))
+        if not os.environ.get("CYCLONEDDS_URI") and domain_id not in _DOMAINS:
+            try:
+                _DOMAINS[domain_id] = Domain(domain_id, LOOPBACK_CONFIG.read_text(encoding="utf-8"))
+            except DDSException as exc:  # configured already in this process, by its own Domain
+                if exc.code != DDSException.DDS_RETCODE_PRECONDITION_NOT_MET:
+                    raise
         self.participant = DomainParticipant(domain_id)
         self._topics: dict[str, Any] = {}
 
