@@ -17,7 +17,7 @@ import pytest
 pytest.importorskip("cyclonedds", reason="pip install 'payloadstl[sil]'")
 rosbags_typesys = pytest.importorskip("rosbags.typesys")
 
-from payloadstl.flight import FlightStatus, fly  # noqa: E402
+from payloadstl.flight import FlightStatus, backend_for, fly  # noqa: E402
 from payloadstl.scenario import load_scenario  # noqa: E402
 from payloadstl.sil import messages as msg  # noqa: E402
 from payloadstl.sil.launch import fly_sil  # noqa: E402
@@ -81,11 +81,7 @@ def test_lockstep_sil_equals_the_in_process_flight(backend):
     overrides = ["duration=4"]
     sc = load_scenario("delivery", overrides)
     res = fly_sil(sc, "delivery", backend, domain_id=_domain(), overrides=overrides)
-    ref = fly(sc, None if backend == sc.backend.name else None) if backend == sc.backend.name else None
-    if ref is None:
-        from payloadstl.flight import backend_for
-
-        ref = fly(sc, backend_for(sc, backend))
+    ref = fly(sc, backend_for(sc, backend))
     assert res.flight.status is FlightStatus.COMPLETED and res.sim["status"] == "completed"
     assert res.sim["held"] == res.sim["failsafe_steps"] == res.sim["dropped"] == 0
     for name in ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "b", "ax_cmd", "az_cmd"):
@@ -212,10 +208,8 @@ def test_a_killed_simulator_stops_the_node_cleanly(tmp_path):
     from payloadstl.report import write_run
 
     path, summary = write_run(flight, tmp_path / "run", figures=False)
-    assert (
-        summary.status == "stopped"
-        and "simulator" in json.loads((path / "summary.json").read_text())["message"]
-    )
+    written = json.loads((path / "summary.json").read_text())
+    assert summary.status == "stopped" and "simulator stopped answering" in written["message"]
 
 
 def test_real_time_sil_reports_latency_and_deadlines(tmp_path):
