@@ -30,9 +30,11 @@ def readme_commands() -> list[str]:
 def _short(argv: list[str]) -> list[str] | None:
     """The command made quick: 2 s missions, 2 runs, a budget of 4; None to leave out (and why)."""
     cmd = argv[1] if len(argv) > 1 else ""
-    if cmd == "bench" or "--video" in argv or "--scheduler" in argv:
-        return None  # benchmarks fly for minutes; video needs GL; a scheduler needs a cluster
-    if cmd in ("run", "campaign", "falsify"):
+    if cmd in ("bench", "sim", "node") or "--video" in argv or "--scheduler" in argv:
+        # benchmarks fly for minutes; video needs GL; a scheduler needs a cluster; sim and node
+        # are the two halves of one flight in two terminals (tests/sil flies them as a pair)
+        return None
+    if cmd in ("run", "campaign", "falsify", "sil"):
         argv = [*argv, "--set", "duration=2"]
     quick = {"--runs": "2", "--budget": "4"}
     argv = [quick[argv[i - 1]] if i and argv[i - 1] in quick else a for i, a in enumerate(argv)]

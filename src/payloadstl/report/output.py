@@ -259,6 +259,44 @@ def _term_row(term: dict[str, Any]) -> str:
     )
 
 
+def _sil_section(run_dir: Path) -> str:
+    """Software in the loop (``sil.json``): the mode, the faults counted, latency and jitter."""
+    path = run_dir / "sil.json"
+    if not path.is_file():
+        return ""
+    try:
+        sil = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return "<h2>Software in the loop</h2><p>sil.json is unreadable</p>"
+    sim = sil.get("simulator") or {}
+    node = sil.get("node") or {}
+
+    def ms(d: Any) -> str:
+        return (
+            f"{d['p50']:.2f} / {d['p99']:.2f} / {d['max']:.2f}"
+            if isinstance(d, dict) and d
+            else "not measured"
+        )
+
+    rows = [
+        ("mode, DDS domain", f"{sil.get('mode')}, {sil.get('domain_id')}"),
+        ("simulator", f"{sim.get('backend')}: {sim.get('status')} ({sim.get('reason', '')})"),
+        ("steps served", sim.get("steps")),
+        (
+            "commands held (one missing) / failsafe periods",
+            f"{sim.get('held', 0)} / {sim.get('failsafe_steps', 0)}",
+        ),
+        ("commands dropped (injected) / malformed", f"{sim.get('dropped', 0)} / {sim.get('malformed', 0)}"),
+        ("deadline misses (real time)", sim.get("deadline_misses", 0)),
+        ("command latency p50 / p99 / max [ms]", ms(sim.get("latency_ms"))),
+        ("period jitter p50 / p99 / max [ms]", ms(sim.get("period_jitter_ms"))),
+        ("node compute p50 / p99 / max [ms]", ms(node.get("compute_ms"))),
+        ("node states skipped", node.get("skipped_states", 0)),
+    ]
+    body = "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in rows)
+    return f"<h2>Software in the loop</h2><table>{body}</table>\n"
+
+
 def write_report(run_dir: Path, summary: RunSummary) -> Path:
     """report.html: verdict, robustness per conjunct, QP statistics and the figures."""
     verdict = "SATISFIED" if summary.satisfied else "VIOLATED"
@@ -339,7 +377,7 @@ pre {{ background: #f6f8fa; padding: 1em; overflow-x: auto; }}
 <h2>Specification</h2><pre>{html.escape(summary.spec)}</pre>
 <table><tr><th></th><th>robustness</th><th>conjunct</th></tr>{rows}</table>
 <h2>What was flown</h2><table>{prov_rows}</table>
-<h2>Controller</h2><table>{stat_rows}</table>
+{_sil_section(run_dir)}<h2>Controller</h2><table>{stat_rows}</table>
 <h2>Barrier terms</h2>
 <table><tr><th>kind</th><th>literal</th><th>active [s]</th><th>how</th></tr>{term_rows}</table>
 <h2>Figures</h2>{figs}{video}

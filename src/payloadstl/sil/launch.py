@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from payloadstl.errors import BackendUnavailable
 from payloadstl.flight import Flight
 from payloadstl.scenario import Scenario
 from payloadstl.sil.node import fly_node
@@ -85,16 +86,27 @@ def fly_sil(
     with tempfile.TemporaryDirectory(prefix="payloadstl-sil-") as tmp:
         report = Path(tmp) / "sim.json"
         cmd = sim_command(scenario, backend, dom, mode, drop, report, list(overrides or []))
-        child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        err_path = Path(tmp) / "sim.err"  # a file, not a pipe: a chatty child never blocks on it
+        err_file = err_path.open("w")
+        child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
         try:
-            flight, remote = fly_node(sc, dom, timeout=timeout, connect_timeout=60.0)
+            try:
+                flight, remote = fly_node(sc, dom, timeout=timeout, connect_timeout=60.0,
+                                          alive=lambda: child.poll() is None)  # fmt: skip
+            except BackendUnavailable as exc:
+                _reap(child)
+                said = err_path.read_text().strip().splitlines()
+                raise BackendUnavailable(
+                    f"{exc}; the simulator said: {' | '.join(said[-3:]) or 'nothing'}"
+                ) from None
             try:
                 child.wait(timeout=30.0)
             except subprocess.TimeoutExpired:
                 child.terminate()
         finally:
             _reap(child)
-        err = child.stderr.read() if child.stderr else ""
+            err_file.close()
+        err = err_path.read_text()
         sim = (
             json.loads(report.read_text())
             if report.is_file()

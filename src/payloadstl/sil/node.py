@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,7 +79,12 @@ class RemoteBackend:
     frame_hook: FrameHook | None = None  # nothing to render here: the simulator renders
 
     def __init__(
-        self, sc: Scenario, domain_id: int = 0, timeout: float = 5.0, connect_timeout: float = 30.0
+        self,
+        sc: Scenario,
+        domain_id: int = 0,
+        timeout: float = 5.0,
+        connect_timeout: float = 30.0,
+        alive: Callable[[], bool] | None = None,
     ) -> None:
         self.params = sc.plant
         self._sc = sc
@@ -93,9 +99,11 @@ class RemoteBackend:
 
         def arrived() -> bool:
             infos.extend(self._r_info.take(0.0))
-            return bool(infos)
+            return bool(infos) or (alive is not None and not alive())
 
         dds.wait_until(arrived, connect_timeout)
+        if not infos and alive is not None and not alive():
+            raise BackendUnavailable("the simulator process exited before it served")
         if not infos:
             raise BackendUnavailable(
                 f"no simulator on DDS domain {domain_id} within {connect_timeout:g} s "
@@ -172,11 +180,15 @@ class RemoteBackend:
 
 
 def fly_node(
-    sc: Scenario, domain_id: int = 0, timeout: float = 5.0, connect_timeout: float = 30.0
+    sc: Scenario,
+    domain_id: int = 0,
+    timeout: float = 5.0,
+    connect_timeout: float = 30.0,
+    alive: Callable[[], bool] | None = None,
 ) -> tuple[Flight, RemoteBackend]:
     """Fly ``sc`` against the simulator serving on ``domain_id``; the flight and the backend
     (its ``info`` and ``stats``)."""
-    remote = RemoteBackend(sc, domain_id, timeout, connect_timeout)
+    remote = RemoteBackend(sc, domain_id, timeout, connect_timeout, alive)
     try:
         flight = fly(sc, remote, on_step=remote.publish_robustness)
     finally:
