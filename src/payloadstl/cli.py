@@ -520,6 +520,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         video=False,
         fps=10.0,
         force=True,  # the demo replaces its own earlier run (never a folder it did not write)
+        mcap=False,
     )
     return cmd_run(ns)
 
