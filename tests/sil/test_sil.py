@@ -61,6 +61,21 @@ def test_the_wire_format_is_ros2s_cdr_read_by_an_independent_decoder():
     assert got.twist.twist.angular.x == 0.125 and got.pose.covariance.size == 36
     clock = ts.deserialize_cdr(msg.Clock(msg.Time.of(3.5)).serialize(), "rosgraph_msgs/msg/Clock")
     assert (clock.clock.sec, clock.clock.nanosec) == (3, 500000000)
+    from payloadstl.model.payload import PayloadState
+    from payloadstl.params import SystemParams
+    from payloadstl.sil.wire import imu, pose_stamped
+
+    s = PayloadState.hover(SystemParams.paper(), (1.0, 2.0, 3.0), yaw=0.3)
+    got = ts.deserialize_cdr(imu(1.5, s.rotation, np.array([0.1, 0.2, 0.3]), np.array([0.0, 0.0, 9.81])).serialize(),
+                             "sensor_msgs/msg/Imu")  # fmt: skip
+    assert (
+        got.header.frame_id == "payload"
+        and got.angular_velocity.y == 0.2
+        and got.linear_acceleration.z == 9.81
+    )
+    assert math.isclose(got.orientation.z, math.sin(0.15)) and math.isclose(got.orientation.w, math.cos(0.15))
+    got = ts.deserialize_cdr(pose_stamped(1.5, s).serialize(), "geometry_msgs/msg/PoseStamped")
+    assert (got.pose.position.x, got.pose.position.y, got.pose.position.z) == (1.0, 2.0, 3.0)
     assert cmd.serialize()[:2] == b"\x00\x01"  # plain CDR, little endian: what rmw_cyclonedds sends
 
 

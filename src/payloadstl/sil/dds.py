@@ -71,6 +71,8 @@ class TopicSpec:
 CLOCK = TopicSpec("/clock", msg.Clock, SENSOR_QOS)
 ODOM = TopicSpec("/payload/odom", msg.Odometry, SENSOR_QOS)  # the estimate the controller uses
 ODOM_TRUTH = TopicSpec("/payload/ground_truth/odom", msg.Odometry, SENSOR_QOS)
+POSE = TopicSpec("/payload/pose", msg.PoseStamped, SENSOR_QOS)  # the truth
+IMU = TopicSpec("/payload/imu", msg.Imu, SENSOR_QOS)  # with sensors: the last IMU reading
 STATE = TopicSpec("/payloadstl/plant_state", msg.PlantState, RELIABLE_QOS)
 COMMAND = TopicSpec("/payloadstl/uav_command", msg.UavForceCommand, RELIABLE_QOS)
 ROBUSTNESS = TopicSpec("/payloadstl/robustness", msg.Robustness, RELIABLE_QOS)
@@ -161,10 +163,12 @@ def wait_until(predicate: Any, timeout: float, step: float = 0.005) -> bool:
 __all__ = [
     "CLOCK",
     "COMMAND",
+    "IMU",
     "LATCHED_QOS",
     "LOOPBACK_CONFIG",
     "ODOM",
     "ODOM_TRUTH",
+    "POSE",
     "RELIABLE_QOS",
     "ROBUSTNESS",
     "SENSOR_QOS",

@@ -139,6 +139,27 @@ class Odometry(IdlStruct, typename="nav_msgs::msg::dds_::Odometry_"):
     twist: TwistWithCovariance = field(default_factory=TwistWithCovariance)
 
 
+@dataclass
+@annotate.final
+class PoseStamped(IdlStruct, typename="geometry_msgs::msg::dds_::PoseStamped_"):
+    header: Header = field(default_factory=Header)
+    pose: Pose = field(default_factory=Pose)
+
+
+@dataclass
+@annotate.final
+class Imu(IdlStruct, typename="sensor_msgs::msg::dds_::Imu_"):
+    """An IMU reading in ``header.frame_id`` (the body, FLU): attitude, rates, specific force."""
+
+    header: Header = field(default_factory=Header)
+    orientation: Quaternion = field(default_factory=Quaternion)
+    orientation_covariance: array[float64, 9] = field(default_factory=lambda: [0.0] * 9)
+    angular_velocity: Vector3 = field(default_factory=Vector3)
+    angular_velocity_covariance: array[float64, 9] = field(default_factory=lambda: [0.0] * 9)
+    linear_acceleration: Vector3 = field(default_factory=Vector3)
+    linear_acceleration_covariance: array[float64, 9] = field(default_factory=lambda: [0.0] * 9)
+
+
 # ------------------------------------------------------------------ the project's messages
 
 
@@ -199,9 +220,11 @@ __all__ = [
     "PROJECT_MSGS",
     "Clock",
     "Header",
+    "Imu",
     "Odometry",
     "PlantState",
     "Pose",
+    "PoseStamped",
     "Robustness",
     "SimInfo",
     "Time",

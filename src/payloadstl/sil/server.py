@@ -39,7 +39,7 @@ from payloadstl.params import SystemParams
 from payloadstl.scenario import Scenario
 from payloadstl.sil import dds
 from payloadstl.sil import messages as msg
-from payloadstl.sil.wire import command_of, odometry, payload_odometry, state_vector
+from payloadstl.sil.wire import command_of, imu, odometry, payload_odometry, pose_stamped, state_vector
 from payloadstl.sim.backend import Backend
 
 MODES = ("lockstep", "realtime")
@@ -113,6 +113,9 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
     w_info, w_state = bus.writer(dds.SIM_INFO), bus.writer(dds.STATE)
     w_clock, w_odom, w_truth = bus.writer(dds.CLOCK), bus.writer(dds.ODOM), bus.writer(dds.ODOM_TRUTH)
     w_uavs = [bus.writer(dds.uav_odom(k + 1)) for k in range(n)]
+    w_pose = bus.writer(dds.POSE)
+    sensors = getattr(backend, "sensors", None)
+    w_imu = bus.writer(dds.IMU) if sensors is not None else None
     r_cmd = bus.reader(dds.COMMAND)
     models = sorted(getattr(backend, "disturbances", frozenset()))
     name = str(backend.name)
@@ -152,6 +155,9 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
         w_clock.write(msg.Clock(msg.Time.of(t)))
         w_truth.write(payload_odometry(t, truth))
         w_odom.write(payload_odometry(t, est))
+        w_pose.write(pose_stamped(t, truth))
+        if w_imu is not None and sensors is not None:
+            w_imu.write(imu(t, est.rotation, sensors.imu_rates, sensors.imu_specific_force))
         for j, w in enumerate(w_uavs):  # UAV poses: at the rod tips is the backend's business; attitude here
             w.write(
                 odometry(

@@ -67,9 +67,8 @@ def odometry(
     t: float, position: np.ndarray, rotation: np.ndarray, velocity: np.ndarray, omega: np.ndarray, child: str
 ) -> msg.Odometry:
     """nav_msgs/Odometry: pose in the world (ENU), twist in the body frame ``child``."""
-    w, x, y, z = matrix_to_quat(rotation)
     v_body = rotation.T @ velocity
-    pose = msg.Pose(msg.Point(*map(float, position)), msg.Quaternion(float(x), float(y), float(z), float(w)))
+    pose = msg.Pose(msg.Point(*map(float, position)), _quaternion(rotation))
     twist = msg.Twist(msg.Vector3(*map(float, v_body)), msg.Vector3(*map(float, omega)))
     return msg.Odometry(
         msg.Header(msg.Time.of(t), "world"),
@@ -79,8 +78,41 @@ def odometry(
     )
 
 
+def _quaternion(rotation: np.ndarray) -> msg.Quaternion:
+    w, x, y, z = matrix_to_quat(rotation)
+    return msg.Quaternion(float(x), float(y), float(z), float(w))
+
+
+def pose_stamped(t: float, s: PayloadState) -> msg.PoseStamped:
+    """geometry_msgs/PoseStamped of the payload in the world (ENU)."""
+    point = msg.Point(*map(float, s.position))
+    return msg.PoseStamped(msg.Header(msg.Time.of(t), "world"), msg.Pose(point, _quaternion(s.rotation)))
+
+
+def imu(t: float, rotation: np.ndarray, rates: np.ndarray, specific_force: np.ndarray) -> msg.Imu:
+    """sensor_msgs/Imu in the payload body frame: attitude (estimate), rates, specific force."""
+    return msg.Imu(
+        msg.Header(msg.Time.of(t), "payload"),
+        _quaternion(rotation),
+        [0.0] * 9,
+        msg.Vector3(*map(float, rates)),
+        [0.0] * 9,
+        msg.Vector3(*map(float, specific_force)),
+        [0.0] * 9,
+    )
+
+
 def payload_odometry(t: float, s: PayloadState) -> msg.Odometry:
     return odometry(t, s.position, s.rotation, s.velocity, s.angular_velocity, "payload")
 
 
-__all__ = ["command_msg", "command_of", "odometry", "payload_odometry", "state_of", "state_vector"]
+__all__ = [
+    "command_msg",
+    "command_of",
+    "imu",
+    "odometry",
+    "payload_odometry",
+    "pose_stamped",
+    "state_of",
+    "state_vector",
+]

@@ -84,6 +84,9 @@ class SensorSuite:
             np.diag([o.gps_pos_sigma**2, o.gps_vel_sigma**2, o.accel_turn_on_bias_sigma**2]), (3, 1, 1)
         )
         self.est_rot = truth.rotation
+        # the last IMU reading, body frame: specific force (m/s^2) and rates (rad/s), as measured
+        self.imu_specific_force = truth.rotation.T @ np.array([0.0, 0.0, 9.81])
+        self.imu_rates = truth.angular_velocity.copy()
 
     def sense(self, t: float, backend: Any) -> None:
         """Sample the IMU (every physics step); GPS and the filter at their rates.
@@ -116,6 +119,7 @@ class SensorSuite:
             + self.rng.normal(0.0, o.accel_noise_density * math.sqrt(rate), 3)
         )
         gyro_m = self.gyro_sum / n + bg + self.rng.normal(0.0, o.gyro_noise_density * math.sqrt(rate), 3)
+        self.imu_specific_force, self.imu_rates = acc_m, gyro_m  # the last IMU reading (body frame)
         self.acc_sum[:] = 0.0
         self.gyro_sum[:] = 0.0
         self.n_sum = 0
