@@ -66,8 +66,8 @@ def test_the_wire_format_is_ros2s_cdr_read_by_an_independent_decoder():
     from payloadstl.sil.wire import imu, pose_stamped
 
     s = PayloadState.hover(SystemParams.paper(), (1.0, 2.0, 3.0), yaw=0.3)
-    got = ts.deserialize_cdr(imu(1.5, s.rotation, np.array([0.1, 0.2, 0.3]), np.array([0.0, 0.0, 9.81])).serialize(),
-                             "sensor_msgs/msg/Imu")  # fmt: skip
+    reading = imu(1.5, s.rotation, np.array([0.1, 0.2, 0.3]), np.array([0.0, 0.0, 9.81]))
+    got = ts.deserialize_cdr(reading.serialize(), "sensor_msgs/msg/Imu")
     assert (
         got.header.frame_id == "payload"
         and got.angular_velocity.y == 0.2
