@@ -82,6 +82,48 @@ def test_compiled_mujoco_step_equals_the_reference(n):
         np.testing.assert_allclose(_flat(b), _flat(a), rtol=0, atol=1e-12)
 
 
+def _estimate(obs) -> np.ndarray:
+    e = obs.estimate
+    return np.concatenate([e.position, e.velocity, e.rotation.ravel(), e.angular_velocity])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="mujoco not installed")
+@pytest.mark.parametrize("outage", [False, True])
+def test_compiled_mujoco_with_sensors_equals_the_reference(outage):
+    """The fused 1 kHz kernel (IMU sample, gust, wrenches, drag) and the compiled estimator give
+    the numpy reference's truth and estimate, in normal flight (moderate commands, no
+    saturation) over 60 control periods with GPS fixes (or an outage) and gusts."""
+    from payloadstl.sim.mujoco import MuJoCoBackend
+    from payloadstl.sim.options import AirOptions, DisturbanceSection, SensorOptions
+    from payloadstl.sim.sensors import SensorSuite
+
+    params = SystemParams.paper()
+    air = AirOptions(wind=(2.0, -1.0, 0.5), gust_sigma=0.5)
+    dist = DisturbanceSection(gps_outage_start=0.3, gps_outage_duration=0.4) if outage else None
+    rng = np.random.default_rng(7)
+    backends = [
+        MuJoCoBackend(params, air=air, compiled=c, sensors=SensorSuite(SensorOptions(), 1e-3, dist))
+        for c in (False, True)
+    ]
+    state = PayloadState.hover(params, (0.5, -0.2, 3.0), yaw=0.2)
+    for b in backends:
+        b.reset(state, seed=5)
+    share = params.total_mass * params.gravity / params.n_uavs
+    for _ in range(60):
+        forces = np.tile([0.0, 0.0, share], (params.n_uavs, 1)) + rng.normal(
+            scale=0.5, size=(params.n_uavs, 3)
+        )
+        cmd = UAVCommand(forces, np.full(params.n_uavs, 0.2))
+        a, b = (be.step(cmd, 0.02) for be in backends)
+        np.testing.assert_allclose(_flat(b), _flat(a), rtol=0, atol=1e-10)
+        np.testing.assert_allclose(_estimate(b), _estimate(a), rtol=0, atol=1e-10)
+    ref, fast = backends[0].sensors, backends[1].sensors
+    np.testing.assert_allclose(fast.P, ref.P, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(fast.imu_specific_force, ref.imu_specific_force, rtol=0, atol=1e-9)
+    assert np.abs(_estimate(b) - np.concatenate([b.truth.position, b.truth.velocity, b.truth.rotation.ravel(),
+                                                 b.truth.angular_velocity])).max() > 1e-4  # fmt: skip
+
+
 def test_a_rotor_fault_loses_thrust():
     params = SystemParams.paper()
     b = AnalyticBackend(params, fault=(0.5, 0.0, 0, 0))

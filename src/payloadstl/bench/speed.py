@@ -15,6 +15,7 @@ import sys
 import tempfile
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -41,6 +42,17 @@ class SpeedResult:
     jit_cold_s: float | None
     jit_warm_s: float | None
     scaling: dict[int, float] = field(default_factory=dict)  # N -> analytic physics real-time factor
+    #: the delivery-guarantee profile (Dryden, drag, faults, latency, GPS/IMU, estimator), MuJoCo, compiled
+    guarantee_s: float | None = None
+    guarantee_robustness: float | None = None
+    #: the 50 Hz controller step (force QP, delivery spec, N = 4), us
+    controller_p50_us: float | None = None
+    controller_p99_us: float | None = None
+    #: a guarantee campaign on 2 workers: runs, wall s (200 extrapolated from it)
+    campaign_runs: int = 0
+    campaign_s: float | None = None
+    #: largest |robustness difference| compiled vs pure-Python reference (rounding of the estimator)
+    reference_diff: float = 0.0
 
     def to_json(self) -> dict[str, object]:
         return asdict(self)
@@ -58,6 +70,7 @@ class SpeedResult:
             f"speed: the {d:g} s delivery, N = 4, 1 ms physics (numba {numba})",
             row("bare MuJoCo loop (forces from Python)", bare),
             row("MuJoCo mission, compiled", self.mujoco_s),
+            *([row("MuJoCo guarantee profile, compiled", self.guarantee_s)] if self.guarantee_s else []),
             row("MuJoCo mission, pure-Python reference", self.mujoco_reference_s),
             row("analytic mission, compiled", self.analytic_s),
             row("analytic mission, pure-Python reference", self.analytic_reference_s),
@@ -65,9 +78,18 @@ class SpeedResult:
             f"analytic x{self.analytic_reference_s / self.analytic_s:.1f}",
             f"  missions per hour on one core: MuJoCo {3600 / self.mujoco_s:,.0f}, "
             f"analytic {3600 / self.analytic_s:,.0f}",
-            f"  robustness (compiled = reference): MuJoCo {self.mujoco_robustness:+.6f} m, "
-            f"analytic {self.analytic_robustness:+.6f} m",
+            f"  robustness (compiled vs reference, |diff| <= {self.reference_diff:.1e} m): MuJoCo "
+            f"{self.mujoco_robustness:+.6f} m, analytic {self.analytic_robustness:+.6f} m",
         ]
+        if self.controller_p50_us is not None:
+            out.append(f"  controller step (force QP, N = 4): p50 {self.controller_p50_us:.1f} us, "
+                       f"p99 {self.controller_p99_us:.1f} us")  # fmt: skip
+        if self.guarantee_s:
+            out.append(f"  guarantee missions per hour on one core: {3600 / self.guarantee_s:,.0f}")
+        if self.campaign_s is not None and self.campaign_runs:
+            per = self.campaign_s / self.campaign_runs
+            out.append(f"  guarantee campaign, 2 workers: {self.campaign_runs} runs in {self.campaign_s:.1f} s "
+                       f"(200 runs: about {200 * per / 60:.1f} min, start-up paid once)")  # fmt: skip
         if self.jit_cold_s is not None:
             out.append(f"  JIT compile: cold {self.jit_cold_s:.1f} s, warm start {self.jit_warm_s:.2f} s")
         if self.scaling:
@@ -174,9 +196,58 @@ def run_speed_bench(quick: bool = False) -> SpeedResult:
     mj_ref, mj_ref_rho = _fly(sc, "mujoco", False)
     an, an_rho = _fly(sc, "analytic", True)
     an_ref, an_ref_rho = _fly(sc, "analytic", False)
-    if mj_rho != mj_ref_rho or an_rho != an_ref_rho:
+    # the compiled estimator sums in another order than numpy's matrix products: rounding only
+    diff = max(abs(mj_rho - mj_ref_rho), abs(an_rho - an_ref_rho))
+    if not diff <= 1e-9:
         raise RuntimeError(
             f"compiled and reference flights differ: {mj_rho} {mj_ref_rho} {an_rho} {an_ref_rho}"
         )
     cold, warm = _jit_times()
-    return SpeedResult(duration, bare, mj, mj_ref, an, an_ref, mj_rho, an_rho, cold, warm, _scaling(quick))
+    g_sc = load_scenario("delivery-guarantee", [f"duration={duration:g}"])
+    g_s, g_rho = _fly_profile(g_sc)
+    c50, c99 = _controller_step(quick)
+    runs = 6 if quick else 20
+    camp = _campaign_wall(runs)
+    return SpeedResult(
+        duration, bare, mj, mj_ref, an, an_ref, mj_rho, an_rho, cold, warm, _scaling(quick),
+        g_s, g_rho, c50, c99, runs, camp, diff,
+    )  # fmt: skip
+
+
+def _fly_profile(sc: Scenario) -> tuple[float, float]:
+    """A scenario as flown by payloadstl run (its own backend and disturbances), compiled."""
+    from payloadstl.flight import backend_for
+    from payloadstl.stl import check
+
+    backend = backend_for(sc)
+    t0 = time.perf_counter()
+    flight = fly(sc, backend)
+    return time.perf_counter() - t0, check(sc.formula, flight.trace).robustness
+
+
+def _controller_step(quick: bool) -> tuple[float, float]:
+    from payloadstl.bench import controller as bc
+    from payloadstl.flight import build_barrier, flight_accel_limit
+
+    sc = load_scenario("delivery")
+    barrier = build_barrier(sc, flight_accel_limit(sc)).barrier
+    states = bc._states(quick)
+    ctl = bc._force_controller(sc.params, barrier, sc)
+    bc._time_controller(ctl, states[:50], 1)  # warm
+    return bc._percentiles(bc._time_controller(ctl, states, 1 if quick else 3))
+
+
+def _campaign_wall(runs: int) -> float | None:
+    """Wall seconds of ``payloadstl campaign delivery-guarantee --runs RUNS`` on 2 workers."""
+    try:
+        import distributed  # noqa: F401
+
+        from payloadstl.campaign import CampaignSpec, Distribution, run_campaign
+    except ImportError:
+        return None
+    vary = tuple(Distribution.parse(v) for v in load_scenario("delivery-guarantee").campaign.vary)
+    spec = CampaignSpec(scenario="delivery-guarantee", runs=runs, vary=vary)
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        run_campaign(spec, Path(out) / "c", workers=2, keep_worst=0, figures=False)
+        return time.perf_counter() - t0

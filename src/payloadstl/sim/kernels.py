@@ -562,3 +562,155 @@ def air_drag(qpos: np.ndarray, qvel: np.ndarray, xfrc: np.ndarray, payload: int,
     xfrc[payload, 3] = r0[0] * tx + r0[1] * ty + r0[2] * tz
     xfrc[payload, 4] = r0[3] * tx + r0[4] * ty + r0[5] * tz
     xfrc[payload, 5] = r0[6] * tx + r0[7] * ty + r0[8] * tz
+
+
+@njit(cache=True)
+def mujoco_inputs(qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, ws: np.ndarray, tg: np.ndarray,
+                  xfrc: np.ndarray, body: np.ndarray, s: np.ndarray, wind0: np.ndarray, gust: np.ndarray,
+                  noise: np.ndarray, j: np.ndarray, decay: float, kick: float, drag: bool, cd: np.ndarray,
+                  cm: np.ndarray, uj: np.ndarray, kr: np.ndarray, kw: np.ndarray, arm: np.ndarray,
+                  km: np.ndarray, fmax: np.ndarray, kf: np.ndarray, wmax: np.ndarray, up: np.ndarray,
+                  down: np.ndarray, eff: np.ndarray, body_drag: bool, payload: int, rho: np.ndarray,
+                  com: np.ndarray, density: float, cda_frame: np.ndarray, cda_rod: float, cda_uav: float,
+                  imu: np.ndarray) -> None:  # fmt: skip
+    """Everything between two ``mj_step`` calls of the compiled MuJoCo loop, in one call.
+
+    In order: the IMU sample of the state the last ``mj_step`` left (``imu``: sums of
+    ``qacc[0:3]`` and ``qvel[3:6]``, their count, a pending flag; skipped when not pending,
+    as after a :func:`imu_flush`), the gust (``gust = gust * decay + kick * noise[j[0]]``, when
+    ``kick > 0``; ``j[0]`` counts on, so the arguments stay the same all period), the UAV wrenches (:func:`mujoco_wrench`) and the body drag
+    (:func:`air_drag`) for the air velocity ``wind0 + gust``. The same arithmetic as the
+    Python loop of ``MuJoCoBackend.step``, in the same order.
+    """
+    imu_flush(qvel, qacc, imu)
+    if kick > 0.0:
+        k = j[0]
+        for i in range(3):
+            gust[i] = gust[i] * decay + kick * noise[k, i]
+        j[0] = k + 1
+    wx, wy, wz = wind0[0] + gust[0], wind0[1] + gust[1], wind0[2] + gust[2]
+    mujoco_wrench(qpos, qvel, ws, tg, xfrc, body, s, wx, wy, wz, drag, cd, cm, uj, kr, kw, arm, km, fmax,
+                  kf, wmax, up, down, eff)  # fmt: skip
+    if body_drag:
+        air_drag(
+            qpos, qvel, xfrc, payload, body, rho, s, com, wx, wy, wz, density, cda_frame, cda_rod, cda_uav
+        )
+
+
+@njit(cache=True)
+def imu_flush(qvel: np.ndarray, qacc: np.ndarray, imu: np.ndarray) -> None:
+    """Add the pending IMU sample (``imu[7] != 0``) to the sums: ``imu[0:3] += qacc[0:3]``,
+    ``imu[3:6] += qvel[3:6]``, ``imu[6] += 1``."""
+    if imu[7] != 0.0:
+        imu[0] += qacc[0]
+        imu[1] += qacc[1]
+        imu[2] += qacc[2]
+        imu[3] += qvel[3]
+        imu[4] += qvel[4]
+        imu[5] += qvel[5]
+        imu[6] += 1.0
+        imu[7] = 0.0
+
+
+@njit(cache=True)
+def estimator_step(qpos: np.ndarray, qvel: np.ndarray, imu: np.ndarray, c: np.ndarray, z: np.ndarray,
+                   gps: bool, ba: np.ndarray, bg: np.ndarray, att_err: np.ndarray, x: np.ndarray,
+                   P: np.ndarray, est_rot: np.ndarray, gyro_last: np.ndarray, imu_out: np.ndarray) -> None:  # fmt: skip
+    """One step of the estimator of ``sim/sensors.py`` (``SensorSuite._estimate_step``), compiled.
+
+    ``c`` = [dt, gravity, accel noise density, gyro noise density, accel bias tau, accel
+    random walk, gyro bias tau, gyro random walk, attitude error time, attitude error sigma
+    roll, pitch, yaw (rad), gyro bias residual, gps position sigma, gps velocity sigma];
+    ``z`` the standard normal draws in the reference's order (accel bias, gyro bias, accel
+    noise, gyro noise, attitude error; then GPS position and velocity when ``gps``).
+    Updates the biases, the attitude error, the filter ``x`` (3, 3) and ``P`` (3, 3, 3), the
+    attitude estimate, the rates and ``imu_out`` (specific force, rates: the reading), and
+    clears the IMU sums.
+    """
+    dt, g = c[0], c[1]
+    n = max(1.0, imu[6])
+    r = _quat(qpos[3], qpos[4], qpos[5], qpos[6])
+    # biases: Gauss-Markov with random walk
+    decay = math.exp(-dt / c[4])
+    sigma = c[5] * math.sqrt(c[4] / 2.0 * (1.0 - decay * decay))
+    for i in range(3):
+        ba[i] = ba[i] * decay + sigma * z[i]
+    decay = math.exp(-dt / c[6])
+    sigma = c[7] * math.sqrt(c[6] / 2.0 * (1.0 - decay * decay))
+    for i in range(3):
+        bg[i] = bg[i] * decay + sigma * z[3 + i]
+    rate = 1.0 / dt
+    sa, sg = c[2] * math.sqrt(rate), c[3] * math.sqrt(rate)
+    m0, m1, m2 = imu[0] / n, imu[1] / n, imu[2] / n + g  # mean acceleration less gravity (world)
+    acc = np.empty(3)
+    gyro = np.empty(3)
+    for i in range(3):
+        acc[i] = (r[i] * m0 + r[3 + i] * m1 + r[6 + i] * m2) + ba[i] + sa * z[6 + i]
+        gyro[i] = imu[3 + i] / n + bg[i] + sg * z[9 + i]
+        imu_out[i], imu_out[3 + i] = acc[i], gyro[i]
+    for i in range(7):
+        imu[i] = 0.0
+    # AHRS model: the true attitude with a slowly varying error; rates less the estimated bias
+    decay = math.exp(-dt / c[8])
+    root = math.sqrt(1.0 - decay * decay)
+    for i in range(3):
+        att_err[i] = att_err[i] * decay + z[12 + i] * (c[9 + i] * root)
+    cr, sr = math.cos(att_err[0]), math.sin(att_err[0])
+    cp, sp = math.cos(att_err[1]), math.sin(att_err[1])
+    cy, sy = math.cos(att_err[2]), math.sin(att_err[2])
+    e = (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+         sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+         -sp, cp * sr, cp * cr)  # fmt: skip
+    for i in range(3):
+        for k in range(3):
+            est_rot[i, k] = r[3 * i] * e[k] + r[3 * i + 1] * e[3 + k] + r[3 * i + 2] * e[6 + k]
+    for i in range(3):
+        gyro_last[i] = gyro[i] - (1.0 - c[12]) * bg[i]
+    # Kalman predict per world axis with the world specific force
+    aw = np.empty(3)
+    for i in range(3):
+        aw[i] = est_rot[i, 0] * acc[0] + est_rot[i, 1] * acc[1] + est_rot[i, 2] * acc[2]
+    aw[2] -= g
+    h2 = 0.5 * dt * dt
+    q_acc = (c[2] ** 2) * dt + (0.02**2) * dt  # plus attitude-error leakage
+    q00, q01, q11 = q_acc * dt * dt / 4.0, q_acc * dt / 2.0, q_acc
+    q22 = c[5] ** 2 * dt
+    for a in range(3):
+        p, v, b = x[a, 0], x[a, 1], x[a, 2]
+        x[a, 0] = p + dt * v - h2 * b + aw[a] * h2
+        x[a, 1] = v - dt * b + aw[a] * dt
+        # P <- F P F^T + Q with F = [[1, dt, -h2], [0, 1, -dt], [0, 0, 1]]
+        fp = np.empty((3, 3))
+        for k in range(3):
+            fp[0, k] = P[a, 0, k] + dt * P[a, 1, k] - h2 * P[a, 2, k]
+            fp[1, k] = P[a, 1, k] - dt * P[a, 2, k]
+            fp[2, k] = P[a, 2, k]
+        for i in range(3):
+            P[a, i, 0] = fp[i, 0] + dt * fp[i, 1] - h2 * fp[i, 2]
+            P[a, i, 1] = fp[i, 1] - dt * fp[i, 2]
+            P[a, i, 2] = fp[i, 2]
+        P[a, 0, 0] += q00
+        P[a, 0, 1] += q01
+        P[a, 1, 0] += q01
+        P[a, 1, 1] += q11
+        P[a, 2, 2] += q22
+    if gps:
+        rp, rv = c[13] ** 2, c[14] ** 2
+        for a in range(3):
+            pos = qpos[a] + c[13] * z[15 + a]
+            vel = qvel[a] + c[14] * z[18 + a]
+            s00, s01, s10, s11 = P[a, 0, 0] + rp, P[a, 0, 1], P[a, 1, 0], P[a, 1, 1] + rv
+            det = s00 * s11 - s01 * s10
+            i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+            k = np.empty((3, 2))
+            for i in range(3):
+                k[i, 0] = P[a, i, 0] * i00 + P[a, i, 1] * i10
+                k[i, 1] = P[a, i, 0] * i01 + P[a, i, 1] * i11
+            d0, d1 = pos - x[a, 0], vel - x[a, 1]
+            for i in range(3):
+                x[a, i] += k[i, 0] * d0 + k[i, 1] * d1
+            # P <- (I - K H) P
+            old = P[a].copy()
+            for i in range(3):
+                for j in range(3):
+                    P[a, i, j] = old[i, j] - k[i, 0] * old[0, j] - k[i, 1] * old[1, j]

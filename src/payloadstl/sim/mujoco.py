@@ -244,6 +244,8 @@ class MuJoCoBackend:
             any(c > 0 for c in a.payload_drag_area) or a.rod_drag_area > 0 or a.uav_drag_area > 0
         )
         self._arrays = kernels.AnalyticArrays.build(PayloadModel(params), self.loops, self.rotors, self.dt)
+        self._no_noise = np.zeros((1, 3))  # no gusts: the kernel reads no noise
+        self._no_imu = np.zeros(8)  # no sensors: nothing is ever pending
         mj = mujoco.mjtWarning
         self._warning_kinds = (mj.mjWARN_BADQACC, mj.mjWARN_BADQPOS, mj.mjWARN_BADQVEL)
         self._warned_before = 0
@@ -427,35 +429,41 @@ class MuJoCoBackend:
         )  # fmt: skip
 
     def _step_compiled(self, targets: list, n_steps: int, decay: float, kick: float) -> Observation:
-        """:meth:`MuJoCoBackend.step` with the per-physics-step work in one compiled call."""
+        """:meth:`MuJoCoBackend.step` with the work between two ``mj_step`` calls in one compiled
+        call (``kernels.mujoco_inputs``: the IMU sample, the gust, the wrenches, the drag) and
+        the estimator compiled (``SensorSuite.estimate_compiled``)."""
         a = self._arrays
         d = self.data
+        m, mj_step = self.model, self.mujoco.mj_step
         tg = np.array(targets, dtype=float)
         ws = np.array(self.rotors.speeds, dtype=float)
         t = self.turb
-        wind0 = (self.air.wind[0] + t[0], self.air.wind[1] + t[1], self.air.wind[2] + t[2])
-        drag = bool(self.air.rotor_drag)
-        body_drag = self._body_drag
+        air = self.air
+        wind0 = np.array([air.wind[0] + t[0], air.wind[1] + t[1], air.wind[2] + t[2]])
+        drag = bool(air.rotor_drag)
         eff = np.array(self.rotors.efficiency, dtype=float)
-        qpos, qvel, xfrc = d.qpos, d.qvel, d.xfrc_applied
-        wrench, air_drag, air = kernels.mujoco_wrench, kernels.air_drag, self.air
-        wx, wy, wz = wind0
+        self.gust = gust = np.array(self.gust, dtype=float)  # updated in place by the kernel
+        noise = self.rng.standard_normal((n_steps, 3)) if kick > 0 else self._no_noise
+        sens = self.sensors
+        imu = sens.imu if sens is not None else self._no_imu
+        period = sens.period if sens is not None else math.inf
+        inputs, hook, dt = kernels.mujoco_inputs, self.frame_hook, self.dt
+        args = (
+            d.qpos, d.qvel, d.qacc, ws, tg, d.xfrc_applied, self._body_ids, self._s_arr, wind0, gust, noise,
+            np.zeros(1, dtype=np.int64), decay, kick, drag, self._drag_cd, self._drag_cm, a.uj, a.kr, a.kw,
+            a.arm, a.km, a.fmax, a.kf, a.wmax, a.up, a.down, eff, self._body_drag, self.payload_body,
+            self._rho_arr, self._com, air.density, self._cda_frame, air.rod_drag_area, air.uav_drag_area, imu,
+        )  # fmt: skip
         for _ in range(n_steps):
-            if kick > 0:
-                self.gust = g = self.gust * decay + kick * self.rng.standard_normal(3)
-                wx, wy, wz = wind0[0] + g[0], wind0[1] + g[1], wind0[2] + g[2]
-            wrench(
-                qpos, qvel, ws, tg, xfrc, self._body_ids, self._s_arr, wx, wy, wz, drag, self._drag_cd,
-                self._drag_cm, a.uj, a.kr, a.kw, a.arm, a.km, a.fmax, a.kf, a.wmax, a.up, a.down, eff,
-            )  # fmt: skip
-            if body_drag:
-                air_drag(
-                    qpos, qvel, xfrc, self.payload_body, self._body_ids, self._rho_arr, self._s_arr, self._com,
-                    wx, wy, wz, air.density, self._cda_frame, air.rod_drag_area, air.uav_drag_area,
-                )  # fmt: skip
-            self.physics_step()
-            if self.sensors is not None:
-                self.sensors.sense(self.t, self)
+            inputs(*args)  # the same arguments all period: the kernel counts the noise row itself
+            mj_step(m, d)
+            self.t += dt
+            if hook is not None:
+                hook(self.t, d)
+            if sens is not None:
+                imu[7] = 1.0  # this state's IMU sample: added by the next call (or the filter)
+                if self.t - sens.t_last_est >= period - 1e-9:
+                    sens.estimate_compiled(self.t, self)
         self.rotors.speeds = ws.tolist()
         self.check_warnings()
         if not np.all(np.isfinite(d.qpos)):

@@ -84,6 +84,19 @@ class SensorSuite:
             np.diag([o.gps_pos_sigma**2, o.gps_vel_sigma**2, o.accel_turn_on_bias_sigma**2]), (3, 1, 1)
         )
         self.est_rot = truth.rotation
+        # the compiled path (MuJoCoBackend with numba): IMU sums [acc (3), gyro (3), count,
+        # pending] and the estimator's constants (sim/kernels.py: imu_flush, estimator_step)
+        self.imu = np.zeros(8)
+        rad = np.radians(o.attitude_error_sigma_deg)
+        self._consts = np.array([
+            0.0, 9.81, o.accel_noise_density, o.gyro_noise_density, o.accel_bias_correlation_time,
+            o.accel_random_walk, o.gyro_bias_correlation_time, o.gyro_random_walk, o.attitude_error_time,
+            rad[0], rad[1], rad[2], o.gyro_bias_residual, o.gps_pos_sigma, o.gps_vel_sigma,
+        ])  # fmt: skip
+        self._rot = np.array(truth.rotation, dtype=float)
+        self._imu_out = np.zeros(6)
+        self.att_err = np.zeros(3)
+        self.gyro_last = np.array(truth.angular_velocity, dtype=float)
         # the last IMU reading, body frame: specific force (m/s^2) and rates (rad/s), as measured
         self.imu_specific_force = truth.rotation.T @ np.array([0.0, 0.0, 9.81])
         self.imu_rates = truth.angular_velocity.copy()
@@ -101,6 +114,39 @@ class SensorSuite:
         self.n_sum += 1
         if t - self.t_last_est >= 1.0 / self.o.estimator_rate - 1e-9:
             self._estimate_step(t, backend)
+
+    @property
+    def period(self) -> float:
+        """The filter period, s."""
+        return 1.0 / self.o.estimator_rate
+
+    def estimate_compiled(self, t: float, backend: Any) -> None:
+        """:meth:`_estimate_step` compiled (``kernels.estimator_step``) on the sums in ``imu``.
+
+        The same random draws in the same order (one ``standard_normal`` call: the biases,
+        the IMU noise, the attitude error, then the GPS fix when one is due), the same
+        equations; equal to the numpy reference to rounding (``tests/sim/test_kernels.py``).
+        """
+        from payloadstl.sim import kernels
+
+        o = self.o
+        d = backend.data
+        kernels.imu_flush(d.qvel, d.qacc, self.imu)
+        dt = t - self.t_last_est
+        self.t_last_est = t
+        gps = False
+        if t >= self.t_next_gps - 1e-9:
+            self.t_next_gps = t + 1.0 / o.gps_rate
+            gps = not (self.disturbance is not None and self.disturbance.gps_lost(t))
+        z = self.rng.standard_normal(21 if gps else 15)
+        c = self._consts
+        c[0], c[1] = dt, backend.params.gravity
+        kernels.estimator_step(
+            d.qpos, d.qvel, self.imu, c, z, gps, self.accel_bias.value, self.gyro_bias.value, self.att_err,
+            self.x, self.P, self._rot, self.gyro_last, self._imu_out,
+        )  # fmt: skip
+        self.est_rot = self._rot.copy()  # an estimate handed out keeps its own matrix
+        self.imu_specific_force, self.imu_rates = self._imu_out[:3].copy(), self._imu_out[3:].copy()
 
     def _estimate_step(self, t: float, backend: Any) -> None:
         o = self.o
