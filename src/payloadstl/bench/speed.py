@@ -88,8 +88,10 @@ class SpeedResult:
             out.append(f"  guarantee missions per hour on one core: {3600 / self.guarantee_s:,.0f}")
         if self.campaign_s is not None and self.campaign_runs:
             per = self.campaign_s / self.campaign_runs
-            out.append(f"  guarantee campaign, 2 workers: {self.campaign_runs} runs in {self.campaign_s:.1f} s "
-                       f"(200 runs: about {200 * per / 60:.1f} min, start-up paid once)")  # fmt: skip
+            out.append(
+                f"  guarantee campaign, 2 workers: {self.campaign_runs} runs in {self.campaign_s:.1f} s "
+                f"(200 runs: about {200 * per / 60:.1f} min, start-up paid once)"
+            )
         if self.jit_cold_s is not None:
             out.append(f"  JIT compile: cold {self.jit_cold_s:.1f} s, warm start {self.jit_warm_s:.2f} s")
         if self.scaling:

@@ -565,20 +565,52 @@ def air_drag(qpos: np.ndarray, qvel: np.ndarray, xfrc: np.ndarray, payload: int,
 
 
 @njit(cache=True)
-def mujoco_inputs(qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, ws: np.ndarray, tg: np.ndarray,
-                  xfrc: np.ndarray, body: np.ndarray, s: np.ndarray, wind0: np.ndarray, gust: np.ndarray,
-                  noise: np.ndarray, j: np.ndarray, decay: float, kick: float, drag: bool, cd: np.ndarray,
-                  cm: np.ndarray, uj: np.ndarray, kr: np.ndarray, kw: np.ndarray, arm: np.ndarray,
-                  km: np.ndarray, fmax: np.ndarray, kf: np.ndarray, wmax: np.ndarray, up: np.ndarray,
-                  down: np.ndarray, eff: np.ndarray, body_drag: bool, payload: int, rho: np.ndarray,
-                  com: np.ndarray, density: float, cda_frame: np.ndarray, cda_rod: float, cda_uav: float,
-                  imu: np.ndarray) -> None:  # fmt: skip
+def mujoco_inputs(
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    qacc: np.ndarray,
+    ws: np.ndarray,
+    tg: np.ndarray,
+    xfrc: np.ndarray,
+    body: np.ndarray,
+    s: np.ndarray,
+    wind0: np.ndarray,
+    gust: np.ndarray,
+    noise: np.ndarray,
+    j: np.ndarray,
+    decay: float,
+    kick: float,
+    drag: bool,
+    cd: np.ndarray,
+    cm: np.ndarray,
+    uj: np.ndarray,
+    kr: np.ndarray,
+    kw: np.ndarray,
+    arm: np.ndarray,
+    km: np.ndarray,
+    fmax: np.ndarray,
+    kf: np.ndarray,
+    wmax: np.ndarray,
+    up: np.ndarray,
+    down: np.ndarray,
+    eff: np.ndarray,
+    body_drag: bool,
+    payload: int,
+    rho: np.ndarray,
+    com: np.ndarray,
+    density: float,
+    cda_frame: np.ndarray,
+    cda_rod: float,
+    cda_uav: float,
+    imu: np.ndarray,
+) -> None:
     """Everything between two ``mj_step`` calls of the compiled MuJoCo loop, in one call.
 
     In order: the IMU sample of the state the last ``mj_step`` left (``imu``: sums of
     ``qacc[0:3]`` and ``qvel[3:6]``, their count, a pending flag; skipped when not pending,
     as after a :func:`imu_flush`), the gust (``gust = gust * decay + kick * noise[j[0]]``, when
-    ``kick > 0``; ``j[0]`` counts on, so the arguments stay the same all period), the UAV wrenches (:func:`mujoco_wrench`) and the body drag
+    ``kick > 0``; ``j[0]`` counts on, so the arguments stay the same all period), the UAV
+    wrenches (:func:`mujoco_wrench`) and the body drag
     (:func:`air_drag`) for the air velocity ``wind0 + gust``. The same arithmetic as the
     Python loop of ``MuJoCoBackend.step``, in the same order.
     """
@@ -589,8 +621,32 @@ def mujoco_inputs(qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, ws: np.n
             gust[i] = gust[i] * decay + kick * noise[k, i]
         j[0] = k + 1
     wx, wy, wz = wind0[0] + gust[0], wind0[1] + gust[1], wind0[2] + gust[2]
-    mujoco_wrench(qpos, qvel, ws, tg, xfrc, body, s, wx, wy, wz, drag, cd, cm, uj, kr, kw, arm, km, fmax,
-                  kf, wmax, up, down, eff)  # fmt: skip
+    mujoco_wrench(
+        qpos,
+        qvel,
+        ws,
+        tg,
+        xfrc,
+        body,
+        s,
+        wx,
+        wy,
+        wz,
+        drag,
+        cd,
+        cm,
+        uj,
+        kr,
+        kw,
+        arm,
+        km,
+        fmax,
+        kf,
+        wmax,
+        up,
+        down,
+        eff,
+    )
     if body_drag:
         air_drag(
             qpos, qvel, xfrc, payload, body, rho, s, com, wx, wy, wz, density, cda_frame, cda_rod, cda_uav
@@ -613,9 +669,22 @@ def imu_flush(qvel: np.ndarray, qacc: np.ndarray, imu: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def estimator_step(qpos: np.ndarray, qvel: np.ndarray, imu: np.ndarray, c: np.ndarray, z: np.ndarray,
-                   gps: bool, ba: np.ndarray, bg: np.ndarray, att_err: np.ndarray, x: np.ndarray,
-                   P: np.ndarray, est_rot: np.ndarray, gyro_last: np.ndarray, imu_out: np.ndarray) -> None:  # fmt: skip
+def estimator_step(
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    imu: np.ndarray,
+    c: np.ndarray,
+    z: np.ndarray,
+    gps: bool,
+    ba: np.ndarray,
+    bg: np.ndarray,
+    att_err: np.ndarray,
+    x: np.ndarray,
+    P: np.ndarray,
+    est_rot: np.ndarray,
+    gyro_last: np.ndarray,
+    imu_out: np.ndarray,
+) -> None:
     """One step of the estimator of ``sim/sensors.py`` (``SensorSuite._estimate_step``), compiled.
 
     ``c`` = [dt, gravity, accel noise density, gyro noise density, accel bias tau, accel
@@ -658,9 +727,17 @@ def estimator_step(qpos: np.ndarray, qvel: np.ndarray, imu: np.ndarray, c: np.nd
     cr, sr = math.cos(att_err[0]), math.sin(att_err[0])
     cp, sp = math.cos(att_err[1]), math.sin(att_err[1])
     cy, sy = math.cos(att_err[2]), math.sin(att_err[2])
-    e = (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
-         sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
-         -sp, cp * sr, cp * cr)  # fmt: skip
+    e = (
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        -sp,
+        cp * sr,
+        cp * cr,
+    )
     for i in range(3):
         for k in range(3):
             est_rot[i, k] = r[3 * i] * e[k] + r[3 * i + 1] * e[3 + k] + r[3 * i + 2] * e[6 + k]
@@ -702,15 +779,121 @@ def estimator_step(qpos: np.ndarray, qvel: np.ndarray, imu: np.ndarray, c: np.nd
             s00, s01, s10, s11 = P[a, 0, 0] + rp, P[a, 0, 1], P[a, 1, 0], P[a, 1, 1] + rv
             det = s00 * s11 - s01 * s10
             i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
-            k = np.empty((3, 2))
+            gain = np.empty((3, 2))
             for i in range(3):
-                k[i, 0] = P[a, i, 0] * i00 + P[a, i, 1] * i10
-                k[i, 1] = P[a, i, 0] * i01 + P[a, i, 1] * i11
+                gain[i, 0] = P[a, i, 0] * i00 + P[a, i, 1] * i10
+                gain[i, 1] = P[a, i, 0] * i01 + P[a, i, 1] * i11
             d0, d1 = pos - x[a, 0], vel - x[a, 1]
             for i in range(3):
-                x[a, i] += k[i, 0] * d0 + k[i, 1] * d1
+                x[a, i] += gain[i, 0] * d0 + gain[i, 1] * d1
             # P <- (I - K H) P
             old = P[a].copy()
             for i in range(3):
                 for j in range(3):
-                    P[a, i, j] = old[i, j] - k[i, 0] * old[0, j] - k[i, 1] * old[1, j]
+                    P[a, i, j] = old[i, j] - gain[i, 0] * old[0, j] - gain[i, 1] * old[1, j]
+
+
+@njit(cache=True)
+def mujoco_run(
+    mj_step: Any,
+    model: int,
+    data: int,
+    n_steps: int,
+    dt: float,
+    clock: np.ndarray,
+    period: float,
+    t_last_est: float,
+    sensing: bool,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    qacc: np.ndarray,
+    ws: np.ndarray,
+    tg: np.ndarray,
+    xfrc: np.ndarray,
+    body: np.ndarray,
+    s: np.ndarray,
+    wind0: np.ndarray,
+    gust: np.ndarray,
+    noise: np.ndarray,
+    j: np.ndarray,
+    decay: float,
+    kick: float,
+    drag: bool,
+    cd: np.ndarray,
+    cm: np.ndarray,
+    uj: np.ndarray,
+    kr: np.ndarray,
+    kw: np.ndarray,
+    arm: np.ndarray,
+    km: np.ndarray,
+    fmax: np.ndarray,
+    kf: np.ndarray,
+    wmax: np.ndarray,
+    up: np.ndarray,
+    down: np.ndarray,
+    eff: np.ndarray,
+    body_drag: bool,
+    payload: int,
+    rho: np.ndarray,
+    com: np.ndarray,
+    density: float,
+    cda_frame: np.ndarray,
+    cda_rod: float,
+    cda_uav: float,
+    imu: np.ndarray,
+) -> int:
+    """Up to ``n_steps`` physics steps, MuJoCo's own ``mj_step`` (its C function, ``mj_step``,
+    called on the ``model``/``data`` addresses) between :func:`mujoco_inputs` calls.
+
+    ``clock[0]`` (s) advances by ``dt`` per step, as ``MuJoCoBackend.physics_step`` does.
+    With ``sensing`` each step's IMU sample is marked pending, and the loop returns after the
+    step at which the estimator is due (``clock - t_last_est >= period - 1e-9``), so that the
+    caller runs it; the return value is the number of steps taken.
+    """
+    for i in range(n_steps):
+        mujoco_inputs(
+            qpos,
+            qvel,
+            qacc,
+            ws,
+            tg,
+            xfrc,
+            body,
+            s,
+            wind0,
+            gust,
+            noise,
+            j,
+            decay,
+            kick,
+            drag,
+            cd,
+            cm,
+            uj,
+            kr,
+            kw,
+            arm,
+            km,
+            fmax,
+            kf,
+            wmax,
+            up,
+            down,
+            eff,
+            body_drag,
+            payload,
+            rho,
+            com,
+            density,
+            cda_frame,
+            cda_rod,
+            cda_uav,
+            imu,
+        )
+        mj_step(model, data)
+        clock[0] += dt
+        if sensing:
+            imu[7] = 1.0
+            if clock[0] - t_last_est >= period - 1e-9:
+                return i + 1
+    return n_steps

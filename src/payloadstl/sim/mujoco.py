@@ -19,6 +19,7 @@ wrench at the body CoM, held over the RK4 stages; quaternions (w, x, y, z).
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 import numpy as np
@@ -213,6 +214,7 @@ class MuJoCoBackend:
         self.sensors = sensors
         kinds = {"wind", "turbulence", "rotor_fault", "com_offset"}
         self.disturbances = frozenset(kinds | ({"gps_outage"} if sensors is not None else set()))
+        self.contacts = contacts
         self.xml = build_mjcf(params, timestep=dt, scene=scene, contacts=contacts, com_offset=com_offset)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
@@ -454,6 +456,19 @@ class MuJoCoBackend:
             a.arm, a.km, a.fmax, a.kf, a.wmax, a.up, a.down, eff, self._body_drag, self.payload_body,
             self._rho_arr, self._com, air.density, self._cda_frame, air.rod_drag_area, air.uav_drag_area, imu,
         )  # fmt: skip
+        step_c = _mj_step_c(self.mujoco) if hook is None and not self.contacts else None
+        if step_c is not None:  # the whole loop compiled, MuJoCo's C mj_step called from it
+            clock = np.array([self.t])
+            left = n_steps
+            while left > 0:
+                t_last = sens.t_last_est if sens is not None else 0.0
+                done = kernels.mujoco_run(step_c, m._address, d._address, left, dt, clock, period, t_last,
+                                          sens is not None, *args)  # fmt: skip
+                left -= done
+                self.t = float(clock[0])
+                if sens is not None and self.t - sens.t_last_est >= period - 1e-9:
+                    sens.estimate_compiled(self.t, self)
+            n_steps = 0  # done
         for _ in range(n_steps):
             inputs(*args)  # the same arguments all period: the kernel counts the noise row itself
             mj_step(m, d)
@@ -469,6 +484,30 @@ class MuJoCoBackend:
         if not np.all(np.isfinite(d.qpos)):
             raise FloatingPointError(f"MuJoCo state is not finite at t = {self.t:.3f} s")
         return self._observe()
+
+
+_MJ_STEP: list[Any] = []
+
+
+def _mj_step_c(mujoco: Any) -> Any:
+    """MuJoCo's C ``mj_step(const mjModel*, mjData*)`` through ctypes (numba calls it in
+    ``kernels.mujoco_run``), from the library the bindings load; None when it cannot be found
+    (the per-step loop in Python runs then)."""
+    if not _MJ_STEP:
+        import ctypes
+        import glob
+
+        found = sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*")))
+        fn = None
+        if found and kernels.AVAILABLE and hasattr(mujoco.MjData, "_address"):
+            try:
+                fn = ctypes.CDLL(found[-1]).mj_step
+                fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+                fn.restype = None
+            except (OSError, AttributeError):
+                fn = None
+        _MJ_STEP.append(fn)
+    return _MJ_STEP[0]
 
 
 def build_mujoco(setup: BackendSetup) -> MuJoCoBackend:
