@@ -178,6 +178,26 @@ class PayloadState:
         return state
 
     @classmethod
+    def from_vector_trusted(cls, v: np.ndarray, n_uavs: int) -> PayloadState:
+        """The state of a simulator-made vector (18 + 12 N: position, rotation row-major,
+        velocity, angular velocity, then per UAV rotation and rates), without validation (the
+        50 Hz path; the vector is kept, read-only)."""
+        v.setflags(write=False)
+        uav = v[18:].reshape(n_uavs, 12)
+        arrays = (
+            v[0:3],
+            v[3:12].reshape(3, 3),
+            v[12:15],
+            v[15:18],
+            uav[:, :9].reshape(n_uavs, 3, 3),
+            uav[:, 9:],
+        )
+        state = object.__new__(cls)
+        for name, arr in zip(_FIELDS, arrays, strict=True):
+            object.__setattr__(state, name, arr)
+        return state
+
+    @classmethod
     def from_flat(cls, payload: Sequence[float], uavs: Sequence[Sequence[float]]) -> PayloadState:
         """Inverse of :meth:`to_flat` (the simulators' hot path: no validation).
 

@@ -897,3 +897,61 @@ def mujoco_run(
             if clock[0] - t_last_est >= period - 1e-9:
                 return i + 1
     return n_steps
+
+
+@njit(cache=True)
+def mujoco_truth(qpos: np.ndarray, qvel: np.ndarray, n: int, out: np.ndarray) -> None:
+    """The true state from ``qpos``/``qvel`` into ``out`` (18 + 12 n): position, rotation
+    (row-major), velocity, angular velocity (body), then per UAV its rotation and body
+    rates; the arithmetic of ``MuJoCoBackend.flat_state`` and ``PayloadState.from_flat``."""
+    q0w, q0x, q0y, q0z = qpos[3], qpos[4], qpos[5], qpos[6]
+    r0 = _quat(q0w, q0x, q0y, q0z)
+    for i in range(3):
+        out[i] = qpos[i]
+        out[12 + i] = qvel[i]
+        out[15 + i] = qvel[3 + i]
+    for i in range(9):
+        out[3 + i] = r0[i]
+    w0x, w0y, w0z = qvel[3], qvel[4], qvel[5]
+    for k in range(n):
+        o = 7 + 4 * k
+        rw, rx, ry, rz = qpos[o], qpos[o + 1], qpos[o + 2], qpos[o + 3]
+        qi = _qmul(q0w, q0x, q0y, q0z, rw, rx, ry, rz)
+        ri = _quat(qi[0], qi[1], qi[2], qi[3])
+        rr = _quat(rw, rx, ry, rz)
+        b = 18 + 12 * k
+        for i in range(9):
+            out[b + i] = ri[i]
+        v = 6 + 3 * k
+        out[b + 9] = qvel[v] + (rr[0] * w0x + rr[3] * w0y + rr[6] * w0z)
+        out[b + 10] = qvel[v + 1] + (rr[1] * w0x + rr[4] * w0y + rr[7] * w0z)
+        out[b + 11] = qvel[v + 2] + (rr[2] * w0x + rr[5] * w0y + rr[8] * w0z)
+
+
+@njit(cache=True)
+def uav_targets(forces: np.ndarray, yaw: np.ndarray, out: np.ndarray) -> bool:
+    """Each UAV's attitude target for its world force (``InnerLoop.target``, the same
+    arithmetic): ``out[k] = (fx, fy, fz, b1, b2, b3)``. False when a force or yaw is not
+    finite (nothing else is meaningful then)."""
+    for k in range(forces.shape[0]):
+        fx, fy, fz = forces[k, 0], forces[k, 1], forces[k, 2]
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz) and math.isfinite(yaw[k])):
+            return False
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if norm > 1e-9:
+            b3x, b3y, b3z = fx / norm, fy / norm, fz / norm
+        else:
+            b3x, b3y, b3z = 0.0, 0.0, 1.0
+        cy, sy = math.cos(yaw[k]), math.sin(yaw[k])
+        b2x, b2y, b2z = -b3z * sy, b3z * cy, b3x * sy - b3y * cy
+        n2 = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z)
+        if n2 < 1e-9:
+            cy, sy = -sy, cy
+            b2x, b2y, b2z = -b3z * sy, b3z * cy, b3x * sy - b3y * cy
+            n2 = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z)
+        b2x, b2y, b2z = b2x / n2, b2y / n2, b2z / n2
+        b1x, b1y, b1z = b2y * b3z - b2z * b3y, b2z * b3x - b2x * b3z, b2x * b3y - b2y * b3x
+        o = out[k]
+        o[0], o[1], o[2], o[3], o[4], o[5] = fx, fy, fz, b1x, b1y, b1z
+        o[6], o[7], o[8], o[9], o[10], o[11] = b2x, b2y, b2z, b3x, b3y, b3z
+    return True

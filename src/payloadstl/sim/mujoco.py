@@ -248,6 +248,7 @@ class MuJoCoBackend:
         self._arrays = kernels.AnalyticArrays.build(PayloadModel(params), self.loops, self.rotors, self.dt)
         self._no_noise = np.zeros((1, 3))  # no gusts: the kernel reads no noise
         self._no_imu = np.zeros(8)  # no sensors: nothing is ever pending
+        self._tg = np.zeros((params.n_uavs, 12))  # the UAVs' attitude targets of the current command
         mj = mujoco.mjtWarning
         self._warning_kinds = (mj.mjWARN_BADQACC, mj.mjWARN_BADQPOS, mj.mjWARN_BADQVEL)
         self._warned_before = 0
@@ -288,6 +289,11 @@ class MuJoCoBackend:
 
     def truth(self) -> PayloadState:
         """Ground truth as a PayloadState."""
+        if self.compiled:
+            n = self.params.n_uavs
+            out = np.empty(18 + 12 * n)
+            kernels.mujoco_truth(self.data.qpos, self.data.qvel, n, out)
+            return PayloadState.from_vector_trusted(out, n)
         payload, uavs = self.flat_state()
         return PayloadState.from_flat(payload, uavs)
 
@@ -353,11 +359,21 @@ class MuJoCoBackend:
         n_steps = max(1, round(duration / self.dt))
         self.rotors.apply_fault(self.t, self.fault)
         n = self.params.n_uavs
-        forces_cmd = np.asarray(command.forces, dtype=float).reshape(n, 3).tolist()
-        if not all(math.isfinite(c) for row in forces_cmd for c in row):
-            raise FloatingPointError(f"the UAV force command is not finite at t = {self.t:.3f} s")
-        yaws = [float(y) for y in np.broadcast_to(command.yaw, (n,))]
-        targets = [loop.target(f, y) for loop, f, y in zip(self.loops, forces_cmd, yaws, strict=True)]
+        if (
+            self.compiled
+        ):  # the attitude targets compiled (kernels.uav_targets: InnerLoop.target's arithmetic)
+            forces = np.ascontiguousarray(command.forces, dtype=float).reshape(n, 3)
+            yaw = np.asarray(command.yaw, dtype=float)
+            yaw = yaw if yaw.shape == (n,) else np.full(n, float(yaw.reshape(-1)[0]))
+            targets: Any = self._tg
+            if not kernels.uav_targets(forces, np.ascontiguousarray(yaw), targets):
+                raise FloatingPointError(f"the UAV force command is not finite at t = {self.t:.3f} s")
+        else:
+            forces_cmd = np.asarray(command.forces, dtype=float).reshape(n, 3).tolist()
+            if not all(math.isfinite(c) for row in forces_cmd for c in row):
+                raise FloatingPointError(f"the UAV force command is not finite at t = {self.t:.3f} s")
+            yaws = [float(y) for y in np.broadcast_to(command.yaw, (n,))]
+            targets = [loop.target(f, y) for loop, f, y in zip(self.loops, forces_cmd, yaws, strict=True)]
         table = self.rotors.lag_table(self.dt)
         air = self.air
         drag = air.rotor_drag
@@ -430,14 +446,13 @@ class MuJoCoBackend:
             a.rod_drag_area, a.uav_drag_area,
         )  # fmt: skip
 
-    def _step_compiled(self, targets: list, n_steps: int, decay: float, kick: float) -> Observation:
+    def _step_compiled(self, tg: np.ndarray, n_steps: int, decay: float, kick: float) -> Observation:
         """:meth:`MuJoCoBackend.step` with the work between two ``mj_step`` calls in one compiled
         call (``kernels.mujoco_inputs``: the IMU sample, the gust, the wrenches, the drag) and
         the estimator compiled (``SensorSuite.estimate_compiled``)."""
         a = self._arrays
         d = self.data
         m, mj_step = self.model, self.mujoco.mj_step
-        tg = np.array(targets, dtype=float)
         ws = np.array(self.rotors.speeds, dtype=float)
         t = self.turb
         air = self.air
