@@ -164,10 +164,22 @@ class SixDofAllocation:
         if n > self.gains.max_lean:
             lx, ly = lx * self.gains.max_lean / n, ly * self.gains.max_lean / n
         self.lean = (lx, ly)
-        self._set_reference(rotation_vector_to_matrix((lx, ly, 0.0)) @ self.level)
+        self._stale = True  # the reference is built when next used (adapt and follow both move it)
+
+    def _fresh(self) -> None:
+        if self._stale:
+            lx, ly = self.lean
+            self._set_reference(rotation_vector_to_matrix((lx, ly, 0.0)) @ self.level)
+
+    @property
+    def r_ref(self) -> np.ndarray:
+        """The attitude reference (payload body -> world)."""
+        self._fresh()
+        return self._r_ref
 
     def _set_reference(self, r_ref: np.ndarray) -> None:
-        self.r_ref = r_ref
+        self._stale = False
+        self._r_ref = r_ref
         self._rref = tuple(tuple(float(v) for v in row) for row in r_ref)  # scalar copy for forces()
         self._rref_a = np.ascontiguousarray(r_ref, dtype=float)
 
@@ -206,6 +218,7 @@ class SixDofAllocation:
         return -self.gains.kp * e_r - self.gains.kd * state.angular_velocity
 
     def forces(self, state: PayloadState, v: Vector3) -> np.ndarray:
+        self._fresh()
         if not self.compiled:
             return self.forces_reference(state, v)
         va = self._v_a
@@ -217,6 +230,7 @@ class SixDofAllocation:
 
     def forces_reference(self, state: PayloadState, v: Vector3) -> np.ndarray:
         """:meth:`forces` in Python (the reference of the compiled kernel)."""
+        self._fresh()
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = state.rotation.tolist()
         p, q, rr = state.angular_velocity.tolist()
         vx, vy, vz = (float(c) for c in v)
