@@ -251,6 +251,9 @@ class MuJoCoBackend:
         self._tg = np.zeros((params.n_uavs, 12))  # the UAVs' attitude targets of the current command
         mj = mujoco.mjtWarning
         self._warning_kinds = (mj.mjWARN_BADQACC, mj.mjWARN_BADQPOS, mj.mjWARN_BADQVEL)
+        self._warning_index = np.array([int(k) for k in self._warning_kinds], dtype=np.int64)
+        self._kf_col = np.array([[u.rotor.thrust_constant] for u in params.uavs], dtype=float)  # (N, 1)
+        self._ws_last: np.ndarray | None = None  # rotor speeds after the last compiled step
         self._warned_before = 0
 
     # ------------------------------------------------------------------ state mapping
@@ -319,7 +322,13 @@ class MuJoCoBackend:
         truth = self.truth()
         estimate = truth if self.sensors is None else self.sensors.estimate(self.t, truth)
         contact = bool(self.data.ncon) and self._payload_touches()
-        return Observation(self.t, truth, estimate, np.array(self.rotors.thrusts()), contact)
+        ws = self._ws_last
+        if ws is not None:  # RotorBank.thrusts' arithmetic, e * (k_f w w), on the arrays
+            thrusts = np.array(self.rotors.efficiency, dtype=float) * (self._kf_col * ws * ws)
+            self._ws_last = None
+        else:
+            thrusts = np.array(self.rotors.thrusts())
+        return Observation(self.t, truth, estimate, thrusts, contact)
 
     def _payload_touches(self) -> bool:
         """Whether a contact involves a geom of the payload body (its frame on the ground or a hub)."""
@@ -337,7 +346,7 @@ class MuJoCoBackend:
         self.data.xfrc_applied[self.uav_body] = [(*f, *tq) for f, tq in zip(forces, torques, strict=True)]
 
     def _warnings(self) -> int:
-        return sum(int(self.data.warning[k].number) for k in self._warning_kinds)
+        return int(self.data.warning.number[self._warning_index].sum())
 
     def check_warnings(self) -> None:
         """Raise FloatingPointError if MuJoCo flagged a bad qacc/qpos/qvel since reset."""
@@ -495,6 +504,7 @@ class MuJoCoBackend:
                 if self.t - sens.t_last_est >= period - 1e-9:
                     sens.estimate_compiled(self.t, self)
         self.rotors.speeds = ws.tolist()
+        self._ws_last = ws
         self.check_warnings()
         if not np.all(np.isfinite(d.qpos)):
             raise FloatingPointError(f"MuJoCo state is not finite at t = {self.t:.3f} s")
