@@ -794,56 +794,11 @@ def estimator_step(
 
 
 @njit(cache=True)
-def mujoco_run(
-    mj_step: Any,
-    model: int,
-    data: int,
-    n_steps: int,
-    dt: float,
-    clock: np.ndarray,
-    period: float,
-    t_last_est: float,
-    sensing: bool,
-    qpos: np.ndarray,
-    qvel: np.ndarray,
-    qacc: np.ndarray,
-    ws: np.ndarray,
-    tg: np.ndarray,
-    xfrc: np.ndarray,
-    body: np.ndarray,
-    s: np.ndarray,
-    wind0: np.ndarray,
-    gust: np.ndarray,
-    noise: np.ndarray,
-    j: np.ndarray,
-    decay: float,
-    kick: float,
-    drag: bool,
-    cd: np.ndarray,
-    cm: np.ndarray,
-    uj: np.ndarray,
-    kr: np.ndarray,
-    kw: np.ndarray,
-    arm: np.ndarray,
-    km: np.ndarray,
-    fmax: np.ndarray,
-    kf: np.ndarray,
-    wmax: np.ndarray,
-    up: np.ndarray,
-    down: np.ndarray,
-    eff: np.ndarray,
-    body_drag: bool,
-    payload: int,
-    rho: np.ndarray,
-    com: np.ndarray,
-    density: float,
-    cda_frame: np.ndarray,
-    cda_rod: float,
-    cda_uav: float,
-    imu: np.ndarray,
-) -> int:
+def mujoco_run(mj_step: Any, model: int, data: int, n_steps: int, dt: float, clock: np.ndarray, period: float,
+               t_last_est: float, sensing: bool, imu: np.ndarray, inputs: Any) -> int:  # fmt: skip
     """Up to ``n_steps`` physics steps, MuJoCo's own ``mj_step`` (its C function, ``mj_step``,
-    called on the ``model``/``data`` addresses) between :func:`mujoco_inputs` calls.
+    called on the ``model``/``data`` addresses) after each :func:`mujoco_inputs` (its
+    arguments, the tuple ``inputs``, the same all period; ``imu`` its last).
 
     ``clock[0]`` (s) advances by ``dt`` per step, as ``MuJoCoBackend.physics_step`` does.
     With ``sensing`` each step's IMU sample is marked pending, and the loop returns after the
@@ -851,45 +806,7 @@ def mujoco_run(
     caller runs it; the return value is the number of steps taken.
     """
     for i in range(n_steps):
-        mujoco_inputs(
-            qpos,
-            qvel,
-            qacc,
-            ws,
-            tg,
-            xfrc,
-            body,
-            s,
-            wind0,
-            gust,
-            noise,
-            j,
-            decay,
-            kick,
-            drag,
-            cd,
-            cm,
-            uj,
-            kr,
-            kw,
-            arm,
-            km,
-            fmax,
-            kf,
-            wmax,
-            up,
-            down,
-            eff,
-            body_drag,
-            payload,
-            rho,
-            com,
-            density,
-            cda_frame,
-            cda_rod,
-            cda_uav,
-            imu,
-        )
+        mujoco_inputs(*inputs)
         mj_step(model, data)
         clock[0] += dt
         if sensing:

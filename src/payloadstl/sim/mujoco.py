@@ -487,7 +487,7 @@ class MuJoCoBackend:
             while left > 0:
                 t_last = sens.t_last_est if sens is not None else 0.0
                 done = kernels.mujoco_run(step_c, m._address, d._address, left, dt, clock, period, t_last,
-                                          sens is not None, *args)  # fmt: skip
+                                          sens is not None, imu, args)  # fmt: skip
                 left -= done
                 self.t = float(clock[0])
                 if sens is not None and self.t - sens.t_last_est >= period - 1e-9:
