@@ -16,10 +16,14 @@ window's length); ``until[a:b]`` scans its window (O(window) per final value). T
 interval of a value not yet final combines the final values (folded in once, incrementally,
 for the values the verdict asks about) and the children's intervals over the part still
 moving: with the semantics of the offline monitor, a sample not seen yet may hold any value,
-or not come at all (then a window is cut at the trace end, as offline). For the usual
-mission (temporal operators over state formulas, e.g. the delivery spec) every update is
-O(1) per operator; a temporal operator nested inside another costs O(inner window) per
-update until the verdict is decided. Samples are kept (memory O(samples)).
+or not come at all (then a window is cut at the trace end, as offline).
+
+Two engines compute this. A *flat* formula (no temporal operator inside another: every
+mission the compiler writes, the delivery spec) runs compiled (:mod:`payloadstl.stl.online_flat`):
+O(1) time and memory per sample. Any other formula runs the *tree* of nodes below: a
+temporal operator nested inside another costs O(inner window) per update until the verdict
+is decided, and once the root's value is final no more samples are taken (memory within the
+formula's horizon), unless ``keep_signal`` asks for the whole robustness signal.
 """
 
 from __future__ import annotations
