@@ -124,6 +124,34 @@ def test_compiled_mujoco_with_sensors_equals_the_reference(outage):
                                                  b.truth.angular_velocity])).max() > 1e-4  # fmt: skip
 
 
+@pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="mujoco not installed")
+def test_the_whole_compiled_loop_equals_the_per_step_loop():
+    """kernels.mujoco_run (MuJoCo's C mj_step called from numba) and the per-step loop (taken
+    with a frame hook, for video) fly the same states, bit for bit, sensors and gusts on."""
+    from payloadstl.sim.mujoco import MuJoCoBackend, _mj_step_c
+    from payloadstl.sim.options import AirOptions, SensorOptions
+    from payloadstl.sim.sensors import SensorSuite
+
+    pytest.importorskip("mujoco")
+    import mujoco
+
+    assert _mj_step_c(mujoco) is not None  # the wheel's libmujoco is found
+    params = SystemParams.paper()
+    air = AirOptions(wind=(1.0, 0.5, 0.0), gust_sigma=0.4)
+    backends = [MuJoCoBackend(params, air=air, sensors=SensorSuite(SensorOptions(), 1e-3)) for _ in range(2)]
+    frames = []
+    backends[1].frame_hook = lambda t, d: frames.append(t)
+    state = PayloadState.hover(params, (0.0, 0.0, 2.0))
+    rng = np.random.default_rng(4)
+    for b in backends:
+        b.reset(state, seed=9)
+    for _ in range(30):
+        cmd = _command(params, rng)
+        a, b = (be.step(cmd, 0.02) for be in backends)
+        assert np.array_equal(_flat(a), _flat(b)) and np.array_equal(_estimate(a), _estimate(b))
+    assert len(frames) == 600
+
+
 def test_a_rotor_fault_loses_thrust():
     params = SystemParams.paper()
     b = AnalyticBackend(params, fault=(0.5, 0.0, 0, 0))
