@@ -469,11 +469,13 @@ def fly(
     next_report = 0.0
     t = 0.0
     live = stop_decided or stop_above is not None or on_step is not None
+    # a backend on the wall clock (SIL in real time) may skip periods: its time is the record's
+    sim_clock = bool(getattr(backend, "clock_from_observation", False))
     monitor, read = _live_monitor(sc) if live else (None, None)
     online = None
     try:
         for k in range(n_steps):
-            t = k * dt
+            t = obs.t if sim_clock else k * dt
             truth = obs.truth
             why = limits.violation(truth)
             if why is not None and not np.all(np.isfinite(truth.position)):
@@ -521,7 +523,7 @@ def fly(
             if why is not None:
                 status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}"
                 break
-            if k == n_steps - 1:
+            if k == n_steps - 1 or (sim_clock and t >= sc.duration - 0.5 * dt):
                 break
             try:
                 if latency >= dt - 0.5 * sc.backend.dt:  # a whole period late

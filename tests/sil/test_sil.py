@@ -240,6 +240,31 @@ def test_real_time_sil_reports_latency_and_deadlines(tmp_path):
     assert sim["deadline_misses"] >= 0 and sim["period_jitter_ms"]["p50"] < 20.0
 
 
+def test_a_late_node_in_real_time_misses_deadlines_skips_states_and_flies_on(monkeypatch):
+    """A controller step that takes 45 ms (over two periods) every 25th step: the simulator
+    holds the last command, then the failsafe, counts the misses; the node answers the newest
+    state (skipping the ones it missed) and the flight completes."""
+    from payloadstl.control import mission
+
+    slow_step = mission.MissionController.step
+    calls = [0]
+
+    def step(self, *a, **k):
+        calls[0] += 1
+        if calls[0] > 20 and calls[0] % 25 == 0:
+            time.sleep(0.045)
+        return slow_step(self, *a, **k)
+
+    monkeypatch.setattr(mission.MissionController, "step", step)
+    overrides = ["duration=3"]
+    sc = load_scenario("toy-full", overrides)
+    res = fly_sil(sc, "toy-full", "analytic", domain_id=_domain(), mode="realtime", overrides=overrides)
+    assert res.flight.status is FlightStatus.COMPLETED
+    sim = res.sim
+    assert sim["deadline_misses"] >= 4 and sim["held"] >= 4 and sim["failsafe_steps"] >= 1
+    assert res.node["skipped_states"] >= 4
+
+
 def test_flight_mcap_reads_back_with_another_decoder(tmp_path):
     """flight.mcap (written with rosbags' CDR) read with mcap_ros2's own decoder gives the trace."""
     from mcap.reader import make_reader

@@ -135,7 +135,8 @@ class Reader:
         self._ws.attach(ReadCondition(reader, SampleState.Any | ViewState.Any | InstanceState.Any))
 
     def take(self, timeout: float) -> list[Any]:
-        """The samples that arrived, waiting up to ``timeout`` s (wall) for the first."""
+        """The samples that arrived, waiting up to ``timeout`` s (wall) for the first (with
+        Cyclone's ``InvalidSample`` notices of writers that went away: callers keep their type)."""
         got = self.reader.take(N=64)
         if got:
             return list(got)

@@ -47,9 +47,10 @@ class NodeStats:
     waits: list[float] = field(default_factory=list)
     computes: list[float] = field(default_factory=list)
     periods: list[float] = field(default_factory=list)
+    skipped: int = 0  #: states never answered (real time, after a miss: the newest is answered)
 
-    def summary(self) -> dict[str, dict[str, float]]:
-        out = {}
+    def summary(self) -> dict[str, object]:
+        out: dict[str, object] = {"skipped_states": self.skipped}
         for name, xs in (("wait_ms", self.waits), ("compute_ms", self.computes), ("period_ms", self.periods)):
             if xs:
                 a = np.asarray(xs) * 1e3
@@ -98,7 +99,7 @@ class RemoteBackend:
         infos: list[msg.SimInfo] = []
 
         def arrived() -> bool:
-            infos.extend(self._r_info.take(0.0))
+            infos.extend(m for m in self._r_info.take(0.0) if isinstance(m, msg.SimInfo))
             return bool(infos) or (alive is not None and not alive())
 
         dds.wait_until(arrived, connect_timeout)
@@ -111,6 +112,8 @@ class RemoteBackend:
             )
         self.info = infos[-1]
         self.name = self.info.backend
+        # in real time a late node skips states: fly then takes the time from each state
+        self.clock_from_observation = self.info.mode == "realtime"
         self.dt = float(self.info.physics_dt)
         self.disturbances = frozenset(self.info.disturbances)
         if self.info.n_uavs != self.params.n_uavs or self.info.scenario != sc.name:
@@ -130,13 +133,20 @@ class RemoteBackend:
             left = end - time.monotonic()
             if left <= 0.0:
                 raise SimulatorLost(f"the simulator stopped answering (no state for {self.timeout:g} s)")
-            for m in self._r_state.take(min(left, 0.1)):
+            got = [
+                m
+                for m in self._r_state.take(min(left, 0.1))
+                if isinstance(m, msg.PlantState) and m.seq >= seq
+            ]
+            for m in got:
                 if m.status == "end":
                     raise SimulatorLost(
                         f"the simulator ended the flight at t = {m.header.stamp.seconds():.2f} s"
                     )
-                if m.seq != seq:
-                    continue
+            if got:  # the newest: in real time a late node skips the states it missed
+                m = max(got, key=lambda x: x.seq)
+                self.stats.skipped += m.seq - seq
+                self._seq = m.seq
                 now = time.monotonic()
                 self.stats.waits.append(now - t_wait)
                 if self._last_arrival is not None:

@@ -288,6 +288,8 @@ def _await_command(
     while True:
         left = deadline - time.monotonic()
         for m in reader.take(max(0.0, min(left, 0.05))):
+            if not isinstance(m, msg.UavForceCommand):
+                continue  # a writer's end-of-life notice (a node that went away), not a command
             if m.seq != k:
                 continue  # a late answer to an earlier state
             if m.duration <= 0.0:
