@@ -404,12 +404,14 @@ def fly(
     stop_decided: bool = False,
     stop_above: float | None = None,
     on_step: Callable[[float, OnlineValue, float], None] | None = None,
+    on_plan: Callable[[CompiledBarrier], None] | None = None,
 ) -> Flight:
     """Fly the scenario; ``progress(t, duration)`` is called about once per simulated second.
 
     ``on_step(t, interval, b)``, when given, is called every control step with the online
     monitor's interval after it and the barrier value (nan when no term is active): the SIL
-    node publishes them.
+    node publishes them. ``on_plan(compiled)``, when given, is called once the barrier is
+    planned, before the first step (the node publishes the scene: stops, obstacles, tubes).
 
     With ``stop_decided`` the online monitor (:mod:`payloadstl.stl.online`) judges every
     control step and the flight stops, status ``decided``, as soon as the verdict is certain
@@ -426,6 +428,8 @@ def fly(
     accel = flight_accel_limit(sc)
     level = reach_accel_limit(sc, accel)  # one capability LP per flight
     compiled = build_barrier(sc, accel, level)
+    if on_plan is not None:
+        on_plan(compiled)
     hocbf = controller_options(sc, compiled)
     if hocbf.alpha == "linear" and sc.gamma.mode == "synthesised":
         compiled.check_floor(hocbf.margin / (hocbf.k1 * hocbf.k2))

@@ -76,6 +76,15 @@ def test_the_wire_format_is_ros2s_cdr_read_by_an_independent_decoder():
     assert math.isclose(got.orientation.z, math.sin(0.15)) and math.isclose(got.orientation.w, math.cos(0.15))
     got = ts.deserialize_cdr(pose_stamped(1.5, s).serialize(), "geometry_msgs/msg/PoseStamped")
     assert (got.pose.position.x, got.pose.position.y, got.pose.position.z) == (1.0, 2.0, 3.0)
+    from payloadstl.sil.wire import scene_markers
+
+    scene = scene_markers(
+        [((10.0, 10.0, 5.0), 1.0)], [((5.0, 5.0, 3.0), 1.5)], [[(0.0, 0.0, 1.0), (1.0, 2.0, 3.0)]]
+    )
+    got = ts.deserialize_cdr(scene.serialize(), "visualization_msgs/msg/MarkerArray")
+    assert [(m.ns, m.type) for m in got.markers] == [("stops", 2), ("obstacles", 2), ("tubes", 4)]
+    assert got.markers[0].scale.x == 2.0 and got.markers[1].pose.position.z == 3.0
+    assert [(p.x, p.y, p.z) for p in got.markers[2].points] == [(0.0, 0.0, 1.0), (1.0, 2.0, 3.0)]
     assert cmd.serialize()[:2] == b"\x00\x01"  # plain CDR, little endian: what rmw_cyclonedds sends
 
 
@@ -127,12 +136,18 @@ def test_a_subscriber_with_its_own_message_class_reads_what_the_node_sent():
     qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepAll,
               Policy.DataRepresentation(use_cdrv0_representation=True))  # fmt: skip
     reader = DataReader(dp, Topic(dp, "rt/payloadstl/robustness", Interval, qos=qos), qos=qos)
+    from payloadstl.sil import dds
+
+    scene_reader = DataReader(dp, Topic(dp, "rt/payloadstl/scene", msg.MarkerArray, qos=dds.LATCHED_QOS),
+                              qos=dds.LATCHED_QOS)  # fmt: skip
     got: list = []
+    scenes: list = []
     done = threading.Event()
 
     def listen() -> None:
         while not done.is_set():
             got.extend(reader.take(N=256))
+            scenes.extend(m for m in scene_reader.take(N=4) if isinstance(m, msg.MarkerArray))
             time.sleep(0.01)
         got.extend(reader.take(N=4096))
 
@@ -147,6 +162,7 @@ def test_a_subscriber_with_its_own_message_class_reads_what_the_node_sent():
         done.set()
         th.join()
     got = [m for m in got if isinstance(m, Interval)]  # not the writer's end-of-life notices
+    assert scenes and {mk.ns for mk in scenes[-1].markers} == {"stops"}  # the planned scene, latched
     mt = monitor_trace(sc.formula, res.flight.trace)
     k_of = {round(float(t) * 50): k for k, t in enumerate(mt.t)}
     assert len(got) >= 140  # of 151 steps (the listener may match a little after the first ones)

@@ -77,6 +77,7 @@ STATE = TopicSpec("/payloadstl/plant_state", msg.PlantState, RELIABLE_QOS)
 COMMAND = TopicSpec("/payloadstl/uav_command", msg.UavForceCommand, RELIABLE_QOS)
 ROBUSTNESS = TopicSpec("/payloadstl/robustness", msg.Robustness, RELIABLE_QOS)
 SIM_INFO = TopicSpec("/payloadstl/sim_info", msg.SimInfo, LATCHED_QOS)
+SCENE = TopicSpec("/payloadstl/scene", msg.MarkerArray, LATCHED_QOS)  # node: stops, obstacles, tubes
 
 
 def uav_odom(k: int) -> TopicSpec:
@@ -172,6 +173,7 @@ __all__ = [
     "POSE",
     "RELIABLE_QOS",
     "ROBUSTNESS",
+    "SCENE",
     "SENSOR_QOS",
     "SIM_INFO",
     "STATE",

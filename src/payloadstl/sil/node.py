@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from payloadstl.barriers.synthesis import CompiledBarrier
 from payloadstl.control.command import UAVCommand
 from payloadstl.errors import BackendUnavailable
 from payloadstl.flight import Flight, fly
@@ -26,7 +27,7 @@ from payloadstl.model.payload import PayloadState
 from payloadstl.scenario import Scenario
 from payloadstl.sil import dds
 from payloadstl.sil import messages as msg
-from payloadstl.sil.wire import command_msg, state_of
+from payloadstl.sil.wire import command_msg, scene_markers, state_of
 from payloadstl.sim.backend import FrameHook, Observation
 from payloadstl.stl.online import OnlineValue
 
@@ -95,6 +96,7 @@ class RemoteBackend:
         self._r_state = self.bus.reader(dds.STATE)
         self._w_cmd = self.bus.writer(dds.COMMAND)
         self._w_rob = self.bus.writer(dds.ROBUSTNESS)
+        self._w_scene = self.bus.writer(dds.SCENE)
         self.stats = NodeStats()
         infos: list[msg.SimInfo] = []
 
@@ -185,6 +187,20 @@ class RemoteBackend:
         n = self.params.n_uavs
         self._w_cmd.write(command_msg(UAVCommand(np.zeros((n, 3)), np.zeros(n)), self._seq, self._t, 0.0))
 
+    def publish_scene(self, compiled: CompiledBarrier) -> None:
+        """The planned scene (latched): the spec's stops, the obstacles, each tube's centre."""
+        fragment = self._sc.fragment
+        stops = [(b.center, b.radius) for b in fragment.waypoints()] if fragment is not None else []
+        obstacles, tubes = [], []
+        for term in compiled.barrier.terms:
+            d = term.to_dict()
+            if d.get("kind") == "outside":
+                obstacles.append((tuple(d["center"]), float(d["radius"])))
+            elif d.get("kind") == "tube":
+                smp = d["samples"]
+                tubes.append(list(zip(smp["x"], smp["y"], smp["z"], strict=True)))
+        self._w_scene.write(scene_markers(stops, obstacles, tubes))
+
     def publish_robustness(self, t: float, v: OnlineValue, b: float) -> None:
         self._w_rob.write(msg.Robustness(msg.Header(msg.Time.of(t), "world"), v.lo, v.hi, v.verdict, b))
 
@@ -200,7 +216,7 @@ def fly_node(
     (its ``info`` and ``stats``)."""
     remote = RemoteBackend(sc, domain_id, timeout, connect_timeout, alive)
     try:
-        flight = fly(sc, remote, on_step=remote.publish_robustness)
+        flight = fly(sc, remote, on_step=remote.publish_robustness, on_plan=remote.publish_scene)
     finally:
         with contextlib.suppress(Exception):
             remote.end()

@@ -102,6 +102,52 @@ def imu(t: float, rotation: np.ndarray, rates: np.ndarray, specific_force: np.nd
     )
 
 
+SPHERE, LINE_STRIP = 2, 4  # visualization_msgs/Marker types
+
+
+def scene_markers(
+    stops: list[tuple[tuple[float, float, float], float]],
+    obstacles: list[tuple[tuple[float, float, float], float]],
+    tubes: list[list[tuple[float, float, float]]],
+) -> msg.MarkerArray:
+    """visualization_msgs/MarkerArray in the world frame: each stop a green sphere of its
+    tolerance, each obstacle a red sphere, each tube's planned centre an orange line (m)."""
+    out: list[msg.Marker] = []
+
+    def add(
+        ns: str, kind: int, centre: tuple[float, float, float], d: float, rgba: tuple[float, ...],
+        points: list[msg.Point] | None = None,
+    ) -> None:  # fmt: skip
+        pose = msg.Pose(msg.Point(*map(float, centre)), msg.Quaternion())
+        out.append(
+            msg.Marker(
+                header=msg.Header(msg.Time(), "world"),
+                ns=ns,
+                id=len(out),
+                type=kind,
+                pose=pose,
+                scale=msg.Vector3(d, d, d),
+                color=msg.ColorRGBA(*rgba),
+                points=points or [],
+            )
+        )
+
+    for c, r in stops:
+        add("stops", SPHERE, c, 2.0 * r, (0.1, 0.7, 0.2, 0.35))
+    for c, r in obstacles:
+        add("obstacles", SPHERE, c, 2.0 * r, (0.85, 0.1, 0.1, 0.6))
+    for pts in tubes:
+        add(
+            "tubes",
+            LINE_STRIP,
+            (0.0, 0.0, 0.0),
+            0.05,
+            (1.0, 0.6, 0.0, 1.0),
+            [msg.Point(*map(float, q)) for q in pts],
+        )
+    return msg.MarkerArray(out)
+
+
 def payload_odometry(t: float, s: PayloadState) -> msg.Odometry:
     return odometry(t, s.position, s.rotation, s.velocity, s.angular_velocity, "payload")
 
@@ -113,6 +159,7 @@ __all__ = [
     "odometry",
     "payload_odometry",
     "pose_stamped",
+    "scene_markers",
     "state_of",
     "state_vector",
 ]
