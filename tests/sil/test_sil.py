@@ -76,7 +76,18 @@ def test_the_wire_format_is_ros2s_cdr_read_by_an_independent_decoder():
     assert math.isclose(got.orientation.z, math.sin(0.15)) and math.isclose(got.orientation.w, math.cos(0.15))
     got = ts.deserialize_cdr(pose_stamped(1.5, s).serialize(), "geometry_msgs/msg/PoseStamped")
     assert (got.pose.position.x, got.pose.position.y, got.pose.position.z) == (1.0, 2.0, 3.0)
-    from payloadstl.sil.wire import scene_markers
+    from payloadstl.sil.wire import scene_markers, static_transforms, transforms
+
+    tf = transforms(1.5, s, np.array([[1.0, 2.0, 6.0]] * 4))
+    got = ts.deserialize_cdr(tf.serialize(), "tf2_msgs/msg/TFMessage")
+    assert [x.child_frame_id for x in got.transforms] == ["payload", "uav1", "uav2", "uav3", "uav4"]
+    assert (
+        got.transforms[0].transform.translation.z == 3.0 and got.transforms[1].transform.translation.z == 6.0
+    )
+    got = ts.deserialize_cdr(static_transforms([(0.25, 0.25, -0.125)]).serialize(), "tf2_msgs/msg/TFMessage")
+    assert (
+        got.transforms[0].header.frame_id == "payload" and got.transforms[0].transform.translation.x == 0.25
+    )
 
     scene = scene_markers(
         [((10.0, 10.0, 5.0), 1.0)], [((5.0, 5.0, 3.0), 1.5)], [[(0.0, 0.0, 1.0), (1.0, 2.0, 3.0)]]

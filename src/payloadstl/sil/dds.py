@@ -77,6 +77,8 @@ STATE = TopicSpec("/payloadstl/plant_state", msg.PlantState, RELIABLE_QOS)
 COMMAND = TopicSpec("/payloadstl/uav_command", msg.UavForceCommand, RELIABLE_QOS)
 ROBUSTNESS = TopicSpec("/payloadstl/robustness", msg.Robustness, RELIABLE_QOS)
 SIM_INFO = TopicSpec("/payloadstl/sim_info", msg.SimInfo, LATCHED_QOS)
+TF = TopicSpec("/tf", msg.TFMessage, RELIABLE_QOS)  # world -> payload, world -> uavK, per state
+TF_STATIC = TopicSpec("/tf_static", msg.TFMessage, LATCHED_QOS)  # payload -> rodK (the attachments)
 SCENE = TopicSpec("/payloadstl/scene", msg.MarkerArray, LATCHED_QOS)  # node: stops, obstacles, tubes
 
 
@@ -177,6 +179,8 @@ __all__ = [
     "SENSOR_QOS",
     "SIM_INFO",
     "STATE",
+    "TF",
+    "TF_STATIC",
     "Bus",
     "Reader",
     "TopicSpec",

@@ -162,6 +162,27 @@ class Imu(IdlStruct, typename="sensor_msgs::msg::dds_::Imu_"):
 
 @dataclass
 @annotate.final
+class Transform(IdlStruct, typename="geometry_msgs::msg::dds_::Transform_"):
+    translation: Vector3 = field(default_factory=Vector3)
+    rotation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+@annotate.final
+class TransformStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TransformStamped_"):
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    transform: Transform = field(default_factory=Transform)
+
+
+@dataclass
+@annotate.final
+class TFMessage(IdlStruct, typename="tf2_msgs::msg::dds_::TFMessage_"):
+    transforms: sequence[TransformStamped] = field(default_factory=list)
+
+
+@dataclass
+@annotate.final
 class Duration(IdlStruct, typename="builtin_interfaces::msg::dds_::Duration_"):
     sec: int32 = 0
     nanosec: uint32 = 0
@@ -299,6 +320,7 @@ __all__ = [
     "PoseStamped",
     "Robustness",
     "SimInfo",
+    "TFMessage",
     "Time",
     "UavForceCommand",
     "ros_topic",

@@ -34,12 +34,21 @@ from typing import Any
 import numpy as np
 
 from payloadstl.control.command import UAVCommand
-from payloadstl.model.payload import PayloadState
+from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.params import SystemParams
 from payloadstl.scenario import Scenario
 from payloadstl.sil import dds
 from payloadstl.sil import messages as msg
-from payloadstl.sil.wire import command_of, imu, odometry, payload_odometry, pose_stamped, state_vector
+from payloadstl.sil.wire import (
+    command_of,
+    imu,
+    odometry,
+    payload_odometry,
+    pose_stamped,
+    state_vector,
+    static_transforms,
+    transforms,
+)
 from payloadstl.sim.backend import Backend
 
 MODES = ("lockstep", "realtime")
@@ -114,6 +123,9 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
     w_clock, w_odom, w_truth = bus.writer(dds.CLOCK), bus.writer(dds.ODOM), bus.writer(dds.ODOM_TRUTH)
     w_uavs = [bus.writer(dds.uav_odom(k + 1)) for k in range(n)]
     w_pose = bus.writer(dds.POSE)
+    w_tf, w_tf_static = bus.writer(dds.TF), bus.writer(dds.TF_STATIC)
+    w_tf_static.write(static_transforms([u.attachment for u in params.uavs]))
+    model = PayloadModel(params)  # the UAV positions for TF (their CoM at the rod tips)
     sensors = getattr(backend, "sensors", None)
     w_imu = bus.writer(dds.IMU) if sensors is not None else None
     r_cmd = bus.reader(dds.COMMAND)
@@ -158,17 +170,11 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
         w_pose.write(pose_stamped(t, truth))
         if w_imu is not None and sensors is not None:
             w_imu.write(imu(t, est.rotation, sensors.imu_rates, sensors.imu_specific_force))
-        for j, w in enumerate(w_uavs):  # UAV poses: at the rod tips is the backend's business; attitude here
-            w.write(
-                odometry(
-                    t,
-                    truth.position,
-                    truth.uav_rotations[j],
-                    truth.velocity,
-                    truth.uav_angular_velocities[j],
-                    f"uav{j + 1}",
-                )
-            )
+        uav_p, uav_v = model.uav_positions(truth), model.uav_velocities(truth)
+        for j, w in enumerate(w_uavs):  # each UAV's CoM (the rod tip), attitude and body rates
+            w.write(odometry(t, uav_p[j], truth.uav_rotations[j], uav_v[j], truth.uav_angular_velocities[j],
+                             f"uav{j + 1}"))  # fmt: skip
+        w_tf.write(transforms(t, truth, uav_p))
         w_state.write(
             msg.PlantState(
                 msg.Header(msg.Time.of(t), "world"),

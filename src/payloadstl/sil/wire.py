@@ -102,6 +102,29 @@ def imu(t: float, rotation: np.ndarray, rates: np.ndarray, specific_force: np.nd
     )
 
 
+def transforms(t: float, s: PayloadState, uav_positions: np.ndarray) -> msg.TFMessage:
+    """tf2_msgs/TFMessage: world -> payload (its pose) and world -> uavK (each UAV's CoM,
+    ``uav_positions`` (N, 3) m, world, and its attitude)."""
+    stamp = msg.Time.of(t)
+
+    def tf(child: str, p: np.ndarray, r: np.ndarray) -> msg.TransformStamped:
+        return msg.TransformStamped(msg.Header(stamp, "world"), child,
+                                    msg.Transform(msg.Vector3(*map(float, p)), _quaternion(r)))  # fmt: skip
+
+    out = [tf("payload", s.position, s.rotation)]
+    out += [tf(f"uav{k + 1}", uav_positions[k], s.uav_rotations[k]) for k in range(s.n_uavs)]
+    return msg.TFMessage(out)
+
+
+def static_transforms(attachments: list[tuple[float, float, float]]) -> msg.TFMessage:
+    """tf2_msgs/TFMessage, static: payload -> rodK at each rod's attachment (payload frame, m)."""
+    return msg.TFMessage([
+        msg.TransformStamped(msg.Header(msg.Time(), "payload"), f"rod{k + 1}",
+                             msg.Transform(msg.Vector3(*map(float, a)), msg.Quaternion()))
+        for k, a in enumerate(attachments)
+    ])  # fmt: skip
+
+
 SPHERE, LINE_STRIP = 2, 4  # visualization_msgs/Marker types
 
 
@@ -162,4 +185,6 @@ __all__ = [
     "scene_markers",
     "state_of",
     "state_vector",
+    "static_transforms",
+    "transforms",
 ]
