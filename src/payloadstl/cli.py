@@ -338,12 +338,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     options = SimOptions(mode, args.domain, args.drop, drop_seed=sc.seed, node_timeout=args.node_timeout)
     with _Signals():
         report = serve(sc, backend, options)
-    if args.report:
-        path = Path(args.report)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(report.to_json(), indent=2) + "\n", encoding="utf-8")
-    elif args.out:
-        write_report(report, Path(args.out))
+    if args.report or args.out:
+        write_report(report, Path(args.report) if args.report else Path(args.out) / "sim.json")
     print(f"{sc.name} simulator ({report.backend}, {report.mode}): {report.status}: {report.reason}; "
           f"{report.steps} steps, {report.held} held, {report.failsafe_steps} failsafe, "
           f"{report.dropped} dropped, {report.deadline_misses} deadline misses")  # fmt: skip

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from payloadstl.errors import BackendUnavailable
+from payloadstl.model.rigid_body import euler_zyx_to_matrix, matrix_to_quat
 from payloadstl.report.plots import box_edges
 from payloadstl.report.summary import RunSummary
 
@@ -53,19 +54,6 @@ def typestore() -> Any:
     for f in sorted(MSG_DIR.glob("*.msg")):
         ts.register(get_types_from_msg(f.read_text(encoding="utf-8"), f"payloadstl_msgs/msg/{f.stem}"))
     return ts
-
-
-def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of the ZYX Euler angles (rad)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    )
 
 
 def write_mcap(
@@ -151,16 +139,10 @@ def write_mcap(
         cols = {k: np.asarray(v, dtype=float) for k, v in trace.items()}
         for i, t in enumerate(tt.tolist()):
             p = (cols["x"][i], cols["y"][i], cols["z"][i])
-            q = _quat(cols["roll"][i], cols["pitch"][i], cols["yaw"][i])
+            r = euler_zyx_to_matrix(cols["roll"][i], cols["pitch"][i], cols["yaw"][i])
+            qw, x, y, z = matrix_to_quat(r)
+            q = (x, y, z, qw)
             v_world = np.array([cols["vx"][i], cols["vy"][i], cols["vz"][i]])
-            x, y, z, qw = q
-            r = np.array(
-                [
-                    [1 - 2 * (y * y + z * z), 2 * (x * y - z * qw), 2 * (x * z + y * qw)],
-                    [2 * (x * y + z * qw), 1 - 2 * (x * x + z * z), 2 * (y * z - x * qw)],
-                    [2 * (x * z - y * qw), 2 * (y * z + x * qw), 1 - 2 * (x * x + y * y)],
-                ]
-            )
             vb = r.T @ v_world
             pose = T["geometry_msgs/msg/Pose"](
                 position=point(x=p[0], y=p[1], z=p[2]), orientation=quat(x=x, y=y, z=z, w=qw)

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -327,12 +326,11 @@ def _failsafe(
     return UAVCommand(np.tile(total / n, (n, 1)), np.full(n, yaw))
 
 
-def write_report(report: SimReport, out: Path) -> Path:
-    """``out/sim.json``."""
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "sim.json"
-    data = report.to_json()
-    path.write_text(json.dumps(data, indent=2, default=lambda x: None if not math.isfinite(x) else x) + "\n")
+def write_report(report: SimReport, path: Path) -> Path:
+    """The report as JSON at ``path`` (folders made as needed; ``payloadstl sim --out DIR``
+    writes ``DIR/sim.json``)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report.to_json(), indent=2) + "\n", encoding="utf-8")
     return path
 
 

@@ -315,7 +315,8 @@ class MuJoCoBackend:
         share = self.params.hover_thrust() / self.params.n_uavs / 4.0
         self.rotors.set_thrusts([[share] * 4 for _ in self.params.uavs])
         if self.sensors is not None:
-            self.sensors.reset(self.truth(), np.random.default_rng(None if seed is None else seed + 1))
+            rng = np.random.default_rng(None if seed is None else seed + 1)
+            self.sensors.reset(self.truth(), rng, self.params.gravity)
         return self._observe()
 
     def _observe(self) -> Observation:
@@ -368,9 +369,7 @@ class MuJoCoBackend:
         n_steps = max(1, round(duration / self.dt))
         self.rotors.apply_fault(self.t, self.fault)
         n = self.params.n_uavs
-        if (
-            self.compiled
-        ):  # the attitude targets compiled (kernels.uav_targets: InnerLoop.target's arithmetic)
+        if self.compiled:  # the attitude targets by kernels.uav_targets (InnerLoop.target's arithmetic)
             forces = np.ascontiguousarray(command.forces, dtype=float).reshape(n, 3)
             yaw = np.asarray(command.yaw, dtype=float)
             yaw = yaw if yaw.shape == (n,) else np.full(n, float(yaw.reshape(-1)[0]))
@@ -393,7 +392,7 @@ class MuJoCoBackend:
         decay = math.exp(-self.dt / air.gust_time_constant) if air.gust_sigma > 0 else 0.0
         kick = air.gust_sigma * math.sqrt(1.0 - decay * decay) if air.gust_sigma > 0 else 0.0
         if self.compiled:
-            return self._step_compiled(targets, n_steps, decay, kick)
+            return self._step_compiled(targets, n_steps, wind0, decay, kick)
         for _ in range(n_steps):
             payload, uavs = self.flat_state()
             if kick > 0:
@@ -455,7 +454,9 @@ class MuJoCoBackend:
             a.rod_drag_area, a.uav_drag_area,
         )  # fmt: skip
 
-    def _step_compiled(self, tg: np.ndarray, n_steps: int, decay: float, kick: float) -> Observation:
+    def _step_compiled(
+        self, tg: np.ndarray, n_steps: int, wind0: tuple[float, float, float], decay: float, kick: float
+    ) -> Observation:
         """:meth:`MuJoCoBackend.step` with the work between two ``mj_step`` calls in one compiled
         call (``kernels.mujoco_inputs``: the IMU sample, the gust, the wrenches, the drag) and
         the estimator compiled (``SensorSuite.estimate_compiled``)."""
@@ -463,9 +464,7 @@ class MuJoCoBackend:
         d = self.data
         m, mj_step = self.model, self.mujoco.mj_step
         ws = np.array(self.rotors.speeds, dtype=float)
-        t = self.turb
         air = self.air
-        wind0 = np.array([air.wind[0] + t[0], air.wind[1] + t[1], air.wind[2] + t[2]])
         drag = bool(air.rotor_drag)
         eff = np.array(self.rotors.efficiency, dtype=float)
         self.gust = gust = np.array(self.gust, dtype=float)  # updated in place by the kernel
@@ -475,7 +474,7 @@ class MuJoCoBackend:
         period = sens.period if sens is not None else math.inf
         inputs, hook, dt = kernels.mujoco_inputs, self.frame_hook, self.dt
         args = (
-            d.qpos, d.qvel, d.qacc, ws, tg, d.xfrc_applied, self._body_ids, self._s_arr, wind0, gust, noise,
+            d.qpos, d.qvel, d.qacc, ws, tg, d.xfrc_applied, self._body_ids, self._s_arr, np.array(wind0), gust, noise,
             np.zeros(1, dtype=np.int64), decay, kick, drag, self._drag_cd, self._drag_cm, a.uj, a.kr, a.kw,
             a.arm, a.km, a.fmax, a.kf, a.wmax, a.up, a.down, eff, self._body_drag, self.payload_body,
             self._rho_arr, self._com, air.density, self._cda_frame, air.rod_drag_area, air.uav_drag_area, imu,
@@ -492,17 +491,17 @@ class MuJoCoBackend:
                 self.t = float(clock[0])
                 if sens is not None and self.t - sens.t_last_est >= period - 1e-9:
                     sens.estimate_compiled(self.t, self)
-            n_steps = 0  # done
-        for _ in range(n_steps):
-            inputs(*args)  # the same arguments all period: the kernel counts the noise row itself
-            mj_step(m, d)
-            self.t += dt
-            if hook is not None:
-                hook(self.t, d)
-            if sens is not None:
-                imu[7] = 1.0  # this state's IMU sample: added by the next call (or the filter)
-                if self.t - sens.t_last_est >= period - 1e-9:
-                    sens.estimate_compiled(self.t, self)
+        else:  # per step from Python: a frame hook (video), or contacts (a MuJoCo error reaches Python)
+            for _ in range(n_steps):
+                inputs(*args)  # the same arguments all period: the kernel counts the noise row itself
+                mj_step(m, d)
+                self.t += dt
+                if hook is not None:
+                    hook(self.t, d)
+                if sens is not None:
+                    imu[7] = 1.0  # this state's IMU sample: added by the next call (or the filter)
+                    if self.t - sens.t_last_est >= period - 1e-9:
+                        sens.estimate_compiled(self.t, self)
         self.rotors.speeds = ws.tolist()
         self._ws_last = ws
         self.check_warnings()

@@ -60,7 +60,8 @@ class SensorSuite:
         self.dt = dt
         self.rng = np.random.default_rng(0)
 
-    def reset(self, truth: PayloadState, rng: np.random.Generator) -> None:
+    def reset(self, truth: PayloadState, rng: np.random.Generator, gravity: float = 9.81) -> None:
+        """Start at ``truth`` with the generator ``rng``; ``gravity`` (m/s^2) the plant's."""
         o = self.o
         self.rng = rng
         self.gyro_bias = _Bias(
@@ -89,16 +90,14 @@ class SensorSuite:
         self.imu = np.zeros(8)
         rad = np.radians(o.attitude_error_sigma_deg)
         self._consts = np.array([
-            0.0, 9.81, o.accel_noise_density, o.gyro_noise_density, o.accel_bias_correlation_time,
+            0.0, gravity, o.accel_noise_density, o.gyro_noise_density, o.accel_bias_correlation_time,
             o.accel_random_walk, o.gyro_bias_correlation_time, o.gyro_random_walk, o.attitude_error_time,
             rad[0], rad[1], rad[2], o.gyro_bias_residual, o.gps_pos_sigma, o.gps_vel_sigma,
         ])  # fmt: skip
         self._rot = np.array(truth.rotation, dtype=float)
         self._imu_out = np.zeros(6)
-        self.att_err = np.zeros(3)
-        self.gyro_last = np.array(truth.angular_velocity, dtype=float)
         # the last IMU reading, body frame: specific force (m/s^2) and rates (rad/s), as measured
-        self.imu_specific_force = truth.rotation.T @ np.array([0.0, 0.0, 9.81])
+        self.imu_specific_force = truth.rotation.T @ np.array([0.0, 0.0, gravity])
         self.imu_rates = truth.angular_velocity.copy()
 
     def sense(self, t: float, backend: Any) -> None:
@@ -140,7 +139,7 @@ class SensorSuite:
             gps = not (self.disturbance is not None and self.disturbance.gps_lost(t))
         z = self.rng.standard_normal(21 if gps else 15)
         c = self._consts
-        c[0], c[1] = dt, backend.params.gravity
+        c[0] = dt
         kernels.estimator_step(
             d.qpos, d.qvel, self.imu, c, z, gps, self.accel_bias.value, self.gyro_bias.value, self.att_err,
             self.x, self.P, self._rot, self.gyro_last, self._imu_out,

@@ -55,7 +55,9 @@ from payloadstl.stl.syntax import (
     Predicate,
     Until,
     Var,
+    conjuncts,
 )
+from payloadstl.stl.syntax import signals as signals_of
 
 INF = math.inf
 Interval = tuple[float, float]
@@ -468,14 +470,9 @@ class OnlineMonitor:
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
         self.formula = parse(formula) if isinstance(formula, str) else formula
-        tops = self.formula.args if isinstance(self.formula, And) else (self.formula,)
+        tops = conjuncts(self.formula)
         self._top_text = tuple(str(c) for c in tops)
-        names: set[str] = set()
-        self._predicates: list[Predicate] = []
-        for g in _subformulas(self.formula):
-            if isinstance(g, Predicate):
-                names |= _variables(g)
-                self._predicates.append(g)
+        names = set(signals_of(self.formula))
         self.signals = tuple(signals) if signals is not None else tuple(sorted(names))
         missing = sorted(names - set(self.signals))
         if missing:
@@ -586,26 +583,6 @@ class _FlatAdapter:
     def end(self) -> list[float]:
         self.engine.step(0.0, ended=True)
         return self.engine.intervals()
-
-
-def _subformulas(f: Formula) -> Iterator[Formula]:
-    yield f
-    for c in f.children():
-        yield from _subformulas(c)
-
-
-def _variables(f: Predicate) -> set[str]:
-    out: set[str] = set()
-
-    def walk(e: Expr) -> None:
-        if isinstance(e, Var):
-            out.add(e.name)
-        for c in e.children():
-            walk(c)
-
-    walk(f.lhs)
-    walk(f.rhs)
-    return out
 
 
 @dataclass(frozen=True)
