@@ -53,10 +53,21 @@ from typing import Any
 import numpy as np
 
 from payloadstl.barriers.compose import BarrierValue
+from payloadstl.control import daqp_c
+from payloadstl.control.daqp_c import EXITFLAG_INT32, DaqpLdp
 from payloadstl.control.hocbf_qp import HOCBFOptions, hocbf_row
-from payloadstl.control.kernels import INPUT_SIZE, force_readout, force_setup, model_constants
+from payloadstl.control.kernels import (
+    INPUT_SIZE,
+    OUT_SIZE,
+    force_readout,
+    force_setup,
+    force_step,
+    ldp_solution,
+    model_constants,
+)
 from payloadstl.errors import BackendUnavailable, ScenarioError
 from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
+from payloadstl.jit import c_address
 from payloadstl.model.payload import PayloadModel, PayloadState
 
 BIG = 1e30
@@ -224,6 +235,36 @@ class ForceQP:
         self._daqp = daqp
         self._model: Any = None
         self.safety_gains = (options.k1, options.k2)
+        self._x = np.zeros(self.nv)
+        self._out = np.zeros(OUT_SIZE)
+        self._ldp = self._ldp_setup() if self.compiled else None
+
+    def _ldp_setup(self) -> DaqpLdp | None:
+        """The least-distance form of the QP (:func:`payloadstl.control.kernels.force_step`):
+        its constants and arrays, and a daqp workspace over them; None without daqp's C API."""
+        nf, nv = 3 * self.n, self.nv
+        ms = nv - nf
+        # H_F = Rb H0 Rb^T: H0 is H_F at R0 = I, where A_t = G_t and A_r = G_r
+        g = self._g3.reshape(6, nf)
+        h0 = 2.0 * (self._wt * g[:3].T @ g[:3] + self._rho_att * g[3:].T @ g[3:]) + self._eps_eye
+        try:
+            w = np.linalg.inv(np.linalg.cholesky(h0).T)  # H0 = U^T U, W = U^-1 (upper)
+        except np.linalg.LinAlgError:
+            return None
+        hs = np.diag(self._h)[nf:].copy()
+        ldp = np.zeros((nf + 5, max(nf, ms)))
+        ldp[:nf, :nf] = np.triu(w)
+        ldp[nf + 3, :ms] = np.sqrt(hs)
+        ldp[nf + 4, :ms] = -self._f[nf:] / hs
+        self._ldp_c = ldp
+        self._lm = np.zeros((self.m_rows + nf, nv))
+        self._lb = np.zeros((2, ms + self.m_rows + nf))
+        solver = daqp_c.load(self._lm, self._lb[0], self._lb[1], ms)
+        if solver is not None:
+            calls = (c_address(solver.update_fn), c_address(solver.solve_fn))
+            addresses = (solver.work_address, solver.problem_address, solver.result_address, 0, *calls)
+            self._addr = np.array(addresses, dtype=np.int64)
+        return solver
 
     # ------------------------------------------------------------------ pieces
     def _binding(self, forces: np.ndarray, prev: np.ndarray, rate: np.ndarray) -> tuple[int, int, int]:
@@ -277,6 +318,10 @@ class ForceQP:
                 fr3 = np.ascontiguousarray(fr3)
             if not prev.flags.c_contiguous:
                 prev = np.ascontiguousarray(prev)
+            if self._ldp is not None:
+                done = self._solve_ldp(self._ldp, state, inp, fr3, prev, psi1, t0)
+                if done is not None:
+                    return done
             shortcut = force_setup(
                 state.rotation, state.angular_velocity, state.position, state.velocity, self._mconst,
                 inp, fr3, prev, self._consts, self._g3, self._minv, self._normals, self._offsets,
@@ -302,6 +347,53 @@ class ForceQP:
         slack = max(0.0, float(x[nf]))
         s_safe = max(0.0, float(x[nf + 1 : nf + 1 + ns].max())) if ns else 0.0
         return self._result(x[:nf].reshape(n, 3).copy(), prev, slack, s_safe, int(flag), solve_us, psi1)
+
+    def _solve_ldp(
+        self,
+        ldp: DaqpLdp,
+        state: PayloadState,
+        inp: np.ndarray,
+        fr3: np.ndarray,
+        prev: np.ndarray,
+        psi1: float,
+        t0: float,
+    ) -> ForceResult | None:
+        """:meth:`solve` through daqp's C API on the least-distance form (one kernel call); None
+        when daqp's workspace is not laid out as :mod:`.daqp_c` knows (the caller then solves
+        with ``daqp.Model``, from now on)."""
+        x, out, n, nf = self._x, self._out, self.n, 3 * self.n
+        code = force_step(
+            self._addr, ldp.result_i32, EXITFLAG_INT32,
+            state.rotation, state.angular_velocity, state.position, state.velocity, self._mconst, inp, fr3,
+            prev, self._consts, self._g3, self._minv, self._normals, self._offsets, self._cone, self._static,
+            self._a, self._h, self._f, self._bl, self._bu, self._work, self._ldp_c, self._lm, self._lb,
+            ldp.z, x, self._zmax, out,
+        )  # fmt: skip
+        if code == 0:
+            return self._result(fr3.copy(), prev, 0.0, 0.0, 1, (time.perf_counter() - t0) * 1e6, psi1)
+        if code == 2:  # the first solve: daqp's set-up on the arrays just written
+            flag = ldp.setup()
+            if flag == -100:
+                self._ldp = None
+                return None
+            self._addr[3] = 1
+            out[6] = flag
+            if flag >= 0:
+                ldp_solution(state.rotation, self._ldp_c, ldp.z, x)
+        flag = int(out[6])
+        solve_us = (time.perf_counter() - t0) * 1e6
+        if flag < 0 or not math.isfinite(float(x.sum())):
+            lo, hi = self._bl[:nf].reshape(n, 3), self._bu[:nf].reshape(n, 3)
+            return self._result(np.clip(fr3, lo, hi), prev, math.nan, math.nan, flag, solve_us, psi1)
+        ns = len(self.safety)
+        slack = max(0.0, float(x[nf]))
+        s_safe = max(0.0, float(x[nf + 1 : nf + 1 + ns].max())) if ns else 0.0
+        if code == 2:
+            return self._result(x[:nf].reshape(n, 3).copy(), prev, slack, s_safe, flag, solve_us, psi1)
+        o = out.tolist()
+        forces = x[:nf].reshape(n, 3).copy()
+        return ForceResult(forces, (o[0], o[1], o[2]), slack, s_safe, flag, solve_us, psi1,
+                           int(o[3]), int(o[4]), int(o[5]))  # fmt: skip
 
     def _result(
         self,

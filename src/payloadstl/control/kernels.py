@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from payloadstl.jit import njit
+from payloadstl.jit import call_int_ptr2, call_ptr2, njit
 from payloadstl.model.payload import PayloadModel
 
 #: ``inp`` of :func:`force_setup`: d (3), v_nom (3), grad b (3), rhs, active (1 or 0).
@@ -292,3 +292,189 @@ def six_dof_forces(
             u2 += bpinv[3 * i + 2, k] * rhs[k]
         for p in range(3):
             out[i, p] = u0 * rot[p, 0] + u1 * rot[p, 1] + u2 * rot[p, 2]
+
+
+#: ``out`` of :func:`force_step`: r0'' (3), at_rate, at_cone, at_thrust, daqp's exit flag.
+OUT_SIZE = 7
+
+
+@njit(cache=True, inline="always")
+def _ldp_row(a_row: np.ndarray, rot: np.ndarray, w: np.ndarray, i0: int, i1: int, au: np.ndarray,
+             out: np.ndarray, ms: int) -> None:  # fmt: skip
+    """``out[ms:] = (a_row Rb) W`` for a world row nonzero only in UAV blocks ``[i0, i1)``."""
+    nf = w.shape[0]
+    for k in range(3 * i0, 3 * i1):
+        au[k] = 0.0
+    for i in range(i0, i1):
+        a0, a1, a2 = a_row[3 * i], a_row[3 * i + 1], a_row[3 * i + 2]
+        for q in range(3):
+            au[3 * i + q] = a0 * rot[0, q] + a1 * rot[1, q] + a2 * rot[2, q]
+    k_end = 3 * i1
+    for c in range(nf):
+        if c < 3 * i0:
+            out[ms + c] = 0.0
+            continue
+        val = 0.0
+        for k in range(3 * i0, min(k_end, c + 1)):
+            val += au[k] * w[k, c]
+        out[ms + c] = val
+
+
+@njit(cache=True)
+def force_step(
+    addr: np.ndarray, res_i32: np.ndarray, exit_index: int,
+    rot: np.ndarray, omega: np.ndarray, pos: np.ndarray, vel: np.ndarray, model: np.ndarray,
+    inp: np.ndarray, fr: np.ndarray, prev: np.ndarray, consts: np.ndarray, g3: np.ndarray,
+    minv: np.ndarray, normals: np.ndarray, offsets: np.ndarray, cone: np.ndarray, static: np.ndarray,
+    a: np.ndarray, h: np.ndarray, f: np.ndarray, bl: np.ndarray, bu: np.ndarray, work: np.ndarray,
+    ldp: np.ndarray, lm: np.ndarray, lb: np.ndarray, z: np.ndarray, x: np.ndarray, zmax: np.ndarray,
+    out: np.ndarray,
+) -> int:  # fmt: skip
+    """One force-QP step as a least-distance problem solved by daqp's C API (:mod:`.daqp_c`).
+
+    :func:`force_setup` writes the QP in world coordinates; when the allocation is not exact
+    its problem is rewritten in variables with a constant Hessian, ``F_i = R0 u_i`` (payload
+    axes: ``H_F = Rb H0 Rb^T`` with ``Rb = blkdiag(R0)``) and the slacks scaled, then shifted to
+    the unconstrained optimum: ``x = x0 + T z`` with ``T = blkdiag(Rb W, diag(1/sqrt h))``,
+    ``W = chol(H0)^-1`` (upper), ``x0 = -H^-1 f``, so that the cost is ``1/2 |z|^2``. The
+    slacks' bounds stay simple bounds (``z[:ms]``); the force bounds become rows. daqp forms
+    no factorisation (``H`` and ``f`` are NULL): only ``M`` is new each step.
+
+    ``addr`` = (workspace, problem, result, set up: 1/0, the addresses of ``daqp_update_ldp``
+    and ``daqp_solve``); ``ldp`` (nf + 5, max(nf, ms)) the
+    constants: ``W`` (rows 0..nf-1), sqrt h (row nf + 3), s0 = -f/h (row nf + 4) of the slacks;
+    ``lm`` (m_rows + nf, ms + nf) the LDP's rows, ``lb`` (2, ms + m_rows + nf) its upper, lower
+    bounds; ``z`` daqp's solution; ``x`` (nv) receives the QP's, world, ``out`` the read-out.
+
+    Returns 0 when the allocation's forces are the optimum (``x[:nf]`` = them, no solve),
+    1 when daqp solved (its exit flag in ``out[6]``), 2 when the LDP is written but daqp is
+    not set up yet (the caller sets it up and calls :func:`ldp_solution`).
+    """
+    n = fr.shape[0]
+    nf = 3 * n
+    shortcut = force_setup(rot, omega, pos, vel, model, inp, fr, prev, consts, g3, minv, normals, offsets,
+                           cone, static, a, h, f, bl, bu, work)  # fmt: skip
+    if shortcut:
+        for i in range(n):
+            for j in range(3):
+                x[3 * i + j] = fr[i, j]
+        for j in range(nf, x.size):
+            x[j] = 0.0
+        out[6] = 1.0
+        _readout_into(x, prev, cone, zmax, consts[4], work, out)
+        return 0
+    ms = x.size - nf
+    m_rows = a.shape[0]
+    nv = x.size
+    big = consts[9]
+    w = ldp[0:nf, 0:nf]
+    sq = ldp[nf + 3, 0:ms]
+    s0 = ldp[nf + 4, 0:ms]
+    au = np.empty(nf)
+    # x0: u0 = -W W^T Rb^T f_F, F0 = Rb u0; slacks s0
+    fu = np.empty(nf)
+    for i in range(n):
+        for q in range(3):
+            fu[3 * i + q] = f[3 * i] * rot[0, q] + f[3 * i + 1] * rot[1, q] + f[3 * i + 2] * rot[2, q]
+    y = np.empty(nf)
+    for c in range(nf):
+        val = 0.0
+        for k in range(c + 1):
+            val += w[k, c] * fu[k]
+        y[c] = val
+    x0 = np.empty(nv)
+    u0 = np.empty(nf)
+    for k in range(nf):
+        val = 0.0
+        for c in range(k, nf):
+            val += w[k, c] * y[c]
+        u0[k] = -val
+    for i in range(n):
+        for p in range(3):
+            x0[3 * i + p] = rot[p, 0] * u0[3 * i] + rot[p, 1] * u0[3 * i + 1] + rot[p, 2] * u0[3 * i + 2]
+    for j in range(ms):
+        x0[nf + j] = s0[j]
+    # simple bounds: the slacks s >= 0, z_j >= -sqrt(h_j) s0_j
+    for j in range(ms):
+        lb[0, j] = big
+        lb[1, j] = -sq[j] * s0[j]
+    faces = cone.shape[0]
+    cone0 = m_rows - faces * n
+    row = np.empty(ms + nf)
+    for r in range(m_rows):
+        if r < cone0:
+            i0, i1 = 0, n
+        else:
+            i0 = (r - cone0) // faces
+            i1 = i0 + 1
+        _ldp_row(a[r], rot, w, i0, i1, au, row, ms)
+        off = 0.0
+        for col in range(3 * i0, 3 * i1):
+            off += a[r, col] * x0[col]
+        for j in range(ms):
+            cj = a[r, nf + j]
+            row[j] = cj / sq[j]
+            off += cj * s0[j]
+        for col in range(ms + nf):
+            lm[r, col] = row[col]
+        hi_r, lo_r = bu[nv + r], bl[nv + r]
+        lb[0, ms + r] = hi_r if hi_r >= big else hi_r - off
+        lb[1, ms + r] = lo_r if lo_r <= -big else lo_r - off
+    # the force bounds, rows e_q . F
+    lo = work[4, 0:nf]
+    hi = work[5, 0:nf]
+    unit = np.zeros(nf)
+    for q in range(nf):
+        i = q // 3
+        unit[q] = 1.0
+        _ldp_row(unit, rot, w, i, i + 1, au, row, ms)
+        unit[q] = 0.0
+        for j in range(ms):
+            row[j] = 0.0
+        for col in range(ms + nf):
+            lm[m_rows + q, col] = row[col]
+        lb[0, ms + m_rows + q] = hi[q] - x0[q]
+        lb[1, ms + m_rows + q] = lo[q] - x0[q]
+    # keep x0 for the solution
+    for j in range(nv):
+        x[j] = x0[j]
+    if addr[3] == 0:
+        return 2
+    flag = call_int_ptr2(addr[4], 10, addr[0], addr[1])  # DAQP_UPDATE_M | DAQP_UPDATE_d
+    if flag < 0:
+        out[6] = float(flag)
+        return 1
+    call_ptr2(addr[5], addr[2], addr[0])
+    out[6] = float(res_i32[exit_index])
+    ldp_solution(rot, ldp, z, x)
+    _readout_into(x, prev, cone, zmax, consts[4], work, out)
+    return 1
+
+
+@njit(cache=True)
+def ldp_solution(rot: np.ndarray, ldp: np.ndarray, z: np.ndarray, x: np.ndarray) -> None:
+    """``x = x0 + T z`` (:func:`force_step`): ``x`` holds ``x0`` on entry, the QP's solution
+    (world forces, then the slacks) on return."""
+    nf = ldp.shape[0] - 5
+    ms = x.size - nf
+    n = nf // 3
+    w = ldp[0:nf, 0:nf]
+    for j in range(ms):
+        x[nf + j] += z[j] / ldp[nf + 3, j]
+    for i in range(n):
+        u0 = u1 = u2 = 0.0
+        for c in range(3 * i, nf):
+            zc = z[ms + c]
+            u0 += w[3 * i, c] * zc
+            u1 += w[3 * i + 1, c] * zc
+            u2 += w[3 * i + 2, c] * zc
+        for p in range(3):
+            x[3 * i + p] += rot[p, 0] * u0 + rot[p, 1] * u1 + rot[p, 2] * u2
+
+
+@njit(cache=True, inline="always")
+def _readout_into(x: np.ndarray, prev: np.ndarray, cone: np.ndarray, zmax: np.ndarray, min_lift: float,
+                  work: np.ndarray, out: np.ndarray) -> None:  # fmt: skip
+    ax, ay, az, at_rate, at_cone, at_thrust = force_readout(x, prev, cone, zmax, min_lift, work)
+    out[0], out[1], out[2] = ax, ay, az
+    out[3], out[4], out[5] = at_rate, at_cone, at_thrust

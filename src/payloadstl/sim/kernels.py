@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from payloadstl.jit import AVAILABLE as AVAILABLE
-from payloadstl.jit import njit
+from payloadstl.jit import call_ptr2, njit
 
 
 @njit(cache=True, inline="always")
@@ -794,9 +794,9 @@ def estimator_step(
 
 
 @njit(cache=True)
-def mujoco_run(mj_step: Any, model: int, data: int, n_steps: int, dt: float, clock: np.ndarray, period: float,
+def mujoco_run(mj_step: int, model: int, data: int, n_steps: int, dt: float, clock: np.ndarray, period: float,
                t_last_est: float, sensing: bool, imu: np.ndarray, inputs: Any) -> int:  # fmt: skip
-    """Up to ``n_steps`` physics steps, MuJoCo's own ``mj_step`` (its C function, ``mj_step``,
+    """Up to ``n_steps`` physics steps, MuJoCo's own ``mj_step`` (its C function's address,
     called on the ``model``/``data`` addresses) after each :func:`mujoco_inputs` (its
     arguments, the tuple ``inputs``, the same all period; ``imu`` its last).
 
@@ -807,7 +807,7 @@ def mujoco_run(mj_step: Any, model: int, data: int, n_steps: int, dt: float, clo
     """
     for i in range(n_steps):
         mujoco_inputs(*inputs)
-        mj_step(model, data)
+        call_ptr2(mj_step, model, data)
         clock[0] += dt
         if sensing:
             imu[7] = 1.0
