@@ -26,6 +26,7 @@ import numpy as np
 
 from payloadstl.control.uav_attitude import InnerLoop, InnerLoopGains
 from payloadstl.errors import BackendUnavailable, ParameterError
+from payloadstl.jit import c_address
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.model.rigid_body import matrix_to_quat, quat_entries, quat_to_matrix
 from payloadstl.model.rotors import RotorBank, advance_rotors, speed_wrench
@@ -77,7 +78,9 @@ def build_mjcf(
         '<mujoco model="payloadstl">',
         '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
         f'  <option timestep="{timestep!r}" integrator="{integrator}" gravity="0 0 {-g!r}">',
-        *([] if contacts else ['    <flag contact="disable"/>']),
+        # no contacts, no equality, no joint limits: the constraint stage has nothing to do (its
+        # set-up alone cost 17 % of a step); the trajectory is the same to the bit
+        *([] if contacts else ['    <flag contact="disable" constraint="disable"/>']),
         "  </option>",
         '  <visual><global offwidth="1280" offheight="720"/><quality shadowsize="0"/>'
         '<headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5"/></visual>',
@@ -513,8 +516,8 @@ class MuJoCoBackend:
 _MJ_STEP: list[Any] = []
 
 
-def _mj_step_c(mujoco: Any) -> Any:
-    """MuJoCo's C ``mj_step(const mjModel*, mjData*)`` through ctypes (numba calls it in
+def _mj_step_c(mujoco: Any) -> int | None:
+    """The address of MuJoCo's C ``mj_step(const mjModel*, mjData*)`` (numba calls it in
     ``kernels.mujoco_run``), from the library the bindings load; None when it cannot be found
     (the per-step loop in Python runs then)."""
     if not _MJ_STEP:
@@ -525,9 +528,7 @@ def _mj_step_c(mujoco: Any) -> Any:
         fn = None
         if found and kernels.AVAILABLE and hasattr(mujoco.MjData, "_address"):
             try:
-                fn = ctypes.CDLL(found[-1]).mj_step
-                fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-                fn.restype = None
+                fn = c_address(ctypes.CDLL(found[-1]).mj_step) or None
             except (OSError, AttributeError):
                 fn = None
         _MJ_STEP.append(fn)
