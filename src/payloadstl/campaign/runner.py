@@ -42,6 +42,14 @@ from payloadstl.errors import BackendUnavailable, PayloadSTLError
 
 #: Seconds a ``--scheduler`` has to answer.
 SCHEDULER_TIMEOUT = 5.0
+#: Dask settings of the local cluster's workers (see :func:`_client`).
+QUIET_WORKERS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.tick.limit": "30s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+}
 
 
 def run_one(
@@ -122,9 +130,16 @@ def _client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
                 f"--scheduler {scheduler}: no Dask scheduler answered in {SCHEDULER_TIMEOUT:g} s "
                 f"({type(exc).__name__}); start one (dask scheduler) or use --workers"
             ) from None
-    cluster = LocalCluster(
-        n_workers=workers or 2, threads_per_worker=1, processes=True, dashboard_address=":0"
-    )
+    import dask
+
+    # A flight is one long task: every wake-up of a worker's event loop (the profiler every
+    # 10 ms, the blocked-loop tick every 20 ms, the memory monitor every 100 ms) takes the GIL
+    # from it, and here a run took 30 % longer with a loop waking every 10 ms beside it, 20 %
+    # at 100 ms, nothing at 1 s (docs/campaigns.md). Nobody reads the profiles.
+    with dask.config.set(QUIET_WORKERS):
+        cluster = LocalCluster(
+            n_workers=workers or 2, threads_per_worker=1, processes=True, dashboard_address=":0"
+        )
     return Client(cluster), cluster
 
 
