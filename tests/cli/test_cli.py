@@ -84,6 +84,6 @@ def test_bench_model_and_controller_quick(capsys):
     data = json.loads(capsys.readouterr().out)
     assert data["model"]["n4_real_time_factor"] > 1.0
     ctl = data["controller"]
-    assert ctl["p50_us"] > 0 and set(ctl["by_n_uavs"]) == {"2", "4", "8", "16", "32"}
+    assert ctl["p50_us"] > 0 and set(ctl["by_n_uavs"]) == {"3", "4", "6", "8", "16"}
     if ctl["cvxpy_p50_us"] is not None:  # same QP, same answer
         assert ctl["max_v_diff"] < 1e-6

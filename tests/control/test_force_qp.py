@@ -144,6 +144,7 @@ def test_compiled_setup_equals_the_reference(case):
     fast = ForceQP(MODEL, HOCBFOptions(), LIMITS, rows, dt=0.02, accel_box=1.5, compiled=True)
     ref = ForceQP(MODEL, HOCBFOptions(), LIMITS, rows, dt=0.02, accel_box=1.5, compiled=False)
     assert fast.compiled and not ref.compiled
+    assert fast._ldp is not None  # the least-distance form through daqp's C API
     rng = np.random.default_rng({"normal": 1, "saturated": 2, "inactive": 3, "outside": 4}[case])
     prev = None
     shortcuts = 0
@@ -164,7 +165,8 @@ def test_compiled_setup_equals_the_reference(case):
             f_prev = f_prev * np.array([3.0, 3.0, 2.5])
         a = fast.solve(state, bv, v, d, f_prev, f_ref)
         b = ref.solve(state, bv, v, d, f_prev, f_ref)
-        shortcuts += a.solve_us >= 0 and fast._model is None
+        assert a.exact == b.exact
+        shortcuts += a.exact
         for name in ("_h", "_f", "_a", "_bl", "_bu"):
             np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=1e-11, atol=1e-9)
         # the same QP to rounding; its solution moves by ~1e-8 N with that rounding (weights span 1e5)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,12 +35,13 @@ from payloadstl.barriers.terms import ZERO3, Term, TubeTerm
 from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 
 
-@dataclass(frozen=True)
-class BarrierValue:
+class BarrierValue(NamedTuple):
     """b and its derivatives at one (r, t); position in world m, time in s.
 
     ``hess`` is packed (xx, yy, zz, xy, xz, yz). ``active`` is False when no term is
-    active (no constraint; ``b`` is then +inf).
+    active (no constraint; ``b`` is then +inf). An immutable typed record built once per
+    control step: a NamedTuple, not a frozen dataclass, because the dataclass's ``__init__``
+    costs about 1 us of the step and a NamedTuple's 0.2 us (docs/controller.md, Speed).
     """
 
     b: float

@@ -61,10 +61,15 @@ class ControllerBenchResult:
             )
         else:
             out.append("  cvxpy: not installed (pip install cvxpy)")
-        out.append("  p50 by N: " + ", ".join(f"N={k}: {v:.1f} us" for k, v in self.by_n_uavs.items()))
         out.append(
-            "  p50 by barrier terms: " + ", ".join(f"{k}: {v:.1f} us" for k, v in self.by_terms.items())
+            "  force QP p50 by N: " + ", ".join(f"N={k}: {v:.1f} us" for k, v in self.by_n_uavs.items())
         )
+        by_terms = ", ".join(f"{k}: {v:.1f} us" for k, v in self.by_terms.items())
+        out.append(f"  force QP p50 by barrier terms: {by_terms}")
+        terms = sorted((int(k), v) for k, v in self.by_terms.items())
+        if len(terms) >= 2:
+            (m0, t0), (m1, t1) = terms[0], terms[-1]
+            out.append(f"  per extra barrier term: {(t1 - t0) / (m1 - m0):.2f} us")
         return out
 
 
@@ -172,11 +177,14 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
         cv50, cv99 = _percentiles(times)
         speedup = cv50 / p50
         vdiff = float(np.max(diffs))
+    # by N and by barrier terms: the force QP's step (the default controller), on the same states
     by_n = {}
-    for n in (2, 4, 8, 16, 32):
-        p = SystemParams.paper() if n == 4 else SystemParams.regular(n, radius=0.35 + 0.02 * n)
-        c = _controller(p, barrier, sc, "6dof" if n >= 3 else "translational")
-        by_n[str(n)] = _percentiles(_time_controller(c, states[:100], 1))[0]
+    for n in (3, 4, 6, 8, 16):
+        sc_n = sc if n == 4 else load_scenario("delivery", ["system.preset=regular", f"system.n_uavs={n}",
+                                                          f"system.radius={0.35 + 0.02 * n}"])  # fmt: skip
+        c = _force_controller(sc_n.params, barrier, sc_n)
+        _time_controller(c, states[:20], 1)  # warm: the first solve sets daqp up
+        by_n[str(n)] = _percentiles(_time_controller(c, states, 1))[0]
     by_terms = {}
     rng = np.random.default_rng(0)
     for m in (1, 10, 50, 100, 200):
@@ -184,9 +192,11 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
             BallTerm(tuple(rng.uniform(0, 40, 3)), SmoothStep(60.0, 0.5, 0.0, 80.0), t_on=0.0, eps=0.25)
             for _ in range(m)
         ]
-        c = _controller(params, CompositeBarrier(terms), sc, "6dof")
-        by_terms[str(m)] = _percentiles(_time_controller(c, states[:100], 1))[0]
+        c = _force_controller(params, CompositeBarrier(terms), sc)
+        _time_controller(c, states[:20], 1)
+        by_terms[str(m)] = _percentiles(_time_controller(c, states, 1))[0]
     force = _force_controller(params, barrier, sc)
+    _time_controller(force, states[:20], 1)
     f50, f99 = _percentiles(_time_controller(force, states, repeat))
     return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms, f50, f99)
 

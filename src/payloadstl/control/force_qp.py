@@ -48,7 +48,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -112,11 +112,12 @@ class SafetyRow:
     label: str
 
 
-@dataclass(frozen=True)
-class ForceResult:
+class ForceResult(NamedTuple):
     """One solve: forces (N, 3) world N, the acceleration they give (world, m/s^2, with d),
     the mission row's slack (m/s^2), the largest safety slack, daqp's exit flag, solve time
-    (us), psi_1, and which limits bind (counts of UAVs at their rate, cone, thrust bound)."""
+    (us), psi_1, which limits bind (counts of UAVs at their rate, cone, thrust bound), and
+    whether the allocation's forces were exact (returned without a solve). A NamedTuple: an
+    immutable typed record built every step, at a fifth of a frozen dataclass's cost."""
 
     forces: np.ndarray
     accel: tuple[float, float, float]
@@ -128,6 +129,7 @@ class ForceResult:
     at_rate: int
     at_cone: int
     at_thrust: int
+    exact: bool = False
 
 
 class ForceQP:
@@ -264,6 +266,13 @@ class ForceQP:
             calls = (c_address(solver.update_fn), c_address(solver.solve_fn))
             addresses = (solver.work_address, solver.problem_address, solver.result_address, 0, *calls)
             self._addr = np.array(addresses, dtype=np.int64)
+            # the kernel's arguments around the step's own (state, inputs, forces), built once
+            self._ldp_head = (self._addr, solver.result_i32, EXITFLAG_INT32)
+            self._ldp_tail = (
+                self._consts, self._g3, self._minv, self._normals, self._offsets, self._cone, self._static,
+                self._a, self._h, self._f, self._bl, self._bu, self._work, self._ldp_c, self._lm, self._lb,
+                solver.z, self._x, self._zmax, self._out,
+            )  # fmt: skip
         return solver
 
     # ------------------------------------------------------------------ pieces
@@ -330,7 +339,8 @@ class ForceQP:
         else:
             shortcut = self._setup_reference(state, bv.active, grad, rhs, v_nom, d_hat, prev, fr3)
         if shortcut:
-            return self._result(fr3.copy(), prev, 0.0, 0.0, 1, (time.perf_counter() - t0) * 1e6, psi1)
+            res = self._result(fr3.copy(), prev, 0.0, 0.0, 1, (time.perf_counter() - t0) * 1e6, psi1)
+            return res._replace(exact=True)
         if self._model is None:
             self._model = self._daqp.Model()
             flag, _ = self._model.setup(self._h, self._f, self._a, self._bu, self._bl)
@@ -363,36 +373,35 @@ class ForceQP:
         with ``daqp.Model``, from now on)."""
         x, out, n, nf = self._x, self._out, self.n, 3 * self.n
         code = force_step(
-            self._addr, ldp.result_i32, EXITFLAG_INT32,
-            state.rotation, state.angular_velocity, state.position, state.velocity, self._mconst, inp, fr3,
-            prev, self._consts, self._g3, self._minv, self._normals, self._offsets, self._cone, self._static,
-            self._a, self._h, self._f, self._bl, self._bu, self._work, self._ldp_c, self._lm, self._lb,
-            ldp.z, x, self._zmax, out,
+            *self._ldp_head, state.rotation, state.angular_velocity, state.position, state.velocity,
+            self._mconst, inp, fr3, prev, *self._ldp_tail,
         )  # fmt: skip
-        if code == 0:
-            return self._result(fr3.copy(), prev, 0.0, 0.0, 1, (time.perf_counter() - t0) * 1e6, psi1)
+        if code == 0:  # the allocation is exact: the read-out is in out
+            o = out.tolist()
+            return ForceResult(fr3.copy(), (o[0], o[1], o[2]), 0.0, 0.0, 1, (time.perf_counter() - t0) * 1e6,
+                               psi1, int(o[3]), int(o[4]), int(o[5]), True)  # fmt: skip
         if code == 2:  # the first solve: daqp's set-up on the arrays just written
             flag = ldp.setup()
             if flag == -100:
                 self._ldp = None
                 return None
             self._addr[3] = 1
-            out[6] = flag
             if flag >= 0:
                 ldp_solution(state.rotation, self._ldp_c, ldp.z, x)
-        flag = int(out[6])
+            out[6] = flag
+            out[9] = 1.0 if math.isfinite(float(x.sum())) else 0.0
+        o = out.tolist()
+        flag = int(o[6])
         solve_us = (time.perf_counter() - t0) * 1e6
-        if flag < 0 or not math.isfinite(float(x.sum())):
+        if flag < 0 or o[9] == 0.0:
             lo, hi = self._bl[:nf].reshape(n, 3), self._bu[:nf].reshape(n, 3)
             return self._result(np.clip(fr3, lo, hi), prev, math.nan, math.nan, flag, solve_us, psi1)
-        ns = len(self.safety)
-        slack = max(0.0, float(x[nf]))
-        s_safe = max(0.0, float(x[nf + 1 : nf + 1 + ns].max())) if ns else 0.0
         if code == 2:
+            ns = len(self.safety)
+            slack = max(0.0, float(x[nf]))
+            s_safe = max(0.0, float(x[nf + 1 : nf + 1 + ns].max())) if ns else 0.0
             return self._result(x[:nf].reshape(n, 3).copy(), prev, slack, s_safe, flag, solve_us, psi1)
-        o = out.tolist()
-        forces = x[:nf].reshape(n, 3).copy()
-        return ForceResult(forces, (o[0], o[1], o[2]), slack, s_safe, flag, solve_us, psi1,
+        return ForceResult(x[:nf].reshape(n, 3).copy(), (o[0], o[1], o[2]), o[7], o[8], flag, solve_us, psi1,
                            int(o[3]), int(o[4]), int(o[5]))  # fmt: skip
 
     def _result(

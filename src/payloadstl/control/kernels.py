@@ -294,8 +294,9 @@ def six_dof_forces(
             out[i, p] = u0 * rot[p, 0] + u1 * rot[p, 1] + u2 * rot[p, 2]
 
 
-#: ``out`` of :func:`force_step`: r0'' (3), at_rate, at_cone, at_thrust, daqp's exit flag.
-OUT_SIZE = 7
+#: ``out`` of :func:`force_step`: r0'' (3), at_rate, at_cone, at_thrust, daqp's exit flag,
+#: the mission row's slack (>= 0), the largest safety slack (>= 0), 1 if the solution is finite.
+OUT_SIZE = 10
 
 
 @njit(cache=True, inline="always")
@@ -448,6 +449,16 @@ def force_step(
     out[6] = float(res_i32[exit_index])
     ldp_solution(rot, ldp, z, x)
     _readout_into(x, prev, cone, zmax, consts[4], work, out)
+    finite = True
+    for j in range(nv):
+        if not np.isfinite(x[j]):
+            finite = False
+    out[9] = 1.0 if finite else 0.0
+    out[7] = max(0.0, x[nf])
+    s_safe = 0.0
+    for k in range(normals.shape[0]):
+        s_safe = max(s_safe, x[nf + 1 + k])
+    out[8] = s_safe
     return 1
 
 

@@ -6,6 +6,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -45,9 +46,12 @@ class CommandLimits:
     circulation_reach: float = 2.0  # m from an obstacle's surface where the nominal circulates
 
 
-@dataclass(frozen=True)
-class ControlRecord:
-    """What one controller step decided (world frame, SI)."""
+class ControlRecord(NamedTuple):
+    """What one controller step decided (world frame, SI).
+
+    An immutable typed record built every control step: a NamedTuple because a frozen
+    dataclass's ``__init__`` over these 18 fields costs 2 us, a NamedTuple's 0.3 us.
+    """
 
     t: float
     b: float
