@@ -198,3 +198,111 @@ def test_compiled_allocation_equals_the_reference(params):
         v = tuple(2.0 * rng.normal(size=3))
         fast, ref = alloc.forces(state, v), alloc.forces_reference(state, v)
         np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12)
+
+
+def _random_steps(qp_list, params, seed, steps=30):
+    """Fly the same random (state, request) sequence through each QP; their results."""
+    model = PayloadModel(params)
+    alloc = SixDofAllocation(model, AttitudeGains())
+    rng = np.random.default_rng(seed)
+    prev: list = [None] * len(qp_list)
+    out: list[list] = [[] for _ in qp_list]
+    for k in range(steps):
+        s = PayloadState.hover(params, (0.0, 0.0, 3.0))
+        rot = euler_zyx_to_matrix(*rng.uniform(-0.2, 0.2, 2), rng.uniform(-1.0, 1.0))
+        state = dataclasses.replace(s, rotation=rot, velocity=rng.normal(size=3),
+                                    angular_velocity=0.2 * rng.normal(size=3))  # fmt: skip
+        # every third step a far ball pulls hard (saturated), else a small request (unsaturated)
+        bv = _wanting(rng.normal(size=3), t=float(k)) if k % 3 == 0 else INACTIVE
+        v = tuple((2.0 if k % 3 == 0 else 0.3) * rng.normal(size=3))
+        d = tuple(0.2 * rng.normal(size=3))
+        f_ref = alloc.forces(state, (v[0] - d[0], v[1] - d[1], v[2] - d[2]))
+        for j, qp in enumerate(qp_list):
+            res = qp.solve(state, bv, v, d, f_ref if prev[j] is None else prev[j], f_ref)
+            out[j].append(res)
+            prev[j] = res.forces
+    return out
+
+
+@pytest.mark.skipif(not JIT_AVAILABLE, reason="numba not installed: the reference runs")
+@pytest.mark.parametrize("params", [PARAMS, SystemParams.regular(3, 0.4), SystemParams.regular(6, 0.45)])
+@pytest.mark.parametrize("rows", [(), (SafetyRow((0.0, 0.0, -1.0), -0.3, "ground"),)])
+def test_least_distance_form_equals_the_qp(params, rows):
+    """daqp's C API on the least-distance form (constant Hessian in payload axes) gives the
+    optimum of the world-frame QP that daqp.Model solves (the numpy reference set-up)."""
+    model = PayloadModel(params)
+    share = params.total_mass * params.gravity / params.n_uavs
+    limits = ForceLimits(0.25 * share, tuple(0.9 * u.max_thrust for u in params.uavs))
+    fast = ForceQP(model, HOCBFOptions(), limits, rows, dt=0.02, accel_box=3.0)
+    ref = ForceQP(model, HOCBFOptions(), limits, rows, dt=0.02, accel_box=3.0, compiled=False)
+    assert fast._ldp is not None
+    a, b = _random_steps([fast, ref], params, seed=params.n_uavs + len(rows))
+    solved = 0
+    for ra, rb in zip(a, b, strict=True):
+        assert ra.status == rb.status and ra.exact == rb.exact
+        np.testing.assert_allclose(ra.forces, rb.forces, atol=2e-6)
+        np.testing.assert_allclose(ra.accel, rb.accel, atol=2e-6)
+        assert ra.slack == pytest.approx(rb.slack, abs=2e-6, nan_ok=True)
+        assert ra.safety_slack == pytest.approx(rb.safety_slack, abs=2e-6, nan_ok=True)
+        assert (ra.at_rate, ra.at_cone, ra.at_thrust) == (rb.at_rate, rb.at_cone, rb.at_thrust)
+        solved += not ra.exact
+    assert solved >= 10 and any(r.slack > 0.01 for r in a)  # the solver ran, rows gave way
+
+
+@pytest.mark.skipif(not JIT_AVAILABLE, reason="numba not installed: the reference runs")
+def test_an_unknown_daqp_layout_falls_back_to_the_wrapper(monkeypatch):
+    from payloadstl.control import daqp_c
+
+    monkeypatch.setattr(daqp_c.DaqpLdp, "setup", lambda self: -100)
+    fast = ForceQP(MODEL, HOCBFOptions(), LIMITS, (), dt=0.02, accel_box=3.0)
+    ref = ForceQP(MODEL, HOCBFOptions(), LIMITS, (), dt=0.02, accel_box=3.0, compiled=False)
+    a, b = _random_steps([fast, ref], PARAMS, seed=5, steps=12)
+    assert fast._ldp is None and fast._model is not None  # daqp.Model from the first solve on
+    for ra, rb in zip(a, b, strict=True):
+        np.testing.assert_allclose(ra.forces, rb.forces, atol=2e-6)
+
+
+@pytest.mark.skipif(not JIT_AVAILABLE, reason="numba not installed: the reference runs")
+def test_a_failed_daqp_setup_keeps_the_limits_and_is_retried(monkeypatch):
+    from payloadstl.control import daqp_c
+
+    real = daqp_c.DaqpLdp.setup
+    calls = []
+
+    def failing_once(self):
+        calls.append(1)
+        return -3 if len(calls) == 1 else real(self)
+
+    monkeypatch.setattr(daqp_c.DaqpLdp, "setup", failing_once)
+    qp = ForceQP(MODEL, HOCBFOptions(), LIMITS, (), dt=0.02, accel_box=3.0)
+    results = _random_steps([qp], PARAMS, seed=9, steps=9)[0]
+    first = next(r for r in results if not r.exact)
+    assert first.status == -3 and math.isnan(first.slack)  # a failure, said so
+    fz = first.forces[:, 2]  # the allocation clipped to the step's bounds: within the thrust interval
+    assert np.all(fz >= LIMITS.min_lift - 1e-12) and np.all(fz <= np.array(LIMITS.max_force) + 1e-12)
+    later = [r for r in results if not r.exact and r is not first]
+    assert len(calls) == 2 and any(r.status >= 1 for r in later)  # set up again, solving
+
+
+def test_many_force_qps_are_freed():
+    """Each daqp workspace is freed with its QP (no crash, no double free)."""
+    import gc
+
+    for k in range(50):
+        qp = ForceQP(MODEL, HOCBFOptions(), LIMITS, (), dt=0.02, accel_box=3.0)
+        _random_steps([qp], PARAMS, seed=k, steps=2)
+        del qp
+    gc.collect()
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_failed_step_does_not_cascade(compiled):
+    """A previous force outside the tilt cone (the allocation's on a first step) leaves the step
+    infeasible; its fallback is inside the cone, so the next steps solve again."""
+    qp = ForceQP(MODEL, HOCBFOptions(), LIMITS, (), dt=0.02, accel_box=3.0, compiled=compiled)
+    results = _random_steps([qp], PARAMS, seed=3, steps=10)[0]
+    assert results[0].status < 0  # the case this test is about
+    f = results[0].forces
+    tilt = np.arctan2(np.hypot(f[:, 0], f[:, 1]), f[:, 2])
+    assert np.all(tilt <= LIMITS.max_tilt + 1e-9) and np.all(f[:, 2] >= LIMITS.min_lift - 1e-12)
+    assert all(r.status >= 1 for r in results[1:])  # before: -1 at every step after the first

@@ -9,7 +9,7 @@ forms nothing), into arrays this workspace points to, and a numba kernel calls
 
 The structs are daqp's public API (``api.h``, ``types.h`` of daqp 0.11): ``DAQPProblem`` and
 ``DAQPResult`` are written here; the workspace is opaque, allocated as daqp's own wrapper
-does (zeroed, ``allocate_daqp_settings``, ``setup_daqp_main``), and checked after set-up
+does (zeroed, then ``setup_daqp_main``), and checked after set-up
 (its first fields are the problem pointer and its sizes). Anything that does not match --
 another daqp build, a missing symbol -- makes :func:`load` return None and the caller
 keeps ``daqp.Model``. The workspace's C memory is freed when the object is collected.
@@ -76,8 +76,6 @@ def _library() -> Any:
             import daqp
 
             cand = ctypes.CDLL(daqp.__file__)
-            cand.allocate_daqp_settings.argtypes = [ctypes.c_void_p]
-            cand.allocate_daqp_settings.restype = None
             cand.setup_daqp_main.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
             cand.setup_daqp_main.restype = ctypes.c_int
             cand.daqp_update_ldp.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
@@ -137,15 +135,20 @@ class DaqpLdp:
         self.work_address = self.work.ctypes.data
         self.problem_address = ctypes.addressof(self.problem)
         self.result_address = self.result_buf.ctypes.data
+        # daqp's frees check their pointers (NULL after a free): safe on a zeroed workspace,
+        # on one whose set-up failed (daqp cleans it up), and on a live one
+        weakref.finalize(self, _free, lib, self.work)
 
     def setup(self) -> int:
-        """daqp's set-up on the arrays as they are now, then its first solve; daqp's exit flag
-        (negative: set-up failed, or the workspace is not laid out as expected: unusable)."""
+        """daqp's set-up on the arrays as they are now, then its first solve; daqp's exit flag.
+
+        Negative: the set-up failed (daqp has cleaned the workspace up: it may be set up
+        again), or -100: the workspace is not laid out as this module expects (unusable).
+        daqp allocates its default settings itself (and frees them if the set-up fails).
+        """
         lib, address = self.lib, self.work_address
-        lib.allocate_daqp_settings(address)
         setup_time = ctypes.c_double(0.0)
         flag = int(lib.setup_daqp_main(self.problem_address, address, ctypes.addressof(setup_time), 0))
-        weakref.finalize(self, _free, lib, self.work)
         if flag < 0:
             return flag
         head = self.work[:3].view(np.int32)  # DAQPProblem* qp; int n, m, ms

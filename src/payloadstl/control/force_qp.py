@@ -351,9 +351,7 @@ class ForceQP:
         x, _, flag, _ = self._model.solve()
         solve_us = (time.perf_counter() - t0) * 1e6
         if flag < 0 or not math.isfinite(float(x.sum())):
-            # the forces of the exact allocation, kept inside the bounds (counted as a failure)
-            lo, hi = self._bl[:nf].reshape(n, 3), self._bu[:nf].reshape(n, 3)
-            return self._result(np.clip(fr3, lo, hi), prev, math.nan, math.nan, int(flag), solve_us, psi1)
+            return self._result(self._fallback(fr3), prev, math.nan, math.nan, int(flag), solve_us, psi1)
         slack = max(0.0, float(x[nf]))
         s_safe = max(0.0, float(x[nf + 1 : nf + 1 + ns].max())) if ns else 0.0
         return self._result(x[:nf].reshape(n, 3).copy(), prev, slack, s_safe, int(flag), solve_us, psi1)
@@ -385,17 +383,16 @@ class ForceQP:
             if flag == -100:
                 self._ldp = None
                 return None
-            self._addr[3] = 1
-            if flag >= 0:
+            if ldp.ready:
+                self._addr[3] = 1
                 ldp_solution(state.rotation, self._ldp_c, ldp.z, x)
-            out[6] = flag
+            out[6] = flag  # a failed set-up is tried again at the next solve
             out[9] = 1.0 if math.isfinite(float(x.sum())) else 0.0
         o = out.tolist()
         flag = int(o[6])
         solve_us = (time.perf_counter() - t0) * 1e6
         if flag < 0 or o[9] == 0.0:
-            lo, hi = self._bl[:nf].reshape(n, 3), self._bu[:nf].reshape(n, 3)
-            return self._result(np.clip(fr3, lo, hi), prev, math.nan, math.nan, flag, solve_us, psi1)
+            return self._result(self._fallback(fr3), prev, math.nan, math.nan, flag, solve_us, psi1)
         if code == 2:
             ns = len(self.safety)
             slack = max(0.0, float(x[nf]))
@@ -403,6 +400,25 @@ class ForceQP:
             return self._result(x[:nf].reshape(n, 3).copy(), prev, slack, s_safe, flag, solve_us, psi1)
         return ForceResult(x[:nf].reshape(n, 3).copy(), (o[0], o[1], o[2]), o[7], o[8], flag, solve_us, psi1,
                            int(o[3]), int(o[4]), int(o[5]))  # fmt: skip
+
+    def _fallback(self, fr3: np.ndarray) -> np.ndarray:
+        """The forces of a failed solve (counted as a failure): the exact allocation clipped to
+        the step's bounds, then its horizontal part shortened into the tilt cone.
+
+        Inside the cone and the static bounds, these forces lie inside the next step's bounds
+        (which are centred on them): its hard constraints are feasible again. Clipped to the
+        box alone (before), a force outside the cone left every following step infeasible.
+        """
+        n, nf = self.n, 3 * self.n
+        lo, hi = self._bl[:nf].reshape(n, 3), self._bu[:nf].reshape(n, 3)
+        forces = np.clip(fr3, lo, hi)
+        fz = np.maximum(forces[:, 2], self.limits.min_lift)
+        forces[:, 2] = fz
+        tan_in = math.tan(self.limits.max_tilt) * math.cos(math.pi / self.limits.faces)
+        xy = np.hypot(forces[:, 0], forces[:, 1])
+        scale = np.minimum(1.0, tan_in * fz / np.maximum(xy, 1e-300))
+        forces[:, :2] *= scale[:, None]
+        return forces
 
     def _result(
         self,
