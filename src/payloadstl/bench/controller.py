@@ -39,6 +39,8 @@ class ControllerBenchResult:
     #: the default controller since version 3: one QP over the UAV forces (control/force_qp.py)
     force_p50_us: float | None = None
     force_p99_us: float | None = None
+    #: the same force QP in world coordinates through daqp.Model (the form before issue 20's)
+    force_world_p50_us: float | None = None
 
     def to_json(self) -> dict[str, object]:
         return asdict(self)
@@ -50,6 +52,12 @@ class ControllerBenchResult:
                 f"  force QP (default: barrier + nominal + observer + QP over the UAV forces): "
                 f"p50 {self.force_p50_us:7.1f} us   p99 {self.force_p99_us:7.1f} us"
             )
+            if self.force_world_p50_us is not None:
+                w50 = self.force_world_p50_us
+                out.append(
+                    f"  the same QP in world form (daqp.Model, H refactorised): p50 {w50:7.1f} us"
+                    f"   (the step x{w50 / self.force_p50_us:.2f})"
+                )
         out.append(
             f"  acceleration QP + 6-DOF allocation (version 2, daqp): p50 {self.p50_us:7.1f} us   "
             f"p99 {self.p99_us:7.1f} us"
@@ -196,9 +204,18 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
         _time_controller(c, states[:20], 1)
         by_terms[str(m)] = _percentiles(_time_controller(c, states, 1))[0]
     force = _force_controller(params, barrier, sc)
-    _time_controller(force, states[:20], 1)
-    f50, f99 = _percentiles(_time_controller(force, states, repeat))
-    return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms, f50, f99)
+    world = _force_controller(params, barrier, sc)
+    world.force_qp._ldp = None  # type: ignore[union-attr]  # the world-frame QP through daqp.Model
+    for c in (force, world):
+        _time_controller(c, states[:20], 1)
+    f_times: list[float] = []
+    w_times: list[float] = []
+    for _ in range(repeat):  # interleaved: the same minute for both
+        f_times += _time_controller(force, states, 1)
+        w_times += _time_controller(world, states, 1)
+    f50, f99 = _percentiles(f_times)
+    w50, _ = _percentiles(w_times)
+    return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms, f50, f99, w50)
 
 
 def _force_controller(params: SystemParams, barrier: CompositeBarrier, sc) -> MissionController:

@@ -124,7 +124,7 @@ class DaqpLdp:
         self.problem = _Problem(n, m, ms, None, None, m_mat.ctypes.data, bu.ctypes.data, bl.ctypes.data,
                                 self.sense.ctypes.data, None, 0, 0)  # fmt: skip
         self.result_buf = np.zeros(ctypes.sizeof(_Result) // 8 + 1)
-        self.result = _Result.from_buffer(self.result_buf)
+        self.result = _Result.from_buffer(self.result_buf)  # type: ignore[arg-type]  # an ndarray is a buffer
         self.result.x = self.z.ctypes.data
         self.result.lam = self.lam.ctypes.data
         self.result_i32 = self.result_buf.view(np.int32)
