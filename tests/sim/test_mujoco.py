@@ -240,3 +240,21 @@ def test_leaning_into_the_wind_evens_out_the_uav_thrusts():
     assert lean < 0.4 * level
     assert tilt1 > tilt0 + 0.02
     assert flight.status.name == "COMPLETED"
+
+
+def test_the_constraint_stage_off_changes_nothing(monkeypatch):
+    """Without contacts the MJCF disables MuJoCo's constraint stage (nothing to solve): the
+    guarantee profile's flight is the same to the bit as with the stage on."""
+    import payloadstl.sim.mujoco as mj
+
+    sc = load_scenario("delivery-guarantee", ["duration=12"])
+    assert 'constraint="disable"' in build_mjcf(sc.params, contacts=False)
+    assert 'constraint="disable"' not in build_mjcf(sc.params, contacts=True)
+    off = fly(sc)
+    real = mj.build_mjcf
+    monkeypatch.setattr(mj, "build_mjcf", lambda *a, **k: real(*a, **k).replace(' constraint="disable"', ""))
+    on = fly(sc)
+    columns = [k for k in off.trace if not k.endswith("_us")]  # wall-clock timings differ
+    assert len(columns) > 20
+    for k in columns:
+        assert np.array_equal(off.trace[k], on.trace[k], equal_nan=True), k
