@@ -180,7 +180,7 @@ class SixDofAllocation:
     def _set_reference(self, r_ref: np.ndarray) -> None:
         self._stale = False
         self._r_ref = r_ref
-        self._rref = tuple(tuple(float(v) for v in row) for row in r_ref)  # scalar copy for forces()
+        self._rref: tuple | None = None  # scalar copy for forces_reference(), made when it needs it
         self._rref_a = np.ascontiguousarray(r_ref, dtype=float)
 
     def adapt(self, state: PayloadState, forces: np.ndarray, dt: float) -> None:
@@ -235,6 +235,8 @@ class SixDofAllocation:
         p, q, rr = state.angular_velocity.tolist()
         vx, vy, vz = (float(c) for c in v)
         # attitude error e_R = vee(Rref^T R - R^T Rref) / 2 (only the needed entries)
+        if self._rref is None:
+            self._rref = tuple(tuple(float(v) for v in row) for row in self._r_ref)
         (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = self._rref
         m01 = f00 * r01 + f10 * r11 + f20 * r21
         m02 = f00 * r02 + f10 * r12 + f20 * r22
