@@ -6,7 +6,11 @@ numpy (the readable reference, :meth:`ForceQP._setup_reference`); :func:`force_s
 the same matrices and bounds, in place, on plain arrays in one call (about forty small numpy
 operations otherwise), and :func:`force_readout` the acceleration of the forces chosen and the
 counts of UAVs at their limits. Results agree with the reference to rounding
-(``tests/control/test_force_qp.py``). :func:`six_dof_forces` is
+(``tests/control/test_force_qp.py``). :func:`force_step` is the step the QP takes by default:
+the same set-up, then the problem rewritten as a least-distance problem with a constant
+Hessian and solved by daqp's C API from the kernel (:mod:`payloadstl.control.daqp_c`), then
+the read-out: one call; its solution equals ``daqp.Model``'s on the world QP to 2e-6 N.
+:func:`six_dof_forces` is
 :meth:`payloadstl.control.allocation.SixDofAllocation.forces_reference` on arrays. Without
 numba these are plain Python (slow): the callers then use the references.
 
