@@ -224,11 +224,16 @@ def run_campaign(
                     n_ok += bool(rec["satisfied"])
                     if progress is not None:
                         progress(n_done, spec.runs, n_ok)
+                flown_s = time.perf_counter() - t0  # the campaign's own flights
+                if keep_worst > 0:  # on the workers, side by side, while they are up
+                    keep_lowest(spec, out, keep_worst, client=client)
             finally:
                 _close(client, cluster)
-        result = summarise(out, campaign_rows(spec, out), time.perf_counter() - t0, new_runs, manifest)
-        if keep_worst > 0:
-            keep_lowest(spec, out, keep_worst)
+        else:
+            flown_s = time.perf_counter() - t0
+            if keep_worst > 0:
+                keep_lowest(spec, out, keep_worst)
+        result = summarise(out, campaign_rows(spec, out), flown_s, new_runs, manifest)
         if figures:
             report_campaign(spec, out, result)
     return result
@@ -262,28 +267,40 @@ def campaign_rows(spec: CampaignSpec, out: Path) -> list[dict[str, str]]:
     return [r for r in read_rows(out / "results.csv") if 0 <= int(r["seed"]) - spec.seed_start < spec.runs]
 
 
-def keep_lowest(spec: CampaignSpec, out: str | Path, k: int) -> list[Path]:
+def keep_lowest(spec: CampaignSpec, out: str | Path, k: int, client: Any = None) -> list[Path]:
     """Run folders (no figures) of the ``k`` lowest-robustness satisfied runs in ``out/worst``.
 
     The workers keep only the folders of runs that fail (``out/failures``); which satisfied
-    runs are the lowest is known only at the end, so those are flown again here (a run is a
-    pure function of its seed and draw: the same trace). Folders already there are kept.
+    runs are the lowest is known only at the end, so those are flown again (a run is a pure
+    function of its seed and draw: the same trace), on ``client``'s workers side by side when
+    given (a Dask client), else here one after the other. Folders already there are kept.
     """
-    from payloadstl.flight import backend_for, fly
-    from payloadstl.report import write_run
-    from payloadstl.scenario import load_scenario
-
     out = Path(out)
     rows = [r for r in campaign_rows(spec, out) if r["satisfied"] == "True"]
-    kept = []
+    kept, todo = [], []
     for r in lowest(rows)[:k]:
         seed = int(r["seed"])
         folder = out / "worst" / f"seed-{seed}"
         if not (folder / "summary.json").is_file():
-            sc = load_scenario(spec.scenario, spec.overrides(seed - spec.seed_start))
-            write_run(fly(sc, backend_for(sc, spec.backend)), folder, figures=False, force=True)
+            todo.append((spec.scenario, spec.overrides(seed - spec.seed_start), spec.backend, str(folder)))
         kept.append(folder)
+    if client is not None:
+        client.gather([client.submit(fly_into, *job, pure=False) for job in todo])
+    else:
+        for job in todo:
+            fly_into(*job)
     return kept
+
+
+def fly_into(scenario: str, overrides: Sequence[str], backend: str | None, folder: str) -> str:
+    """Fly one run again and write its run folder (no figures) to ``folder``; the folder."""
+    from payloadstl.flight import backend_for, fly
+    from payloadstl.report import write_run
+    from payloadstl.scenario import load_scenario
+
+    sc = load_scenario(scenario, list(overrides))
+    write_run(fly(sc, backend_for(sc, backend)), folder, figures=False, force=True)
+    return folder
 
 
 def report_campaign(spec: CampaignSpec, out: str | Path, result: CampaignResult) -> Path:
