@@ -254,6 +254,8 @@ class ForceQP:
         except np.linalg.LinAlgError:
             return None
         hs = np.diag(self._h)[nf:].copy()
+        if not (np.all(np.isfinite(hs)) and np.all(hs > 0.0)):
+            return None  # a slack without a quadratic weight: the world QP (daqp regularises it)
         ldp = np.zeros((nf + 5, max(nf, ms)))
         ldp[:nf, :nf] = np.triu(w)
         ldp[nf + 3, :ms] = np.sqrt(hs)
