@@ -356,10 +356,15 @@ TRUST_FLOOR = 1.0
 
 
 def force_qp_of(
-    sc: Scenario, model: PayloadModel, hocbf: HOCBFOptions, share: float, level: float | None = None
+    sc: Scenario,
+    model: PayloadModel,
+    hocbf: HOCBFOptions,
+    share: float,
+    level: float | None = None,
+    least_distance: bool = True,
 ) -> ForceQP:
     """The force QP of a scenario: its UAVs' limits and the implicit safety rows (``level``:
-    :func:`reach_accel_limit`, computed when not given)."""
+    :func:`reach_accel_limit`, computed when not given; ``least_distance``: see ForceQP)."""
     c = sc.controller
     rows = safety_rows(sc) if c.safety_rows else ()
     # the trust region: what the UAVs can give a level payload (the box allowed the vertical,
@@ -367,7 +372,10 @@ def force_qp_of(
     if level is None:
         level = reach_accel_limit(sc, flight_accel_limit(sc))
     box = max(TRUST_FLOOR, level)
-    return ForceQP(model, hocbf, force_limits_of(sc, share), rows, dt=1.0 / c.rate_hz, accel_box=box)
+    limits = force_limits_of(sc, share)
+    return ForceQP(
+        model, hocbf, limits, rows, dt=1.0 / c.rate_hz, accel_box=box, least_distance=least_distance
+    )
 
 
 def backend_for(sc: Scenario, name: str | None = None) -> Backend:

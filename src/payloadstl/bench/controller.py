@@ -204,8 +204,7 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
         _time_controller(c, states[:20], 1)
         by_terms[str(m)] = _percentiles(_time_controller(c, states, 1))[0]
     force = _force_controller(params, barrier, sc)
-    world = _force_controller(params, barrier, sc)
-    world.force_qp._ldp = None  # type: ignore[union-attr]  # the world-frame QP through daqp.Model
+    world = _force_controller(params, barrier, sc, least_distance=False)  # the world QP, daqp.Model
     for c in (force, world):
         _time_controller(c, states[:20], 1)
     f_times: list[float] = []
@@ -218,7 +217,9 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
     return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms, f50, f99, w50)
 
 
-def _force_controller(params: SystemParams, barrier: CompositeBarrier, sc) -> MissionController:
+def _force_controller(
+    params: SystemParams, barrier: CompositeBarrier, sc, least_distance: bool = True
+) -> MissionController:
     model = PayloadModel(params)
     share = params.total_mass * params.gravity / params.n_uavs
     hocbf = sc.controller.hocbf()
@@ -229,7 +230,7 @@ def _force_controller(params: SystemParams, barrier: CompositeBarrier, sc) -> Mi
         sc.controller.nominal_options(),
         params.n_uavs,
         limits=sc.controller.command_limits(),
-        force_qp=force_qp_of(sc, model, hocbf, share),
+        force_qp=force_qp_of(sc, model, hocbf, share, least_distance=least_distance),
     )
 
 

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from payloadstl.jit import c_address
+
 #: daqp's update flags (constants.h)
 UPDATE_M = 2
 UPDATE_D = 8
@@ -129,12 +131,14 @@ class DaqpLdp:
         self.result.lam = self.lam.ctypes.data
         self.result_i32 = self.result_buf.view(np.int32)
         self.work = np.zeros(_WORKSPACE_BYTES // 8)
-        self.ready = False
-        self.update_fn = lib.daqp_update_ldp
-        self.solve_fn = lib.daqp_solve
         self.work_address = self.work.ctypes.data
         self.problem_address = ctypes.addressof(self.problem)
         self.result_address = self.result_buf.ctypes.data
+        #: what the kernel reads (int64): workspace, problem, result, set up (1/0), and the
+        #: addresses of ``daqp_update_ldp`` and ``daqp_solve`` (``jit.call_int_ptr2``/``call_ptr2``)
+        calls = (c_address(lib.daqp_update_ldp), c_address(lib.daqp_solve))
+        self.addresses = np.array([self.work_address, self.problem_address, self.result_address, 0, *calls],
+                                  dtype=np.int64)  # fmt: skip
         # daqp's frees check their pointers (NULL after a free): safe on a zeroed workspace,
         # on one whose set-up failed (daqp cleans it up), and on a live one
         weakref.finalize(self, _free, lib, self.work)
@@ -157,8 +161,13 @@ class DaqpLdp:
         if qp_pointer != self.problem_address or tuple(head[2:5]) != (p.n, p.m, p.ms):
             return -100
         lib.daqp_solve(self.result_address, address)
-        self.ready = True
+        self.addresses[3] = 1
         return int(self.result.exitflag)
+
+    @property
+    def ready(self) -> bool:
+        """Whether daqp is set up (the kernel then updates and solves it itself)."""
+        return bool(self.addresses[3])
 
 
 def load(m_mat: np.ndarray, bu: np.ndarray, bl: np.ndarray, ms: int) -> DaqpLdp | None:

@@ -40,6 +40,9 @@ by centimetres and the payload bounced), as the acceleration QP's box did.
 
 The set-up of each step is compiled (:mod:`payloadstl.control.kernels`) when numba is
 installed; :meth:`ForceQP._setup_reference` is the numpy reference it is tested against.
+Compiled, the QP is solved as a least-distance problem with a constant Hessian through daqp's
+C API (``kernels.force_step``, docs/controller.md; ``least_distance=False`` keeps the world
+form through ``daqp.Model``, the form before, for comparison).
 """
 
 from __future__ import annotations
@@ -67,7 +70,6 @@ from payloadstl.control.kernels import (
 )
 from payloadstl.errors import BackendUnavailable, ScenarioError
 from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
-from payloadstl.jit import c_address
 from payloadstl.model.payload import PayloadModel, PayloadState
 
 BIG = 1e30
@@ -162,6 +164,7 @@ class ForceQP:
         accel_box: float = BIG,
         trust_weight: float = 10.0,
         compiled: bool | None = None,
+        least_distance: bool = True,
     ) -> None:
         try:
             import daqp
@@ -239,7 +242,7 @@ class ForceQP:
         self.safety_gains = (options.k1, options.k2)
         self._x = np.zeros(self.nv)
         self._out = np.zeros(OUT_SIZE)
-        self._ldp = self._ldp_setup() if self.compiled else None
+        self._ldp = self._ldp_setup() if self.compiled and least_distance else None
 
     def _ldp_setup(self) -> DaqpLdp | None:
         """The least-distance form of the QP (:func:`payloadstl.control.kernels.force_step`):
@@ -265,11 +268,8 @@ class ForceQP:
         self._lb = np.zeros((2, ms + self.m_rows + nf))
         solver = daqp_c.load(self._lm, self._lb[0], self._lb[1], ms)
         if solver is not None:
-            calls = (c_address(solver.update_fn), c_address(solver.solve_fn))
-            addresses = (solver.work_address, solver.problem_address, solver.result_address, 0, *calls)
-            self._addr = np.array(addresses, dtype=np.int64)
             # the kernel's arguments around the step's own (state, inputs, forces), built once
-            self._ldp_head = (self._addr, solver.result_i32, EXITFLAG_INT32)
+            self._ldp_head = (solver.addresses, solver.result_i32, EXITFLAG_INT32)
             self._ldp_tail = (
                 self._consts, self._g3, self._minv, self._normals, self._offsets, self._cone, self._static,
                 self._a, self._h, self._f, self._bl, self._bu, self._work, self._ldp_c, self._lm, self._lb,
@@ -314,7 +314,7 @@ class ForceQP:
         zero dynamics of the paper's translational allocation.
         """
         t0 = time.perf_counter()
-        n, ns, nf = self.n, len(self.safety), 3 * self.n
+        n, nf = self.n, 3 * self.n
         prev = np.asarray(f_prev, dtype=float).reshape(n, 3)
         fr3 = np.asarray(f_ref, dtype=float).reshape(n, 3)
         psi1 = math.inf
@@ -354,8 +354,7 @@ class ForceQP:
         solve_us = (time.perf_counter() - t0) * 1e6
         if flag < 0 or not math.isfinite(float(x.sum())):
             return self._result(self._fallback(fr3), prev, math.nan, math.nan, int(flag), solve_us, psi1)
-        slack = max(0.0, float(x[nf]))
-        s_safe = max(0.0, float(x[nf + 1 : nf + 1 + ns].max())) if ns else 0.0
+        slack, s_safe = self._slacks(x)
         return self._result(x[:nf].reshape(n, 3).copy(), prev, slack, s_safe, int(flag), solve_us, psi1)
 
     def _solve_ldp(
@@ -386,7 +385,6 @@ class ForceQP:
                 self._ldp = None
                 return None
             if ldp.ready:
-                self._addr[3] = 1
                 ldp_solution(state.rotation, self._ldp_c, ldp.z, x)
             out[6] = flag  # a failed set-up is tried again at the next solve
             out[9] = 1.0 if math.isfinite(float(x.sum())) else 0.0
@@ -396,12 +394,15 @@ class ForceQP:
         if flag < 0 or o[9] == 0.0:
             return self._result(self._fallback(fr3), prev, math.nan, math.nan, flag, solve_us, psi1)
         if code == 2:
-            ns = len(self.safety)
-            slack = max(0.0, float(x[nf]))
-            s_safe = max(0.0, float(x[nf + 1 : nf + 1 + ns].max())) if ns else 0.0
+            slack, s_safe = self._slacks(x)
             return self._result(x[:nf].reshape(n, 3).copy(), prev, slack, s_safe, flag, solve_us, psi1)
         return ForceResult(x[:nf].reshape(n, 3).copy(), (o[0], o[1], o[2]), o[7], o[8], flag, solve_us, psi1,
                            int(o[3]), int(o[4]), int(o[5]))  # fmt: skip
+
+    def _slacks(self, x: np.ndarray) -> tuple[float, float]:
+        """The mission row's slack and the largest safety slack (m/s^2, >= 0) of a solution."""
+        nf, ns = 3 * self.n, len(self.safety)
+        return max(0.0, float(x[nf])), (max(0.0, float(x[nf + 1 : nf + 1 + ns].max())) if ns else 0.0)
 
     def _fallback(self, fr3: np.ndarray) -> np.ndarray:
         """The forces of a failed solve (counted as a failure): the exact allocation clipped to

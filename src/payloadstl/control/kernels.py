@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from payloadstl.control.daqp_c import UPDATE_D, UPDATE_M
 from payloadstl.jit import call_int_ptr2, call_ptr2, njit
 from payloadstl.model.payload import PayloadModel
 
@@ -445,7 +446,7 @@ def force_step(
         x[j] = x0[j]
     if addr[3] == 0:
         return 2
-    flag = call_int_ptr2(addr[4], 10, addr[0], addr[1])  # DAQP_UPDATE_M | DAQP_UPDATE_d
+    flag = call_int_ptr2(addr[4], UPDATE_M | UPDATE_D, addr[0], addr[1])
     if flag < 0:
         out[6] = float(flag)
         return 1
