@@ -21,6 +21,7 @@ the tree monitor does when it closes a window.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -164,22 +165,33 @@ def compile_flat(formula: Formula, signals: tuple[str, ...], conjuncts: tuple[Fo
             code.append((PRED, preds[p]))
         return preds[p]
 
-    def state_value(f: Formula) -> None:  # pushes the state formula's value from stored predicates
-        if isinstance(f, Predicate):
-            code.append((LOADP, predicate(f)))
-        elif isinstance(f, Not):
-            state_value(f.arg)
-            code.append((NEG, 0))
+    def connective(f: Formula, out: list, atom: Callable[[Formula], bool]) -> None:
+        """Postfix code of the Boolean connectives over ``f`` into ``out``; ``atom(g)`` emits an
+        operand (True) or declines (False: ``g`` must be a connective)."""
+        if atom(f):
+            return
+        if isinstance(f, Not):
+            connective(f.arg, out, atom)
+            out.append((NEG, 0))
         elif isinstance(f, And | Or):
             for c in f.args:
-                state_value(c)
-            code.append((MIN if isinstance(f, And) else MAX, len(f.args)))
+                connective(c, out, atom)
+            out.append((MIN if isinstance(f, And) else MAX, len(f.args)))
         elif isinstance(f, Implies):
-            state_value(f.left)
-            state_value(f.right)
-            code.append((IMPLIES, 0))
-        else:
-            raise TypeError(f"not a state formula: {f!r}")
+            connective(f.left, out, atom)
+            connective(f.right, out, atom)
+            out.append((IMPLIES, 0))
+        else:  # pragma: no cover - is_flat checked
+            raise TypeError(f"not a flat formula: {f!r}")
+
+    def stored_predicate(f: Formula) -> bool:  # a state formula's operand: a stored predicate
+        if isinstance(f, Predicate):
+            code.append((LOADP, predicate(f)))
+            return True
+        return False
+
+    def state_value(f: Formula) -> None:  # pushes the state formula's value from stored predicates
+        connective(f, code, stored_predicate)
 
     def state(f: Formula) -> int:
         if f not in states:
@@ -207,22 +219,14 @@ def compile_flat(formula: Formula, signals: tuple[str, ...], conjuncts: tuple[Fo
             windows.append(ab)
         return leaf_of[f]
 
-    def interval(f: Formula) -> None:
+    def leaf_operand(f: Formula) -> bool:  # an interval program's operand: a leaf's interval
         if _is_state(f) or isinstance(f, _TEMPORAL):
             icode.append((LEAF, leaf(f)))
-        elif isinstance(f, Not):
-            interval(f.arg)
-            icode.append((NEG, 0))
-        elif isinstance(f, And | Or):
-            for c in f.args:
-                interval(c)
-            icode.append((MIN if isinstance(f, And) else MAX, len(f.args)))
-        elif isinstance(f, Implies):
-            interval(f.left)
-            interval(f.right)
-            icode.append((IMPLIES, 0))
-        else:  # pragma: no cover - is_flat checked
-            raise TypeError(f"not a flat formula: {f!r}")
+            return True
+        return False
+
+    def interval(f: Formula) -> None:
+        connective(f, icode, leaf_operand)
 
     for k, c in enumerate(conjuncts):
         interval(c)
