@@ -179,11 +179,11 @@ def _law(prof: np.ndarray, base: int, phases: int, length: float, t: float) -> t
 
 
 @njit(cache=True)
-def _tube(row: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray, r: np.ndarray, t: float,
-          out: np.ndarray) -> None:  # fmt: skip
-    """A TubeTerm's value and derivatives into out[0:15] (b, grad, hess, b_t, b_tt, grad_t)."""
-    length = row[21]
-    s, sd, sdd = _law(prof, int(row[24]), int(row[25]), length, t)
+def tube_centre(row: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray, t: float,
+                c: np.ndarray, cd: np.ndarray, cdd: np.ndarray) -> tuple[float, float, float]:  # fmt: skip
+    """A tube's centre at t (TubeTerm.reference) into ``c, c', c''`` (world m, m/s, m/s^2); returns
+    its time law ``(s, s', s'')``. ``row`` is the tube's row of :func:`pack`."""
+    s, sd, sdd = _law(prof, int(row[24]), int(row[25]), row[21], t)
     # the path at s (GeometricPath.eval)
     k0, pieces = int(row[22]), int(row[23])
     kn = knots[k0 : k0 + pieces + 1]
@@ -191,9 +191,6 @@ def _tube(row: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray
     k = int(np.searchsorted(kn, u, side="right")) - 1
     k = min(max(k, 0), pieces - 1)
     h = u - kn[k]
-    c = np.empty(3)
-    cd = np.empty(3)
-    cdd = np.empty(3)
     off = int(row[26]) + 12 * k
     for d in range(3):
         q = off + 4 * d
@@ -204,6 +201,18 @@ def _tube(row: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray
         c[d] = p
         cd[d] = pu * sd
         cdd[d] = puu * sd * sd + pu * sdd
+    return s, sd, sdd
+
+
+@njit(cache=True)
+def _tube(row: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray, r: np.ndarray, t: float,
+          out: np.ndarray) -> None:  # fmt: skip
+    """A TubeTerm's value and derivatives into out[0:15] (b, grad, hess, b_t, b_tt, grad_t)."""
+    length = row[21]
+    c = np.empty(3)
+    cd = np.empty(3)
+    cdd = np.empty(3)
+    s, sd, sdd = tube_centre(row, knots, coef, prof, t, c, cd, cdd)
     # radius (TubeTerm._radius)
     if length <= 0.0:
         g, dg, ddg = row[18], 0.0, 0.0

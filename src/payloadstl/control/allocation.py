@@ -122,14 +122,24 @@ class SixDofAllocation:
         # restoring torque per radian of lean when the UAVs lift the payload's weight
         # from above: m_payload g h (N m / rad)
         self._lean_stiffness = max(p.payload.mass * p.gravity * height, 1e-9)
+        #: world tilts of the reference about x and y (rad), in one array that the fused
+        #: controller step (control/fused.py) updates in place: the part that leans against
+        #: unmodelled torques (0, 1), the part that follows the force direction (2, 3), their
+        #: capped sum, the lean (4, 5)
+        self.lean_state = np.zeros(6)
+        self._rref_a = np.array(self.level, dtype=float)  # the reference, updated in place
         self.reset()
 
     def reset(self) -> None:
         """Back to the level reference (start of a flight)."""
-        self.lean = (0.0, 0.0)  # world tilt of the reference about x and y, rad (total)
-        self._adaptive = (0.0, 0.0)  # the part that leans against unmodelled torques
-        self._tilt = (0.0, 0.0)  # the part that follows the force direction
+        self.lean_state[:] = 0.0
         self._set_reference(self.level)
+
+    @property
+    def lean(self) -> tuple[float, float]:
+        """World tilt of the attitude reference about x and y, rad (adaptive part and tilt, capped)."""
+        s = self.lean_state
+        return (float(s[4]), float(s[5]))
 
     def follow(self, accel: tuple[float, float, float], dt: float) -> None:
         """Tilt the reference toward the direction of the UAVs' total force.
@@ -155,15 +165,18 @@ class SixDofAllocation:
         else:
             wx = wy = 0.0
         k = min(1.0, dt / self.gains.tilt_time)
-        self._tilt = (self._tilt[0] + k * (wx - self._tilt[0]), self._tilt[1] + k * (wy - self._tilt[1]))
+        st = self.lean_state
+        tx, ty = float(st[2]), float(st[3])
+        st[2], st[3] = tx + k * (wx - tx), ty + k * (wy - ty)
         self._combine()
 
     def _combine(self) -> None:
-        lx, ly = self._adaptive[0] + self._tilt[0], self._adaptive[1] + self._tilt[1]
+        st = self.lean_state
+        lx, ly = float(st[0]) + float(st[2]), float(st[1]) + float(st[3])
         n = math.hypot(lx, ly)
         if n > self.gains.max_lean:
             lx, ly = lx * self.gains.max_lean / n, ly * self.gains.max_lean / n
-        self.lean = (lx, ly)
+        st[4], st[5] = lx, ly
         self._stale = True  # the reference is built when next used (adapt and follow both move it)
 
     def _fresh(self) -> None:
@@ -175,13 +188,11 @@ class SixDofAllocation:
     def r_ref(self) -> np.ndarray:
         """The attitude reference (payload body -> world)."""
         self._fresh()
-        return self._r_ref
+        return self._rref_a.copy()
 
     def _set_reference(self, r_ref: np.ndarray) -> None:
         self._stale = False
-        self._r_ref = r_ref
-        self._rref: tuple | None = None  # scalar copy for forces_reference(), made when it needs it
-        self._rref_a = np.ascontiguousarray(r_ref, dtype=float)
+        self._rref_a[:] = r_ref
 
     def adapt(self, state: PayloadState, forces: np.ndarray, dt: float) -> None:
         """Lean the attitude reference against the torque of the UAVs' thrust differential.
@@ -203,12 +214,13 @@ class SixDofAllocation:
             tbx += y * along
             tby -= x * along
         k = dt / (self._lean_stiffness * self.gains.lean_time)
-        lx = self._adaptive[0] - k * (r00 * tbx + r01 * tby)  # world x, y of the body torque
-        ly = self._adaptive[1] - k * (r10 * tbx + r11 * tby)
+        st = self.lean_state
+        lx = float(st[0]) - k * (r00 * tbx + r01 * tby)  # world x, y of the body torque
+        ly = float(st[1]) - k * (r10 * tbx + r11 * tby)
         n = math.hypot(lx, ly)
         if n > self.gains.max_lean:
             lx, ly = lx * self.gains.max_lean / n, ly * self.gains.max_lean / n
-        self._adaptive = (lx, ly)
+        st[0], st[1] = lx, ly
         self._combine()
 
     def angular_acceleration(self, state: PayloadState) -> np.ndarray:
@@ -235,9 +247,7 @@ class SixDofAllocation:
         p, q, rr = state.angular_velocity.tolist()
         vx, vy, vz = (float(c) for c in v)
         # attitude error e_R = vee(Rref^T R - R^T Rref) / 2 (only the needed entries)
-        if self._rref is None:
-            self._rref = tuple(tuple(float(v) for v in row) for row in self._r_ref)
-        (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = self._rref
+        (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = self._rref_a.tolist()
         m01 = f00 * r01 + f10 * r11 + f20 * r21
         m02 = f00 * r02 + f10 * r12 + f20 * r22
         m10 = f01 * r00 + f11 * r10 + f21 * r20
