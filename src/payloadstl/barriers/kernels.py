@@ -141,7 +141,8 @@ def _gamma(row: np.ndarray, t: float) -> tuple[float, float, float]:
 
 
 @njit(cache=True)
-def _fade(row: np.ndarray, t: float) -> tuple[float, float, float]:
+def fade_window(row: np.ndarray, t: float) -> tuple[float, float, float]:
+    """``(w, w', w'')`` of a term's activity window at t (compose.fade_weight) from its row."""
     t_on, t_off, fade_in, fade_out = row[1], row[2], row[3], row[4]
     if t < t_on:
         return 0.0, 0.0, 0.0
@@ -310,7 +311,7 @@ def composite_eval(terms: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof:
             sc[15], sc[16], sc[17] = 1.0, 0.0, 0.0
             sc[18] = eta * sc[0]
         else:
-            w, dw, ddw = _fade(row, t)
+            w, dw, ddw = fade_window(row, t)
             if w <= 1e-300:
                 continue
             _term(row, knots, coef, prof, r, t, sc)

@@ -259,7 +259,7 @@ class ForceQP:
         hs = np.diag(self._h)[nf:].copy()
         if not (np.all(np.isfinite(hs)) and np.all(hs > 0.0)):
             return None  # a slack without a quadratic weight: the world QP (daqp regularises it)
-        ldp = np.zeros((nf + 5, max(nf, ms)))
+        ldp = np.zeros((2 * nf + 7, nv))  # kernels.force_step: constants, then the step's T
         ldp[:nf, :nf] = np.triu(w)
         ldp[nf + 3, :ms] = np.sqrt(hs)
         ldp[nf + 4, :ms] = -self._f[nf:] / hs
@@ -385,7 +385,7 @@ class ForceQP:
                 self._ldp = None
                 return None
             if ldp.ready:
-                ldp_solution(state.rotation, self._ldp_c, ldp.z, x)
+                ldp_solution(self._ldp_c, ldp.z, x)
             out[6] = flag  # a failed set-up is tried again at the next solve
             out[9] = 1.0 if math.isfinite(float(x.sum())) else 0.0
         o = out.tolist()

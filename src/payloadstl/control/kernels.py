@@ -304,28 +304,6 @@ def six_dof_forces(
 OUT_SIZE = 10
 
 
-@njit(cache=True, inline="always")
-def _ldp_row(a_row: np.ndarray, rot: np.ndarray, w: np.ndarray, i0: int, i1: int, au: np.ndarray,
-             out: np.ndarray, ms: int) -> None:  # fmt: skip
-    """``out[ms:] = (a_row Rb) W`` for a world row nonzero only in UAV blocks ``[i0, i1)``."""
-    nf = w.shape[0]
-    for k in range(3 * i0, 3 * i1):
-        au[k] = 0.0
-    for i in range(i0, i1):
-        a0, a1, a2 = a_row[3 * i], a_row[3 * i + 1], a_row[3 * i + 2]
-        for q in range(3):
-            au[3 * i + q] = a0 * rot[0, q] + a1 * rot[1, q] + a2 * rot[2, q]
-    k_end = 3 * i1
-    for c in range(nf):
-        if c < 3 * i0:
-            out[ms + c] = 0.0
-            continue
-        val = 0.0
-        for k in range(3 * i0, min(k_end, c + 1)):
-            val += au[k] * w[k, c]
-        out[ms + c] = val
-
-
 @njit(cache=True)
 def force_step(
     addr: np.ndarray, res_i32: np.ndarray, exit_index: int,
@@ -347,8 +325,10 @@ def force_step(
     no factorisation (``H`` and ``f`` are NULL): only ``M`` is new each step.
 
     ``addr`` = (workspace, problem, result, set up: 1/0, the addresses of ``daqp_update_ldp``
-    and ``daqp_solve``); ``ldp`` (nf + 5, max(nf, ms)) the
-    constants: ``W`` (rows 0..nf-1), sqrt h (row nf + 3), s0 = -f/h (row nf + 4) of the slacks;
+    and ``daqp_solve``); ``ldp`` (2 nf + 7, nv) the
+    constants: ``W`` (rows 0..nf-1), sqrt h (row nf + 3), s0 = -f/h (row nf + 4) of the slacks,
+    and the step's ``Q = Rb W`` (rows nf + 5 .. 2 nf + 4), ``Q^T f`` and ``x0`` (the two after);
+    every LDP row is a combination of ``Q``'s rows (a cone or bound row of one UAV's three);
     ``lm`` (m_rows + nf, ms + nf) the LDP's rows, ``lb`` (2, ms + m_rows + nf) its upper, lower
     bounds; ``z`` daqp's solution; ``x`` (nv) receives the QP's, world, ``out`` the read-out.
 
@@ -376,69 +356,75 @@ def force_step(
     w = ldp[0:nf, 0:nf]
     sq = ldp[nf + 3, 0:ms]
     s0 = ldp[nf + 4, 0:ms]
-    au = np.empty(nf)
-    # x0: u0 = -W W^T Rb^T f_F, F0 = Rb u0; slacks s0
-    fu = np.empty(nf)
-    for i in range(n):
-        for q in range(3):
-            fu[3 * i + q] = f[3 * i] * rot[0, q] + f[3 * i + 1] * rot[1, q] + f[3 * i + 2] * rot[2, q]
-    y = np.empty(nf)
-    for c in range(nf):
-        val = 0.0
-        for k in range(c + 1):
-            val += w[k, c] * fu[k]
-        y[c] = val
-    x0 = np.empty(nv)
-    u0 = np.empty(nf)
-    for k in range(nf):
-        val = 0.0
-        for c in range(k, nf):
-            val += w[k, c] * y[c]
-        u0[k] = -val
+    tq = ldp[nf + 5 : 2 * nf + 5, 0:nf]
+    y = ldp[2 * nf + 5, 0:nf]
+    x0 = ldp[2 * nf + 6, 0:nv]
+    # T's force block Q = Rb W: Q[3i+p, c] = sum_m R0[p, m] W[3i+m, c], zero left of UAV i's block
     for i in range(n):
         for p in range(3):
-            x0[3 * i + p] = rot[p, 0] * u0[3 * i] + rot[p, 1] * u0[3 * i + 1] + rot[p, 2] * u0[3 * i + 2]
+            qi = 3 * i + p
+            for c in range(3 * i):
+                tq[qi, c] = 0.0
+            r0, r1, r2 = rot[p, 0], rot[p, 1], rot[p, 2]
+            for c in range(3 * i, nf):
+                tq[qi, c] = r0 * w[3 * i, c] + r1 * w[3 * i + 1, c] + r2 * w[3 * i + 2, c]
+    # x0: F0 = -Q Q^T f_F (H_F^-1 = Rb W W^T Rb^T), slacks s0
+    for c in range(nf):
+        y[c] = 0.0
+    for k in range(nf):
+        fk = f[k]
+        for c in range(3 * (k // 3), nf):
+            y[c] += fk * tq[k, c]
+    for k in range(nf):
+        val = 0.0
+        for c in range(3 * (k // 3), nf):
+            val += tq[k, c] * y[c]
+        x0[k] = -val
     for j in range(ms):
         x0[nf + j] = s0[j]
     # simple bounds: the slacks s >= 0, z_j >= -sqrt(h_j) s0_j
     for j in range(ms):
         lb[0, j] = big
         lb[1, j] = -sq[j] * s0[j]
+    # the rows: (a_F Q, a_s / sqrt h); a cone row touches one UAV's three forces (2-D indexing
+    # throughout: a row view costs numba a reference count each)
     faces = cone.shape[0]
     cone0 = m_rows - faces * n
-    row = np.empty(ms + nf)
     for r in range(m_rows):
         if r < cone0:
-            i0, i1 = 0, n
+            for c in range(ms, ms + nf):
+                lm[r, c] = 0.0
+            off = 0.0
+            for k in range(nf):
+                ak = a[r, k]
+                if ak == 0.0:
+                    continue
+                off += ak * x0[k]
+                for c in range(3 * (k // 3), nf):
+                    lm[r, ms + c] += ak * tq[k, c]
         else:
-            i0 = (r - cone0) // faces
-            i1 = i0 + 1
-        _ldp_row(a[r], rot, w, i0, i1, au, row, ms)
-        off = 0.0
-        for col in range(3 * i0, 3 * i1):
-            off += a[r, col] * x0[col]
+            b = 3 * ((r - cone0) // faces)
+            c0, c1, c2 = a[r, b], a[r, b + 1], a[r, b + 2]
+            for c in range(b):
+                lm[r, ms + c] = 0.0
+            for c in range(b, nf):
+                lm[r, ms + c] = c0 * tq[b, c] + c1 * tq[b + 1, c] + c2 * tq[b + 2, c]
+            off = c0 * x0[b] + c1 * x0[b + 1] + c2 * x0[b + 2]
         for j in range(ms):
             cj = a[r, nf + j]
-            row[j] = cj / sq[j]
+            lm[r, j] = cj / sq[j]
             off += cj * s0[j]
-        for col in range(ms + nf):
-            lm[r, col] = row[col]
         hi_r, lo_r = bu[nv + r], bl[nv + r]
         lb[0, ms + r] = hi_r if hi_r >= big else hi_r - off
         lb[1, ms + r] = lo_r if lo_r <= -big else lo_r - off
-    # the force bounds, rows e_q . F
+    # the force bounds, rows e_q . F = Q[q] z_F
     lo = work[4, 0:nf]
     hi = work[5, 0:nf]
-    unit = np.zeros(nf)
     for q in range(nf):
-        i = q // 3
-        unit[q] = 1.0
-        _ldp_row(unit, rot, w, i, i + 1, au, row, ms)
-        unit[q] = 0.0
         for j in range(ms):
-            row[j] = 0.0
-        for col in range(ms + nf):
-            lm[m_rows + q, col] = row[col]
+            lm[m_rows + q, j] = 0.0
+        for c in range(nf):
+            lm[m_rows + q, ms + c] = tq[q, c]
         lb[0, ms + m_rows + q] = hi[q] - x0[q]
         lb[1, ms + m_rows + q] = lo[q] - x0[q]
     # keep x0 for the solution
@@ -452,7 +438,7 @@ def force_step(
         return 1
     call_ptr2(addr[5], addr[2], addr[0])
     out[6] = float(res_i32[exit_index])
-    ldp_solution(rot, ldp, z, x)
+    ldp_solution(ldp, z, x)
     _readout_into(x, prev, cone, zmax, consts[4], work, out)
     finite = True
     for j in range(nv):
@@ -468,24 +454,19 @@ def force_step(
 
 
 @njit(cache=True)
-def ldp_solution(rot: np.ndarray, ldp: np.ndarray, z: np.ndarray, x: np.ndarray) -> None:
-    """``x = x0 + T z`` (:func:`force_step`): ``x`` holds ``x0`` on entry, the QP's solution
-    (world forces, then the slacks) on return."""
-    nf = ldp.shape[0] - 5
+def ldp_solution(ldp: np.ndarray, z: np.ndarray, x: np.ndarray) -> None:
+    """``x = x0 + T z`` (:func:`force_step`, which left ``T``'s force block ``Q`` in ``ldp``):
+    ``x`` holds ``x0`` on entry, the QP's solution (world forces, then the slacks) on return."""
+    nf = (ldp.shape[0] - 7) // 2
     ms = x.size - nf
-    n = nf // 3
-    w = ldp[0:nf, 0:nf]
+    tq = ldp[nf + 5 : 2 * nf + 5, 0:nf]
     for j in range(ms):
         x[nf + j] += z[j] / ldp[nf + 3, j]
-    for i in range(n):
-        u0 = u1 = u2 = 0.0
-        for c in range(3 * i, nf):
-            zc = z[ms + c]
-            u0 += w[3 * i, c] * zc
-            u1 += w[3 * i + 1, c] * zc
-            u2 += w[3 * i + 2, c] * zc
-        for p in range(3):
-            x[3 * i + p] += rot[p, 0] * u0 + rot[p, 1] * u1 + rot[p, 2] * u2
+    for q in range(nf):
+        val = 0.0
+        for c in range(3 * (q // 3), nf):
+            val += tq[q, c] * z[ms + c]
+        x[q] += val
 
 
 @njit(cache=True, inline="always")

@@ -15,8 +15,10 @@ from payloadstl.barriers.terms import OutsideBallTerm
 from payloadstl.control.allocation import Allocation
 from payloadstl.control.command import UAVCommand
 from payloadstl.control.force_qp import ForceQP
+from payloadstl.control.fused import FusedStep
 from payloadstl.control.hocbf_qp import HOCBFQP, QPResult, hocbf_row
 from payloadstl.control.nominal import NOMINALS, NominalOptions, circulate, moving_tube
+from payloadstl.errors import ParameterError
 from payloadstl.model.payload import PayloadState
 
 #: How far ahead (s) the attitude reference's tilt reads a tube's planned acceleration: about
@@ -102,6 +104,7 @@ class MissionController:
         limits: CommandLimits | None = None,
         min_lift: float | None = None,
         force_qp: ForceQP | None = None,
+        fused: bool | None = None,
     ) -> None:
         self.barrier = barrier
         self.qp = qp
@@ -120,6 +123,11 @@ class MissionController:
         self._adapt = getattr(allocation, "adapt", None)  # a lean-adapting allocation (6dof)
         self._follow = getattr(allocation, "follow", None)  # a reference that tilts with the force
         self.force_qp = force_qp
+        #: the force-QP step in one compiled call (control/fused.py): None (when every part is
+        #: one it knows, built at the first step), True (required), False (the readable step)
+        self.fused = fused
+        self._fused: FusedStep | None = None
+        self._fused_built = False
         self.reset()
 
     def reset(self) -> None:
@@ -134,6 +142,8 @@ class MissionController:
         reset_allocation = getattr(self.allocation, "reset", None)
         if reset_allocation is not None:
             reset_allocation()
+        if self._fused is not None:
+            self._fused.reset()
 
     def nominal_accel(self, state: PayloadState, dominant: int, t: float = 0.0) -> tuple[float, float, float]:
         """v_nom (world, m/s^2) for the current state at time t (s)."""
@@ -157,6 +167,10 @@ class MissionController:
         fits, the disturbance cancellation first); the allocation may then adapt (lean).
         """
         if self.force_qp is not None:
+            if not self._fused_built:
+                self._build_fused()
+            if self._fused is not None:
+                return self._step_fused(self._fused, t, state, contact)
             return self._step_forces(self.force_qp, t, state, contact)
         t0 = time.perf_counter()
         rx, ry, rz = state.position.tolist()
@@ -255,6 +269,37 @@ class MissionController:
                         v_nom, (rx, ry, rz), active, lim.circulation_reach, self.nominal.max_accel
                     )
         return v_nom, recovery
+
+    def _build_fused(self) -> None:
+        self._fused_built = True
+        if self.fused is False:
+            return
+        self._fused = FusedStep.of(self, TILT_PREVIEW)
+        if self._fused is None and self.fused:
+            raise ParameterError(
+                "fused = True but this controller has a part the fused step does not know (it needs "
+                "numba, daqp's C API, the compiled barrier, the pd/damped/zero nominal, the linear or "
+                "square class-K function and the 6-DOF allocation)"
+            )
+
+    def _step_fused(
+        self, fused: FusedStep, t: float, state: PayloadState, contact: bool
+    ) -> tuple[UAVCommand, ControlRecord, None]:
+        """:meth:`_step_forces` in one compiled call (:mod:`payloadstl.control.fused`)."""
+        t0 = time.perf_counter()
+        out = fused.step(float(t), state, bool(contact))
+        if out is None:  # daqp's set-up failed: the readable step from here on, from the same state
+            for name, value in fused.export_state().items():
+                setattr(self, name, value)
+            self._fused = None
+            return self._step_forces(self.force_qp, t, state, contact)  # type: ignore[arg-type]
+        forces, r = out
+        us = (time.perf_counter() - t0) * 1e6
+        rec = ControlRecord(
+            t, r[0], r[1], (r[2], r[3], r[4]), (r[5], r[6], r[7]), r[8], int(r[9]), us, us, 1.0, r[10] > 0.5,
+            (r[11], r[12], r[13]), int(r[14]), int(r[15]), int(r[16]), r[17], r[18], bool(contact),
+        )  # fmt: skip
+        return UAVCommand(forces, self.yaw), rec, None
 
     def _step_forces(
         self, fqp: ForceQP, t: float, state: PayloadState, contact: bool

@@ -1,0 +1,570 @@
+"""The whole force-QP controller step in one compiled call (numba, :mod:`payloadstl.jit`).
+
+:meth:`payloadstl.control.mission.MissionController._step_forces` is the readable step: the
+barrier, the nominal (or recovery) with its circulation around obstacles, the disturbance
+observer, the 6-DOF allocation, the HOCBF row, the force QP, the lean and tilt of the
+attitude reference, each a compiled call or a few lines of Python between them. Here the same
+equations, in the same order, run in one kernel, :func:`mission_step`: Python only calls it
+and builds the record (docs/controller.md, "Speed").
+
+Every array the kernel reads or writes lives in one float64 *arena*, each as a view
+(:class:`Arena`), so that numba unboxes a dozen arguments rather than fifty (about 55 ns each
+here). The kernel has its own daqp workspace over its arena's least-distance arrays; the
+controller's state (previous forces, observer, recovery clock) lives in the arena while the
+step is fused and goes back to the controller's attributes when it is not
+(:meth:`FusedStep.export_state`). The allocation's lean is its own array, shared.
+
+Used when every part is one this module knows: a compiled :class:`ForceQP` in its
+least-distance form, a compiled barrier, the ``pd``, ``damped`` or ``zero`` nominal, the
+``linear`` or ``square`` class-K function and a compiled :class:`SixDofAllocation`; anything
+else (a user's own nominal, term kind, allocation) keeps the readable step. The two agree to
+rounding over whole flights (``tests/control/test_fused.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from payloadstl.barriers.compose import CompositeBarrier
+from payloadstl.barriers.kernels import WIDTH, composite_eval, fade_window, tube_centre
+from payloadstl.control import daqp_c, hocbf_qp
+from payloadstl.control.allocation import SixDofAllocation
+from payloadstl.control.daqp_c import EXITFLAG_INT32, DaqpLdp
+from payloadstl.control.force_qp import ForceQP
+from payloadstl.control.hocbf_qp import CLASS_K
+from payloadstl.control.kernels import force_readout, force_step, six_dof_forces
+from payloadstl.control.nominal import (
+    NOMINALS,
+    TUBE_KD,
+    TUBE_KP,
+    damped_nominal,
+    pd_nominal,
+    zero_nominal,
+)
+from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
+from payloadstl.jit import njit
+from payloadstl.model.payload import PayloadState
+
+if TYPE_CHECKING:
+    from payloadstl.control.mission import MissionController
+
+# the arena's slots, in order (Arena.add returns them)
+(TERMS, KNOTS, COEF, PROF, SCRATCH, BOUT, MASS, MCONST_A, BPINV, LEVEL, XY, INP, CONSTS, MCONST_Q, G3,
+ MINV, NORMALS, OFFSETS, CONE, STATIC, A, H, F, BL, BU, WORK, LDP, LM, LB, X, ZMAX, QOUT, FREF, FPREV,
+ FORCES, PARAMS, STATE, REC) = range(38)  # fmt: skip
+
+#: ``PARAMS``: eta, nominal (0 zero, 1 damped, 2 pd), kp, kd, max_accel, recovery_after, limits
+#: enabled, observer_time, circulation_reach, class-K (0 linear, 1 square), k1, k2, margin, mixed
+#: terms, robust, attitude kp, kd, lean_time, max_lean, tilt_time, lean stiffness, g, tan of the
+#: inscribed cone, min lift, tilt preview, tube kp, tube kd, exit-flag index.
+PARAMS_SIZE = 28
+#: ``STATE``: t_prev, has previous forces, negative since (nan: b not negative), d_hat (3),
+#: previous velocity (3), has it, the acceleration last sent (3), the last acceleration (3).
+STATE_SIZE = 16
+#: ``REC``: b, psi_1, r0'' (3), v_nom (3), slack, status, recovery, d_hat (3), at_rate, at_cone,
+#: at_thrust, safety slack, |lean|, exact.
+REC_SIZE = 21
+
+
+class Arena:
+    """Arrays laid end to end in one float64 buffer, each then a view of it.
+
+    ``add`` copies an array in (its shape kept, up to three dimensions) and returns its slot;
+    ``build`` allocates the buffer and returns ``(buffer, layout, views)``: ``layout`` (K, 4)
+    int64 holds each slot's offset and shape (padded with 1s), which :func:`_v1`, :func:`_v2`,
+    :func:`_v3` read back inside a kernel.
+    """
+
+    def __init__(self) -> None:
+        self._items: list[np.ndarray] = []
+
+    def add(self, array: np.ndarray | float | list[float]) -> int:
+        a = np.array(array, dtype=float)
+        if a.ndim == 0 or a.ndim > 3:
+            raise ValueError(f"an arena holds 1- to 3-dimensional arrays, got shape {a.shape}")
+        self._items.append(a)
+        return len(self._items) - 1
+
+    def build(self) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        layout = np.ones((len(self._items), 4), dtype=np.int64)
+        offset = 0
+        for k, a in enumerate(self._items):
+            layout[k, 0] = offset
+            layout[k, 1 : 1 + a.ndim] = a.shape
+            offset += -(-a.size // 8) * 8  # each view starts on a 64-byte line
+        buffer = np.zeros(max(offset, 1))
+        views = []
+        for k, a in enumerate(self._items):
+            o = int(layout[k, 0])
+            view = buffer[o : o + a.size].reshape(a.shape)
+            view[...] = a
+            views.append(view)
+        return buffer, layout, views
+
+
+@njit(cache=True, inline="always")
+def _v1(arena: np.ndarray, lay: np.ndarray, k: int) -> np.ndarray:
+    o = lay[k, 0]
+    return arena[o : o + lay[k, 1] * lay[k, 2] * lay[k, 3]]
+
+
+@njit(cache=True, inline="always")
+def _v2(arena: np.ndarray, lay: np.ndarray, k: int) -> np.ndarray:
+    o = lay[k, 0]
+    return arena[o : o + lay[k, 1] * lay[k, 2]].reshape((lay[k, 1], lay[k, 2]))
+
+
+@njit(cache=True, inline="always")
+def _v3(arena: np.ndarray, lay: np.ndarray, k: int) -> np.ndarray:
+    o = lay[k, 0]
+    return arena[o : o + lay[k, 1] * lay[k, 2] * lay[k, 3]].reshape((lay[k, 1], lay[k, 2], lay[k, 3]))
+
+
+@njit(cache=True)
+def _moving_tube(terms: np.ndarray, prof: np.ndarray, t: float) -> int:
+    """nominal.moving_tube on the packed terms: the index of the latest tube to start moving, or -1."""
+    best, best_t0 = -1, 0.0
+    for k in range(terms.shape[0]):
+        row = terms[k]
+        if row[0] != 3.0:
+            continue
+        t0 = prof[int(row[24])]
+        if row[1] <= t <= row[2] and t0 <= t and (best < 0 or t0 > best_t0):
+            best, best_t0 = k, t0
+    return best
+
+
+@njit(cache=True)
+def _nominal(prm: np.ndarray, terms: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray,
+             pos: np.ndarray, vel: np.ndarray, dominant: int, t: float,
+             ) -> tuple[float, float, float]:  # fmt: skip
+    """The registered nominals zero, damped and pd (control/nominal.py) on the packed terms."""
+    kind, kp, kd, cap = prm[1], prm[2], prm[3], prm[4]
+    if kind == 0.0:
+        return 0.0, 0.0, 0.0
+    vx, vy, vz = vel[0], vel[1], vel[2]
+    if kind == 1.0:
+        return -kd * vx, -kd * vy, -kd * vz
+    k = _moving_tube(terms, prof, t)
+    if k < 0:
+        k = dominant
+    if k >= 0 and terms[k, 0] == 3.0:
+        c = np.empty(3)
+        cd = np.empty(3)
+        cdd = np.empty(3)
+        tube_centre(terms[k], knots, coef, prof, t, c, cd, cdd)
+        kd2 = max(kd, prm[26])
+        kp = max(kp, prm[25])
+        d0, d1, d2 = cdd[0] + kd2 * (cd[0] - vx), cdd[1] + kd2 * (cd[1] - vy), cdd[2] + kd2 * (cd[2] - vz)
+        cx, cy, cz = c[0], c[1], c[2]
+    elif k >= 0 and terms[k, 0] == 0.0:
+        d0, d1, d2 = -kd * vx, -kd * vy, -kd * vz
+        cx, cy, cz = terms[k, 7], terms[k, 8], terms[k, 9]
+    else:
+        return -kd * vx, -kd * vy, -kd * vz
+    px, py, pz = kp * (cx - pos[0]), kp * (cy - pos[1]), kp * (cz - pos[2])
+    norm = math.sqrt(px * px + py * py + pz * pz)
+    if norm > cap:
+        f = cap / norm
+        px, py, pz = px * f, py * f, pz * f
+    return d0 + px, d1 + py, d2 + pz
+
+
+@njit(cache=True)
+def _circulate(v: tuple[float, float, float], pos: np.ndarray, terms: np.ndarray, t: float, reach: float,
+               gain: float) -> tuple[float, float, float]:  # fmt: skip
+    """nominal.circulate around the obstacles (outside-ball terms) whose window is open at t."""
+    vx, vy, vz = v
+    for k in range(terms.shape[0]):
+        row = terms[k]
+        if row[0] != 1.0 or fade_window(row, t)[0] <= 0.0:
+            continue
+        dx, dy, dz = pos[0] - row[7], pos[1] - row[8], pos[2] - row[9]
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if dist <= 1e-9:
+            continue
+        gap = dist - row[10]
+        if gap >= reach:
+            continue
+        nx, ny, nz = dx / dist, dy / dist, dz / dist
+        into = vx * nx + vy * ny + vz * nz
+        if into >= 0.0:
+            continue
+        tx, ty, tz = vx - into * nx, vy - into * ny, vz - into * nz
+        if abs(nz) < 0.9:
+            ux, uy, uz = ny, -nx, 0.0
+        else:
+            ux, uy, uz = 0.0, nz, -ny
+        un = math.sqrt(ux * ux + uy * uy + uz * uz)
+        ref = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-9)
+        sx = tx / ref + 0.5 * ux / un
+        sy = ty / ref + 0.5 * uy / un
+        sz = tz / ref + 0.5 * uz / un
+        sn = math.sqrt(sx * sx + sy * sy + sz * sz)
+        w = gain * min(1.0, max(0.0, 1.0 - gap / reach)) * min(1.0, -into / max(gain, 1e-9) + 0.5)
+        vx, vy, vz = vx + w * sx / sn, vy + w * sy / sn, vz + w * sz / sn
+    return vx, vy, vz
+
+
+@njit(cache=True)
+def _hocbf_row(prm: np.ndarray, bout: np.ndarray, vel: np.ndarray) -> tuple[float, float]:
+    """hocbf_qp.hocbf_row: ``(rhs, psi_1)`` of the row ``grad b . v >= rhs`` (the gradient is bout[1:4])."""
+    vx, vy, vz = vel[0], vel[1], vel[2]
+    gx, gy, gz = bout[1], bout[2], bout[3]
+    hxx, hyy, hzz, hxy, hxz, hyz = bout[4], bout[5], bout[6], bout[7], bout[8], bout[9]
+    quad = (
+        hxx * vx * vx + hyy * vy * vy + hzz * vz * vz + 2.0 * (hxy * vx * vy + hxz * vx * vz + hyz * vy * vz)
+    )
+    mixed = 2.0 * (vx * bout[12] + vy * bout[13] + vz * bout[14]) if prm[13] > 0.5 else 0.0
+    bdot = gx * vx + gy * vy + gz * vz + bout[10]
+    b = bout[0]
+    k1, k2 = prm[10], prm[11]
+    if prm[9] == 0.0:
+        a1, da1 = k1 * b, k1
+    else:
+        a1, da1 = b * b, 2.0 * b
+    psi1 = bdot + a1
+    a2 = k2 * psi1 if prm[9] == 0.0 else psi1 * psi1
+    rhs = prm[12] - quad - mixed - bout[11] - da1 * bdot - a2
+    if prm[14] > 0.0:
+        rhs += prm[14] * math.sqrt(gx * gx + gy * gy + gz * gz)
+    return rhs, psi1
+
+
+@njit(cache=True)
+def _cap_lean(lean: np.ndarray, max_lean: float) -> None:
+    """SixDofAllocation._combine: the lean is the adaptive part plus the tilt, capped."""
+    lx, ly = lean[0] + lean[2], lean[1] + lean[3]
+    n = math.hypot(lx, ly)
+    if n > max_lean:
+        lx, ly = lx * max_lean / n, ly * max_lean / n
+    lean[4], lean[5] = lx, ly
+
+
+@njit(cache=True)
+def _reference(lean: np.ndarray, level: np.ndarray, rref: np.ndarray) -> None:
+    """The attitude reference: the rotation by the lean (about world x, y) of the level one."""
+    wx, wy = lean[4], lean[5]
+    theta = math.sqrt(wx * wx + wy * wy)
+    m = np.empty((3, 3))
+    if theta < 1e-12:
+        m[0, 0], m[0, 1], m[0, 2] = 1.0, -0.0, wy
+        m[1, 0], m[1, 1], m[1, 2] = 0.0, 1.0, -wx
+        m[2, 0], m[2, 1], m[2, 2] = -wy, wx, 1.0
+    else:
+        kx, ky = wx / theta, wy / theta
+        s, c = math.sin(theta), 1.0 - math.cos(theta)
+        m[0, 0], m[0, 1], m[0, 2] = 1.0 - c * (ky * ky), c * kx * ky, s * ky
+        m[1, 0], m[1, 1], m[1, 2] = c * kx * ky, 1.0 - c * (kx * kx), -s * kx
+        m[2, 0], m[2, 1], m[2, 2] = -s * ky, s * kx, 1.0 - c * (kx * kx + ky * ky)
+    for i in range(3):
+        for j in range(3):
+            rref[i, j] = m[i, 0] * level[0, j] + m[i, 1] * level[1, j] + m[i, 2] * level[2, j]
+
+
+@njit(cache=True)
+def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np.ndarray, lay: np.ndarray,
+                 lean: np.ndarray, rref: np.ndarray, rot: np.ndarray, omega: np.ndarray, pos: np.ndarray,
+                 vel: np.ndarray, t: float, contact: bool) -> int:  # fmt: skip
+    """One 50 Hz step of the force-QP controller (MissionController._step_forces) at time t (s).
+
+    ``addr, res_i32, z`` daqp's (:mod:`.daqp_c`), ``arena, lay`` every other array
+    (:class:`Arena`, slots by the module's constants), ``lean`` (6) and ``rref`` (3, 3) the
+    allocation's lean state and attitude reference (updated in place), ``rot, omega, pos, vel``
+    the estimated state (R0 body -> world, body rad/s, world m, world m/s). The forces are in
+    slot ``FORCES``, the record in ``REC``. Returns 0, or 2 when daqp is not set up yet: nothing
+    is changed then (the caller sets daqp up and calls again).
+    """
+    prm = _v1(arena, lay, PARAMS)
+    st = _v1(arena, lay, STATE)
+    terms = _v2(arena, lay, TERMS)
+    knots = _v1(arena, lay, KNOTS)
+    coef = _v1(arena, lay, COEF)
+    prof = _v1(arena, lay, PROF)
+    bout = _v1(arena, lay, BOUT)
+    composite_eval(terms, knots, coef, prof, prm[0], pos, t, _v2(arena, lay, SCRATCH), bout)
+    b = bout[0]
+    active = bout[15] > 0.5
+    dominant = int(bout[16])
+    enabled = prm[6] > 0.5
+    # recovery: b negative for recovery_after s
+    neg = st[2]
+    if b < 0.0:
+        if math.isnan(neg):
+            neg = t
+    else:
+        neg = math.nan
+    recovery = enabled and not math.isnan(neg) and t - neg >= prm[5]
+    if recovery:  # ascend b (capped) on top of the PD, or damped to rest
+        gx, gy, gz = bout[1], bout[2], bout[3]
+        gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+        push = min(prm[4], 4.0 * prm[2] * -b) / gn if gn > 0 else 0.0
+        if prm[1] == 2.0:
+            bx, by, bz = _nominal(prm, terms, knots, coef, prof, pos, vel, dominant, t)
+        else:
+            kd = max(prm[3], 1.0)
+            bx, by, bz = -kd * vel[0], -kd * vel[1], -kd * vel[2]
+        vn = (bx + push * gx, by + push * gy, bz + push * gz)
+    else:
+        vn = _nominal(prm, terms, knots, coef, prof, pos, vel, dominant, t)
+        if enabled and prm[1] != 0.0:
+            vn = _circulate(vn, pos, terms, t, prm[8], prm[4])
+    # the disturbance observer
+    t_prev = st[0]
+    d0, d1, d2 = st[3], st[4], st[5]
+    if prm[7] > 0.0 and st[9] > 0.5 and t > t_prev and not contact:
+        h = t - t_prev
+        k = min(1.0, h / prm[7])
+        d0 = d0 + k * ((vel[0] - st[6]) / h - st[10] - d0)
+        d1 = d1 + k * ((vel[1] - st[7]) / h - st[11] - d1)
+        d2 = d2 + k * ((vel[2] - st[8]) / h - st[12] - d2)
+    # the allocation's forces for v_nom - d
+    inp = _v1(arena, lay, INP)
+    inp[0], inp[1], inp[2] = vn[0] - d0, vn[1] - d1, vn[2] - d2  # the target, then the QP's inputs
+    fref = _v2(arena, lay, FREF)
+    six_dof_forces(rot, omega, inp[0:3], rref, _v2(arena, lay, MASS), _v1(arena, lay, MCONST_A),
+                   _v2(arena, lay, BPINV), prm[15], prm[16], fref)  # fmt: skip
+    has_prev = st[1] > 0.5
+    prev = _v2(arena, lay, FPREV) if has_prev else fref
+    # the HOCBF row (psi_1 recorded in recovery too, where the row is left out)
+    psi1 = math.inf
+    rhs = 0.0
+    if active:
+        rhs, psi1 = _hocbf_row(prm, bout, vel)
+    inp[0], inp[1], inp[2] = d0, d1, d2
+    inp[3], inp[4], inp[5] = vn[0], vn[1], vn[2]
+    if active and not recovery:
+        inp[6], inp[7], inp[8], inp[9], inp[10] = bout[1], bout[2], bout[3], rhs, 1.0
+    else:
+        inp[6], inp[7], inp[8], inp[9], inp[10] = 0.0, 0.0, 0.0, 0.0, 0.0
+    consts = _v1(arena, lay, CONSTS)
+    cone = _v2(arena, lay, CONE)
+    zmax = _v1(arena, lay, ZMAX)
+    work = _v2(arena, lay, WORK)
+    qout = _v1(arena, lay, QOUT)
+    x = _v1(arena, lay, X)
+    bl = _v1(arena, lay, BL)
+    bu = _v1(arena, lay, BU)
+    code = force_step(
+        addr, res_i32, int(prm[27]), rot, omega, pos, vel, _v1(arena, lay, MCONST_Q), inp, fref, prev, consts,
+        _v3(arena, lay, G3), _v2(arena, lay, MINV), _v2(arena, lay, NORMALS), _v1(arena, lay, OFFSETS), cone,
+        _v3(arena, lay, STATIC), _v2(arena, lay, A), _v2(arena, lay, H), _v1(arena, lay, F), bl, bu, work,
+        _v2(arena, lay, LDP), _v2(arena, lay, LM), _v2(arena, lay, LB), z, x, zmax, qout,
+    )  # fmt: skip
+    if code == 2:
+        return 2
+    n = fref.shape[0]
+    forces = _v2(arena, lay, FORCES)
+    min_lift = consts[4]
+    exact = 0.0
+    if code == 0:  # the allocation is exact
+        for i in range(n):
+            for j in range(3):
+                forces[i, j] = fref[i, j]
+        ax, ay, az, c_rate, c_cone, c_thrust = qout[0], qout[1], qout[2], qout[3], qout[4], qout[5]
+        slack, s_safe, status, exact = 0.0, 0.0, 1.0, 1.0
+    elif qout[6] < 0.0 or qout[9] == 0.0:  # failed: ForceQP._fallback
+        tan_in = prm[22]
+        for i in range(n):
+            for j in range(3):
+                q = 3 * i + j
+                forces[i, j] = min(max(fref[i, j], bl[q]), bu[q])
+            fz = max(forces[i, 2], min_lift)
+            forces[i, 2] = fz
+            xy = math.hypot(forces[i, 0], forces[i, 1])
+            scale = min(1.0, tan_in * fz / max(xy, 1e-300))
+            forces[i, 0] *= scale
+            forces[i, 1] *= scale
+        ax, ay, az, r_, c_, t_ = force_readout(forces.ravel(), prev, cone, zmax, min_lift, work)
+        c_rate, c_cone, c_thrust = float(r_), float(c_), float(t_)
+        slack, s_safe, status = math.nan, math.nan, qout[6]
+    else:
+        for i in range(n):
+            for j in range(3):
+                forces[i, j] = x[3 * i + j]
+        ax, ay, az, c_rate, c_cone, c_thrust = qout[0], qout[1], qout[2], qout[3], qout[4], qout[5]
+        slack, s_safe, status = qout[7], qout[8], qout[6]
+    dt = t - t_prev
+    g = prm[21]
+    if has_prev and not contact and prm[17] > 0.0 and dt > 0.0:  # SixDofAllocation.adapt
+        r00, r01, r02 = rot[0, 0], rot[0, 1], rot[0, 2]
+        r10, r11, r12 = rot[1, 0], rot[1, 1], rot[1, 2]
+        r22 = rot[2, 2]
+        xy_att = _v2(arena, lay, XY)
+        tbx = tby = 0.0
+        for i in range(n):
+            along = forces[i, 0] * r02 + forces[i, 1] * r12 + forces[i, 2] * r22
+            tbx += xy_att[i, 1] * along
+            tby -= xy_att[i, 0] * along
+        k = dt / (prm[20] * prm[17])
+        lx = lean[0] - k * (r00 * tbx + r01 * tby)
+        ly = lean[1] - k * (r10 * tbx + r11 * tby)
+        nl = math.hypot(lx, ly)
+        if nl > prm[18]:
+            lx, ly = lx * prm[18] / nl, ly * prm[18] / nl
+        lean[0], lean[1] = lx, ly
+        _cap_lean(lean, prm[18])
+    if has_prev and prm[19] > 0.0 and dt > 0.0:  # SixDofAllocation.follow, a little ahead on a tube
+        k_t = _moving_tube(terms, prof, t)
+        hx = hy = hz = 0.0
+        if k_t >= 0:
+            c = np.empty(3)
+            cd = np.empty(3)
+            cdd = np.empty(3)
+            tube_centre(terms[k_t], knots, coef, prof, t + prm[24], c, cd, cdd)
+            hx, hy, hz = cdd[0], cdd[1], cdd[2]
+        nx, ny, nz = hx, hy, hz + g
+        sin_t = math.hypot(nx, ny)
+        if sin_t > 1e-12 and nz > 0.0:
+            angle = math.atan2(sin_t, nz)
+            wx, wy = -ny / sin_t * angle, nx / sin_t * angle
+        else:
+            wx = wy = 0.0
+        k = min(1.0, dt / prm[19])
+        lean[2], lean[3] = lean[2] + k * (wx - lean[2]), lean[3] + k * (wy - lean[3])
+        _cap_lean(lean, prm[18])
+    if has_prev and dt > 0.0 and ((prm[17] > 0.0 and not contact) or prm[19] > 0.0):
+        _reference(lean, _v2(arena, lay, LEVEL), rref)  # the next step's reference
+    # commit the step
+    fprev = _v2(arena, lay, FPREV)
+    for i in range(n):
+        for j in range(3):
+            fprev[i, j] = forces[i, j]
+    st[0], st[1], st[2] = t, 1.0, neg
+    st[3], st[4], st[5] = d0, d1, d2
+    if prm[7] > 0.0:
+        st[6], st[7], st[8], st[9] = vel[0], vel[1], vel[2], 1.0
+    st[10], st[11], st[12] = ax - d0, ay - d1, az - d2
+    st[13], st[14], st[15] = ax, ay, az
+    rec = _v1(arena, lay, REC)
+    rec[0], rec[1], rec[2], rec[3], rec[4] = b, psi1, ax, ay, az
+    rec[5], rec[6], rec[7], rec[8], rec[9] = vn[0], vn[1], vn[2], slack, status
+    rec[10], rec[11], rec[12], rec[13] = 1.0 if recovery else 0.0, d0, d1, d2
+    rec[14], rec[15], rec[16], rec[17] = c_rate, c_cone, c_thrust, s_safe
+    rec[18], rec[19], rec[20] = math.hypot(lean[4], lean[5]), 1.0 if contact else 0.0, exact
+    return 0
+
+
+class FusedStep:
+    """The controller step of a :class:`~payloadstl.control.mission.MissionController` as one
+    kernel call (module docstring); build it with :meth:`of`."""
+
+    def __init__(
+        self, ctl: MissionController, fqp: ForceQP, alloc: SixDofAllocation, tilt_preview: float
+    ) -> None:
+        barrier = ctl.barrier
+        pk = barrier._packed
+        terms = pk.terms if pk is not None else np.zeros((0, WIDTH))
+        opts, nom, lim, gains = fqp.options, ctl.nominal, ctl.limits, alloc.gains
+        n = fqp.n
+        ar = Arena()
+        ar.add(terms)
+        for extra in (pk.knots, pk.coef, pk.profiles) if pk is not None else ([0.0],) * 3:
+            ar.add(extra)
+        ar.add(np.zeros((max(terms.shape[0], 1), 20)))
+        ar.add(np.zeros(17))
+        ar.add(alloc._mass_a)
+        ar.add(alloc._mconst)
+        ar.add(alloc._b_pinv_c)
+        ar.add(alloc.level)
+        ar.add(np.array(alloc._xy_list, dtype=float).reshape(n, 2))
+        for a in (fqp._inp, fqp._consts, fqp._mconst, fqp._g3, fqp._minv, fqp._normals.reshape(-1, 3),
+                  fqp._offsets.reshape(-1), fqp._cone, fqp._static, fqp._a, fqp._h, fqp._f, fqp._bl, fqp._bu,
+                  fqp._work, fqp._ldp_c, fqp._lm, fqp._lb, fqp._x, fqp._zmax, fqp._out):  # fmt: skip
+            ar.add(a)
+        for _ in range(3):  # FREF, FPREV, FORCES
+            ar.add(np.zeros((n, 3)))
+        kinds = {"zero": 0.0, "damped": 1.0, "pd": 2.0}
+        tan_in = math.tan(fqp.limits.max_tilt) * math.cos(math.pi / fqp.limits.faces)
+        ar.add([
+            barrier.eta, kinds[nom.kind], nom.kp, nom.kd, nom.max_accel, lim.recovery_after,
+            1.0 if lim.enabled else 0.0, lim.observer_time, lim.circulation_reach,
+            0.0 if opts.alpha == "linear" else 1.0, opts.k1, opts.k2, opts.margin,
+            1.0 if opts.mixed_terms else 0.0, opts.robust, gains.kp, gains.kd, gains.lean_time,
+            gains.max_lean, gains.tilt_time, alloc._lean_stiffness, alloc.model.params.gravity, tan_in,
+            fqp.limits.min_lift, tilt_preview, TUBE_KP, TUBE_KD, float(EXITFLAG_INT32),
+        ])  # fmt: skip
+        ar.add(np.zeros(STATE_SIZE))
+        ar.add(np.zeros(REC_SIZE))
+        self.arena, self.layout, views = ar.build()
+        self._lb = views[LB]
+        self._forces = views[FORCES]
+        self._state = views[STATE]
+        self._fprev = views[FPREV]
+        self._rec = views[REC]
+        ms = fqp.nv - 3 * n
+        solver = daqp_c.load(views[LM], views[LB][0], views[LB][1], ms)
+        if solver is None:
+            raise RuntimeError("daqp's C API is not usable")  # of() checked the force QP has it
+        self.solver: DaqpLdp = solver
+        self.alloc = alloc
+        self._head = (
+            solver.addresses, solver.result_i32, solver.z, self.arena, self.layout, alloc.lean_state,
+            alloc._rref_a,
+        )  # fmt: skip
+        self.reset()
+
+    @staticmethod
+    def of(ctl: MissionController, tilt_preview: float) -> FusedStep | None:
+        """The fused step of ``ctl``, or None when one of its parts is not one this module knows;
+        ``tilt_preview`` (s) how far ahead the reference's tilt reads a tube's acceleration."""
+        fqp, alloc, barrier = ctl.force_qp, ctl.allocation, ctl.barrier
+        known = (
+            JIT_AVAILABLE
+            and type(fqp) is ForceQP
+            and fqp.compiled
+            and fqp._ldp is not None
+            and type(alloc) is SixDofAllocation
+            and alloc.compiled
+            and type(barrier) is CompositeBarrier
+            and (barrier.compiled or not barrier.terms)
+            and ctl.nominal.kind in ("zero", "damped", "pd")
+            and NOMINALS.get(ctl.nominal.kind) in (zero_nominal, damped_nominal, pd_nominal)
+            and fqp.options.alpha in ("linear", "square")
+            and CLASS_K.get(fqp.options.alpha) is getattr(hocbf_qp, f"_{fqp.options.alpha}")
+            and alloc.model.n == fqp.n
+        )
+        if not known or fqp is None or not isinstance(alloc, SixDofAllocation):
+            return None
+        return FusedStep(ctl, fqp, alloc, tilt_preview)
+
+    def reset(self) -> None:
+        """Forget the previous step (start of a flight)."""
+        st = self._state
+        st[:] = 0.0
+        st[2] = math.nan
+        self._fprev[:] = 0.0
+
+    def step(self, t: float, state: PayloadState, contact: bool) -> tuple[np.ndarray, list[float]] | None:
+        """The step at ``t`` (s) from ``state``: the UAV forces (world N, (N, 3), a new array) and
+        the record's values (``REC``); None when daqp could not be set up (nothing has changed: the
+        caller takes the readable step from here on, :meth:`export_state`)."""
+        head = self._head
+        rot, omega, pos, vel = state.rotation, state.angular_velocity, state.position, state.velocity
+        code = mission_step(*head, rot, omega, pos, vel, t, contact)
+        if code == 2:  # the first solve: daqp's set-up on the arrays just written, then the step again
+            self.solver.setup()  # its exit flag is the first solve's: the kernel solves again
+            if not self.solver.ready:
+                return None
+            mission_step(*head, rot, omega, pos, vel, t, contact)
+        return self._forces.copy(), self._rec.tolist()
+
+    def export_state(self) -> dict[str, object]:
+        """The controller state the kernel keeps, as MissionController's attributes hold it."""
+        st = self._state.tolist()
+        has = st[1] > 0.5
+        return {
+            "_t_prev": st[0],
+            "_f_prev": self._fprev.copy() if has else None,
+            "_negative_since": None if math.isnan(st[2]) else st[2],
+            "_d_hat": (st[3], st[4], st[5]),
+            "_vel_prev": (st[6], st[7], st[8]) if st[9] > 0.5 else None,
+            "_sent_prev": (st[10], st[11], st[12]),
+            "_v_prev": (st[13], st[14], st[15]) if has else None,
+        }
+
+
+__all__ = ["Arena", "FusedStep", "mission_step"]
