@@ -41,6 +41,8 @@ class ControllerBenchResult:
     force_p99_us: float | None = None
     #: the same force QP in world coordinates through daqp.Model (the form before issue 20's)
     force_world_p50_us: float | None = None
+    #: the same step taken by the readable path (its parts compiled, Python between them)
+    force_readable_p50_us: float | None = None
 
     def to_json(self) -> dict[str, object]:
         return asdict(self)
@@ -49,14 +51,20 @@ class ControllerBenchResult:
         out = ["Controller step at 50 Hz, delivery spec, N = 4"]
         if self.force_p50_us is not None:
             out.append(
-                f"  force QP (default: barrier + nominal + observer + QP over the UAV forces): "
-                f"p50 {self.force_p50_us:7.1f} us   p99 {self.force_p99_us:7.1f} us"
+                f"  force QP (default: barrier + nominal + observer + QP over the UAV forces, one compiled "
+                f"call): p50 {self.force_p50_us:7.1f} us   p99 {self.force_p99_us:7.1f} us"
             )
+            if self.force_readable_p50_us is not None:
+                r50 = self.force_readable_p50_us
+                out.append(
+                    f"  the same step, readable (compiled parts, Python between): p50 {r50:7.1f} us"
+                    f"   (the fused step x{r50 / self.force_p50_us:.2f})"
+                )
             if self.force_world_p50_us is not None:
                 w50 = self.force_world_p50_us
                 out.append(
-                    f"  the same QP in world form (daqp.Model, H refactorised): p50 {w50:7.1f} us"
-                    f"   (the step x{w50 / self.force_p50_us:.2f})"
+                    f"  readable, the QP in world form (daqp.Model, H refactorised): p50 {w50:7.1f} us"
+                    f"   (the fused step x{w50 / self.force_p50_us:.2f})"
                 )
         out.append(
             f"  acceleration QP + 6-DOF allocation (version 2, daqp): p50 {self.p50_us:7.1f} us   "
@@ -204,21 +212,29 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
         _time_controller(c, states[:20], 1)
         by_terms[str(m)] = _percentiles(_time_controller(c, states, 1))[0]
     force = _force_controller(params, barrier, sc)
+    readable = _force_controller(params, barrier, sc, fused=False)
     world = _force_controller(params, barrier, sc, least_distance=False)  # the world QP, daqp.Model
-    for c in (force, world):
+    for c in (force, readable, world):
         _time_controller(c, states[:20], 1)
     f_times: list[float] = []
+    r_times: list[float] = []
     w_times: list[float] = []
-    for _ in range(repeat):  # interleaved: the same minute for both
+    for _ in range(repeat):  # interleaved: the same minute for all three
         f_times += _time_controller(force, states, 1)
+        r_times += _time_controller(readable, states, 1)
         w_times += _time_controller(world, states, 1)
     f50, f99 = _percentiles(f_times)
+    r50, _ = _percentiles(r_times)
     w50, _ = _percentiles(w_times)
-    return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms, f50, f99, w50)
+    return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms, f50, f99, w50, r50)
 
 
 def _force_controller(
-    params: SystemParams, barrier: CompositeBarrier, sc, least_distance: bool = True
+    params: SystemParams,
+    barrier: CompositeBarrier,
+    sc,
+    least_distance: bool = True,
+    fused: bool | None = None,
 ) -> MissionController:
     model = PayloadModel(params)
     share = params.total_mass * params.gravity / params.n_uavs
@@ -231,6 +247,7 @@ def _force_controller(
         params.n_uavs,
         limits=sc.controller.command_limits(),
         force_qp=force_qp_of(sc, model, hocbf, share, least_distance=least_distance),
+        fused=fused,
     )
 
 
