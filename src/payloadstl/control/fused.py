@@ -69,6 +69,10 @@ STATE_SIZE = 16
 REC_SIZE = 21
 
 
+#: the nominals the kernel computes (NOMINALS' shipped entries), by name
+_KNOWN_NOMINALS = {"zero": zero_nominal, "damped": damped_nominal, "pd": pd_nominal}
+
+
 class Arena:
     """Arrays laid end to end in one float64 buffer, each then a view of it.
 
@@ -490,7 +494,6 @@ class FusedStep:
         ar.add(np.zeros(STATE_SIZE))
         ar.add(np.zeros(REC_SIZE))
         self.arena, self.layout, views = ar.build()
-        self._lb = views[LB]
         self._forces = views[FORCES]
         self._state = views[STATE]
         self._fprev = views[FPREV]
@@ -500,7 +503,6 @@ class FusedStep:
         if solver is None:
             raise RuntimeError("daqp's C API is not usable")  # of() checked the force QP has it
         self.solver: DaqpLdp = solver
-        self.alloc = alloc
         self._head = (
             solver.addresses, solver.result_i32, solver.z, self.arena, self.layout, alloc.lean_state,
             alloc._rref_a,
@@ -521,8 +523,7 @@ class FusedStep:
             and alloc.compiled
             and type(barrier) is CompositeBarrier
             and (barrier.compiled or not barrier.terms)
-            and ctl.nominal.kind in ("zero", "damped", "pd")
-            and NOMINALS.get(ctl.nominal.kind) in (zero_nominal, damped_nominal, pd_nominal)
+            and NOMINALS.get(ctl.nominal.kind) is _KNOWN_NOMINALS.get(ctl.nominal.kind)
             and fqp.options.alpha in ("linear", "square")
             and CLASS_K.get(fqp.options.alpha) is getattr(hocbf_qp, f"_{fqp.options.alpha}")
             and alloc.model.n == fqp.n
