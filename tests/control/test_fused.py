@@ -228,3 +228,15 @@ def test_the_arena_keeps_every_array_and_its_shape():
     assert read(buffer, layout) == (10.0, 5.0, 23.0)
     with pytest.raises(ValueError, match="1- to 3-dimensional"):
         ar.add(np.zeros((1, 1, 1, 1)))
+
+
+def test_the_cached_kernel_is_recompiled_when_its_callees_change():
+    """numba caches fused.py's kernels by fused.py's content alone: the digest of the kernels
+    they call in other modules is written into fused.py, so that editing those edits it too."""
+    from payloadstl.control import fused
+
+    now = fused.callees_digest()
+    assert now == fused.CALLEES_DIGEST, (
+        f"{', '.join(fused.CALLEE_MODULES)} changed: set CALLEES_DIGEST = {now!r} in "
+        "src/payloadstl/control/fused.py (its cached kernels are then compiled again)"
+    )

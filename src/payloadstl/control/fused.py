@@ -51,6 +51,34 @@ from payloadstl.model.payload import PayloadState
 if TYPE_CHECKING:
     from payloadstl.control.mission import MissionController
 
+#: The kernels this module's kernels call, in other modules. numba's on-disk cache of this
+#: module is keyed by this file's content only, so an edit there would leave a stale kernel
+#: compiled into :func:`mission_step` (it happened: a changed array layout under a cached
+#: kernel gave garbage forces). :data:`CALLEES_DIGEST` is their digest written here: an edit
+#: to them changes this file too (``tests/control/test_fused.py`` fails and says the new
+#: value), which recompiles the cached kernels.
+CALLEE_MODULES = (
+    "payloadstl.barriers.kernels",
+    "payloadstl.control.kernels",
+    "payloadstl.control.daqp_c",
+    "payloadstl.jit",
+)
+CALLEES_DIGEST = "6ceb38f266e4b24e"
+
+
+def callees_digest() -> str:
+    """The SHA-256 (16 hex digits) of the sources of :data:`CALLEE_MODULES`."""
+    import hashlib
+    import importlib
+
+    h = hashlib.sha256()
+    for name in CALLEE_MODULES:
+        module = importlib.import_module(name)
+        with open(str(module.__file__), "rb") as f:
+            h.update(f.read())
+    return h.hexdigest()[:16]
+
+
 # the arena's slots, in order (Arena.add returns them)
 (TERMS, KNOTS, COEF, PROF, SCRATCH, BOUT, MASS, MCONST_A, BPINV, LEVEL, XY, INP, CONSTS, MCONST_Q, G3,
  MINV, NORMALS, OFFSETS, CONE, STATIC, A, H, F, BL, BU, WORK, LDP, LM, LB, X, ZMAX, QOUT, FREF, FPREV,
