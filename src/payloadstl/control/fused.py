@@ -67,7 +67,7 @@ CALLEES_DIGEST = "6ceb38f266e4b24e"
 
 
 def callees_digest() -> str:
-    """The SHA-256 (16 hex digits) of the sources of :data:`CALLEE_MODULES`."""
+    """The SHA-256 (16 hex digits) of the sources of :data:`CALLEE_MODULES` (LF line endings)."""
     import hashlib
     import importlib
 
@@ -75,7 +75,7 @@ def callees_digest() -> str:
     for name in CALLEE_MODULES:
         module = importlib.import_module(name)
         with open(str(module.__file__), "rb") as f:
-            h.update(f.read())
+            h.update(f.read().replace(b"\r\n", b"\n"))  # a checkout's line endings aside
     return h.hexdigest()[:16]
 
 
