@@ -143,7 +143,10 @@ def test_compiled_setup_equals_the_reference(case):
     rows = (SafetyRow((0.0, 0.0, -1.0), -0.3, "ground"), SafetyRow((1.0, 0.0, 0.0), 10.0, "wall"))
     fast = ForceQP(MODEL, HOCBFOptions(), LIMITS, rows, dt=0.02, accel_box=1.5, compiled=True)
     ref = ForceQP(MODEL, HOCBFOptions(), LIMITS, rows, dt=0.02, accel_box=1.5, compiled=False)
-    assert fast.compiled and not ref.compiled
+    # compiled, in world form (daqp.Model): the kernel writes H too
+    world = ForceQP(MODEL, HOCBFOptions(), LIMITS, rows, dt=0.02, accel_box=1.5, compiled=True,
+                    least_distance=False)  # fmt: skip
+    assert fast.compiled and not ref.compiled and world._ldp is None
     assert fast._ldp is not None  # the least-distance form through daqp's C API
     rng = np.random.default_rng({"normal": 1, "saturated": 2, "inactive": 3, "outside": 4}[case])
     prev = None
@@ -165,10 +168,14 @@ def test_compiled_setup_equals_the_reference(case):
             f_prev = f_prev * np.array([3.0, 3.0, 2.5])
         a = fast.solve(state, bv, v, d, f_prev, f_ref)
         b = ref.solve(state, bv, v, d, f_prev, f_ref)
-        assert a.exact == b.exact
+        c = world.solve(state, bv, v, d, f_prev, f_ref)
+        assert a.exact == b.exact == c.exact
         shortcuts += a.exact
-        for name in ("_h", "_f", "_a", "_bl", "_bu"):
+        for name in ("_f", "_a", "_bl", "_bu"):  # the least-distance form does not form H
             np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=1e-11, atol=1e-9)
+        for name in ("_h", "_f", "_a", "_bl", "_bu"):
+            np.testing.assert_allclose(getattr(world, name), getattr(ref, name), rtol=1e-11, atol=1e-9)
+        np.testing.assert_allclose(c.forces, b.forces, atol=1e-6)
         # the same QP to rounding; its solution moves by ~1e-8 N with that rounding (weights span 1e5)
         np.testing.assert_allclose(a.forces, b.forces, atol=1e-6)
         np.testing.assert_allclose(a.accel, b.accel, atol=1e-6)

@@ -63,7 +63,7 @@ CALLEE_MODULES = (
     "payloadstl.control.daqp_c",
     "payloadstl.jit",
 )
-CALLEES_DIGEST = "6ceb38f266e4b24e"
+CALLEES_DIGEST = "6143bdd3588f521b"
 
 
 def callees_digest() -> str:

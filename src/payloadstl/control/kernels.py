@@ -87,8 +87,12 @@ def force_setup(
     bl: np.ndarray,
     bu: np.ndarray,
     work: np.ndarray,
+    with_h: bool = True,
 ) -> bool:
     """Fill ``a, h, f, bl, bu`` for one step; True when ``fr`` keeps every limit and row (no solve).
+
+    ``with_h`` False leaves ``h`` as it is (the least-distance form, :func:`force_step`, has
+    its constant Hessian and reads only ``f``).
 
     ``fr, prev`` (N, 3) the allocation's and the previous forces (N); ``g3`` (6, N, 3) the
     blocks of ``M^-1 B``; ``static`` (2, N, 3) the static lower and upper force bounds;
@@ -192,7 +196,16 @@ def force_setup(
     rel0, rel1, rel2 = vn0 - ctd[0], vn1 - ctd[1], vn2 - ctd[2]
     for p in range(nf):
         f[p] = -2.0 * wt * (at[0, p] * rel0 + at[1, p] * rel1 + at[2, p] * rel2)
-    for p in range(nf):
+    if not with_h:  # f -= (2 rho A_r^T A_r + 2 eps I) F_ref, H not formed
+        wx = wy = wz = 0.0
+        for q in range(nf):
+            fq = fr[q // 3, q % 3]
+            wx += g[3, q] * fq
+            wy += g[4, q] * fq
+            wz += g[5, q] * fq
+        for p in range(nf):
+            f[p] -= 2.0 * rho * (g[3, p] * wx + g[4, p] * wy + g[5, p] * wz) + 2.0 * eps * fr[p // 3, p % 3]
+    for p in range(nf if with_h else 0):
         for q in range(p, nf):
             att = 2.0 * rho * (g[3, p] * g[3, q] + g[4, p] * g[4, q] + g[5, p] * g[5, q])
             if p == q:
@@ -339,7 +352,7 @@ def force_step(
     n = fr.shape[0]
     nf = 3 * n
     shortcut = force_setup(rot, omega, pos, vel, model, inp, fr, prev, consts, g3, minv, normals, offsets,
-                           cone, static, a, h, f, bl, bu, work)  # fmt: skip
+                           cone, static, a, h, f, bl, bu, work, False)  # fmt: skip
     if shortcut:
         for i in range(n):
             for j in range(3):
