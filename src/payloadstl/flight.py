@@ -404,6 +404,23 @@ def check_disturbances(sc: Scenario, backend: Backend) -> None:
         )
 
 
+def check_controllable(sc: Scenario, model: PayloadModel) -> None:
+    """Refuse a system whose UAV forces cannot hold the payload's attitude: ``rank B < 6``.
+
+    With every attachment on one line (N <= 2, or N in a row) the forces along the rods make
+    no torque about that line, whatever the allocation: the payload's rotation about it is not
+    controlled and it tips over (a 2-UAV delivery with the translational allocation tilted
+    past 60 deg within 2 s). Flying it would drop the payload, so it is refused before flying.
+    """
+    rank = int(np.linalg.matrix_rank(model.B))
+    if rank < 6:
+        raise ScenarioError(
+            f"{sc.source or sc.name}: the {model.n} UAV attachment(s) lie on one line (rank B = {rank} < 6): "
+            "no allocation can hold the payload's rotation about that line and it would tip over; "
+            "use system.n_uavs >= 3 with attachments not on one line"
+        )
+
+
 def fly(
     sc: Scenario,
     backend: Backend | None = None,
@@ -428,11 +445,13 @@ def fly(
     stop_above``: a falsification candidate that cannot beat the lowest found so far).
 
     Raises :class:`ScenarioError` before flying when the scenario switches on a disturbance
-    the backend does not model (see :func:`check_disturbances`).
+    the backend does not model (see :func:`check_disturbances`), or when the UAVs cannot hold
+    the payload's attitude (:func:`check_controllable`).
     """
     backend = backend or backend_for(sc)
     check_disturbances(sc, backend)
     params = sc.params
+    check_controllable(sc, PayloadModel(params))
     accel = flight_accel_limit(sc)
     level = reach_accel_limit(sc, accel)  # one capability LP per flight
     compiled = build_barrier(sc, accel, level)

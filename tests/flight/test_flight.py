@@ -298,3 +298,20 @@ def test_a_summary_without_the_newer_keys_still_loads(tmp_path):
     data.pop("spec")
     with pytest.raises(SummaryError, match="missing key 'spec'"):
         RunSummary.from_json(data)
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_uavs_on_one_line_are_refused_before_flying(n, tmp_path, capsys):
+    """With every attachment on one line no allocation holds the payload's rotation about it
+    (two UAVs with the translational allocation tipped over within 2 s): refused, nothing written."""
+    sets = ["system.preset=regular", f"system.n_uavs={n}", "controller.allocation=translational"]
+    sc = load_scenario("delivery", ["backend.name=analytic", *sets])
+    with pytest.raises(ScenarioError, match=r"lie on one line \(rank B = \d < 6\).*n_uavs >= 3"):
+        fly(sc)
+    out = tmp_path / "run"
+    args = ["run", "delivery", "--backend", "analytic", "--out", str(out)]
+    for s in sets:
+        args += ["--set", s]
+    assert main(args) == 2
+    assert "lie on one line" in capsys.readouterr().err
+    assert not out.exists()

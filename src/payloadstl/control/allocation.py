@@ -103,7 +103,8 @@ class SixDofAllocation:
         if rank < 6:
             raise ParameterError(
                 f"6-DOF allocation needs rank(B) = 6 but the {model.n} attachment(s) give "
-                f"rank {rank}: use N >= 3 UAVs not on one line, or allocation = 'translational'"
+                f"rank {rank}: the forces along the rods cannot turn the payload about the line "
+                f"through its attachments; use N >= 3 UAVs not on one line"
             )
         self.model = model
         self.gains = gains or AttitudeGains()
