@@ -53,6 +53,10 @@ class SpeedResult:
     campaign_s: float | None = None
     #: largest |robustness difference| compiled vs pure-Python reference (rounding of the estimator)
     reference_diff: float = 0.0
+    #: a 1 s delivery flight (analytic) in a fresh process, s: empty numba cache (every kernel
+    #: of a flight compiled, the fused controller step included), then filled
+    flight_cold_s: float | None = None
+    flight_warm_s: float | None = None
 
     def to_json(self) -> dict[str, object]:
         return asdict(self)
@@ -93,7 +97,16 @@ class SpeedResult:
                 f"(200 runs: about {200 * per / 60:.1f} min, start-up paid once)"
             )
         if self.jit_cold_s is not None:
-            out.append(f"  JIT compile: cold {self.jit_cold_s:.1f} s, warm start {self.jit_warm_s:.2f} s")
+            out.append(
+                f"  JIT compile (import + one physics period): cold {self.jit_cold_s:.1f} s, "
+                f"warm start {self.jit_warm_s:.2f} s"
+            )
+        if self.flight_cold_s is not None:
+            out.append(
+                f"  first flight in a fresh process (1 s delivery, every kernel): "
+                f"cold {self.flight_cold_s:.1f} s, "
+                f"warm {self.flight_warm_s:.2f} s"
+            )
         if self.scaling:
             out.append(
                 "  analytic physics (hover command) real-time factor by N: "
@@ -144,11 +157,20 @@ def _fly(sc: Scenario, backend_name: str, compiled: bool) -> tuple[float, float]
     return wall, check(sc.formula, flight.trace).robustness
 
 
-def _jit_times() -> tuple[float | None, float | None]:
-    """Seconds to import and run one compiled period in a fresh process: empty cache, then filled."""
+_FLIGHT_PROBE = (
+    "import time; t0 = time.perf_counter()\n"
+    "from payloadstl.scenario import load_scenario\nfrom payloadstl.flight import fly\n"
+    "fly(load_scenario('delivery', ['backend.name=analytic', 'duration=1']))\n"
+    "print(time.perf_counter() - t0)\n"
+)
+
+
+def _jit_times(code: str | None = None) -> tuple[float | None, float | None]:
+    """Seconds to import and run one compiled period (or ``code``) in a fresh process: empty
+    numba cache, then filled."""
     if not kernels.AVAILABLE:
         return None, None
-    code = (
+    code = code or (
         "import time; t0 = time.perf_counter()\n"
         "from payloadstl.sim.analytic import AnalyticBackend\n"
         "from payloadstl.params import SystemParams\nfrom payloadstl.model import PayloadState\n"
@@ -205,6 +227,7 @@ def run_speed_bench(quick: bool = False) -> SpeedResult:
             f"compiled and reference flights differ: {mj_rho} {mj_ref_rho} {an_rho} {an_ref_rho}"
         )
     cold, warm = _jit_times()
+    f_cold, f_warm = _jit_times(_FLIGHT_PROBE)
     g_sc = load_scenario("delivery-guarantee", [f"duration={duration:g}"])
     g_s, g_rho = _fly_profile(g_sc)
     c50, c99 = _controller_step(quick)
@@ -212,7 +235,7 @@ def run_speed_bench(quick: bool = False) -> SpeedResult:
     camp = _campaign_wall(runs)
     return SpeedResult(
         duration, bare, mj, mj_ref, an, an_ref, mj_rho, an_rho, cold, warm, _scaling(quick),
-        g_s, g_rho, c50, c99, runs, camp, diff,
+        g_s, g_rho, c50, c99, runs, camp, diff, f_cold, f_warm,
     )  # fmt: skip
 
 
