@@ -97,6 +97,11 @@ def _assert_agree(worst: dict[str, float]) -> None:
     ("name", "overrides"),
     [
         ("delivery", ["backend.name=analytic", "duration=40"]),
+        (
+            "delivery",
+            ["backend.name=analytic", "duration=20", "controller.nominal=zero", "controller.alpha=square"],
+        ),
+        ("delivery", ["backend.name=analytic", "duration=20", "controller.nominal=damped"]),
         ("obstacle-on-path", ["backend.name=analytic"]),  # a tube around a ball: tilt preview, circulation
         ("hub-touchdown", ["backend.name=mujoco"]),  # contact freezes the observer and the lean
         ("delivery-guarantee", ["duration=25"]),  # MuJoCo: observer, lean, tilt, faults, GPS/IMU, latency
