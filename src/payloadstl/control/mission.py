@@ -156,7 +156,9 @@ class MissionController:
 
         With a force QP (the default, docs/controller.md) one QP decides the UAV forces
         within their limits; ``contact`` (the payload rests on something) freezes the
-        disturbance observer and the lean. Without it (``graceful = false``, or
+        disturbance observer and the lean; the whole step is then one compiled call
+        (:mod:`payloadstl.control.fused`) when the controller knows every part (``fused``),
+        else :meth:`_step_forces`, the same equations. Without it (``graceful = false``, or
         ``controller.qp = "acceleration"``), the acceleration QP and the allocation:
 
         Graceful infeasibility (docs/controller.md): when the row cannot be met the QP gives
