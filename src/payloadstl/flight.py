@@ -451,7 +451,8 @@ def fly(
     backend = backend or backend_for(sc)
     check_disturbances(sc, backend)
     params = sc.params
-    check_controllable(sc, PayloadModel(params))
+    model = PayloadModel(params)  # the controller's model of the plant
+    check_controllable(sc, model)
     accel = flight_accel_limit(sc)
     level = reach_accel_limit(sc, accel)  # one capability LP per flight
     compiled = build_barrier(sc, accel, level)
@@ -461,7 +462,6 @@ def fly(
     if hocbf.alpha == "linear" and sc.gamma.mode == "synthesised":
         compiled.check_floor(hocbf.margin / (hocbf.k1 * hocbf.k2))
     qp = HOCBFQP(hocbf, accel)
-    model = PayloadModel(params)  # the controller's model of the plant
     share = params.total_mass * params.gravity / params.n_uavs  # each UAV's hover force, N
     yaw0 = sc.initial.yaw
     c = sc.controller

@@ -171,18 +171,17 @@ def _moving_tube(terms: np.ndarray, prof: np.ndarray, t: float) -> int:
 
 @njit(cache=True)
 def _nominal(prm: np.ndarray, terms: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray,
-             pos: np.ndarray, vel: np.ndarray, dominant: int, t: float,
+             pos: np.ndarray, vel: np.ndarray, dominant: int, tube: int, t: float,
              ) -> tuple[float, float, float]:  # fmt: skip
-    """The registered nominals zero, damped and pd (control/nominal.py) on the packed terms."""
+    """The registered nominals zero, damped and pd (control/nominal.py) on the packed terms;
+    ``tube`` the moving tube's index (:func:`_moving_tube`), -1 if none."""
     kind, kp, kd, cap = prm[1], prm[2], prm[3], prm[4]
     if kind == 0.0:
         return 0.0, 0.0, 0.0
     vx, vy, vz = vel[0], vel[1], vel[2]
     if kind == 1.0:
         return -kd * vx, -kd * vy, -kd * vz
-    k = _moving_tube(terms, prof, t)
-    if k < 0:
-        k = dominant
+    k = tube if tube >= 0 else dominant
     if k >= 0 and terms[k, 0] == 3.0:
         c = np.empty(3)
         cd = np.empty(3)
@@ -322,6 +321,8 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
     active = bout[15] > 0.5
     dominant = int(bout[16])
     enabled = prm[6] > 0.5
+    # the tube whose centre moves at t: the pd nominal tracks it, the tilt reads it ahead
+    tube = _moving_tube(terms, prof, t) if prm[1] == 2.0 or prm[19] > 0.0 else -1
     # recovery: b negative for recovery_after s
     neg = st[2]
     if b < 0.0:
@@ -335,13 +336,13 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
         gn = math.sqrt(gx * gx + gy * gy + gz * gz)
         push = min(prm[4], 4.0 * prm[2] * -b) / gn if gn > 0 else 0.0
         if prm[1] == 2.0:
-            bx, by, bz = _nominal(prm, terms, knots, coef, prof, pos, vel, dominant, t)
+            bx, by, bz = _nominal(prm, terms, knots, coef, prof, pos, vel, dominant, tube, t)
         else:
             kd = max(prm[3], 1.0)
             bx, by, bz = -kd * vel[0], -kd * vel[1], -kd * vel[2]
         vn = (bx + push * gx, by + push * gy, bz + push * gz)
     else:
-        vn = _nominal(prm, terms, knots, coef, prof, pos, vel, dominant, t)
+        vn = _nominal(prm, terms, knots, coef, prof, pos, vel, dominant, tube, t)
         if enabled and prm[1] != 0.0:
             vn = _circulate(vn, pos, terms, t, prm[8], prm[4])
     # the disturbance observer
@@ -440,13 +441,12 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
         lean[0], lean[1] = lx, ly
         _cap_lean(lean, prm[18])
     if has_prev and prm[19] > 0.0 and dt > 0.0:  # SixDofAllocation.follow, a little ahead on a tube
-        k_t = _moving_tube(terms, prof, t)
         hx = hy = hz = 0.0
-        if k_t >= 0:
+        if tube >= 0:
             c = np.empty(3)
             cd = np.empty(3)
             cdd = np.empty(3)
-            tube_centre(terms[k_t], knots, coef, prof, t + prm[24], c, cd, cdd)
+            tube_centre(terms[tube], knots, coef, prof, t + prm[24], c, cd, cdd)
             hx, hy, hz = cdd[0], cdd[1], cdd[2]
         nx, ny, nz = hx, hy, hz + g
         sin_t = math.hypot(nx, ny)
