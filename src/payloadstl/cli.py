@@ -24,6 +24,7 @@ EXIT_OK = 0  # ran (a violated spec included) and the run folder is written
 EXIT_BAD_INPUT = 2  # bad input: one line on stderr, nothing flown or nothing changed
 EXIT_DIVERGED = 3  # the flight stopped as diverged; its partial trace is written
 EXIT_RUN_ERRORS = 4  # a campaign ran, but some runs could not fly (listed, not counted)
+EXIT_PEER_LOST = 5  # software in the loop: the other side (simulator or node) went away mid-flight
 EXIT_SIGINT = 130  # stopped by Ctrl-C; the partial trace is written
 EXIT_SIGTERM = 143  # stopped by SIGTERM; the partial trace is written
 
@@ -336,14 +337,24 @@ def cmd_sim(args: argparse.Namespace) -> int:
     check_disturbances(sc, backend)
     mode = "realtime" if args.realtime else "lockstep"
     options = SimOptions(mode, args.domain, args.drop, drop_seed=sc.seed, node_timeout=args.node_timeout)
-    with _Signals():
+    with _Signals() as signals:
         report = serve(sc, backend, options)
     if args.report or args.out:
         write_report(report, Path(args.report) if args.report else Path(args.out) / "sim.json")
     print(f"{sc.name} simulator ({report.backend}, {report.mode}): {report.status}: {report.reason}; "
           f"{report.steps} steps, {report.held} held, {report.failsafe_steps} failsafe, "
           f"{report.dropped} dropped, {report.deadline_misses} deadline misses")  # fmt: skip
-    return EXIT_OK if report.status == "completed" else EXIT_DIVERGED
+    return _sil_exit(signals, report.status in ("node-lost", "no-node"), report.status == "completed")
+
+
+def _sil_exit(signals: _Signals, peer_lost: bool, completed: bool) -> int:
+    """The exit code of ``sim``, ``node`` and ``sil``: a signal first, then a peer that went away."""
+    code = signals.exit_code()
+    if code is not None:
+        return code
+    if peer_lost:
+        return EXIT_PEER_LOST
+    return EXIT_OK if completed else EXIT_DIVERGED
 
 
 def cmd_node(args: argparse.Namespace) -> int:
@@ -355,13 +366,17 @@ def cmd_node(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario, list(args.set or []))
     out = Path(args.out)
     check_output(out, args.force)
-    with _Signals():
-        flight, remote = fly_node(sc, args.domain, timeout=args.timeout)
-    sil = {"mode": remote.info.mode, "domain_id": args.domain, "node": remote.stats.summary(),
-           "simulator": {"backend": remote.info.backend}}  # fmt: skip
-    path, summary = write_run(flight, out, figures=not args.no_figures, force=args.force, mcap=True, sil=sil)
+    with _Signals() as signals:
+        try:
+            flight, remote = fly_node(sc, args.domain, timeout=args.timeout)
+        finally:
+            signals.deferring = True
+        sil = {"mode": remote.info.mode, "domain_id": args.domain, "node": remote.stats.summary(),
+               "simulator": {"backend": remote.info.backend}}  # fmt: skip
+        path, summary = write_run(flight, out, figures=not args.no_figures, force=args.force, mcap=True,
+                                  sil=sil)  # fmt: skip
     _print_flight(flight, summary, path)
-    return EXIT_OK if flight.completed else EXIT_DIVERGED
+    return _sil_exit(signals, remote.lost, flight.completed)
 
 
 def cmd_sil(args: argparse.Namespace) -> int:
@@ -375,21 +390,28 @@ def cmd_sil(args: argparse.Namespace) -> int:
     out = Path(args.out)
     check_output(out, args.force)
     mode = "realtime" if args.realtime else "lockstep"
-    with _Signals():
-        res = fly_sil(sc, args.scenario, args.backend, domain_id=args.domain, mode=mode, drop=args.drop,
-                      overrides=overrides)  # fmt: skip
-    sil = {"mode": mode, "domain_id": res.domain_id, "node": res.node, "simulator": res.sim}
-    path, summary = write_run(
-        res.flight, out, figures=not args.no_figures, force=args.force, mcap=True, sil=sil
-    )
+    with _Signals() as signals:
+        try:
+            res = fly_sil(sc, args.scenario, args.backend, domain_id=args.domain, mode=mode, drop=args.drop,
+                          overrides=overrides, workdir=out.parent)  # fmt: skip
+        finally:
+            signals.deferring = True
+        sil = {"mode": mode, "domain_id": res.domain_id, "node": res.node, "simulator": res.sim}
+        path, summary = write_run(
+            res.flight, out, figures=not args.no_figures, force=args.force, mcap=True, sil=sil
+        )
     _print_flight(res.flight, summary, path)
-    sim = res.sim
-    lat = sim.get("latency_ms") or {}
+    print(sil_line(res.sim))
+    return _sil_exit(signals, res.peer_lost, res.flight.completed)
+
+
+def sil_line(sim: dict[str, Any]) -> str:
+    """The simulator's line of ``payloadstl sil``: its status, counts and latencies (those it has)."""
     counts = ", ".join(f"{sim.get(k, 0)} {k.replace('_steps', '').replace('_', ' ')}"
                        for k in ("held", "failsafe_steps", "dropped", "deadline_misses"))  # fmt: skip
-    timing = f"; command latency p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms"
-    print(f"simulator: {sim.get('status')}: {counts}" + (timing if lat else ""))
-    return EXIT_OK if res.flight.completed else EXIT_DIVERGED
+    lat = sim.get("latency_ms") or {}
+    timing = "".join(f", {k} {lat[k]:.2f} ms" for k in ("p50", "p99", "max") if k in lat)
+    return f"simulator: {sim.get('status')}: {counts}" + (f"; command latency{timing[1:]}" if timing else "")
 
 
 def _fmt_opt(value: float | None) -> str:
@@ -469,14 +491,15 @@ def cmd_falsify(args: argparse.Namespace) -> int:
         sets=tuple(args.set or []),
         backend=args.backend,
     )
+    signals = _Signals()
     try:
-        with _Signals(), _FalsifyBar(f"falsify {args.scenario}", sys.stderr.isatty()) as bar:
+        with signals, _FalsifyBar(f"falsify {args.scenario}", sys.stderr.isatty()) as bar:
             result = falsify(spec, args.budget, args.out, progress=bar)
     except FalsifyInterrupted as exc:
         print("\n".join(exc.result.lines()))
         print(f"payloadstl falsify: interrupted; the best so far is in {Path(args.out) / 'falsify.json'}",
               file=sys.stderr)  # fmt: skip
-        return EXIT_SIGTERM if isinstance(exc.__cause__, Terminated) else EXIT_SIGINT
+        return signals.exit_code() or EXIT_SIGINT
     print("\n".join(result.lines()))
     return EXIT_OK
 
@@ -623,7 +646,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=BACKENDS.names(), help="simulator (default: the scenario's)")
     p.add_argument("--realtime", action="store_true", help="wall-clock periods (default: lockstep)")
     p.add_argument("--drop", type=_drop, default=0.0, help="inject message loss: drop this share of commands")
-    p.add_argument("--domain", type=_domain, help="DDS domain id (default: one from the process id)")
+    p.add_argument("--domain", type=_domain, help="DDS domain id (default: a free one, locked while flying)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     p.add_argument("--out", required=True, help="run folder (with flight.mcap and sil.json)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import pty
+import re
+import select
 import signal
+import struct
 import subprocess
 import sys
+import termios
 import time
 from pathlib import Path
 
@@ -138,17 +144,86 @@ def test_divergence_is_reported_with_its_reason(tmp_path, capsys):
 def test_signals_stop_cleanly_with_the_partial_trace(tmp_path, sig, code):
     out = tmp_path / "r"
     cmd = [sys.executable, "-m", "payloadstl", "run", "delivery", "--backend", "analytic", "--no-figures",
-           "--quiet", "--set", "duration=5000", "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-    time.sleep(6.0)  # imports and JIT compile (cold in CI), then flight: 5000 s take far longer
+           "--set", "duration=5000", "--out", str(out)]  # fmt: skip
+    # stderr on a terminal shows the progress bar: the signal goes once the flight is under way
+    # (imports and JIT compile take seconds cold, longer on a loaded machine), not after a fixed sleep
+    master, slave = _terminal()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=slave, text=True, cwd=tmp_path)
+    os.close(slave)
+    seen = _read_until(master, re.compile(rb"\s(\d+\.\d)/5000 s"), lambda m: float(m.group(1)) >= 1.0, 300.0)
+    assert seen, "the flight never reported progress"
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == code, err
+    stdout, _ = proc.communicate(timeout=60)
+    err = _drain(master)
+    assert proc.returncode == code, err + stdout
     assert "Traceback" not in err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] is False and summary["status"] == "stopped"
     assert 0 <= summary["simulated_s"] < 5000
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]  # no temporary folder leaked
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_falsification_interrupted_mid_flight_stops_and_says_so(tmp_path, sig, code):
+    """The signal lands inside a flight (flights are most of a falsification's time): the search
+    stops there, keeps the finished evaluations, writes ``interrupted: true`` and exits 130/143."""
+    out = tmp_path / "f"
+    cmd = [sys.executable, "-m", "payloadstl", "falsify", "toy-full", "--budget", "60", "--vary",
+           "disturbance.payload_mass_scale=uniform(0.9,1.1)", "--out", str(out)]  # fmt: skip
+    master, slave = _terminal()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=slave, text=True, cwd=tmp_path)
+    os.close(slave)
+    seen = _read_until(master, re.compile(rb"\b(\d+)/60\b"), lambda m: int(m.group(1)) >= 1, 300.0)
+    assert seen, "the falsification never finished a flight"
+    proc.send_signal(sig)
+    stdout, _ = proc.communicate(timeout=120)
+    err = _drain(master)
+    assert proc.returncode == code, err + stdout
+    assert "Traceback" not in err
+    saved = json.loads((out / "falsify.json").read_text())
+    assert saved["interrupted"] is True and 1 <= saved["evaluations"] < 60
+
+
+def _terminal() -> tuple[int, int]:
+    """A pseudo-terminal (master, slave) of 24 x 120 (a size-0 terminal hides tqdm's bar)."""
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))
+    return master, slave
+
+
+def _read_until(fd: int, pattern: re.Pattern[bytes], accept, timeout: float) -> bool:
+    """Read ``fd`` until ``pattern`` matches with ``accept(match)`` true, or ``timeout`` seconds."""
+    buf = b""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 1.0)
+        if not ready:
+            continue
+        try:
+            chunk = os.read(fd, 4096)
+        except OSError:  # the child closed the terminal
+            return False
+        if not chunk:
+            return False
+        buf = buf[-256:] + chunk
+        if any(accept(m) for m in pattern.finditer(buf)):
+            return True
+    return False
+
+
+def _drain(fd: int) -> str:
+    """What is left to read on ``fd`` (the child has exited), decoded."""
+    out = b""
+    while select.select([fd], [], [], 0.2)[0]:
+        try:
+            chunk = os.read(fd, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.close(fd)
+    return out.decode(errors="replace")
 
 
 # ----------------------------------------------------------------------- clocks and sampling

@@ -120,11 +120,10 @@ def test_campaign_on_a_separate_scheduler_and_workers(tmp_path):
     cmd = [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]
     procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
-        time.sleep(2.0)
         for _ in range(2):
             procs.append(subprocess.Popen([dask, "worker", addr, "--nthreads", "1", "--no-dashboard"],
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))  # fmt: skip
-        time.sleep(3.0)
+        _wait_for_workers(addr, 2)
         remote = run_campaign(SPEC, tmp_path / "remote", scheduler=addr)
         local = run_campaign(SPEC, tmp_path / "local", workers=2)
         assert remote.runs == local.runs == 4
@@ -147,12 +146,26 @@ def _cluster(n_workers):
     addr = f"tcp://127.0.0.1:{port}"
     cmd = [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]
     procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    time.sleep(2.0)
     for _ in range(n_workers):
         procs.append(subprocess.Popen([dask, "worker", addr, "--nthreads", "1", "--no-dashboard"],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))  # fmt: skip
-    time.sleep(3.0)
+    _wait_for_workers(addr, n_workers)
     return addr, procs
+
+
+def _wait_for_workers(addr, n, timeout=180.0):
+    """Block until the scheduler at ``addr`` is up with ``n`` workers (an event, not a sleep)."""
+    from distributed import Client
+
+    deadline = time.monotonic() + timeout
+    while True:  # the scheduler process may not listen yet: retry the connection itself
+        try:
+            with Client(addr, timeout=10) as client:
+                client.wait_for_workers(n, timeout=max(1.0, deadline - time.monotonic()))
+            return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
 
 
 @pytest.mark.slow

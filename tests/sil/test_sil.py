@@ -205,14 +205,34 @@ def _spawn(*args: str) -> subprocess.Popen[str]:
                             stderr=subprocess.PIPE, text=True)  # fmt: skip
 
 
+CONNECT_S = 120.0  # generous: two cold interpreters, imports and numba's first compile on a busy machine
+
+
+def _wait_for_clock(domain: int, t_min: float, procs: tuple[subprocess.Popen, ...]) -> float:
+    """Wait (at most ``CONNECT_S``) until the simulator on ``domain`` publishes ``/clock`` >= ``t_min``
+    s, i.e. the node is flying; fails at once if one of ``procs`` ends first."""
+    from payloadstl.sil import dds
+
+    bus = dds.Bus(domain)
+    reader = bus.reader(dds.CLOCK)
+    end = time.monotonic() + CONNECT_S
+    while time.monotonic() < end:
+        for p in procs:
+            assert p.poll() is None, f"{p.args[3]} ended before the flight began (exit {p.returncode})"
+        for m in reader.take(0.2):
+            if isinstance(m, msg.Clock) and m.clock.seconds() >= t_min:
+                return m.clock.seconds()
+    raise AssertionError(f"no /clock >= {t_min} s within {CONNECT_S:g} s: the node never flew")
+
+
 def test_a_killed_node_hands_over_to_the_failsafe_and_the_simulator_ends(tmp_path):
-    dom = str(_domain())
+    dom = _domain()
     report = tmp_path / "sim.json"
-    sim = _spawn("sim", "delivery", "--backend", "analytic", "--domain", dom, "--report", str(report),
+    sim = _spawn("sim", "delivery", "--backend", "analytic", "--domain", str(dom), "--report", str(report),
                  "--node-timeout", "1")  # fmt: skip
-    node = _spawn("node", "delivery", "--domain", dom, "--out", str(tmp_path / "run"), "--no-figures")
+    node = _spawn("node", "delivery", "--domain", str(dom), "--out", str(tmp_path / "run"), "--no-figures")
     try:
-        time.sleep(6.0)  # the node is flying (a 90 s mission: tens of seconds in lockstep)
+        _wait_for_clock(dom, 1.0, (sim, node))  # the node is flying (it answered 50 states)
         assert node.poll() is None
         node.kill()
         node.wait(timeout=10)
@@ -234,16 +254,26 @@ def test_a_killed_simulator_stops_the_node_cleanly(tmp_path):
 
     dom = _domain()
     sim = _spawn("sim", "delivery", "--backend", "analytic", "--domain", str(dom))
-    killer = threading.Timer(4.0, sim.kill)
+    failed: list[BaseException] = []
+
+    def kill_once_flying() -> None:
+        try:
+            _wait_for_clock(dom, 1.0, (sim,))
+        except BaseException as exc:  # reported by the main thread
+            failed.append(exc)
+        sim.kill()
+
+    killer = threading.Thread(target=kill_once_flying, daemon=True)
     killer.start()
     try:
-        flight, _ = fly_node(load_scenario("delivery"), dom, timeout=1.5)
+        flight, remote = fly_node(load_scenario("delivery"), dom, timeout=1.5)
     finally:
-        killer.cancel()
+        killer.join(timeout=CONNECT_S)
         if sim.poll() is None:
             sim.kill()
         sim.wait()
-    assert flight.status is FlightStatus.STOPPED
+    assert not failed, failed
+    assert flight.status is FlightStatus.STOPPED and remote.lost
     assert "simulator stopped answering" in flight.reason
     assert 0.0 < flight.trace["t"][-1] < 90.0
     from payloadstl.report import write_run
@@ -251,6 +281,37 @@ def test_a_killed_simulator_stops_the_node_cleanly(tmp_path):
     path, summary = write_run(flight, tmp_path / "run", figures=False)
     written = json.loads((path / "summary.json").read_text())
     assert summary.status == "stopped" and "simulator stopped answering" in written["message"]
+
+
+def test_a_node_whose_simulator_vanished_exits_5_with_its_run_folder(tmp_path):
+    """The CLI's node: the simulator killed mid-flight is "the other side went away" (exit 5),
+    not "diverged" (3), and never a traceback; the run folder says why."""
+    dom = _domain()
+    sim = _spawn("sim", "delivery", "--backend", "analytic", "--domain", str(dom))
+    node = _spawn("node", "delivery", "--domain", str(dom), "--out", str(tmp_path / "run"), "--no-figures",
+                  "--timeout", "1.5")  # fmt: skip
+    try:
+        _wait_for_clock(dom, 1.0, (sim, node))
+        sim.kill()
+        sim.wait(timeout=10)
+        _, err = node.communicate(timeout=CONNECT_S)
+    finally:
+        for p in (sim, node):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert node.returncode == 5, err
+    assert "Traceback" not in err
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "stopped" and "simulator stopped answering" in summary["message"]
+
+
+def test_the_sil_line_reads_a_simulator_that_reported_no_latency():
+    from payloadstl.cli import sil_line
+
+    assert sil_line({"status": "lost"}) == "simulator: lost: 0 held, 0 failsafe, 0 dropped, 0 deadline misses"
+    line = sil_line({"status": "completed", "held": 2, "latency_ms": {"p50": 1.0, "p99": 2.5, "max": 3.0}})
+    assert line.endswith("; command latency p50 1.00 ms, p99 2.50 ms, max 3.00 ms") and "2 held" in line
 
 
 def test_real_time_sil_reports_latency_and_deadlines(tmp_path):

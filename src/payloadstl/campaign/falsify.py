@@ -181,15 +181,19 @@ def falsify(
         # there and its objective is that lower bound (it cannot become the worst draw)
         above = best["rho"] if math.isfinite(best["rho"]) and stop_hopeless else None
         rec = run_one(spec.scenario, overrides(draw), spec.backend, stop_above=above)
+        if rec["status"] == "stopped":  # the flight caught an interrupt (Ctrl-C, SIGTERM): the search ends
+            count[0] -= 1  # a partial flight is not an evaluation: its robustness is not the draw's
+            raise KeyboardInterrupt(f"interrupted in flight {count[0] + 1}")
         if rec["status"] == "decided":
             stopped[0] += 1
             saved[0] += float(rec.get("saved_s") or 0.0)
-            return max(float(rec["rho_lo"]), -1e9)
-        rho = float(rec["robustness"]) if rec["status"] != "error" else -1e9
-        rho = max(rho, -1e9)  # -inf (a window never met) is the worst, but finite for the optimiser
-        if rho < best["rho"]:
-            best.update(rho=rho, draw=draw)
-        if progress is not None:
+            rho = max(float(rec["rho_lo"]), -1e9)
+        else:
+            rho = float(rec["robustness"]) if rec["status"] != "error" else -1e9
+            rho = max(rho, -1e9)  # -inf (a window never met) is the worst, but finite for the optimiser
+            if rho < best["rho"]:
+                best.update(rho=rho, draw=draw)
+        if progress is not None:  # every flight, those stopped once hopeless too
             progress(count[0], budget, best["rho"])
         return rho
 

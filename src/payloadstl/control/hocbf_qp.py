@@ -105,7 +105,7 @@ CLASS_K.register("square", _square, "alpha(s) = s^2, the paper's (no push back o
 
 def hocbf_row(
     bv: BarrierValue, rdot: tuple[float, float, float], opts: HOCBFOptions
-) -> tuple[tuple, float, float]:
+) -> tuple[tuple[float, float, float], float, float]:
     """(grad b (3,), rhs, psi_1): the constraint ``grad b . v >= rhs`` before slack."""
     vx, vy, vz = rdot
     gx, gy, gz = bv.grad

@@ -76,8 +76,8 @@ def write_mcap(
     T = ts.types
 
     def stamp(t: float) -> Any:
-        sec = math.floor(t)
-        return T["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=round((t - sec) * 1e9) % 1_000_000_000)
+        sec, nsec = divmod(round(t * 1e9), 1_000_000_000)  # 0.9999999999 s is (1, 0), not (0, 0)
+        return T["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=int(nsec))
 
     def header(t: float, frame: str = "world") -> Any:
         return T["std_msgs/msg/Header"](stamp=stamp(t), frame_id=frame)

@@ -8,11 +8,13 @@ otherwise; no process is left behind.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,7 @@ class SILResult:
     node: dict[str, Any]
     domain_id: int
     mode: str
+    peer_lost: bool = False  #: the simulator went away mid-flight (the flight is ``stopped``)
 
 
 def sim_command(
@@ -77,15 +80,67 @@ def fly_sil(
     drop: float = 0.0,
     overrides: list[str] | None = None,
     timeout: float = 5.0,
+    workdir: Path | None = None,
 ) -> SILResult:
     """Fly ``sc`` (loaded from ``scenario`` with ``overrides``) with the simulator in a child process.
 
-    ``domain_id`` defaults to one derived from this process id (so parallel flights do not meet).
+    ``domain_id`` defaults to a free one: a domain this machine's other ``fly_sil`` calls do not
+    hold (each holds a lock file on its domain while it flies). ``workdir``: where the child's
+    report and stderr are kept while it flies (a hidden folder, removed at the end; default the
+    system's temporary directory), so that a ``sil`` killed hard leaves its leftovers beside its
+    run folder, not in the temporary directory.
     """
-    dom = domain_id if domain_id is not None else 1 + os.getpid() % 200
-    with tempfile.TemporaryDirectory(prefix="payloadstl-sil-") as tmp:
+    with contextlib.ExitStack() as stack:
+        dom = stack.enter_context(free_domain()) if domain_id is None else domain_id
+        if workdir is not None:
+            Path(workdir).mkdir(parents=True, exist_ok=True)
+        return _fly_sil(sc, scenario, backend, dom, mode, drop, list(overrides or []), timeout, workdir)
+
+
+@contextlib.contextmanager
+def free_domain(first: int = 1, last: int = 200) -> Iterator[int]:
+    """A DDS domain id in ``[first, last]`` that no other holder of this lock uses, held while inside.
+
+    Starts from one derived from the process id; each candidate is claimed by an exclusive
+    ``flock`` on ``payloadstl-dds-<id>.lock`` in the temporary directory (released by the
+    kernel when the process ends, however it ends).
+    """
+    import fcntl
+
+    span = last - first + 1
+    start = os.getpid() % span
+    lock_dir = Path(tempfile.gettempdir())
+    for k in range(span):
+        dom = first + (start + k) % span
+        fh = (lock_dir / f"payloadstl-dds-{dom}.lock").open("a")
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        try:
+            yield dom
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+            fh.close()
+        return
+    raise BackendUnavailable(f"every DDS domain {first}-{last} is in use on this machine; pass --domain")
+
+
+def _fly_sil(
+    sc: Scenario,
+    scenario: str,
+    backend: str | None,
+    dom: int,
+    mode: str,
+    drop: float,
+    overrides: list[str],
+    timeout: float,
+    workdir: Path | None,
+) -> SILResult:
+    with tempfile.TemporaryDirectory(prefix=".payloadstl-sil-", dir=workdir) as tmp:
         report = Path(tmp) / "sim.json"
-        cmd = sim_command(scenario, backend, dom, mode, drop, report, list(overrides or []))
+        cmd = sim_command(scenario, backend, dom, mode, drop, report, overrides)
         err_path = Path(tmp) / "sim.err"  # a file, not a pipe: a chatty child never blocks on it
         err_file = err_path.open("w")
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
@@ -112,7 +167,7 @@ def fly_sil(
             if report.is_file()
             else {"status": "no report", "stderr": err[-2000:]}
         )
-    return SILResult(flight, sim, remote.stats.summary(), dom, mode)
+    return SILResult(flight, sim, remote.stats.summary(), dom, mode, remote.lost)
 
 
 def _reap(child: subprocess.Popen[str]) -> None:
@@ -125,4 +180,4 @@ def _reap(child: subprocess.Popen[str]) -> None:
             child.wait()
 
 
-__all__ = ["SILResult", "fly_sil", "sim_command"]
+__all__ = ["SILResult", "fly_sil", "free_domain", "sim_command"]

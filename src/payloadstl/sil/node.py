@@ -74,8 +74,11 @@ class RemoteBackend:
     timeout : float
         Wall time (s) to wait for a state before the simulator counts as lost.
     connect_timeout : float
-        Wall time (s) to wait for the simulator to appear.
+        Wall time (s) to wait for the simulator to appear, and for each of its first
+        ``WARMUP`` states (its physics kernels compile on the first steps, cold: seconds).
     """
+
+    WARMUP = 10
 
     renders = False
     frame_hook: FrameHook | None = None  # nothing to render here: the simulator renders
@@ -91,6 +94,8 @@ class RemoteBackend:
         self.params = sc.plant
         self._sc = sc
         self.timeout = timeout
+        self.connect_timeout = connect_timeout
+        self.lost = False  #: the simulator went away mid-flight (stopped answering or ended the flight)
         self.bus = dds.Bus(domain_id)
         self._r_info = self.bus.reader(dds.SIM_INFO)
         self._r_state = self.bus.reader(dds.STATE)
@@ -129,12 +134,14 @@ class RemoteBackend:
         self._last_arrival: float | None = None
 
     def _await(self, seq: int) -> Observation:
-        end = time.monotonic() + self.timeout
+        limit = max(self.timeout, self.connect_timeout) if seq <= self.WARMUP else self.timeout
+        end = time.monotonic() + limit
         t_wait = time.monotonic()
         while True:
             left = end - time.monotonic()
             if left <= 0.0:
-                raise SimulatorLost(f"the simulator stopped answering (no state for {self.timeout:g} s)")
+                self.lost = True
+                raise SimulatorLost(f"the simulator stopped answering (no state for {limit:g} s)")
             got = [
                 m
                 for m in self._r_state.take(min(left, 0.1))
@@ -142,6 +149,7 @@ class RemoteBackend:
             ]
             for m in got:
                 if m.status == "end":
+                    self.lost = True
                     raise SimulatorLost(
                         f"the simulator ended the flight at t = {m.header.stamp.seconds():.2f} s"
                     )

@@ -61,13 +61,15 @@ class SimOptions:
     domain_id: int = 0
     drop: float = 0.0  #: probability a received command is discarded (injected loss)
     drop_seed: int = 0
-    connect_timeout: float = 30.0  #: wall time to wait for a node
+    connect_timeout: float = 60.0  #: wall time to wait for a node, and for each warm-up step
     command_timeout: float = 2.0  #: lockstep: wall time a command may take before it is missing
     node_timeout: float = 3.0  #: wall time without any command: the node is lost
     failsafe_hold: float = 2.0  #: simulated time the failsafe flies once the node is lost
     failsafe_kp: float = 2.0  #: 1/s^2
     failsafe_kd: float = 3.0  #: 1/s
-    warmup: int = 10  #: real time: the first periods flown in lockstep (the node compiles, warms caches)
+    #: the first periods: flown in lockstep also in real time, each awaited up to ``connect_timeout``
+    #: (the node compiles and warms caches); the node-lost limit applies after them
+    warmup: int = 10
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -190,7 +192,10 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
 
     sent = publish(0, 0.0)
     t = 0.0  # simulated time of the state just sent
-    end_t = float(sc.duration) + 0.5 * period
+    # the state at t = duration is the flight's last: the node records it and ends the flight
+    # (its monitor's final value, its result) without answering it, so no command is awaited for
+    # it (awaiting one paced in real time counted the node's end-of-flight work as a deadline miss)
+    end_t = float(sc.duration) - 0.5 * period
     try:
         while t < end_t:
             if stop is not None and stop.is_set():
@@ -203,9 +208,13 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
                 if paced:
                     deadline = t0_wall + t + period
                 else:  # lockstep, and real time's warm-up (the node's first steps compile and fill caches)
+                    # the node's first steps compile (numba, cold: tens of seconds on a busy machine)
+                    warming = k <= options.warmup
                     deadline = time.monotonic() + (
-                        options.connect_timeout if k == 0 else options.command_timeout
+                        options.connect_timeout if warming else options.command_timeout
                     )
+                    if not warming:  # the node-lost limit is checked when it falls due, not after a full wait
+                        deadline = min(deadline, last_heard + options.node_timeout + 1e-3)
                 kind, cmd, got_hold = _await_command(r_cmd, k, n, deadline, counts, rng, options.drop)
                 if kind == "end":
                     status, reason = "completed", f"the node ended the flight at t = {t:.2f} s"
@@ -213,11 +222,11 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
                 if cmd is not None:
                     hold = got_hold
                     last_heard = time.monotonic()
-                    if k >= options.warmup or options.mode == "lockstep":
+                    if k > options.warmup:  # the warm-up steps time numba compiling, not the loop
                         latency.append(last_heard - sent)
                 if kind == "ok" and k == options.warmup:  # real time starts now: this state "was sent"
                     t0_wall = last_heard - t - 0.5 * period  # half a period ago
-                elif time.monotonic() - last_heard > options.node_timeout:
+                elif k > options.warmup and time.monotonic() - last_heard > options.node_timeout:
                     lost_at = t
                 if kind == "late" and paced:
                     counts["deadline_misses"] += 1
@@ -255,6 +264,13 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
                     time.sleep(tick - now)
                 jitter.append(abs(time.monotonic() - tick))
             sent = publish(k, t, "failsafe" if missing_run > 1 else "ok")
+        if status == "completed" and lost_at is None and t >= end_t:
+            grace = time.monotonic() + options.node_timeout
+            kind, _, _ = _await_command(r_cmd, k, n, grace, counts, rng, 0.0)
+            if kind == "end":
+                reason = f"the node ended the flight at t = {t:.2f} s"
+            else:
+                reason = f"flown to t = {t:.2f} s (the node sent no end within {options.node_timeout:g} s)"
     except KeyboardInterrupt:
         status, reason = "stopped", f"stopped at t = {t:.2f} s"
     finally:
