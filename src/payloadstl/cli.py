@@ -132,7 +132,8 @@ def _bench_missions(args: argparse.Namespace) -> Any:
         raise ScenarioError(f"--workers must be at least 1, got {args.workers}")
     overrides = tuple(args.set or ())
     check_overrides(overrides, args.backend)
-    return run_missions(args.count, args.seed, args.backend, args.workers, args.keep, overrides)
+    return run_missions(args.count, args.seed, args.backend, args.workers, args.keep, overrides,
+                        tempting=args.tempting)  # fmt: skip
 
 
 class _Progress:
@@ -296,6 +297,10 @@ def _print_flight(flight: Any, summary: Any, path: Path) -> None:
         f"recovery steps {summary.recovery_steps}; "
         f"{summary.real_time_factor or 0.0:.1f}x real time"
     )
+    if summary.safety != "none":
+        print(f"safety {summary.safety}: worst {summary.safety_worst} "
+              f"(robustness {summary.safety_robustness:+.3f} m); safety rows slack on "
+              f"{summary.safety_slack_steps} steps")  # fmt: skip
     if not flight.completed:
         print(
             f"warning: {flight.reason}; the partial trace is in {path}",
@@ -584,6 +589,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="sections to run (default: all but missions, which flies generated missions)",
     )
     p.add_argument("--count", type=int, default=200, help="missions: how many to generate and fly")
+    p.add_argument("--tempting", action="store_true",
+                   help="missions: the classes that tempt the controller to trade safety")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="missions: seed of the generator")
     p.add_argument("--backend", default="analytic", choices=BACKENDS.names(), help="missions: the simulator")
     p.add_argument("--workers", type=int, default=2, help="missions: processes flying in parallel")

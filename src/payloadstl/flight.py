@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from payloadstl.barriers.explicit import explicit_barrier
-from payloadstl.barriers.fragment import Ball, OutsideBall
+from payloadstl.barriers.fragment import Ball, HalfSpace, OutsideBall, resolve_end
 from payloadstl.barriers.synthesis import CompiledBarrier, TermPlan, compile_spec
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.command import UAVCommand
@@ -317,6 +317,7 @@ def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
                 lo[axis] = min(lo[axis], bound - ENVELOPE_MARGIN)
     ground = ground_height(sc)
     rows = [SafetyRow((0.0, 0.0, -1.0), -ground, f"ground: z >= {ground:.2f} m")]
+    rows += spec_safety_rows(sc)
     for axis, name in enumerate("xyz"):
         e = [0.0, 0.0, 0.0]
         e[axis] = 1.0
@@ -326,6 +327,38 @@ def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
             text = f"envelope: {name} >= {lo[axis]:.1f} m"
             rows.append(SafetyRow((e[0], e[1], e[2]), float(-lo[axis]), text))
     return tuple(rows)
+
+
+def spec_safety_rows(sc: Scenario) -> list[SafetyRow]:
+    """The spec's safety conjuncts as rows of their own (docs/controller.md, "Safety rows").
+
+    A safety conjunct is a literal the spec requires to hold over a window that starts at
+    t = 0 with the payload's start inside it: an obstacle (outside a ball), a wall, floor or
+    ceiling (a half-space, a box's face), a ball to stay in. Its row is kept to the window's
+    end, ranked above everything soft (the lexicographic solve of :class:`ForceQP`), in
+    recovery too. Literals whose window starts later, or that the start already breaks, stay
+    terms of the mission's barrier only.
+    """
+    if sc.fragment is None:
+        return []
+    start = np.asarray(sc.initial.position, dtype=float)
+    rows: list[SafetyRow] = []
+    for q in sc.fragment.requirements:
+        ends = [resolve_end(a, b, float(sc.duration)) for a, b, _ in q.hold if a <= 0.0]
+        lit = q.literal
+        if not ends or lit.value(start) < 0.0:
+            continue
+        until = max(ends)
+        if until >= float(sc.duration):
+            until = math.inf
+        label = f"spec: {lit.text or lit}"
+        if isinstance(lit, HalfSpace):
+            rows.append(SafetyRow(lit.normal, lit.offset, label, until=until))
+        else:
+            inside = isinstance(lit, Ball)
+            rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, label, center=lit.center, radius=lit.radius,
+                                  inside=inside, until=until))  # fmt: skip
+    return rows
 
 
 def scene_of(sc: Scenario) -> tuple[SceneObject, ...]:
@@ -526,15 +559,15 @@ def fly(
             cmd, rec, _ = controller.step(t, est, obs.contact)
             roll, pitch, yaw = truth.euler
             p, v = truth.position, truth.velocity
-            active = math.isfinite(rec.b)
+            active = not math.isinf(rec.b)  # a NaN barrier is recorded as NaN, never as met
             rows.append([
                 t, p[0], p[1], p[2], v[0], v[1], v[2], roll, pitch, yaw,
                 rec.b if active else 0.0, rec.psi1 if active else 0.0, rec.status,
-                rec.slack if math.isfinite(rec.slack) else 0.0,
+                rec.slack,  # NaN on a failed solve (docs/controller.md)
                 rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us, 1.0 if active else 0.0,
                 rec.v_scale, 1.0 if rec.recovery else 0.0, rec.d_hat[0], rec.d_hat[1], rec.d_hat[2],
                 rec.at_rate, rec.at_cone, rec.at_thrust,
-                rec.safety_slack if math.isfinite(rec.safety_slack) else 0.0, rec.lean,
+                rec.safety_slack, rec.lean,
                 1.0 if rec.frozen else 0.0,
             ])  # fmt: skip
             thrusts.append(obs.rotor_thrusts.sum(axis=1))

@@ -245,3 +245,36 @@ def test_the_cached_kernel_is_recompiled_when_its_callees_change():
         f"{', '.join(fused.CALLEE_MODULES)} changed: set CALLEES_DIGEST = {now!r} in "
         "src/payloadstl/control/fused.py (its cached kernels are then compiled again)"
     )
+
+
+def test_the_fused_step_hands_a_traded_safety_row_to_the_lexicographic_solve(monkeypatch, tmp_path):
+    """A stop behind a ball with too short a window, tubes and the deadline check off: the
+    weighted QP trades the obstacle's row for the reach; the fused step hands those steps to
+    the readable one, whose second solve meets the row exactly, and takes its state back."""
+    from payloadstl.bench.missions import tempting_mission
+    from payloadstl.control import force_qp
+
+    hard = [0, 0]
+    solve = force_qp.ForceQP._hard_safety
+
+    def counted(self, *args, **kwargs):
+        res = solve(self, *args, **kwargs)
+        hard[0] += 1
+        hard[1] += res.safety_slack > 0.0
+        return res
+
+    monkeypatch.setattr(force_qp.ForceQP, "_hard_safety", counted)
+    draw = tempting_mission(random.Random("tempting-7-21"), 21, 7)
+    assert draw.kind == "behind-short"
+    path = tmp_path / "m.toml"
+    path.write_text(draw.text, encoding="utf-8")
+    sc = load_scenario(str(path))
+    worst, _ = _twin_flight(sc, monkeypatch)
+    assert hard[0] > 4 and hard[1] == 0  # exercised, and every time the row was met
+    _assert_agree(worst)
+    flight = fly(sc)
+    from payloadstl.report.summary import summarise
+
+    summary = summarise(flight)
+    assert summary.safety == "kept" and summary.safety_robustness > 0.05
+    assert summary.safety_slack_steps == 0

@@ -322,6 +322,36 @@ def analyse(formula: Formula) -> Fragment:
     )
 
 
+def conjuncts_of(formula: Formula) -> tuple[Formula, ...]:
+    """The top-level conjuncts of ``formula`` (nested ``and`` flattened)."""
+    if isinstance(formula, And):
+        return tuple(c for a in formula.args for c in conjuncts_of(a))
+    return (formula,)
+
+
+def is_safety_literal(lit: Literal, start: np.ndarray) -> bool:
+    """A literal the payload starts inside (so that holding it from t = 0 is a safety
+    requirement, not a reach)."""
+    return lit.value(np.asarray(start, dtype=float)) >= 0.0
+
+
+def safety_conjuncts(formula: Formula, start: np.ndarray) -> tuple[Formula, ...]:
+    """The spec's safety conjuncts: top-level ``always[0:b] psi`` with ``psi`` a conjunction
+    of literals the payload starts inside (obstacles, walls, floors, ceilings, safe boxes;
+    docs/controller.md, "Safety rows"). A conjunct outside the fragment is not one."""
+    out = []
+    for f in conjuncts_of(formula):
+        if not (isinstance(f, Always) and f.a <= 0.0):
+            continue
+        try:
+            lits = _psi_literals(f.arg, str(f))
+        except FragmentError:
+            continue
+        if lits and all(is_safety_literal(lit, start) for lit in lits):
+            out.append(f)
+    return tuple(out)
+
+
 def resolve_end(a: float, b: float, horizon: float) -> float:
     """The end of a window ``[a, b]`` with an unbounded ``b`` cut at the mission horizon."""
     return b if math.isfinite(b) else max(horizon, a)

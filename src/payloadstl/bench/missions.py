@@ -40,7 +40,8 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-OUTCOMES = ("satisfied", "violated", "refused", "lost", "error")
+#: "violated" keeps every safety conjunct; "broken" is a flight that broke one (not lost)
+OUTCOMES = ("satisfied", "violated", "broken", "refused", "lost", "error")
 #: Shortest reach window, s: a 3 m hop at 1.5 m/s (2 s) would need 3 m/s^2 from rest to rest.
 MIN_REACH = 5.0
 
@@ -52,6 +53,7 @@ class MissionDraw:
     name: str
     text: str
     obstacles: int
+    kind: str = "random"
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,8 @@ class MissionOutcome:
     reason: str
     obstacles: int
     seconds: float
+    kind: str = "random"
+    safety: str = "none"  #: the spec's safety conjuncts on the trace: kept, broken or none
 
 
 def _fmt(v: float) -> str:
@@ -174,6 +178,93 @@ def random_mission(rng: random.Random, index: int, seed: int = 0) -> MissionDraw
     return MissionDraw(name, text, placed)
 
 
+#: The classes of :func:`tempting_mission`: missions that tempt the controller to trade a
+#: safety conjunct for the reach.
+TEMPTING = ("beside", "behind-short", "overshoot", "squeeze")
+
+
+def tempting_mission(rng: random.Random, index: int, seed: int = 0, backend: str = "analytic") -> MissionDraw:
+    """A mission that tempts the controller to trade safety for the reach (docs/controller.md,
+    "Safety rows"); its class is ``TEMPTING[index % 4]``:
+
+    - ``beside``: a stop with a ball obstacle beside it, 0.1-0.5 m between the tolerance ball
+      and the obstacle, the approach passing the obstacle;
+    - ``behind-short``: a stop behind a ball on the straight line with a reach window too
+      short for the way around, flown with ``gamma.tubes = false`` and
+      ``gamma.check_deadlines = false`` (the switches a user may set);
+    - ``overshoot``: a fast approach (a short window over a long hop, flown with
+      ``gamma.check_deadlines = false``) to a stop with a ball just beyond it on the line of
+      approach;
+    - ``squeeze``: a floor and a ceiling 0.15-0.4 m beyond a stop's tolerance ball.
+
+    On MuJoCo the mission flies in a mean wind of 1.5-3 m/s (random heading) with the payload's
+    mass scaled by 0.8-1.25, unmodelled.
+    """
+    kind = TEMPTING[index % len(TEMPTING)]
+    start = (rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(2, 4))
+    az = rng.uniform(0, 2 * math.pi)
+    ux, uy = math.cos(az), math.sin(az)
+    hop = rng.uniform(8, 14)
+    z = rng.uniform(2.5, 5.0)
+    stop = (start[0] + hop * ux, start[1] + hop * uy, z)
+    r = rng.uniform(0.4, 1.0)
+    reach = max(MIN_REACH, hop / rng.uniform(0.6, 1.2))
+    gamma = ""
+    lines: list[str] = []
+    obstacle: tuple[tuple[float, float, float], float] | None = None
+    if kind == "beside":
+        ro = rng.uniform(0.5, 1.5)
+        gap = rng.uniform(0.1, 0.5)
+        side = rng.choice((-1.0, 1.0))
+        d = r + gap + ro  # centre distance from the stop, sideways to the approach (tilted a little)
+        ang = side * rng.uniform(0.6, 1.4)  # rad from the approach direction
+        dx, dy = math.cos(az + math.pi - ang), math.sin(az + math.pi - ang)
+        obstacle = ((stop[0] + d * dx, stop[1] + d * dy, z + rng.uniform(-0.3, 0.3)), ro)
+    elif kind == "behind-short":
+        ro = rng.uniform(0.8, 1.6)
+        f = rng.uniform(0.4, 0.6)
+        obstacle = ((start[0] + f * hop * ux, start[1] + f * hop * uy, 0.5 * (start[2] + z)), ro)
+        reach = max(3.0, hop / rng.uniform(1.8, 2.6))  # fast: the way around does not fit
+        gamma = "\n[gamma]\ntubes = false\ncheck_deadlines = false\n"
+    elif kind == "overshoot":
+        ro = rng.uniform(0.5, 1.2)
+        gap = rng.uniform(0.1, 0.4)
+        reach = max(3.0, hop / rng.uniform(1.6, 2.4))
+        d = r + gap + ro
+        obstacle = ((stop[0] + d * ux, stop[1] + d * uy, z), ro)
+        gamma = "\n[gamma]\ncheck_deadlines = false\n"  # the window is short: flown as a user may
+    hold = rng.uniform(3, 6)
+    ball = f"dist(x, y, z, {_fmt(stop[0])}, {_fmt(stop[1])}, {_fmt(stop[2])}) <= {_fmt(r)}"
+    horizon = reach + hold
+    lines = [f"eventually[0:{reach:.2f}]({ball})", f"always[{reach:.2f}:{horizon:.2f}]({ball})"]
+    placed = 0
+    if obstacle is not None:
+        cc = ", ".join(_fmt(v) for v in obstacle[0])
+        lines.append(f"always[0:{horizon:.2f}](dist(x, y, z, {cc}) >= {_fmt(obstacle[1])})")
+        placed = 1
+    if kind == "squeeze":
+        lo = min(start[2], z - r) - rng.uniform(0.15, 0.4)
+        hi = max(start[2], z + r) + rng.uniform(0.15, 0.4)
+        lines.append(f"always[0:{horizon:.2f}](z >= {_fmt(lo)})")
+        lines.append(f"always[0:{horizon:.2f}](z <= {_fmt(hi)})")
+    weather = ""
+    if backend == "mujoco":
+        weather = (
+            f"\n[disturbance]\nwind_speed = {rng.uniform(1.5, 3.0):.3f}\n"
+            f"wind_heading = {rng.uniform(0, 360):.1f}\npayload_mass_scale = {rng.uniform(0.8, 1.25):.3f}\n"
+        )
+    spec = "\nand ".join(lines)
+    name = f"tempting-{seed}-{index:04d}-{kind}"
+    text = (
+        f'name = "{name}"\n'
+        f'description = "generated by payloadstl bench missions --tempting (seed {seed}, #{index}): {kind}"\n'
+        f"duration = {horizon:.2f}\nseed = {index + 1}\n\n[system]\npreset = \"paper\"\n\n"
+        f"[initial]\nposition = [{_fmt(start[0])}, {_fmt(start[1])}, {_fmt(start[2])}]\n\n"
+        f'[spec]\ntext = """\n{spec}\n"""\n{gamma}{weather}\n[backend]\nname = "analytic"\n'
+    )
+    return MissionDraw(name, text, placed, kind)
+
+
 def fly_mission(
     draw: MissionDraw, backend: str, folder: str, overrides: tuple[str, ...] = ()
 ) -> MissionOutcome:
@@ -199,15 +290,20 @@ def fly_mission(
         why = f"{type(exc).__name__}: {exc}"[:300]
         return MissionOutcome(draw.name, "error", math.nan, why, draw.obstacles, time.perf_counter() - t0)
     z = flight.trace["z"]
-    rho = summarise(flight).robustness
+    summary = summarise(flight)
+    rho = summary.robustness
     if flight.status is FlightStatus.DIVERGED or float(z.min()) < -0.05:
         why = flight.reason if flight.status is FlightStatus.DIVERGED else f"payload at z = {z.min():.2f} m"
         outcome = "lost"
     elif flight.status is not FlightStatus.COMPLETED:
         outcome, why = "lost", flight.reason
+    elif summary.safety == "broken":
+        outcome = "broken"
+        why = f"safety broken: {summary.safety_worst} (robustness {summary.safety_robustness:+.3f} m)"
     else:
         outcome, why = ("satisfied" if rho > 0 else "violated"), f"robustness {rho:+.3f} m"
-    return MissionOutcome(draw.name, outcome, rho, why, draw.obstacles, time.perf_counter() - t0)
+    return MissionOutcome(draw.name, outcome, rho, why, draw.obstacles, time.perf_counter() - t0, draw.kind,
+                          summary.safety)  # fmt: skip
 
 
 def check_overrides(overrides: tuple[str, ...], backend: str) -> None:
@@ -225,10 +321,13 @@ def check_overrides(overrides: tuple[str, ...], backend: str) -> None:
             raise ScenarioError(str(exc).replace(str(path), "a generated mission")) from None
 
 
-def _fly_index(args: tuple[int, int, str, str, tuple[str, ...]]) -> MissionOutcome:
-    index, seed, backend, folder, overrides = args
-    rng = random.Random(f"{seed}-{index}")
-    return fly_mission(random_mission(rng, index, seed), backend, folder, overrides)
+def _fly_index(args: tuple[int, int, str, str, tuple[str, ...], bool]) -> MissionOutcome:
+    index, seed, backend, folder, overrides, tempting = args
+    if tempting:
+        draw = tempting_mission(random.Random(f"tempting-{seed}-{index}"), index, seed, backend)
+    else:
+        draw = random_mission(random.Random(f"{seed}-{index}"), index, seed)
+    return fly_mission(draw, backend, folder, overrides)
 
 
 @dataclass(frozen=True)
@@ -254,6 +353,17 @@ class MissionsResult:
             f"in {self.seconds:.0f} s",
             "  " + ", ".join(f"{k} {c[k]} ({100 * c[k] / n:.1f} %)" for k in OUTCOMES),
         ]
+        kinds = sorted({o.kind for o in self.outcomes} - {"random"})
+        for kind in kinds:
+            of = [o for o in self.outcomes if o.kind == kind]
+            co = Counter(o.outcome for o in of)
+            counts = ", ".join(f"{k} {co.get(k, 0)}" for k in OUTCOMES)
+            out.append(f"  {kind} ({len(of)}): {counts}")
+        flown = [o for o in self.outcomes if o.safety != "none"]
+        if flown:
+            broken = sum(o.safety == "broken" for o in flown)
+            out.append(f"  safety: kept {len(flown) - broken}, broken {broken} "
+                       f"(of {len(flown)} with a safety conjunct)")  # fmt: skip
         with_obs = [o for o in self.outcomes if o.obstacles]
         if with_obs:
             co = Counter(o.outcome for o in with_obs)
@@ -290,15 +400,17 @@ def run_missions(
     workers: int = 1,
     keep: str | None = None,
     overrides: tuple[str, ...] = (),
+    tempting: bool = False,
 ) -> MissionsResult:
-    """Generate ``count`` missions from ``seed``, fly them on ``backend`` and count the outcomes.
+    """Generate ``count`` missions from ``seed``, fly them on ``backend`` and count the outcomes
+    (``tempting``: the classes of :func:`tempting_mission` instead of today's random missions).
 
     Every mission that is not satisfied is kept as a scenario file in ``keep`` (default: a
     new folder ``missions-<seed>`` under the system's temporary folder).
     """
     t0 = time.perf_counter()
     folder = tempfile.mkdtemp(prefix="payloadstl-missions-")
-    jobs = [(i, seed, backend, folder, tuple(overrides)) for i in range(count)]
+    jobs = [(i, seed, backend, folder, tuple(overrides), tempting) for i in range(count)]
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             outcomes = list(pool.map(_fly_index, jobs))

@@ -89,7 +89,9 @@ def _library() -> Any:
             cand.free_daqp_ldp.argtypes = [ctypes.c_void_p]
             cand.free_daqp_ldp.restype = None
             version = tuple(int(p) for p in metadata.version("daqp").split(".")[:2])
-            lib = cand if version >= (0, 11) else None  # the layouts above are 0.11's
+            # the layouts above are 0.11's: another minor version (0.12 is published) keeps its
+            # own structs, and goes through daqp.Model (the world QP) instead of the C path
+            lib = cand if version == (0, 11) else None
         except (ImportError, OSError, AttributeError, ValueError, metadata.PackageNotFoundError):
             lib = None
         _LIB.append(lib)

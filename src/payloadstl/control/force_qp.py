@@ -61,6 +61,7 @@ from payloadstl.control.daqp_c import EXITFLAG_INT32, DaqpLdp
 from payloadstl.control.hocbf_qp import HOCBFOptions, hocbf_row
 from payloadstl.control.kernels import (
     INPUT_SIZE,
+    NONFINITE_FLAG,
     OUT_SIZE,
     force_readout,
     force_setup,
@@ -107,11 +108,35 @@ class ForceLimits:
 
 @dataclass(frozen=True)
 class SafetyRow:
-    """An implicit half-space ``normal . r <= offset`` (unit normal, m) kept by its own HOCBF row."""
+    """A safety literal kept by its own HOCBF row (docs/controller.md, "Safety rows").
+
+    A half-space ``normal . r <= offset`` (unit normal, m), or, with ``center``, a ball of
+    ``radius`` (m) to stay outside of (an obstacle; ``inside`` True: a ball to stay in). A
+    ball's row is its exact second-order barrier ``h = |r - c| - R`` (or ``R - |r - c|``),
+    written each step as the half-space row of the tangent plane with the curvature term
+    ``+-|v_perp|^2 / |r - c|`` folded into the offset (:meth:`ForceQP.update_rows`): the row's
+    value and its first two derivatives are the ball's, not an approximation. ``until`` (s):
+    the row is kept for ``t <= until`` (a spec's ``always[0:b]``), inactive after.
+    """
 
     normal: tuple[float, float, float]
     offset: float
     label: str
+    center: tuple[float, float, float] | None = None
+    radius: float = 0.0
+    inside: bool = False
+    until: float = math.inf
+
+    @property
+    def dynamic(self) -> bool:
+        """Its row changes with the state or the time (a ball, or a window that ends)."""
+        return self.center is not None or math.isfinite(self.until)
+
+
+#: A safety slack above this (m/s^2) after the weighted solve starts the lexicographic one.
+SAFETY_TOL = 1e-7
+#: An inactive safety row's value h (m): its bound is then far below anything reachable.
+INACTIVE_H = 1e6
 
 
 class ForceResult(NamedTuple):
@@ -201,6 +226,10 @@ class ForceQP:
         self._rate = np.full((n, 3), limits.max_rate * self.dt)  # per-step bound, column 2 fixed
         self._normals = np.array([r.normal for r in self.safety], dtype=float).reshape(-1, 3)
         self._offsets = np.array([r.offset for r in self.safety], dtype=float)
+        self._dynamic = tuple(k for k, r in enumerate(self.safety) if r.dynamic)
+        self.lexicographic = True  #: safety rows met exactly whenever the hard limits allow
+        self.hard_solves = 0  #: steps the lexicographic solve ran
+        self.hard_failed = 0  #: of those, steps where no force within the hard limits met them
         # general rows: mission, safety, trust region (2 per axis), cones
         self._box0 = 1 + ns
         self._cone0 = self._box0 + 6
@@ -277,6 +306,97 @@ class ForceQP:
             )  # fmt: skip
         return solver
 
+    def update_rows(
+        self,
+        t: float,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        normals: np.ndarray | None = None,
+        offsets: np.ndarray | None = None,
+    ) -> None:
+        """Write the dynamic safety rows of time ``t`` (s) at the estimated position ``pos``
+        and velocity ``vel`` (world, m, m/s) into ``normals, offsets`` (default: this QP's).
+
+        A ball's row: ``u = (r - c) / |r - c|``; outside it ``h = |r - c| - R``,
+        ``h'' = u . a + |v_perp|^2 / |r - c|``; the row ``-n . a >= (k1 + k2) n . v - k1 k2 h_eff``
+        with ``n = -u`` and ``h_eff = h + |v_perp|^2 / (k1 k2 |r - c|)`` is exactly
+        ``h'' + (k1 + k2) h' + k1 k2 h >= 0`` (inside: ``n = u``, the curvature term's sign flips).
+        """
+        if not self._dynamic:
+            return
+        nrm = self._normals if normals is None else normals
+        off = self._offsets if offsets is None else offsets
+        k1, k2 = self.safety_gains
+        kk = k1 * k2
+        px, py, pz = float(pos[0]), float(pos[1]), float(pos[2])
+        vx, vy, vz = float(vel[0]), float(vel[1]), float(vel[2])
+        for k in self._dynamic:
+            row = self.safety[k]
+            if t > row.until:
+                nx, ny, nz = row.normal
+                nrm[k, 0], nrm[k, 1], nrm[k, 2] = nx, ny, nz
+                off[k] = nx * px + ny * py + nz * pz + INACTIVE_H
+                continue
+            if row.center is None:
+                nrm[k, 0], nrm[k, 1], nrm[k, 2] = row.normal
+                off[k] = row.offset
+                continue
+            dx, dy, dz = px - row.center[0], py - row.center[1], pz - row.center[2]
+            rho = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if rho < 1e-9:  # at the centre: any direction (the row is then far from met or far from binding)
+                ux, uy, uz, rho = 0.0, 0.0, 1.0, 1e-9
+            else:
+                ux, uy, uz = dx / rho, dy / rho, dz / rho
+            vr = ux * vx + uy * vy + uz * vz
+            bend = max(0.0, vx * vx + vy * vy + vz * vz - vr * vr) / (kk * rho)
+            if row.inside:
+                nx, ny, nz, h = ux, uy, uz, row.radius - rho - bend
+            else:
+                nx, ny, nz, h = -ux, -uy, -uz, rho - row.radius + bend
+            nrm[k, 0], nrm[k, 1], nrm[k, 2] = nx, ny, nz
+            off[k] = nx * px + ny * py + nz * pz + h
+
+    def _hard_safety(
+        self,
+        state: PayloadState,
+        fr3: np.ndarray,
+        prev: np.ndarray,
+        first: ForceResult,
+        bv: BarrierValue,
+        grad: tuple[float, float, float],
+        rhs: float,
+        v_nom: tuple[float, float, float],
+        d_hat: tuple[float, float, float],
+    ) -> ForceResult:
+        """The lexicographic second solve: the same QP with every safety slack fixed at 0 (the
+        safety rows hard, beside the hard actuator limits); its solution when one exists, else
+        ``first`` (the weighted solve's: no force within the limits meets every safety row)."""
+        t0 = time.perf_counter()
+        self.hard_solves += 1
+        nf, ns = 3 * self.n, len(self.safety)
+        if self.compiled:
+            force_setup(
+                state.rotation, state.angular_velocity, state.position, state.velocity, self._mconst,
+                self._inp, fr3, prev, self._consts, self._g3, self._minv, self._normals, self._offsets,
+                self._cone, self._static, self._a, self._h, self._f, self._bl, self._bu, self._work,
+            )  # fmt: skip
+        else:
+            self._setup_reference(state, bv.active, grad, rhs, v_nom, d_hat, prev, fr3)
+        bu = self._bu.copy()
+        bu[nf + 1 : nf + 1 + ns] = 0.0
+        model = self._daqp.Model()
+        flag, _ = model.setup(self._h, self._f, self._a, bu, self._bl)
+        x = None
+        if flag >= 0:
+            sol = model.solve()
+            x, flag = sol[0], int(sol[2])
+        us = first.solve_us + (time.perf_counter() - t0) * 1e6
+        if x is None or flag < 0 or not math.isfinite(float(x.sum())):
+            self.hard_failed += 1
+            return first._replace(solve_us=us)
+        slack, _ = self._slacks(x)
+        return self._result(x[:nf].reshape(self.n, 3).copy(), prev, slack, 0.0, int(flag), us, first.psi1)
+
     # ------------------------------------------------------------------ pieces
     def _binding(self, forces: np.ndarray, prev: np.ndarray, rate: np.ndarray) -> tuple[int, int, int]:
         """UAVs at their rate or turn bound, on their cone, at their thrust bound."""
@@ -305,7 +425,32 @@ class ForceQP:
         f_prev: np.ndarray,
         f_ref: np.ndarray,
     ) -> ForceResult:
-        """UAV forces (world, N, (N, 3)) for the estimated ``state``.
+        """UAV forces (world, N, (N, 3)) for the estimated ``state`` (:meth:`solve_weighted`),
+        then, when a safety row took slack, the lexicographic solve: the safety rows hard
+        (:meth:`_hard_safety`), so that a safety row is met exactly whenever the actuator
+        limits allow, whatever the reach, the trust region or the nominal ask."""
+        res = self.solve_weighted(state, bv, v_nom, d_hat, f_prev, f_ref)
+        if self.lexicographic and res.safety_slack > SAFETY_TOL:
+            n = self.n
+            prev = np.ascontiguousarray(np.asarray(f_prev, dtype=float).reshape(n, 3))
+            fr3 = np.ascontiguousarray(np.asarray(f_ref, dtype=float).reshape(n, 3))
+            grad, rhs = (0.0, 0.0, 0.0), 0.0
+            if bv.active:
+                vel = state.velocity
+                grad, rhs, _ = hocbf_row(bv, (float(vel[0]), float(vel[1]), float(vel[2])), self.options)
+            res = self._hard_safety(state, fr3, prev, res, bv, grad, rhs, v_nom, d_hat)
+        return res
+
+    def solve_weighted(
+        self,
+        state: PayloadState,
+        bv: BarrierValue,
+        v_nom: tuple[float, float, float],
+        d_hat: tuple[float, float, float],
+        f_prev: np.ndarray,
+        f_ref: np.ndarray,
+    ) -> ForceResult:
+        """UAV forces (world, N, (N, 3)) for the estimated ``state``: the one weighted QP.
 
         ``v_nom`` the nominal payload acceleration (world, m/s^2), ``d_hat`` the disturbance
         estimate (world, m/s^2), ``f_prev`` the previous forces (rate bound), ``f_ref`` the
@@ -340,6 +485,13 @@ class ForceQP:
             )  # fmt: skip
         else:
             shortcut = self._setup_reference(state, bv.active, grad, rhs, v_nom, d_hat, prev, fr3)
+        finite = (
+            math.isfinite(float(self._bl.sum()) + float(self._bu.sum()))
+            and math.isfinite(float(state.position.sum()) + float(state.velocity.sum()))
+        )
+        if not finite:  # a non-finite state, row or bound is a failed step, never "met"
+            us = (time.perf_counter() - t0) * 1e6
+            return self._result(self._fallback(fr3), prev, math.nan, math.nan, int(NONFINITE_FLAG), us, psi1)
         if shortcut:
             res = self._result(fr3.copy(), prev, 0.0, 0.0, 1, (time.perf_counter() - t0) * 1e6, psi1)
             return res._replace(exact=True)

@@ -33,7 +33,7 @@ from payloadstl.barriers.kernels import WIDTH, composite_eval, fade_window, tube
 from payloadstl.control import daqp_c, hocbf_qp
 from payloadstl.control.allocation import SixDofAllocation
 from payloadstl.control.daqp_c import EXITFLAG_INT32, DaqpLdp
-from payloadstl.control.force_qp import ForceQP
+from payloadstl.control.force_qp import SAFETY_TOL, ForceQP
 from payloadstl.control.hocbf_qp import CLASS_K
 from payloadstl.control.kernels import force_readout, force_step, six_dof_forces
 from payloadstl.control.nominal import (
@@ -63,7 +63,7 @@ CALLEE_MODULES = (
     "payloadstl.control.daqp_c",
     "payloadstl.jit",
 )
-CALLEES_DIGEST = "6143bdd3588f521b"
+CALLEES_DIGEST = "a6da5adee4ffb085"
 
 
 def callees_digest() -> str:
@@ -343,8 +343,8 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
         vn = (bx + push * gx, by + push * gy, bz + push * gz)
     else:
         vn = _nominal(prm, terms, knots, coef, prof, pos, vel, dominant, tube, t)
-        if enabled and prm[1] != 0.0:
-            vn = _circulate(vn, pos, terms, t, prm[8], prm[4])
+    if enabled and prm[1] != 0.0:  # around the obstacles, in recovery too
+        vn = _circulate(vn, pos, terms, t, prm[8], prm[4])
     # the disturbance observer
     t_prev = st[0]
     d0, d1, d2 = st[3], st[4], st[5]
@@ -526,6 +526,9 @@ class FusedStep:
         self._state = views[STATE]
         self._fprev = views[FPREV]
         self._rec = views[REC]
+        self._normals, self._offsets = views[NORMALS], views[OFFSETS]
+        self._fqp = fqp
+        self._lean, self._rref = alloc.lean_state, alloc._rref_a
         ms = fqp.nv - 3 * n
         solver = daqp_c.load(views[LM], views[LB][0], views[LB][1], ms)
         if solver is None:
@@ -567,19 +570,47 @@ class FusedStep:
         st[2] = math.nan
         self._fprev[:] = 0.0
 
-    def step(self, t: float, state: PayloadState, contact: bool) -> tuple[np.ndarray, list[float]] | None:
+    def step(
+        self, t: float, state: PayloadState, contact: bool
+    ) -> tuple[np.ndarray, list[float]] | bool | None:
         """The step at ``t`` (s) from ``state``: the UAV forces (world N, (N, 3), a new array) and
         the record's values (``REC``); None when daqp could not be set up (nothing has changed: the
-        caller takes the readable step from here on, :meth:`export_state`)."""
+        caller takes the readable step from here on, :meth:`export_state`); False when a safety
+        row took slack in the weighted solve (nothing has changed: the caller takes the readable
+        step for this step, whose lexicographic solve meets the safety rows when it can, then
+        :meth:`import_state`)."""
         head = self._head
         rot, omega, pos, vel = state.rotation, state.angular_velocity, state.position, state.velocity
+        fqp = self._fqp
+        fqp.update_rows(t, pos, vel, self._normals, self._offsets)
+        lexicographic = fqp.lexicographic and len(fqp.safety) > 0
+        if lexicographic:  # what the kernel changes, to undo it
+            snap = (self._state.copy(), self._fprev.copy(), self._lean.copy(), self._rref.copy())
         code = mission_step(*head, rot, omega, pos, vel, t, contact)
         if code == 2:  # the first solve: daqp's set-up on the arrays just written, then the step again
             self.solver.setup()  # its exit flag is the first solve's: the kernel solves again
             if not self.solver.ready:
                 return None
             mission_step(*head, rot, omega, pos, vel, t, contact)
+        if lexicographic and self._rec[17] > SAFETY_TOL:
+            self._state[:], self._fprev[:], self._lean[:], self._rref[:] = snap
+            return False
         return self._forces.copy(), self._rec.tolist()
+
+    def import_state(self, ctl: MissionController) -> None:
+        """The controller state from ``ctl``'s attributes (the inverse of :meth:`export_state`)."""
+        st = self._state
+        f_prev, v_prev, vel_prev, neg = ctl._f_prev, ctl._v_prev, ctl._vel_prev, ctl._negative_since
+        st[0] = ctl._t_prev
+        st[1] = 1.0 if f_prev is not None else 0.0
+        if f_prev is not None:
+            self._fprev[:] = f_prev
+        st[2] = math.nan if neg is None else neg
+        st[3:6] = ctl._d_hat
+        st[6:9] = vel_prev if vel_prev is not None else (0.0, 0.0, 0.0)
+        st[9] = 1.0 if vel_prev is not None else 0.0
+        st[10:13] = ctl._sent_prev
+        st[13:16] = v_prev if v_prev is not None else (0.0, 0.0, 0.0)
 
     def export_state(self) -> dict[str, object]:
         """The controller state the kernel keeps, as MissionController's attributes hold it."""

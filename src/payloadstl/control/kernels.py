@@ -21,6 +21,8 @@ bounds first, then the rows'.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from payloadstl.control.daqp_c import UPDATE_D, UPDATE_M
@@ -179,7 +181,7 @@ def force_setup(
             for i in range(n):
                 for j in range(3):
                     val += a[row, 3 * i + j] * fr[i, j]
-            if val < bl[nv + row] - 1e-12:
+            if not val >= bl[nv + row] - 1e-12:  # a NaN row is not met
                 ok = False
     if ok:
         for p in range(3):
@@ -187,7 +189,7 @@ def force_setup(
             for i in range(n):
                 for j in range(3):
                     val += at[p, 3 * i + j] * fr[i, j]
-            if abs(val) > box:
+            if not abs(val) <= box:
                 ok = False
     if ok:
         return True
@@ -312,6 +314,10 @@ def six_dof_forces(
             out[i, p] = u0 * rot[p, 0] + u1 * rot[p, 1] + u2 * rot[p, 2]
 
 
+#: The exit flag :func:`force_step` reports for a non-finite state, row or bound (daqp's own
+#: flags are -1 .. -8 and 1, 2).
+NONFINITE_FLAG = -50.0
+
 #: ``out`` of :func:`force_step`: r0'' (3), at_rate, at_cone, at_thrust, daqp's exit flag,
 #: the mission row's slack (>= 0), the largest safety slack (>= 0), 1 if the solution is finite.
 OUT_SIZE = 10
@@ -353,6 +359,20 @@ def force_step(
     nf = 3 * n
     shortcut = force_setup(rot, omega, pos, vel, model, inp, fr, prev, consts, g3, minv, normals, offsets,
                            cone, static, a, h, f, bl, bu, work, False)  # fmt: skip
+    finite = True  # a non-finite state, row or bound is a failed step (counted), never "met"
+    for p in range(3):
+        if not (math.isfinite(pos[p]) and math.isfinite(vel[p]) and math.isfinite(inp[p])):
+            finite = False
+    for p in range(6, 10):
+        if not math.isfinite(inp[p]):
+            finite = False
+    for k in range(offsets.shape[0]):
+        if not math.isfinite(offsets[k]):
+            finite = False
+    if not finite:
+        out[6] = NONFINITE_FLAG
+        out[9] = 0.0
+        return 1
     if shortcut:
         for i in range(n):
             for j in range(3):

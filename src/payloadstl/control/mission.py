@@ -264,12 +264,10 @@ class MissionController:
             v_nom = (bx + push * gx, by + push * gy, bz + push * gz)
         else:
             v_nom = self.nominal_accel(state, bv.dominant, t)
-            if self._obstacles and self.nominal.kind != "zero":
-                active = [(o.center, o.radius) for o in self._obstacles if fade_weight(o, t)[0] > 0.0]
-                if active:
-                    v_nom = circulate(
-                        v_nom, (rx, ry, rz), active, lim.circulation_reach, self.nominal.max_accel
-                    )
+        if self._obstacles and self.nominal.kind != "zero":  # around the obstacles, in recovery too
+            active = [(o.center, o.radius) for o in self._obstacles if fade_weight(o, t)[0] > 0.0]
+            if active:
+                v_nom = circulate(v_nom, (rx, ry, rz), active, lim.circulation_reach, self.nominal.max_accel)
         return v_nom, recovery
 
     def _build_fused(self) -> None:
@@ -295,6 +293,14 @@ class MissionController:
                 setattr(self, name, value)
             self._fused = None
             return self._step_forces(self.force_qp, t, state, contact)  # type: ignore[arg-type]
+        if isinstance(out, bool):  # a safety row took slack: this step readable, its lexicographic solve
+            for name, value in fused.export_state().items():
+                setattr(self, name, value)
+            if hasattr(self.allocation, "_stale"):
+                self.allocation._stale = False  # the kernel keeps the reference up to date
+            done = self._step_forces(self.force_qp, t, state, contact)  # type: ignore[arg-type]
+            fused.import_state(self)
+            return done
         forces, r = out
         us = (time.perf_counter() - t0) * 1e6
         rec = ControlRecord(
@@ -323,6 +329,7 @@ class MissionController:
         # in recovery the nominal (ascending b, damped) flies the payload back within the limits:
         # the mission row, infeasible there, would outweigh the damping and leave the payload
         # orbiting its stop with the tangential velocity it had
+        fqp.update_rows(t, state.position, state.velocity)
         res = fqp.solve(state, INACTIVE if recovery else bv, v_nom, dh, f_prev, f_ref)
         psi1 = hocbf_row(bv, (vel[0], vel[1], vel[2]), fqp.options)[2] if recovery and bv.active else res.psi1
         forces = res.forces

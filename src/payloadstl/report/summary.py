@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from payloadstl import __version__
-from payloadstl.barriers.fragment import Ball, HalfSpace
+from payloadstl.barriers.fragment import Ball, HalfSpace, safety_conjuncts
 from payloadstl.barriers.synthesis import TermPlan
 from payloadstl.errors import PayloadSTLError
 from payloadstl.stl import check
@@ -104,6 +104,15 @@ class RunSummary:
     #: ``robustness`` is then the bound that decided it (lo > 0 satisfied, hi < 0 violated)
     rho_lo: float = math.nan
     rho_hi: float = math.nan
+    #: the spec's safety conjuncts on the flown trace (docs/controller.md, "Safety rows"):
+    #: "kept" (every one's robustness >= 0), "broken", or "none" (the spec has none)
+    safety: str = "none"
+    #: the worst safety conjunct and its robustness (m), when the spec has one
+    safety_worst: str = ""
+    safety_robustness: float | None = None
+    #: control steps on which a safety row (spec, ground, envelope) used slack: the lexicographic
+    #: solve found no force within the UAVs' limits that met it
+    safety_slack_steps: int = 0
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of summary.json (an infinite robustness is null)."""
@@ -123,7 +132,7 @@ class RunSummary:
                 value = list(value)
             elif f.name == "safe_box" and value is not None:
                 value = [list(value[0]), list(value[1])]
-            elif f.name in ("min_b", "max_slack", "compiled_slack", "rho_lo", "rho_hi") and value is not None:
+            elif f.name in _FLOATS and value is not None:
                 value = json_float(value)
             out[f.name] = value
         return out
@@ -253,6 +262,10 @@ def flown_events(sc: Any) -> tuple[dict[str, Any], ...]:
     return tuple(out)
 
 
+#: optional floats of summary.json written with their sign kept (an infinity as a string)
+_FLOATS = ("min_b", "max_slack", "compiled_slack", "rho_lo", "rho_hi", "safety_robustness")
+
+
 def summarise(flight: Flight) -> RunSummary:
     """The summary of a flight: robustness (payloadstl.stl on the trace), QP stats, timing."""
     sc = flight.scenario
@@ -267,6 +280,8 @@ def summarise(flight: Flight) -> RunSummary:
         robustness = online.lo if satisfied else online.hi  # the bound that decided it
         rho_lo, rho_hi, decided_at = online.lo, online.hi, online.t
     slack = tr["slack"]
+    safety, worst, worst_rho = _safety(sc, tr)
+    s_slack = tr["safety_slack"] if "safety_slack" in tr else np.zeros(0)
     active = tr["b_active"] > 0 if "b_active" in tr else np.isfinite(tr["b"])
     finite_b = tr["b"][active]
     sim_time = float(tr["t"][-1] - tr["t"][0]) if tr["t"].size > 1 else 0.0
@@ -325,4 +340,18 @@ def summarise(flight: Flight) -> RunSummary:
         trace_satisfied=checked.satisfied,
         recovery_steps=int(np.sum(tr["recovery"] > 0)) if "recovery" in tr else 0,
         thrust_limited_steps=int(np.sum(tr["v_scale"] < 1.0)) if "v_scale" in tr else 0,
+        safety=safety,
+        safety_worst=worst,
+        safety_robustness=worst_rho,
+        safety_slack_steps=int(np.sum(s_slack > 1e-6)),
     )
+
+
+def _safety(sc: Any, tr: Any) -> tuple[str, str, float | None]:
+    """``(kept | broken | none, the worst safety conjunct, its robustness)`` on the trace."""
+    conj = safety_conjuncts(sc.formula, np.asarray(sc.initial.position, dtype=float))
+    if not conj or tr["t"].size == 0:
+        return "none", "", None
+    rhos = [(check(f, tr).robustness, str(f)) for f in conj]
+    rho, text = min(rhos, key=lambda r: r[0])
+    return ("kept" if rho >= 0.0 else "broken"), text, float(rho)
