@@ -1,8 +1,8 @@
 """The package's import layering, checked over the AST (lazy and type-only imports included).
 
 Layers, lowest first: ``errors``, ``jit``, ``draws``, ``registry``, ``schema``, ``params``;
-``stl``; ``model``; ``barriers``; ``control``; ``sim``; then the top: ``scenario``, ``flight``, ``report``,
-``bench``, ``cli``. A module may import its own layer and the ones below it.
+``stl``; ``plan``; ``model``; ``barriers``; ``control``; ``sim``; then the top: ``scenario``,
+``flight``, ``report``, ``bench``, ``cli``. A module may import its own layer and the ones below it.
 """
 
 from __future__ import annotations
@@ -27,10 +27,11 @@ ALLOWED: dict[str, set[str]] = {
     "schema": {"errors"},
     "params": {"errors", "schema"},
     "stl": {"errors"},
+    "plan": BASE | {"stl"},
     "model": BASE,
-    "barriers": BASE | {"stl", "model"},
-    "control": BASE | {"stl", "model", "barriers"},
-    "sim": BASE | {"stl", "model", "barriers", "control"},
+    "barriers": BASE | {"stl", "plan", "model"},
+    "control": BASE | {"stl", "plan", "model", "barriers"},
+    "sim": BASE | {"stl", "plan", "model", "barriers", "control"},
 }
 
 

@@ -19,7 +19,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from payloadstl.barriers.explicit import explicit_barrier
-from payloadstl.barriers.fragment import Ball, HalfSpace, OutsideBall, resolve_end
 from payloadstl.barriers.synthesis import CompiledBarrier, TermPlan, compile_spec
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.command import UAVCommand
@@ -29,6 +28,7 @@ from payloadstl.control.mission import MissionController
 from payloadstl.control.nominal import NominalOptions
 from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.model.payload import PayloadModel, PayloadState
+from payloadstl.plan.fragment import Ball, HalfSpace, OutsideBall, resolve_end
 from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
 from payloadstl.sim.options import SceneObject

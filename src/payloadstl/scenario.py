@@ -21,12 +21,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from payloadstl.barriers.fragment import Fragment, FragmentError, analyse
 from payloadstl.barriers.settings import GammaSection
 from payloadstl.control.settings import ControllerSection
 from payloadstl.draws import CampaignError, Distribution
 from payloadstl.errors import ParameterError, PayloadSTLError, ScenarioError, SpecError
 from payloadstl.params import SystemParams
+from payloadstl.plan.fragment import Fragment, FragmentError, analyse
 from payloadstl.schema import Source, dump_section, load_section, setting
 from payloadstl.sim.options import AirOptions, BackendSection, DisturbanceSection, SensorOptions
 from payloadstl.stl import Formula, parse

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from payloadstl.barriers import BallTerm, CompositeBarrier, Constant, SmoothStep
-from payloadstl.barriers.path import GeometricPath
 from payloadstl.barriers.temporal import Exponential, Linear
 from payloadstl.barriers.terms import HalfSpaceTerm, OutsideBallTerm, TubeTerm
-from payloadstl.barriers.timing import rest_to_rest
 from payloadstl.jit import AVAILABLE
+from payloadstl.plan.path import GeometricPath
+from payloadstl.plan.timing import rest_to_rest
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed: the reference runs")
 pytest.importorskip("ruckig")

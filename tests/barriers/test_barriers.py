@@ -19,10 +19,10 @@ from payloadstl.barriers import (
     compile_spec,
 )
 from payloadstl.barriers.compose import fade_weight
-from payloadstl.barriers.fragment import Ball, HalfSpace
 from payloadstl.barriers.synthesis import DeadlineError, FragmentError
 from payloadstl.barriers.terms import OutsideBallTerm
 from payloadstl.control.hocbf_qp import HOCBFOptions, hocbf_row
+from payloadstl.plan.fragment import Ball, HalfSpace
 from payloadstl.stl import parse
 
 H = 1e-5

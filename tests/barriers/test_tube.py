@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from payloadstl.barriers import CompositeBarrier, Constant
-from payloadstl.barriers.path import GeometricPath, Sphere, around_sphere, plan_leg
 from payloadstl.barriers.synthesis import DeadlineError, SynthesisOptions, compile_spec, tube_shrink_shares
 from payloadstl.barriers.terms import BallTerm, OutsideBallTerm, TubeTerm
-from payloadstl.barriers.timing import curve_speed_cap, minimum_time, rest_to_rest
+from payloadstl.plan.path import GeometricPath, Sphere, around_sphere, plan_leg
+from payloadstl.plan.timing import curve_speed_cap, minimum_time, rest_to_rest
 
 pytest.importorskip("ruckig")
 

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from payloadstl.barriers.compose import INACTIVE
-from payloadstl.barriers.fragment import safety_conjuncts
 from payloadstl.control.allocation import AttitudeGains, SixDofAllocation
 from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow
 from payloadstl.control.hocbf_qp import HOCBFOptions
 from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.params import SystemParams
+from payloadstl.plan.fragment import safety_conjuncts
 from payloadstl.stl import parse
 
 pytest.importorskip("daqp")

@@ -1,7 +1,7 @@
 """Plan the temporal functions Gamma_j(t) of a spec's literals: one barrier term each.
 
 The literals and what the spec requires of them come from
-:func:`payloadstl.barriers.fragment.analyse`. Each literal becomes one barrier term;
+:func:`payloadstl.plan.fragment.analyse`. Each literal becomes one barrier term;
 requirements on the same literal are merged.
 For a literal that must be *reached* (``eventually``, the right side of ``until``, or an
 ``always`` whose window opens later) the temporal function is synthesised (docs/controller.md):
@@ -29,7 +29,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from payloadstl.barriers.compose import CompositeBarrier, fade_weight
-from payloadstl.barriers.fragment import (
+from payloadstl.barriers.temporal import SMOOTHSTEP_MAX_ACCEL, Constant, SmoothStep, TemporalFunction
+from payloadstl.barriers.terms import BallTerm, HalfSpaceTerm, OutsideBallTerm, TubeTerm, tube_radius
+from payloadstl.errors import SpecError
+from payloadstl.plan.fragment import (
     Ball,
     Fragment,
     FragmentError,
@@ -41,11 +44,8 @@ from payloadstl.barriers.fragment import (
     analyse,
     resolve_end,
 )
-from payloadstl.barriers.path import PathError, Sphere, Wall, plan_leg, segment_clearance
-from payloadstl.barriers.temporal import SMOOTHSTEP_MAX_ACCEL, Constant, SmoothStep, TemporalFunction
-from payloadstl.barriers.terms import BallTerm, HalfSpaceTerm, OutsideBallTerm, TubeTerm, tube_radius
-from payloadstl.barriers.timing import curve_speed_cap, minimum_time, rest_to_rest
-from payloadstl.errors import SpecError
+from payloadstl.plan.path import PathError, Sphere, Wall, plan_leg, segment_clearance
+from payloadstl.plan.timing import curve_speed_cap, minimum_time, rest_to_rest
 from payloadstl.stl.syntax import Formula
 
 __all__ = [

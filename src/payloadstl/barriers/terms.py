@@ -13,9 +13,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
-from payloadstl.barriers.path import GeometricPath
 from payloadstl.barriers.temporal import TemporalFunction, smoothstep, temporal_to_dict
-from payloadstl.barriers.timing import JerkProfile
+from payloadstl.plan.path import GeometricPath
+from payloadstl.plan.timing import JerkProfile
 
 #: Distances below this are treated as this (NaN guard at a ball centre only).
 EPS = 1e-9

@@ -14,9 +14,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from payloadstl import __version__
-from payloadstl.barriers.fragment import Ball, HalfSpace, safety_conjuncts
 from payloadstl.barriers.synthesis import TermPlan
 from payloadstl.errors import PayloadSTLError
+from payloadstl.plan.fragment import Ball, HalfSpace, safety_conjuncts
 from payloadstl.stl import check
 from payloadstl.stl.check import json_float
 
