@@ -28,7 +28,7 @@ from payloadstl.control.mission import MissionController
 from payloadstl.control.nominal import NominalOptions
 from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.model.payload import PayloadModel, PayloadState
-from payloadstl.plan.fragment import Ball, HalfSpace, OutsideBall, resolve_end
+from payloadstl.plan.fragment import Ball, HalfSpace, OutsideBall, OutsideBox, resolve_end
 from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
 from payloadstl.sim.options import SceneObject
@@ -288,7 +288,7 @@ def ground_height(sc: Scenario) -> float:
     return min(lows)
 
 
-def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
+def safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> tuple[SafetyRow, ...]:
     """The implicit half-spaces every flight keeps (docs/controller.md, "Implicit safety").
 
     The ground: the payload's centre above ``min(0.3 m, start - 0.1 m, every stop's
@@ -299,7 +299,7 @@ def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
     start = np.asarray(sc.initial.position, dtype=float)
     points = [start]
     for q in sc.fragment.requirements if sc.fragment is not None else ():
-        if isinstance(q.literal, Ball | OutsideBall):  # stops and obstacles
+        if isinstance(q.literal, Ball | OutsideBall | OutsideBox):  # stops and obstacles
             c = np.asarray(q.literal.center)
             points += [c - q.literal.radius, c + q.literal.radius]
     for term in sc.gamma.terms if sc.gamma.mode == "explicit" else ():
@@ -317,7 +317,7 @@ def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
                 lo[axis] = min(lo[axis], bound - ENVELOPE_MARGIN)
     ground = ground_height(sc)
     rows = [SafetyRow((0.0, 0.0, -1.0), -ground, f"ground: z >= {ground:.2f} m")]
-    rows += spec_safety_rows(sc)
+    rows += spec_safety_rows(sc, compiled)
     for axis, name in enumerate("xyz"):
         e = [0.0, 0.0, 0.0]
         e[axis] = 1.0
@@ -329,7 +329,7 @@ def safety_rows(sc: Scenario) -> tuple[SafetyRow, ...]:
     return tuple(rows)
 
 
-def spec_safety_rows(sc: Scenario) -> list[SafetyRow]:
+def spec_safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> list[SafetyRow]:
     """The spec's safety conjuncts as rows of their own (docs/controller.md, "Safety rows").
 
     A safety conjunct is a literal the spec requires to hold over a window that starts at
@@ -343,10 +343,22 @@ def spec_safety_rows(sc: Scenario) -> list[SafetyRow]:
         return []
     start = np.asarray(sc.initial.position, dtype=float)
     rows: list[SafetyRow] = []
+    for p in compiled.avoid if compiled is not None else ():  # box obstacles, until-left ones included
+        lit = p.literal
+        if isinstance(lit, OutsideBox) and lit.value(start) >= 0.0:
+            until = p.t_end if p.t_end < float(sc.duration) else math.inf
+            box = (lit.lo, lit.hi)
+            rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, f"spec: {lit.text}", box=box, until=until))
     for q in sc.fragment.requirements:
         ends = [resolve_end(a, b, float(sc.duration)) for a, b, _ in q.hold if a <= 0.0]
         lit = q.literal
         if not ends or lit.value(start) < 0.0:
+            continue
+        if isinstance(lit, OutsideBox):
+            if compiled is None:
+                end = max(ends) if max(ends) < float(sc.duration) else math.inf
+                box = (lit.lo, lit.hi)
+                rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, f"spec: {lit.text}", box=box, until=end))
             continue
         until = max(ends)
         if until >= float(sc.duration):
@@ -395,11 +407,12 @@ def force_qp_of(
     share: float,
     level: float | None = None,
     least_distance: bool = True,
+    compiled: CompiledBarrier | None = None,
 ) -> ForceQP:
     """The force QP of a scenario: its UAVs' limits and the implicit safety rows (``level``:
     :func:`reach_accel_limit`, computed when not given; ``least_distance``: see ForceQP)."""
     c = sc.controller
-    rows = safety_rows(sc) if c.safety_rows else ()
+    rows = safety_rows(sc, compiled) if c.safety_rows else ()
     # the trust region: what the UAVs can give a level payload (the box allowed the vertical,
     # cheap in thrust, 4 m/s^2 of kicks when a row could not be met sideways)
     if level is None:
@@ -515,7 +528,7 @@ def fly(
         else None,
         limits=sc.controller.command_limits(),
         min_lift=sc.controller.min_lift * share,
-        force_qp=force_qp_of(sc, model, hocbf, share, level) if c.force_qp else None,
+        force_qp=force_qp_of(sc, model, hocbf, share, level, compiled=compiled) if c.force_qp else None,
     )
     state0 = PayloadState.hover(params, sc.initial.position, yaw=yaw0)
     obs = backend.reset(state0, seed=sc.seed)

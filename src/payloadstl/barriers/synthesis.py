@@ -39,12 +39,22 @@ from payloadstl.plan.fragment import (
     HalfSpace,
     Literal,
     OutsideBall,
+    OutsideBox,
     Requirement,
     Window,
     analyse,
     resolve_end,
 )
-from payloadstl.plan.path import PathError, Sphere, Wall, plan_leg, segment_clearance
+from payloadstl.plan.path import (
+    Block,
+    Obstacle,
+    PathError,
+    Sphere,
+    Wall,
+    plan_leg,
+    segment_clearance,
+    surface_distance,
+)
 from payloadstl.plan.timing import curve_speed_cap, minimum_time, rest_to_rest
 from payloadstl.stl.syntax import Formula
 
@@ -179,6 +189,9 @@ class CompiledBarrier:
     plans: tuple[TermPlan, ...]
     slack: float | None = None
     required: tuple[RequiredPoint, ...] = ()
+    #: box obstacles (``OutsideBox``): no barrier term; the planned paths go around them and
+    #: the force QP keeps each with a safety row of its own over its plan's windows
+    avoid: tuple[TermPlan, ...] = ()
 
     def peak(self) -> float | None:
         """Smallest barrier value a waypoint term reaches at its own centre (m), None if none."""
@@ -291,7 +304,8 @@ def compile_spec(
             g.hold.append((0.0, t_star, f"left side of until (reached by t = {t_star:g} s)"))
         if g.until_left_of:
             plans[k] = _plan(g, start, plans, opts, horizon, groups)
-    ordered = [plans[k] for k in sorted(plans)]
+    avoid = tuple(plans[k] for k in sorted(plans) if isinstance(plans[k].literal, OutsideBox))
+    ordered = [plans[k] for k in sorted(plans) if not isinstance(plans[k].literal, OutsideBox)]
     terms = [_term(p, opts) for p in ordered]
     required = _required_points(ordered, terms, start)
     eta = opts.sharpness or _choose_eta(terms, required, opts.gap_fraction)
@@ -303,7 +317,7 @@ def compile_spec(
         slack = float(values[k])
         if opts.floor is not None and slack < opts.floor:
             raise InfeasibleSpecError(_conflict(barrier, required[k], slack, opts.floor))
-    return CompiledBarrier(barrier, tuple(ordered), slack, tuple(required))
+    return CompiledBarrier(barrier, tuple(ordered), slack, tuple(required), avoid)
 
 
 def _required_points(plans: list[TermPlan], terms: list, start: np.ndarray) -> list[RequiredPoint]:
@@ -402,14 +416,17 @@ def _active_over(g: _Group, t0: float, t1: float) -> bool:
     return any(a <= t1 and b >= t0 for a, b, _ in g.reach + g.hold)
 
 
-def _obstacles_and_walls(groups: list[_Group], t0: float, t1: float) -> tuple[list[Sphere], list[Wall]]:
-    spheres, walls = [], []
+def _obstacles_and_walls(groups: list[_Group], t0: float, t1: float) -> tuple[list[Obstacle], list[Wall]]:
+    spheres: list[Obstacle] = []
+    walls: list[Wall] = []
     for g in groups:
         lit = g.literal
         if not _active_over(g, t0, t1):
             continue
         if isinstance(lit, OutsideBall):
             spheres.append(Sphere(lit.center, lit.radius, lit.text))
+        elif isinstance(lit, OutsideBox):
+            spheres.append(Block(lit.lo, lit.hi, lit.text))
         elif isinstance(lit, HalfSpace) and g.hold and not g.reach:
             walls.append(Wall(lit.normal, lit.offset, lit.text))
     return spheres, walls
@@ -430,7 +447,8 @@ def _plan(
     t_on = min([a for a, _, _ in g.reach], default=0.0)
     t_on = min(t_on, need)
     point, slack = _predicted_point(plans, t_on, start)
-    if isinstance(lit, OutsideBall) or need <= 1e-9 or (g.hold and not g.reach and need <= t_on + 1e-9):
+    held = g.hold and not g.reach and need <= t_on + 1e-9
+    if isinstance(lit, OutsideBall | OutsideBox) or need <= 1e-9 or held:
         # must hold from activation: the predicate itself, checked at the predicted point
         if lit.value(point) - slack <= 0 and need <= 1e-9:
             raise DeadlineError(
@@ -471,7 +489,7 @@ def _plan(
                 )
     spheres, walls = _obstacles_and_walls(groups, t_on, need)
     # a stop inside an obstacle has no path to it: the funnel's required-point check names it
-    reachable = isinstance(lit, Ball) and all(math.dist(lit.center, s.center) > s.radius for s in spheres)
+    reachable = isinstance(lit, Ball) and all(surface_distance(lit.center, s) > 0.0 for s in spheres)
     if isinstance(lit, Ball) and opts.tubes and gamma0 > target and reachable:
         reach = target + opts.tube_margin + opts.clearance
         blocked = [s for s in spheres if segment_clearance(point, lit.center, s) < reach]
@@ -512,7 +530,7 @@ def _tube(
     t_on: float,
     need: float,
     t_end: float,
-    spheres: list[Sphere],
+    spheres: list[Obstacle],
     walls: list[Wall],
     opts: SynthesisOptions,
 ) -> TubeTerm:
@@ -547,7 +565,7 @@ def _tube_once(
     t_on: float,
     need: float,
     t_end: float,
-    spheres: list[Sphere],
+    spheres: list[Obstacle],
     walls: list[Wall],
     opts: SynthesisOptions,
 ) -> TubeTerm:
@@ -680,4 +698,6 @@ def _term(p: TermPlan, opts: SynthesisOptions) -> BallTerm | OutsideBallTerm | H
         return BallTerm(center=lit.center, gamma=p.gamma, eps=eps, **window)  # type: ignore[arg-type]
     if isinstance(lit, OutsideBall):
         return OutsideBallTerm(center=lit.center, radius=lit.radius, **window)  # type: ignore[arg-type]
+    if isinstance(lit, OutsideBox):  # pragma: no cover - compile_spec keeps these out of the terms
+        raise TypeError("a box obstacle has no barrier term (its safety row keeps it)")
     return HalfSpaceTerm(normal=lit.normal, gamma=p.gamma, **window)  # type: ignore[arg-type]

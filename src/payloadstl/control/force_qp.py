@@ -126,11 +126,13 @@ class SafetyRow:
     radius: float = 0.0
     inside: bool = False
     until: float = math.inf
+    #: an axis-aligned box ``(lo, hi)`` to stay outside of (m): the row of its exterior distance
+    box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
 
     @property
     def dynamic(self) -> bool:
-        """Its row changes with the state or the time (a ball, or a window that ends)."""
-        return self.center is not None or math.isfinite(self.until)
+        """Its row changes with the state or the time (a ball, a box, or a window that ends)."""
+        return self.center is not None or self.box is not None or math.isfinite(self.until)
 
 
 #: A safety slack above this (m/s^2) after the weighted solve starts the lexicographic one.
@@ -336,6 +338,11 @@ class ForceQP:
                 nx, ny, nz = row.normal
                 nrm[k, 0], nrm[k, 1], nrm[k, 2] = nx, ny, nz
                 off[k] = nx * px + ny * py + nz * pz + INACTIVE_H
+                continue
+            if row.box is not None:
+                nx, ny, nz, h = _box_row(row.box, (px, py, pz), (vx, vy, vz), kk)
+                nrm[k, 0], nrm[k, 1], nrm[k, 2] = nx, ny, nz
+                off[k] = nx * px + ny * py + nz * pz + h
                 continue
             if row.center is None:
                 nrm[k, 0], nrm[k, 1], nrm[k, 2] = row.normal
@@ -676,6 +683,46 @@ class ForceQP:
         bu[nv + b0 : nv + b0 + 6 : 2] = rel + self.accel_box
         bl[nv + b0 + 1 : nv + b0 + 6 : 2] = rel - self.accel_box
         return False
+
+
+def _box_row(
+    box: tuple[tuple[float, float, float], tuple[float, float, float]],
+    p: tuple[float, float, float],
+    v: tuple[float, float, float],
+    kk: float,
+) -> tuple[float, float, float, float]:
+    """``(n, h_eff)`` of the row that keeps ``p`` outside ``box`` (see :meth:`ForceQP.update_rows`).
+
+    The exterior distance ``h = |p - q|``, ``q = clamp(p, lo, hi)``, is a face's distance, an
+    edge's (a cylinder's) or a corner's (a ball's): with ``u = (p - q)/h`` and ``v_f`` the
+    velocity along the axes where ``p`` is outside, ``h' = u . v`` and
+    ``h'' = u . a + (|v_f|^2 - (u . v)^2) / h``. Inside (h = 0 on the surface or below) the
+    nearest face's outward normal and the negative distance to it ask the payload out.
+    """
+    lo, hi = box
+    d = [0.0, 0.0, 0.0]
+    free2 = 0.0
+    for i in range(3):
+        if p[i] < lo[i]:
+            d[i] = p[i] - lo[i]
+            free2 += v[i] * v[i]
+        elif p[i] > hi[i]:
+            d[i] = p[i] - hi[i]
+            free2 += v[i] * v[i]
+    rho = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    if rho > 1e-9:
+        u = (d[0] / rho, d[1] / rho, d[2] / rho)
+        vr = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+        return -u[0], -u[1], -u[2], rho + max(0.0, free2 - vr * vr) / (kk * rho)
+    # on the surface or inside: the nearest face
+    best, axis, sign = math.inf, 2, 1.0
+    for i in range(3):
+        for gap, s in ((p[i] - lo[i], -1.0), (hi[i] - p[i], 1.0)):
+            if gap < best:
+                best, axis, sign = gap, i, s
+    n = [0.0, 0.0, 0.0]
+    n[axis] = -sign  # the row's normal points into the box (n . r <= offset keeps r outside)
+    return n[0], n[1], n[2], -best
 
 
 @dataclass(frozen=True)

@@ -110,7 +110,71 @@ class HalfSpace:
         return HalfSpace(n, -self.offset, f"not {self.text}")
 
 
-Literal = Ball | OutsideBall | HalfSpace
+@dataclass(frozen=True)
+class OutsideBox:
+    """Outside the axis-aligned box ``lo <= r <= hi`` (a box obstacle), m, world.
+
+    Its value is the signed exterior distance: ``|r - clamp(r, lo, hi)|`` outside, minus the
+    distance to the nearest face inside (continuous, >= 0 exactly outside).
+    """
+
+    lo: Vec3
+    hi: Vec3
+    text: str = field(default="", compare=False)
+
+    @property
+    def bound(self) -> float:
+        return 0.0
+
+    @property
+    def center(self) -> Vec3:
+        return _vec3([(a + b) / 2 for a, b in zip(self.lo, self.hi, strict=True)])
+
+    @property
+    def radius(self) -> float:
+        """The half-diagonal: the box lies inside the ball of this radius about its centre, m."""
+        return 0.5 * math.dist(self.lo, self.hi)
+
+    def value(self, r: np.ndarray) -> float:
+        return box_exterior_distance(np.asarray(r, dtype=float), self.lo, self.hi)
+
+    def negated(self) -> OutsideBox:
+        raise FragmentError(f"'not ({self.text})' (inside a box) is written as the box itself")
+
+
+def box_exterior_distance(r: np.ndarray, lo: Vec3, hi: Vec3) -> float:
+    """Signed distance (m) from ``r`` to the box ``[lo, hi]``: positive outside, negative inside."""
+    lo_a, hi_a = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    q = np.clip(r, lo_a, hi_a)
+    out = float(np.linalg.norm(r - q))
+    if out > 0.0:
+        return out
+    return -float(min(np.min(r - lo_a), np.min(hi_a - r)))
+
+
+def box_of(lits: list[Literal]) -> tuple[Vec3, Vec3] | None:
+    """``(lo, hi)`` when ``lits`` are the half-spaces of one axis-aligned box (each axis bounded
+    on both sides, or a face left open at infinity), else None."""
+    if not lits or not all(isinstance(h, HalfSpace) for h in lits):
+        return None
+    lo, hi = [-math.inf] * 3, [math.inf] * 3
+    for h in lits:
+        if not isinstance(h, HalfSpace):
+            return None
+        n = np.asarray(h.normal)
+        axis = int(np.argmax(np.abs(n)))
+        if abs(abs(n[axis]) - 1.0) > 1e-9:
+            return None
+        if n[axis] > 0:
+            hi[axis] = min(hi[axis], h.offset)
+        else:
+            lo[axis] = max(lo[axis], -h.offset)
+    if any(lo[i] >= hi[i] for i in range(3)):
+        return None
+    return _vec3(lo), _vec3(hi)
+
+
+Literal = Ball | OutsideBall | HalfSpace | OutsideBox
 
 #: A window ``(a, b, source text)`` in seconds; ``b`` may be inf (resolved by the synthesis).
 Window = tuple[float, float, str]
@@ -225,6 +289,10 @@ def literals_of_predicate(p: Predicate) -> list[Literal]:
                         raise FragmentError(f"predicate '{text}': the radius must be positive")
                     ball = Ball(_vec3(centre), float(bound), text)  # type: ignore[arg-type]
                     return [ball if inside else OutsideBall(ball.center, ball.radius, text)]
+            if not inside and inner.name == "norminf":  # norminf(...) >= L: outside the box
+                box = box_of(literals_of_predicate(Predicate(inner, "<=", outer)))
+                if box is not None and all(math.isfinite(v) for v in (*box[0], *box[1])):
+                    return [OutsideBox(box[0], box[1], text)]
             if inside and inner.name in ("norminf", "abs"):
                 out: list[Literal] = []
                 for arg in inner.args:
@@ -255,11 +323,15 @@ def literals_of_predicate(p: Predicate) -> list[Literal]:
 def _psi_literals(f: Formula, context: str) -> list[Literal]:
     if isinstance(f, Predicate):
         return literals_of_predicate(f)
-    if isinstance(f, Not) and isinstance(f.arg, Predicate):
-        lits = literals_of_predicate(f.arg)
-        if len(lits) != 1:
-            raise FragmentError(f"'{f}' (the outside of a box) is not convex: not in the fragment")
-        return [lits[0].negated()]
+    if isinstance(f, Not) and isinstance(f.arg, Predicate | And):
+        lits = _psi_literals(f.arg, context)
+        if len(lits) == 1:
+            return [lits[0].negated()]
+        box = box_of(lits)
+        if box is None or not all(math.isfinite(v) for v in (*box[0], *box[1])):
+            raise FragmentError(f"'{f}' is not the outside of a bounded axis-aligned box: not in the "
+                                "fragment (it can still be monitored)")  # fmt: skip
+        return [OutsideBox(box[0], box[1], str(f))]
     if isinstance(f, And):
         return [lit for a in f.args for lit in _psi_literals(a, context)]
     raise FragmentError(

@@ -53,6 +53,50 @@ class Sphere:
 
 
 @dataclass(frozen=True)
+class Block:
+    """An obstacle: an axis-aligned box ``lo <= r <= hi`` the payload must stay out of (world m).
+
+    ``center`` and ``radius`` (the half-diagonal) bound it by a ball, for the planner's bounds.
+    """
+
+    lo: Vec3
+    hi: Vec3
+    text: str = ""
+
+    @property
+    def center(self) -> Vec3:
+        lo, hi = self.lo, self.hi
+        return (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2]))
+
+    @property
+    def radius(self) -> float:
+        return 0.5 * math.dist(self.lo, self.hi)
+
+    def distance(self, p: Point) -> float:
+        """Signed distance from ``p`` to the box's surface (m; negative inside)."""
+        out2, inside = 0.0, math.inf
+        for i in range(3):
+            q = float(p[i])
+            if q < self.lo[i]:
+                out2 += (self.lo[i] - q) ** 2
+            elif q > self.hi[i]:
+                out2 += (q - self.hi[i]) ** 2
+            else:
+                inside = min(inside, q - self.lo[i], self.hi[i] - q)
+        return math.sqrt(out2) if out2 > 0.0 else -inside
+
+
+Obstacle = Sphere | Block
+
+
+def surface_distance(p: Point, obstacle: Obstacle) -> float:
+    """Signed distance (m) from ``p`` to an obstacle's surface (negative inside)."""
+    if isinstance(obstacle, Block):
+        return obstacle.distance(p)
+    return math.dist(p, obstacle.center) - obstacle.radius
+
+
+@dataclass(frozen=True)
 class Wall:
     """A half-space the payload must stay in: ``normal . r <= offset`` (unit normal, m)."""
 
@@ -138,18 +182,22 @@ def _point(p: Point) -> str:
     return "(" + ", ".join(f"{float(c):.3g}" for c in p) + ")"
 
 
-def clearance(p: Point, spheres: Sequence[Sphere]) -> tuple[float, int]:
+def clearance(p: Point, spheres: Sequence[Obstacle]) -> tuple[float, int]:
     """Smallest distance (m) from point p to an obstacle's surface, and that obstacle's index."""
     best, k = math.inf, -1
     for i, s in enumerate(spheres):
-        d = math.dist(p, s.center) - s.radius
+        d = surface_distance(p, s)
         if d < best:
             best, k = d, i
     return best, k
 
 
-def segment_clearance(a: Point, b: Point, sphere: Sphere) -> float:
-    """Distance (m) from the segment [a, b] to the sphere's surface (negative: it crosses it)."""
+def segment_clearance(a: Point, b: Point, sphere: Obstacle) -> float:
+    """Distance (m) from the segment [a, b] to the obstacle's surface (negative: it crosses it)."""
+    if isinstance(sphere, Block):  # sampled every 5 cm (the box's distance is not a quadratic)
+        pa, pb = np.asarray(a, float), np.asarray(b, float)
+        n = max(2, math.ceil(float(np.linalg.norm(pb - pa)) / 0.05) + 1)
+        return min(sphere.distance(pa + (pb - pa) * (i / (n - 1))) for i in range(n))
     pa, pb, c = np.asarray(a, float), np.asarray(b, float), np.asarray(sphere.center, float)
     d = pb - pa
     dd = float(d @ d)
@@ -332,7 +380,7 @@ class LegPlan:
 def plan_leg(
     start: Point,
     goal: Point,
-    spheres: Sequence[Sphere],
+    spheres: Sequence[Obstacle],
     walls: Sequence[Wall],
     radius: Callable[[float], float],
     need: float,
@@ -386,7 +434,7 @@ def plan_leg(
     # ball inflated by the tube and clearance (and by room to spare for the spline), if it
     # keeps clear of the others and inside the walls
     blocking = [s for s in spheres if segment_clearance(a, b, s) < full]
-    if len(blocking) == 1:
+    if len(blocking) == 1 and isinstance(blocking[0], Sphere):
         ball = blocking[0]
         ends = min(math.dist(a, ball.center), math.dist(b, ball.center))
         reach = min(ball.radius + full + 0.1, 0.99 * ends)
