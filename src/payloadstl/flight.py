@@ -28,7 +28,7 @@ from payloadstl.control.mission import MissionController
 from payloadstl.control.nominal import NominalOptions
 from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.model.payload import PayloadModel, PayloadState
-from payloadstl.plan.fragment import Ball, HalfSpace, OutsideBall, OutsideBox, resolve_end
+from payloadstl.plan.fragment import Ball, FragmentError, HalfSpace, OutsideBall, OutsideBox, resolve_end
 from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
 from payloadstl.sim.options import SceneObject
@@ -245,11 +245,34 @@ def build_barrier(sc: Scenario, accel_limit: float, level: float | None = None) 
     """
     if sc.gamma.mode == "explicit":
         return CompiledBarrier(explicit_barrier(sc.gamma.terms), ())
-    target = sc.fragment if sc.fragment is not None else sc.formula  # the latter raises the reason
+    if sc.fragment is None:  # the planner's reason (the subformula it cannot plan)
+        raise FragmentError(sc.plan_error or f"'{sc.formula}' is outside the barrier fragment")
     ground = ground_height(sc) if sc.controller.force_qp else None
     gains = (sc.controller.k1, sc.controller.k2)
     opts = sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit, level), ground=ground, class_k=gains)
-    return compile_spec(target, np.asarray(sc.initial.position), sc.duration, opts)
+    return compile_spec(sc.fragment, np.asarray(sc.initial.position), sc.duration, opts)
+
+
+def choose_plan(
+    sc: Scenario, accel_limit: float, level: float | None = None
+) -> tuple[Scenario, CompiledBarrier]:
+    """The planner's first candidate that compiles (its deadlines met, its legs planned):
+    the scenario flying it and its barrier. The candidates come best first by the planner's
+    estimate (:func:`payloadstl.plan.planner.plan_spec`); the refusal, when none compiles,
+    is the best candidate's."""
+    plan = sc.plan
+    if sc.gamma.mode == "explicit" or plan is None or len(plan.candidates) == 1:
+        return sc, build_barrier(sc, accel_limit, level)
+    rejected: list[str] = []
+    first: PayloadSTLError | None = None
+    for k in range(len(plan.candidates)):
+        trial = sc.with_plan(plan.with_choice(k, tuple(rejected)))
+        try:
+            return trial, build_barrier(trial, accel_limit, level)
+        except PayloadSTLError as exc:
+            first = first or exc
+            rejected.append(f"#{k + 1}: {str(exc).splitlines()[0][:200]}")
+    raise first if first is not None else FragmentError(f"'{sc.formula}': the planner found no candidate")
 
 
 #: With a relative margin, the floor delta / (k1 k2) is at most this share of the smallest peak of b.
@@ -501,7 +524,7 @@ def fly(
     check_controllable(sc, model)
     accel = flight_accel_limit(sc)
     level = reach_accel_limit(sc, accel)  # one capability LP per flight
-    compiled = build_barrier(sc, accel, level)
+    sc, compiled = choose_plan(sc, accel, level)
     if on_plan is not None:
         on_plan(compiled)
     hocbf = controller_options(sc, compiled)

@@ -21,12 +21,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from payloadstl.barriers.settings import GammaSection
 from payloadstl.control.settings import ControllerSection
 from payloadstl.draws import CampaignError, Distribution
 from payloadstl.errors import ParameterError, PayloadSTLError, ScenarioError, SpecError
 from payloadstl.params import SystemParams
 from payloadstl.plan.fragment import Fragment, FragmentError, analyse
+from payloadstl.plan.planner import MissionPlan, plan_spec
 from payloadstl.schema import Source, dump_section, load_section, setting
 from payloadstl.sim.options import AirOptions, BackendSection, DisturbanceSection, SensorOptions
 from payloadstl.stl import Formula, parse
@@ -210,10 +213,40 @@ class Scenario:
             raise ScenarioError(str(exc)) from None
 
     @functools.cached_property
-    def fragment(self) -> Fragment | None:
-        """The spec's barrier literals, analysed once; None if it is outside the fragment."""
+    def plan(self) -> MissionPlan | None:
+        """The mission planner's candidates for the spec (:mod:`payloadstl.plan.planner`;
+        one, the spec itself, when it is inside the fragment); None when the planner cannot
+        bring it into the fragment (:attr:`plan_error` says why)."""
+        start = np.asarray(self.initial.position, dtype=float)
         try:
-            return analyse(self.formula)
+            return plan_spec(self.formula, start, float(self.duration))
+        except FragmentError:
+            return None
+
+    @property
+    def plan_error(self) -> str | None:
+        """Why the spec cannot be flown (the planner's refusal), or None."""
+        try:
+            plan_spec(self.formula, np.asarray(self.initial.position, dtype=float), float(self.duration))
+        except FragmentError as exc:
+            return str(exc)
+        return None
+
+    def with_plan(self, plan: MissionPlan) -> Scenario:
+        """This scenario flying ``plan`` (another candidate chosen): the spec, and so the verdict,
+        unchanged."""
+        other = dataclasses.replace(self)
+        other.__dict__["plan"] = plan  # a cached property: the copy's own value
+        return other
+
+    @functools.cached_property
+    def fragment(self) -> Fragment | None:
+        """The barrier literals of the plan flown (the spec's own when it is inside the
+        fragment), analysed once; None if the spec cannot be planned."""
+        if self.plan is None:
+            return None
+        try:
+            return analyse(self.plan.formula)
         except FragmentError:
             return None
 

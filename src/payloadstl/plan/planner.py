@@ -1,0 +1,524 @@
+"""The mission planner: a spec outside the barrier fragment -> a conjunction inside it.
+
+The barriers enforce a conjunction of reach, hold and avoid requirements over literals
+(:mod:`payloadstl.plan.fragment`). Missions the STL literature writes are wider: either/or,
+reach-and-stay, patrols, several targets in any order, box goals. :func:`plan_spec` makes
+every choice such a spec leaves open and writes the result as a formula inside the
+fragment whose satisfaction implies the spec's (each rewrite is an equivalence or a
+strengthening, listed below), so that the flown trace is judged against the spec itself
+(docs/planner.md):
+
+- ``or`` (anywhere above the literals, ``F (A or B)`` distributed, ``G`` over an ``or`` of
+  safety literals refused): the spec as a disjunction of conjunctions (DNF), each a
+  candidate, ranked by an estimate of the time each needs against its windows, then by
+  travel; the flight compiles them in that order and flies the first that compiles
+  (``flight.choose_plan``);
+- ``F[a:b] G[0:c] phi`` (reach and stay): an entry time ``tau`` in ``[a, b]`` after the
+  previous visit, then ``F[s:tau] phi and G[tau:tau+c] phi``;
+- ``G[a:b] F[0:c] phi`` (patrol): visits in windows ``[s_k, s_k + c/2]``, ``s_k = a + k c/2``
+  up to ``s_k >= b``: every window ``[t, t + c]`` with ``t`` in ``[a, b]`` contains one
+  (sound: the next window's start is within ``c/2`` of ``t`` and it ends within ``c``);
+- several reach requirements whose windows overlap (``F A and F B`` over the same time):
+  an order (all of them for up to six, nearest-next beyond) and narrowed windows, each
+  opening when the previous closes;
+- ``F[a:b] F[c:d] phi = F[a+c:b+d] phi``, ``G[a:b] G[c:d] phi = G[a+c:b+d] phi`` (exact);
+- a box goal (``abs(x - cx) <= hx and ...``, ``norminf(...) <= L``) reached or held: its
+  inscribed ball (inside the ball implies inside the box), so it gets the planned tube
+  a ball target gets; a box thinner than ``MIN_INSCRIBED`` keeps its faces.
+
+Safety conjuncts (``G`` over obstacles, walls, boxes) pass through unchanged, and ``until``
+keeps its meaning (its left side held until its right side's visit).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from payloadstl.plan.fragment import (
+    Ball,
+    FragmentError,
+    HalfSpace,
+    Literal,
+    OutsideBall,
+    OutsideBox,
+    _psi_literals,
+    analyse,
+    box_of,
+)
+from payloadstl.stl.syntax import (
+    Always,
+    And,
+    Call,
+    Const,
+    Eventually,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Predicate,
+    Until,
+    Var,
+)
+
+#: A box goal is replaced by its inscribed ball when that ball is at least this large (m).
+MIN_INSCRIBED = 0.25
+#: Most DNF candidates the planner ranks (beyond, the cheapest alternative per conjunct).
+MAX_CANDIDATES = 256
+#: Travel estimates: straight-line distance times this (detours around obstacles), m/m.
+DETOUR = 1.3
+
+
+class PlanError(FragmentError):
+    """A spec the planner cannot bring into the fragment (the message names the subformula)."""
+
+
+@dataclass(frozen=True)
+class Visit:
+    """One planned visit: the region, its window (s) and what it is for."""
+
+    region: str
+    t_from: float
+    t_to: float
+    kind: str  # "reach", "hold", "patrol", "stay"
+    point: tuple[float, float, float]
+    arrive: float  # the estimated arrival, s
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A conjunction inside the fragment, with the choices that made it and its estimate."""
+
+    formula: Formula
+    choices: tuple[str, ...]
+    visits: tuple[Visit, ...]
+    travel: float  # m, estimated
+    late: float  # s the estimate runs past the windows (0: on time by the estimate)
+
+    @property
+    def key(self) -> tuple[bool, float, float]:
+        return (self.late > 1e-6, self.late, self.travel)
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    """What the planner chose: the candidates, best first; ``chosen`` the one flown."""
+
+    spec: str
+    candidates: tuple[Candidate, ...]
+    planned: bool  # False: the spec was inside the fragment already (one candidate: itself)
+    seconds: float
+    chosen: int = 0
+    rejected: tuple[str, ...] = field(default=())  # why candidates tried before the chosen failed
+
+    @property
+    def formula(self) -> Formula:
+        return self.candidates[self.chosen].formula
+
+    def with_choice(self, k: int, rejected: tuple[str, ...] = ()) -> MissionPlan:
+        return MissionPlan(self.spec, self.candidates, self.planned, self.seconds, k, rejected)
+
+    def to_json(self) -> dict[str, object]:
+        c = self.candidates[self.chosen]
+        return {
+            "spec": self.spec,
+            "planned": self.planned,
+            "plan_seconds": self.seconds,
+            "candidates": len(self.candidates),
+            "chosen": self.chosen,
+            "formula": str(c.formula),
+            "choices": list(c.choices),
+            "travel_m": c.travel,
+            "late_s": c.late,
+            "visits": [_visit_json(v) for v in c.visits],
+            "rejected": list(self.rejected),
+        }
+
+    def lines(self) -> list[str]:
+        c = self.candidates[self.chosen]
+        out = [
+            f"plan: {'planned' if self.planned else 'inside the fragment as written'}; "
+            f"{len(self.candidates)} candidate(s) in {1e3 * self.seconds:.1f} ms; flying #{self.chosen + 1}"
+        ]
+        out += [f"  rejected: {r}" for r in self.rejected]
+        out += [f"  choice: {ch}" for ch in c.choices]
+        for v in c.visits:
+            slack = v.t_to - v.arrive
+            out.append(f"  {v.kind:<6} {v.region}  window [{v.t_from:.2f}, {v.t_to:.2f}] s, "
+                       f"arrives ~{v.arrive:.2f} s ({slack:+.2f} s to spare)")  # fmt: skip
+        out.append(f"  flown as: {c.formula}")
+        return out
+
+
+def _visit_json(v: Visit) -> dict[str, object]:
+    return {"region": v.region, "kind": v.kind, "from": v.t_from, "to": v.t_to, "point": list(v.point),
+            "arrive_estimate": v.arrive}  # fmt: skip
+
+
+# ------------------------------------------------------------------ geometry of a requirement
+
+
+def _region(psi: Formula) -> tuple[list[Literal], tuple[float, float, float] | None]:
+    """The literals of a state formula and a point inside it (for travel), if it has one."""
+    lits = _psi_literals(psi, str(psi))
+    balls = [lit for lit in lits if isinstance(lit, Ball)]
+    if balls:
+        return lits, balls[0].center
+    box = box_of(lits)
+    if box is not None and all(math.isfinite(v) for v in (*box[0], *box[1])):
+        lo, hi = box
+        return lits, ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2)
+    return lits, None
+
+
+def _ball_formula(c: tuple[float, float, float], r: float) -> Formula:
+    call = Call("dist", (Var("x"), Var("y"), Var("z"), Const(c[0]), Const(c[1]), Const(c[2])))
+    return Predicate(call, "<=", Const(round(r, 6)))
+
+
+def _goal(psi: Formula) -> tuple[Formula, str | None]:
+    """A box goal as its inscribed ball (a strengthening), else ``psi``; and the choice made."""
+    try:
+        lits, _ = _region(psi)
+    except FragmentError:
+        return psi, None
+    box = box_of(lits)
+    if box is None or not all(math.isfinite(v) for v in (*box[0], *box[1])):
+        return psi, None
+    lo, hi = box
+    r = min(hi[i] - lo[i] for i in range(3)) / 2
+    if r < MIN_INSCRIBED:
+        return psi, None
+    c = ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2)
+    return _ball_formula(c, r), f"box goal '{psi}' flown as its inscribed ball (radius {r:.2f} m)"
+
+
+def _is_safety(psi: Formula) -> bool:
+    try:
+        lits = _psi_literals(psi, str(psi))
+    except FragmentError:
+        return False
+    return all(isinstance(lit, OutsideBall | OutsideBox | HalfSpace) for lit in lits)
+
+
+# ------------------------------------------------------------------ atoms and DNF
+
+
+@dataclass(frozen=True)
+class _Atom:
+    """One requirement of a DNF term: ``kind`` reach / stay / patrol / hold / fixed."""
+
+    kind: str
+    psi: Formula | None
+    a: float
+    b: float
+    c: float = 0.0
+    formula: Formula | None = None  # "fixed": kept as written (safety, until, holds)
+
+
+def _alternatives(f: Formula) -> list[list[_Atom]]:
+    """The DNF of ``f``: a list of alternatives, each a list of atoms (all must hold)."""
+    if isinstance(f, And):
+        out: list[list[_Atom]] = [[]]
+        for arg in f.args:
+            alts = _alternatives(arg)
+            out = [x + y for x in out for y in alts]
+            if len(out) > 4 * MAX_CANDIDATES:
+                raise PlanError(f"'{f}' has more than {4 * MAX_CANDIDATES} alternatives to choose among")
+        return out
+    if isinstance(f, Or):
+        return [alt for arg in f.args for alt in _alternatives(arg)]
+    if isinstance(f, Implies):
+        return _alternatives(Or((Not(f.left), f.right)))
+    if isinstance(f, Eventually):
+        inner = f.arg
+        if isinstance(inner, Or):  # F (A or B) = F A or F B
+            return [alt for arg in inner.args for alt in _alternatives(Eventually(arg, f.a, f.b))]
+        if isinstance(inner, Eventually):  # F[a:b] F[c:d] = F[a+c:b+d]
+            return _alternatives(Eventually(inner.arg, f.a + inner.a, f.b + inner.b))
+        if isinstance(inner, Always) and inner.a == 0.0 and math.isfinite(inner.b):  # reach and stay
+            return [[_Atom("stay", inner.arg, f.a, f.b, inner.b)]]
+        if isinstance(inner, And) and any(not _is_state(x) for x in inner.args):
+            raise PlanError(f"'{f}': a conjunction of temporal requirements under eventually is not planned "
+                            "(it can still be monitored)")  # fmt: skip
+        _check_state(inner, f)
+        return [[_Atom("reach", inner, f.a, f.b)]]
+    if isinstance(f, Always):
+        inner = f.arg
+        if isinstance(inner, Always):
+            return _alternatives(Always(inner.arg, f.a + inner.a, f.b + inner.b))
+        if isinstance(inner, Eventually) and inner.a == 0.0 and math.isfinite(inner.b) and inner.b > 0:
+            _check_state(inner.arg, f)
+            return [[_Atom("patrol", inner.arg, f.a, f.b, inner.b)]]
+        if isinstance(inner, And) and all(not _is_state(x) for x in inner.args):  # G (A and B) = G A and G B
+            return _alternatives(And(tuple(Always(x, f.a, f.b) for x in inner.args)))
+        _check_state(inner, f)
+        if f.a <= 0.0 or _is_safety(inner):
+            return [[_Atom("fixed", None, f.a, f.b, formula=f)]]
+        return [[_Atom("hold", inner, f.a, f.b)]]
+    if isinstance(f, Until):
+        if isinstance(f.right, Or):  # phi U (A or B) = (phi U A) or (phi U B)
+            return [alt for arg in f.right.args for alt in _alternatives(Until(f.left, arg, f.a, f.b))]
+        _check_state(f.left, f)
+        _check_state(f.right, f)
+        return [[_Atom("fixed", None, f.a, f.b, formula=f)]]
+    if _is_state(f):  # a state formula at t = 0
+        return [[_Atom("fixed", None, 0.0, 0.0, formula=Always(f, 0.0, 0.0))]]
+    raise PlanError(f"'{f}' is outside what the planner handles (it can still be monitored)")
+
+
+def _is_state(f: Formula) -> bool:
+    if isinstance(f, Predicate):
+        return True
+    if isinstance(f, Not | And | Or):
+        args = (f.arg,) if isinstance(f, Not) else f.args
+        return all(_is_state(a) for a in args)
+    return False
+
+
+def _check_state(psi: Formula, where: Formula) -> None:
+    """``psi`` must be a conjunction of literals (the fragment's psi)."""
+    if isinstance(psi, Or):
+        raise PlanError(f"'{where}': a union of regions held over time ('{psi}') is not planned yet: "
+                        "write which region when (it can still be checked and monitored)")  # fmt: skip
+    try:
+        _psi_literals(psi, str(where))
+    except FragmentError as exc:
+        raise PlanError(str(exc)) from None
+
+
+# ------------------------------------------------------------------ scheduling
+
+
+def travel_time(d: float, speed: float, accel: float) -> float:
+    """Rest-to-rest time (s) over ``d`` m at most ``speed`` m/s and ``accel`` m/s^2."""
+    if d <= 0.0:
+        return 0.0
+    if d <= speed * speed / accel:
+        return 2.0 * math.sqrt(d / accel)
+    return d / speed + speed / accel
+
+
+@dataclass
+class _Task:
+    atom: _Atom
+    point: tuple[float, float, float] | None
+    psi: Formula
+    choice: str | None
+    a: float
+    b: float
+    dwell: float = 0.0
+    kind: str = "reach"
+
+
+def _tasks(atoms: list[_Atom]) -> tuple[list[_Task], list[Formula], list[str]]:
+    """Visits to schedule, formulas kept as written, and the choices already made."""
+    tasks: list[_Task] = []
+    fixed: list[Formula] = []
+    choices: list[str] = []
+    for atom in atoms:
+        if atom.formula is not None:  # kept as written
+            fixed.append(atom.formula)
+            continue
+        if atom.psi is None:
+            continue
+        goal, choice = _goal(atom.psi)
+        _, point = _region(goal)
+        if choice:
+            choices.append(choice)
+        if atom.kind == "patrol":
+            half = atom.c / 2.0
+            k, s = 0, atom.a
+            while True:
+                tasks.append(_Task(atom, point, goal, None, s, s + half, 0.0, "patrol"))
+                if s >= atom.b:
+                    break
+                k += 1
+                s = atom.a + k * half
+            choices.append(f"patrol '{atom.psi}' over [{atom.a:g}, {atom.b:g}] s: {k + 1} visits in "
+                           f"windows of {half:g} s every {half:g} s (gaps <= {atom.c:g} s)")  # fmt: skip
+        elif atom.kind == "stay":
+            tasks.append(_Task(atom, point, goal, None, atom.a, atom.b, atom.c, "stay"))
+        elif atom.kind == "hold":
+            tasks.append(_Task(atom, point, goal, None, atom.a, atom.a, atom.b - atom.a, "hold"))
+        else:
+            tasks.append(_Task(atom, point, goal, None, atom.a, atom.b, 0.0, "reach"))
+    return tasks, fixed, choices
+
+
+def _simulate(
+    order: list[_Task], start: np.ndarray, speed: float, accel: float
+) -> tuple[float, float, list[float]]:
+    """(travel m, lateness s, arrival times) of visiting ``order`` from ``start`` at t = 0."""
+    t, pos, travel, late = 0.0, start, 0.0, 0.0
+    arrivals = []
+    for task in order:
+        p = np.asarray(task.point if task.point is not None else pos, dtype=float)
+        d = DETOUR * float(np.linalg.norm(p - pos))
+        arrive = max(t + travel_time(d, speed, accel), task.a)
+        late += max(0.0, arrive - task.b)
+        arrivals.append(arrive)
+        travel += d
+        t = arrive + task.dwell
+        pos = p
+    return travel, late, arrivals
+
+
+def _order(tasks: list[_Task], start: np.ndarray, speed: float, accel: float) -> list[_Task]:
+    """The visit order: by window, the tasks whose windows overlap permuted (exact up to six)."""
+    if len(tasks) <= 1:
+        return tasks
+    # fixed-time tasks (patrol windows, holds, stays) anchor; free reaches are placed among them
+    best, best_key = None, (math.inf, math.inf)
+    flexible = [t for t in tasks if t.kind in ("reach", "stay")]
+    anchored = sorted([t for t in tasks if t.kind not in ("reach", "stay")], key=lambda t: (t.a, t.b))
+    orders: Iterator[tuple[_Task, ...]]
+    if len(flexible) <= 6:
+        orders = itertools.permutations(flexible)
+    else:  # by deadline: a documented heuristic beyond six
+        orders = iter([tuple(sorted(flexible, key=lambda t: (t.b, t.a)))])
+    for perm in orders:
+        order = _merge(list(perm), anchored)
+        travel, late, _ = _simulate(order, start, speed, accel)
+        key = (late, travel)
+        if key < best_key:
+            best, best_key = order, key
+    return best if best is not None else tasks
+
+
+def _merge(flexible: list[_Task], anchored: list[_Task]) -> list[_Task]:
+    """Interleave the free reaches (in their order) with the anchored visits by deadline."""
+    out: list[_Task] = []
+    i = 0
+    for task in anchored:
+        while i < len(flexible) and flexible[i].a <= task.a + 1e-9:
+            out.append(flexible[i])
+            i += 1
+        out.append(task)
+    out.extend(flexible[i:])
+    return out
+
+
+def _window_fmt(v: float) -> str:
+    return f"{v:.3f}".rstrip("0").rstrip(".")
+
+
+def _schedule(order: list[_Task], start: np.ndarray, speed: float, accel: float, horizon: float
+              ) -> tuple[list[Formula], list[Visit], list[str], float, float]:  # fmt: skip
+    """The fragment's formulas for the visits in ``order``: windows narrowed so that each
+    opens when the previous visit ends (the synthesis then plans one leg after the other)."""
+    travel, late, arrivals = _simulate(order, start, speed, accel)
+    # spread the spare time: each free deadline moved toward its window's end, in proportion
+    formulas: list[Formula] = []
+    visits: list[Visit] = []
+    choices: list[str] = []
+    prev_end = 0.0
+    for k, task in enumerate(order):
+        arrive = arrivals[k]
+        nxt_a = order[k + 1].a if k + 1 < len(order) else horizon
+        opens = max(prev_end, 0.0) if task.kind in ("reach", "stay") else task.a
+        if task.kind == "reach":
+            spare = max(0.0, task.b - arrive)
+            # the deadline: the arrival plus a share of the spare time, never past the window
+            # nor past where the next visit's window begins
+            due = min(task.b, max(arrive + 0.5 * spare, arrive + 1.0))
+            if k + 1 < len(order) and order[k + 1].kind != "reach":
+                due = min(due, max(nxt_a, arrive))
+            due = max(due, min(task.b, opens + 1e-3))
+            opens = min(opens, due)  # a late candidate: its windows stay windows (ranked last)
+            formulas.append(Eventually(task.psi, round(opens, 3), round(due, 3)))
+            visits.append(Visit(str(task.psi), opens, due, "reach", _pt(task.point), arrive))
+            prev_end = due
+        elif task.kind == "stay":
+            tau = min(task.b, max(task.a, arrive + 1.0))
+            opens = min(opens, tau)
+            formulas.append(Eventually(task.psi, round(opens, 3), round(tau, 3)))
+            formulas.append(Always(task.psi, round(tau, 3), round(tau + task.dwell, 3)))
+            visits.append(Visit(str(task.psi), opens, tau + task.dwell, "stay", _pt(task.point), arrive))
+            until = tau + task.dwell
+            choices.append(f"reach and stay '{task.atom.psi}': enter by {tau:.2f} s, hold to {until:.2f} s")
+            prev_end = tau + task.dwell
+        elif task.kind == "hold":
+            formulas.append(Eventually(task.psi, round(min(opens, task.a), 3), round(task.a, 3)))
+            formulas.append(Always(task.psi, round(task.a, 3), round(task.a + task.dwell, 3)))
+            visits.append(Visit(str(task.psi), task.a, task.a + task.dwell, "hold", _pt(task.point), arrive))
+            prev_end = task.a + task.dwell
+        else:  # patrol: a fixed window
+            formulas.append(Eventually(task.psi, round(task.a, 3), round(task.b, 3)))
+            visits.append(Visit(str(task.psi), task.a, task.b, "patrol", _pt(task.point), arrive))
+            prev_end = task.b
+    return formulas, visits, choices, travel, late
+
+
+def _pt(p: tuple[float, float, float] | None) -> tuple[float, float, float]:
+    return (math.nan, math.nan, math.nan) if p is None else (float(p[0]), float(p[1]), float(p[2]))
+
+
+# ------------------------------------------------------------------ the planner
+
+
+def plan_spec(
+    formula: Formula,
+    start: np.ndarray,
+    horizon: float,
+    speed: float = 1.5,
+    accel: float = 1.0,
+) -> MissionPlan:
+    """Every choice ``formula`` leaves open, made (module docstring): its candidates, best first.
+
+    ``start`` (world, m) the payload's position at t = 0, ``horizon`` (s) the mission's
+    duration, ``speed`` (m/s) and ``accel`` (m/s^2) the travel estimate's limits.
+
+    Raises
+    ------
+    PlanError
+        When the spec has a subformula the planner cannot bring into the fragment (named).
+    """
+    t0 = time.perf_counter()
+    start = np.asarray(start, dtype=float)
+    try:  # inside the fragment as written: nothing to choose
+        analyse(formula)
+        cand = Candidate(formula, (), (), 0.0, 0.0)
+        return MissionPlan(str(formula), (cand,), False, time.perf_counter() - t0)
+    except FragmentError:
+        pass
+    alternatives = _alternatives(formula)
+    if len(alternatives) > MAX_CANDIDATES:
+        alternatives = alternatives[:MAX_CANDIDATES]
+    candidates: list[Candidate] = []
+    reasons: list[str] = []
+    for k, atoms in enumerate(alternatives):
+        try:
+            tasks, fixed, choices = _tasks(atoms)
+            order = _order(tasks, start, speed, accel)
+            formulas, visits, more, travel, late = _schedule(order, start, speed, accel, horizon)
+            body = fixed + formulas
+            f = body[0] if len(body) == 1 else And(tuple(body))
+            analyse(f)
+        except FragmentError as exc:
+            reasons.append(str(exc))
+            continue
+        if len(alternatives) > 1:
+            choices = [f"branch {k + 1} of {len(alternatives)}: {_branch_text(atoms)}", *choices]
+        candidates.append(Candidate(f, tuple(choices + more), tuple(visits), travel, late))
+    if not candidates:
+        raise PlanError(reasons[0] if reasons else f"'{formula}': nothing to plan")
+    candidates.sort(key=lambda c: c.key)
+    return MissionPlan(str(formula), tuple(candidates), True, time.perf_counter() - t0)
+
+
+def _branch_text(atoms: list[_Atom]) -> str:
+    parts = []
+    for a in atoms:
+        if a.kind == "fixed":
+            continue
+        parts.append(f"{a.kind} {a.psi}")
+    return "; ".join(parts) or "as written"
+
+
+__all__ = ["Candidate", "MissionPlan", "PlanError", "Visit", "plan_spec", "travel_time"]
