@@ -109,9 +109,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         "speed": lambda: run_speed_bench(quick=args.quick),
         "fuzz": lambda: run_fuzz(10_000 if args.quick else 100_000, seed=0),
         "missions": lambda: _bench_missions(args),
+        "suite": lambda: _bench_suite(args),
     }
     results: dict[str, object] = {}
-    for name in args.what or [n for n in runners if n != "missions"]:  # missions fly: only when asked
+    for name in args.what or [n for n in runners if n not in ("missions", "suite")]:  # these fly: when asked
         res = runners[name]()
         results[name] = res.to_json()
         if not args.json:
@@ -119,6 +120,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(results, indent=2))
     return EXIT_OK
+
+
+def _bench_suite(args: argparse.Namespace) -> Any:
+    from payloadstl.bench.suite import run_suite
+
+    if args.seed < 0:
+        raise ScenarioError(f"--seed must be >= 0, got {args.seed}")
+    return run_suite(args.seed, max(1, args.count if args.count != 200 else 1), args.backend)
 
 
 def _bench_missions(args: argparse.Namespace) -> Any:
@@ -423,6 +432,17 @@ def _fmt_opt(value: float | None) -> str:
     return "none active" if value is None else f"{value:.3f}"
 
 
+def cmd_plan(args: argparse.Namespace) -> int:
+    from payloadstl.flight import plan_mission
+    from payloadstl.scenario import load_scenario
+
+    planned = plan_mission(load_scenario(args.scenario, list(args.set or [])))
+    print("\n".join(planned.lines()))
+    if args.out:
+        Path(args.out).write_text(json.dumps(planned.to_json(), indent=2) + "\n", encoding="utf-8")
+    return EXIT_OK
+
+
 def cmd_show(args: argparse.Namespace) -> int:
     from payloadstl.scenario import dump_scenario, load_scenario
 
@@ -585,8 +605,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "what",
         nargs="*",
-        choices=["stl", "model", "controller", "mujoco", "speed", "fuzz", "missions"],
-        help="sections to run (default: all but missions, which flies generated missions)",
+        choices=["stl", "model", "controller", "mujoco", "speed", "fuzz", "missions", "suite"],
+        help="sections to run (default: all but missions and suite, which fly generated missions)",
     )
     p.add_argument("--count", type=int, default=200, help="missions: how many to generate and fly")
     p.add_argument("--tempting", action="store_true",
@@ -706,6 +726,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1, help="run seed of every flight (default 1)")
     p.add_argument("--out", required=True, help="folder for falsify.json and the worst run's folder")
     p.set_defaults(func=cmd_falsify)
+
+    p = sub.add_parser("plan", help="plan a scenario without flying it: the choices, the legs, their windows")
+    p.add_argument("scenario", help="shipped scenario name (payloadstl list) or a .toml file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    p.add_argument("--out", help="also write the plan as JSON to this file")
+    p.set_defaults(func=cmd_plan)
 
     p = sub.add_parser("show", help="print a scenario fully resolved (every key, defaults included) as TOML")
     p.add_argument("scenario", help="shipped scenario name (payloadstl list) or a .toml file")

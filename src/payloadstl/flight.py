@@ -253,6 +253,55 @@ def build_barrier(sc: Scenario, accel_limit: float, level: float | None = None) 
     return compile_spec(sc.fragment, np.asarray(sc.initial.position), sc.duration, opts)
 
 
+@dataclass(frozen=True)
+class PlannedMission:
+    """What ``payloadstl plan`` shows: the scenario flying its chosen plan, the barrier
+    compiled for it, and the time planning and compiling took (s)."""
+
+    scenario: Scenario
+    compiled: CompiledBarrier
+    seconds: float
+
+    def to_json(self) -> dict[str, object]:
+        plan = self.scenario.plan
+        spec = {"spec": str(self.scenario.formula)}
+        out: dict[str, object] = dict(plan.to_json()) if plan is not None else dict(spec)
+        out["compile_seconds"] = self.seconds
+        out["legs"] = [_leg_json(p) for p in self.compiled.plans]
+        out["avoid"] = [p.literal.text for p in self.compiled.avoid]
+        return out
+
+    def lines(self) -> list[str]:
+        plan = self.scenario.plan
+        out = list(plan.lines()) if plan is not None else []
+        out.append(f"compiled in {1e3 * self.seconds:.0f} ms: {len(self.compiled.plans)} term(s)")
+        for p in self.compiled.plans:
+            leg = _leg_json(p)
+            need = f", needs {p.needed_accel:.2f} m/s^2" if p.needed_accel else ""
+            out.append(f"  {leg['how']:<8} {leg['literal']}  on {p.t_on:.2f} s, reached by {p.t_star:.2f} s, "
+                       f"held to {p.t_end:.2f} s{need}")  # fmt: skip
+        for p in self.compiled.avoid:
+            out.append(f"  avoid    {p.literal.text}  (a safety row of its own) until {p.t_end:.2f} s")
+        return out
+
+
+def _leg_json(p: TermPlan) -> dict[str, object]:
+    how = "tube" if p.tube is not None else ("funnel" if p.gamma0 != p.target else "hold")
+    if isinstance(p.literal, OutsideBall | HalfSpace) and p.gamma0 == p.target:
+        how = "keep"
+    return {"literal": p.literal.text, "how": how, "t_on": p.t_on, "t_star": p.t_star, "t_end": p.t_end,
+            "needed_accel": p.needed_accel}  # fmt: skip
+
+
+def plan_mission(sc: Scenario) -> PlannedMission:
+    """Plan and compile ``sc`` without flying it (``payloadstl plan``): the choices, the legs,
+    the time each needs against its window."""
+    t0 = time.perf_counter()
+    accel = flight_accel_limit(sc)
+    chosen, compiled = choose_plan(sc, accel, reach_accel_limit(sc, accel))
+    return PlannedMission(chosen, compiled, time.perf_counter() - t0)
+
+
 def choose_plan(
     sc: Scenario, accel_limit: float, level: float | None = None
 ) -> tuple[Scenario, CompiledBarrier]:

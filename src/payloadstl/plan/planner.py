@@ -218,7 +218,8 @@ class _Atom:
     a: float
     b: float
     c: float = 0.0
-    formula: Formula | None = None  # "fixed": kept as written (safety, until, holds)
+    formula: Formula | None = None  # "fixed": kept as written (safety, holds from 0)
+    left: Formula | None = None  # "until": its left side, held until the visit to psi
 
 
 def _alternatives(f: Formula) -> list[list[_Atom]]:
@@ -266,7 +267,7 @@ def _alternatives(f: Formula) -> list[list[_Atom]]:
             return [alt for arg in f.right.args for alt in _alternatives(Until(f.left, arg, f.a, f.b))]
         _check_state(f.left, f)
         _check_state(f.right, f)
-        return [[_Atom("fixed", None, f.a, f.b, formula=f)]]
+        return [[_Atom("until", f.right, f.a, f.b, left=f.left)]]
     if _is_state(f):  # a state formula at t = 0
         return [[_Atom("fixed", None, 0.0, 0.0, formula=Always(f, 0.0, 0.0))]]
     raise PlanError(f"'{f}' is outside what the planner handles (it can still be monitored)")
@@ -316,11 +317,13 @@ class _Task:
     kind: str = "reach"
 
 
-def _tasks(atoms: list[_Atom]) -> tuple[list[_Task], list[Formula], list[str]]:
-    """Visits to schedule, formulas kept as written, and the choices already made."""
+def _tasks(atoms: list[_Atom], width: float = 0.5) -> tuple[list[_Task], list[Formula], list[str]]:
+    """Visits to schedule, formulas kept as written, and the choices already made; a patrol's
+    visit windows are ``width`` of its period long (module docstring)."""
     tasks: list[_Task] = []
     fixed: list[Formula] = []
     choices: list[str] = []
+    patrols = [a for a in atoms if a.kind == "patrol"]
     for atom in atoms:
         if atom.formula is not None:  # kept as written
             fixed.append(atom.formula)
@@ -332,23 +335,51 @@ def _tasks(atoms: list[_Atom]) -> tuple[list[_Task], list[Formula], list[str]]:
         if choice:
             choices.append(choice)
         if atom.kind == "patrol":
-            half = atom.c / 2.0
-            k, s = 0, atom.a
+            # windows [s_k, s_k + w], s_k = a + phase + k (c - w): a visit in each keeps every
+            # gap within c (the next window ends c after this one starts), the first within
+            # [a, a + c], the last after b; several patrols are phased so their windows alternate
+            w = width * atom.c
+            step = atom.c - w
+            phase = step * patrols.index(atom) / len(patrols)
+            k, s = 0, atom.a + phase
             while True:
-                tasks.append(_Task(atom, point, goal, None, s, s + half, 0.0, "patrol"))
+                tasks.append(_Task(atom, point, goal, None, s, s + w, 0.0, "patrol"))
                 if s >= atom.b:
                     break
                 k += 1
-                s = atom.a + k * half
+                s = atom.a + phase + k * step
             choices.append(f"patrol '{atom.psi}' over [{atom.a:g}, {atom.b:g}] s: {k + 1} visits in "
-                           f"windows of {half:g} s every {half:g} s (gaps <= {atom.c:g} s)")  # fmt: skip
+                           f"windows of {w:.2f} s every {step:.2f} s (gaps <= {atom.c:g} s)")  # fmt: skip
+        elif atom.kind == "until":
+            tasks.append(_Task(atom, point, goal, None, atom.a, atom.b, 0.0, "until"))
         elif atom.kind == "stay":
             tasks.append(_Task(atom, point, goal, None, atom.a, atom.b, atom.c, "stay"))
         elif atom.kind == "hold":
             tasks.append(_Task(atom, point, goal, None, atom.a, atom.a, atom.b - atom.a, "hold"))
         else:
             tasks.append(_Task(atom, point, goal, None, atom.a, atom.b, 0.0, "reach"))
-    return tasks, fixed, choices
+    return _merged(tasks), fixed, choices
+
+
+def _merged(tasks: list[_Task]) -> list[_Task]:
+    """Reaches of one region whose windows overlap become one visit in the intersection (a
+    visit there meets both; ``until`` keeps its left side)."""
+    out: list[_Task] = []
+    for task in tasks:
+        for other in out:
+            if (
+                task.kind in ("reach", "until")
+                and other.kind in ("reach", "until")
+                and str(task.psi) == str(other.psi)
+                and max(task.a, other.a) <= min(task.b, other.b)
+            ):
+                other.a, other.b = max(task.a, other.a), min(task.b, other.b)
+                if task.kind == "until":
+                    other.kind, other.atom = "until", task.atom
+                break
+        else:
+            out.append(task)
+    return out
 
 
 def _simulate(
@@ -375,13 +406,15 @@ def _order(tasks: list[_Task], start: np.ndarray, speed: float, accel: float) ->
         return tasks
     # fixed-time tasks (patrol windows, holds, stays) anchor; free reaches are placed among them
     best, best_key = None, (math.inf, math.inf)
-    flexible = [t for t in tasks if t.kind in ("reach", "stay")]
-    anchored = sorted([t for t in tasks if t.kind not in ("reach", "stay")], key=lambda t: (t.a, t.b))
+    free = ("reach", "stay", "until", "patrol")
+    flexible = [t for t in tasks if t.kind in free]
+    anchored = sorted([t for t in tasks if t.kind not in free], key=lambda t: (t.a, t.b))
     orders: Iterator[tuple[_Task, ...]]
     if len(flexible) <= 6:
         orders = itertools.permutations(flexible)
-    else:  # by deadline: a documented heuristic beyond six
-        orders = iter([tuple(sorted(flexible, key=lambda t: (t.b, t.a)))])
+    else:  # by deadline, then by opening: a documented heuristic beyond six
+        orders = iter([tuple(sorted(flexible, key=lambda t: (t.b, t.a))),
+                       tuple(sorted(flexible, key=lambda t: (t.a, t.b)))])  # fmt: skip
     for perm in orders:
         order = _merge(list(perm), anchored)
         travel, late, _ = _simulate(order, start, speed, accel)
@@ -421,8 +454,10 @@ def _schedule(order: list[_Task], start: np.ndarray, speed: float, accel: float,
     for k, task in enumerate(order):
         arrive = arrivals[k]
         nxt_a = order[k + 1].a if k + 1 < len(order) else horizon
-        opens = max(prev_end, 0.0) if task.kind in ("reach", "stay") else task.a
-        if task.kind == "reach":
+        opens = max(prev_end, task.a) if task.kind == "patrol" else (
+            max(prev_end, 0.0) if task.kind in ("reach", "stay", "until") else task.a
+        )
+        if task.kind in ("reach", "until", "patrol"):
             spare = max(0.0, task.b - arrive)
             # the deadline: the arrival plus a share of the spare time, never past the window
             # nor past where the next visit's window begins
@@ -431,8 +466,11 @@ def _schedule(order: list[_Task], start: np.ndarray, speed: float, accel: float,
                 due = min(due, max(nxt_a, arrive))
             due = max(due, min(task.b, opens + 1e-3))
             opens = min(opens, due)  # a late candidate: its windows stay windows (ranked last)
-            formulas.append(Eventually(task.psi, round(opens, 3), round(due, 3)))
-            visits.append(Visit(str(task.psi), opens, due, "reach", _pt(task.point), arrive))
+            if task.kind == "until" and task.atom.left is not None:
+                formulas.append(Until(task.atom.left, task.psi, round(opens, 3), round(due, 3)))
+            else:
+                formulas.append(Eventually(task.psi, round(opens, 3), round(due, 3)))
+            visits.append(Visit(str(task.psi), opens, due, task.kind, _pt(task.point), arrive))
             prev_end = due
         elif task.kind == "stay":
             tau = min(task.b, max(task.a, arrive + 1.0))
@@ -448,10 +486,6 @@ def _schedule(order: list[_Task], start: np.ndarray, speed: float, accel: float,
             formulas.append(Always(task.psi, round(task.a, 3), round(task.a + task.dwell, 3)))
             visits.append(Visit(str(task.psi), task.a, task.a + task.dwell, "hold", _pt(task.point), arrive))
             prev_end = task.a + task.dwell
-        else:  # patrol: a fixed window
-            formulas.append(Eventually(task.psi, round(task.a, 3), round(task.b, 3)))
-            visits.append(Visit(str(task.psi), task.a, task.b, "patrol", _pt(task.point), arrive))
-            prev_end = task.b
     return formulas, visits, choices, travel, late
 
 
@@ -492,9 +526,12 @@ def plan_spec(
         alternatives = alternatives[:MAX_CANDIDATES]
     candidates: list[Candidate] = []
     reasons: list[str] = []
-    for k, atoms in enumerate(alternatives):
+    widths = (0.5, 1 / 3, 0.25)  # a patrol's visit windows, as shares of its period: each a candidate
+    variants = [(k, atoms, w) for k, atoms in enumerate(alternatives)
+                for w in (widths if any(a.kind == "patrol" for a in atoms) else (0.5,))]  # fmt: skip
+    for k, atoms, width in variants:
         try:
-            tasks, fixed, choices = _tasks(atoms)
+            tasks, fixed, choices = _tasks(atoms, width)
             order = _order(tasks, start, speed, accel)
             formulas, visits, more, travel, late = _schedule(order, start, speed, accel, horizon)
             body = fixed + formulas

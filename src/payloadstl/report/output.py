@@ -135,6 +135,9 @@ def write_run(
         else:
             summary = replace(summary, online_verdict=online.verdict)
         (tmp / "summary.json").write_text(json.dumps(summary.to_json(), indent=2) + "\n", encoding="utf-8")
+        plan = getattr(flight.scenario, "plan", None)
+        if plan is not None:  # what the planner chose (the spec itself when inside the fragment)
+            (tmp / "plan.json").write_text(json.dumps(plan.to_json(), indent=2) + "\n", encoding="utf-8")
         if sil is not None:
             (tmp / "sil.json").write_text(json.dumps(sil, indent=2) + "\n", encoding="utf-8")
         if mcap:
