@@ -42,6 +42,7 @@ import numpy as np
 
 from payloadstl.plan.fragment import (
     Ball,
+    Fragment,
     FragmentError,
     HalfSpace,
     Literal,
@@ -72,6 +73,10 @@ MIN_INSCRIBED = 0.25
 MAX_CANDIDATES = 256
 #: Travel estimates: straight-line distance times this (detours around obstacles), m/m.
 DETOUR = 1.3
+#: Time a leg costs beyond its travel, s: the term's fade-in and the lead before its deadline.
+LEG_OVERHEAD = 2.0
+#: Largest share of spare time (s) a visit's window keeps past its estimated arrival.
+MAX_EXTRA = 5.0
 
 
 class PlanError(FragmentError):
@@ -178,7 +183,7 @@ def _region(psi: Formula) -> tuple[list[Literal], tuple[float, float, float] | N
 
 def _ball_formula(c: tuple[float, float, float], r: float) -> Formula:
     call = Call("dist", (Var("x"), Var("y"), Var("z"), Const(c[0]), Const(c[1]), Const(c[2])))
-    return Predicate(call, "<=", Const(round(r, 6)))
+    return Predicate(call, "<=", Const(math.floor(r * 1e6) / 1e6))  # never past the box
 
 
 def _goal(psi: Formula) -> tuple[Formula, str | None]:
@@ -199,9 +204,13 @@ def _goal(psi: Formula) -> tuple[Formula, str | None]:
 
 
 def _is_safety(psi: Formula) -> bool:
+    """Obstacles and walls (a bounded box of half-spaces is a place to be: a goal)."""
     try:
         lits = _psi_literals(psi, str(psi))
     except FragmentError:
+        return False
+    box = box_of(lits)
+    if box is not None and all(math.isfinite(v) for v in (*box[0], *box[1])):
         return False
     return all(isinstance(lit, OutsideBall | OutsideBox | HalfSpace) for lit in lits)
 
@@ -383,21 +392,33 @@ def _merged(tasks: list[_Task]) -> list[_Task]:
 
 
 def _simulate(
-    order: list[_Task], start: np.ndarray, speed: float, accel: float
-) -> tuple[float, float, list[float]]:
-    """(travel m, lateness s, arrival times) of visiting ``order`` from ``start`` at t = 0."""
-    t, pos, travel, late = 0.0, start, 0.0, 0.0
-    arrivals = []
+    order: list[_Task], start: np.ndarray, speed: float, accel: float, extra: float = 0.0
+) -> tuple[float, float, list[float], list[float], list[float]]:
+    """Visit ``order`` from ``start`` at t = 0 as the synthesis will fly it: each visit's term
+    opens when the previous visit's window closes (``opens``, not before its own window), and
+    the payload is there ``LEG_OVERHEAD`` + the travel time later (``arrive``); each window
+    closes ``extra`` s after the arrival (``due``), within its own.
+
+    Returns (travel m, lateness s, opens, arrivals, dues)."""
+    prev_end, pos, travel, late = 0.0, start, 0.0, 0.0
+    opens_l, arrivals, dues = [], [], []
     for task in order:
         p = np.asarray(task.point if task.point is not None else pos, dtype=float)
         d = DETOUR * float(np.linalg.norm(p - pos))
-        arrive = max(t + travel_time(d, speed, accel), task.a)
+        opens = prev_end if task.kind == "stay" else max(prev_end, task.a)
+        arrive = opens + LEG_OVERHEAD + travel_time(d, speed, accel)
+        if task.kind in ("stay", "hold"):
+            arrive = max(arrive, task.a)
         late += max(0.0, arrive - task.b)
+        due = min(task.b, arrive + extra) if task.kind not in ("stay", "hold") else arrive
+        due = max(due, min(task.b, opens + 1e-3))
+        opens_l.append(min(opens, due))
         arrivals.append(arrive)
+        dues.append(due)
         travel += d
-        t = arrive + task.dwell
+        prev_end = due + task.dwell if task.kind in ("stay", "hold") else due
         pos = p
-    return travel, late, arrivals
+    return travel, late, opens_l, arrivals, dues
 
 
 def _order(tasks: list[_Task], start: np.ndarray, speed: float, accel: float) -> list[_Task]:
@@ -417,7 +438,7 @@ def _order(tasks: list[_Task], start: np.ndarray, speed: float, accel: float) ->
                        tuple(sorted(flexible, key=lambda t: (t.a, t.b)))])  # fmt: skip
     for perm in orders:
         order = _merge(list(perm), anchored)
-        travel, late, _ = _simulate(order, start, speed, accel)
+        travel, late, _, _, _ = _simulate(order, start, speed, accel)
         key = (late, travel)
         if key < best_key:
             best, best_key = order, key
@@ -443,50 +464,47 @@ def _window_fmt(v: float) -> str:
 
 def _schedule(order: list[_Task], start: np.ndarray, speed: float, accel: float, horizon: float
               ) -> tuple[list[Formula], list[Visit], list[str], float, float]:  # fmt: skip
-    """The fragment's formulas for the visits in ``order``: windows narrowed so that each
-    opens when the previous visit ends (the synthesis then plans one leg after the other)."""
-    travel, late, arrivals = _simulate(order, start, speed, accel)
-    # spread the spare time: each free deadline moved toward its window's end, in proportion
+    """The fragment's formulas for the visits in ``order``: windows narrowed inside their own so
+    that each opens when the previous closes (the synthesis then flies one leg after the
+    other); the spare time of the tightest window shared evenly among the visits."""
+    _, _, _, arr, _ = _simulate(order, start, speed, accel)
+    spare = min((t.b - a for t, a in zip(order, arr, strict=True)), default=0.0)
+    extra = min(MAX_EXTRA, max(1.0, spare / max(1, len(order))))
+    travel, late, opens_l, arrivals, dues = _simulate(order, start, speed, accel, extra)
     formulas: list[Formula] = []
     visits: list[Visit] = []
     choices: list[str] = []
-    prev_end = 0.0
-    for k, task in enumerate(order):
-        arrive = arrivals[k]
-        nxt_a = order[k + 1].a if k + 1 < len(order) else horizon
-        opens = max(prev_end, task.a) if task.kind == "patrol" else (
-            max(prev_end, 0.0) if task.kind in ("reach", "stay", "until") else task.a
-        )
+    for task, opens, arrive, due in zip(order, opens_l, arrivals, dues, strict=True):
         if task.kind in ("reach", "until", "patrol"):
-            spare = max(0.0, task.b - arrive)
-            # the deadline: the arrival plus a share of the spare time, never past the window
-            # nor past where the next visit's window begins
-            due = min(task.b, max(arrive + 0.5 * spare, arrive + 1.0))
-            if k + 1 < len(order) and order[k + 1].kind != "reach":
-                due = min(due, max(nxt_a, arrive))
-            due = max(due, min(task.b, opens + 1e-3))
-            opens = min(opens, due)  # a late candidate: its windows stay windows (ranked last)
             if task.kind == "until" and task.atom.left is not None:
-                formulas.append(Until(task.atom.left, task.psi, round(opens, 3), round(due, 3)))
+                formulas.append(Until(task.atom.left, task.psi, *_inward(opens, due)))
             else:
-                formulas.append(Eventually(task.psi, round(opens, 3), round(due, 3)))
+                formulas.append(Eventually(task.psi, *_inward(opens, due)))
             visits.append(Visit(str(task.psi), opens, due, task.kind, _pt(task.point), arrive))
-            prev_end = due
         elif task.kind == "stay":
-            tau = min(task.b, max(task.a, arrive + 1.0))
-            opens = min(opens, tau)
-            formulas.append(Eventually(task.psi, round(opens, 3), round(tau, 3)))
-            formulas.append(Always(task.psi, round(tau, 3), round(tau + task.dwell, 3)))
+            tau = min(task.b, max(task.a, due))
+            formulas.append(Eventually(task.psi, *_inward(min(opens, tau), tau)))
+            formulas.append(Always(task.psi, *_outward(tau, tau + task.dwell)))
             visits.append(Visit(str(task.psi), opens, tau + task.dwell, "stay", _pt(task.point), arrive))
-            until = tau + task.dwell
-            choices.append(f"reach and stay '{task.atom.psi}': enter by {tau:.2f} s, hold to {until:.2f} s")
-            prev_end = tau + task.dwell
-        elif task.kind == "hold":
-            formulas.append(Eventually(task.psi, round(min(opens, task.a), 3), round(task.a, 3)))
-            formulas.append(Always(task.psi, round(task.a, 3), round(task.a + task.dwell, 3)))
+            choices.append(f"reach and stay '{task.atom.psi}': enter by {tau:.2f} s, "
+                           f"hold to {tau + task.dwell:.2f} s")  # fmt: skip
+        else:  # hold: reached by its window's start, held over it
+            formulas.append(Eventually(task.psi, *_inward(min(opens, task.a), task.a)))
+            formulas.append(Always(task.psi, *_outward(task.a, task.a + task.dwell)))
             visits.append(Visit(str(task.psi), task.a, task.a + task.dwell, "hold", _pt(task.point), arrive))
-            prev_end = task.a + task.dwell
     return formulas, visits, choices, travel, late
+
+
+def _inward(a: float, b: float) -> tuple[float, float]:
+    """An eventually window written to the millisecond inside ``[a, b]`` (a visit in it is one
+    in ``[a, b]``: rounding never loosens the spec)."""
+    lo, hi = math.ceil(a * 1e3 - 1e-9) / 1e3, math.floor(b * 1e3 + 1e-9) / 1e3
+    return (lo, hi) if lo <= hi else (a, b)
+
+
+def _outward(a: float, b: float) -> tuple[float, float]:
+    """An always window written to the millisecond around ``[a, b]`` (holding it holds ``[a, b]``)."""
+    return max(0.0, math.floor(a * 1e3 + 1e-9) / 1e3), math.ceil(b * 1e3 - 1e-9) / 1e3
 
 
 def _pt(p: tuple[float, float, float] | None) -> tuple[float, float, float]:
@@ -515,10 +533,10 @@ def plan_spec(
     """
     t0 = time.perf_counter()
     start = np.asarray(start, dtype=float)
-    try:  # inside the fragment as written: nothing to choose
-        analyse(formula)
-        cand = Candidate(formula, (), (), 0.0, 0.0)
-        return MissionPlan(str(formula), (cand,), False, time.perf_counter() - t0)
+    try:  # inside the fragment as written, its visits in sequence: nothing to choose
+        if _in_sequence(analyse(formula)):
+            cand = Candidate(formula, (), (), 0.0, 0.0)
+            return MissionPlan(str(formula), (cand,), False, time.perf_counter() - t0)
     except FragmentError:
         pass
     alternatives = _alternatives(formula)
@@ -547,6 +565,22 @@ def plan_spec(
         raise PlanError(reasons[0] if reasons else f"'{formula}': nothing to plan")
     candidates.sort(key=lambda c: c.key)
     return MissionPlan(str(formula), tuple(candidates), True, time.perf_counter() - t0)
+
+
+def _in_sequence(fragment: Fragment) -> bool:
+    """No two different places must be reached in overlapping windows (else an order is
+    chosen), and no box is a goal (it is flown as its inscribed ball, with a planned tube)."""
+    reaches = [(q.literal, a, b) for q in fragment.requirements if isinstance(q.literal, Ball)
+               for a, b, _ in q.reach]  # fmt: skip
+    for (l1, a1, b1), (l2, a2, b2) in itertools.combinations(reaches, 2):
+        if l1 != l2 and max(a1, a2) < min(b1, b2) - 1e-9:
+            return False
+    faces: dict[str, int] = {}
+    for q in fragment.requirements:
+        if isinstance(q.literal, HalfSpace):
+            for _, _, src in q.reach:
+                faces[src] = faces.get(src, 0) + 1
+    return all(n < 6 for n in faces.values())
 
 
 def _branch_text(atoms: list[_Atom]) -> str:

@@ -1,0 +1,192 @@
+"""The mission planner: every rewrite implies the spec, every choice is the one that can be met."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import random
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow
+from payloadstl.control.hocbf_qp import HOCBFOptions
+from payloadstl.model.payload import PayloadModel
+from payloadstl.params import SystemParams
+from payloadstl.plan.fragment import OutsideBox, analyse
+from payloadstl.plan.planner import PlanError, plan_spec
+from payloadstl.stl import Trace, parse, robustness
+from payloadstl.stl.syntax import And
+
+START = np.array([0.0, 0.0, 3.0])
+
+
+def _trace(t: np.ndarray, x: np.ndarray) -> dict[str, np.ndarray]:
+    return {"t": t, "x": x, "y": np.zeros_like(x), "z": np.full_like(x, 3.0)}
+
+
+def test_a_spec_inside_the_fragment_is_its_own_plan():
+    ball = "dist(x, y, z, 5, 0, 3) <= 1"
+    spec = parse(f"eventually[0:10]({ball}) and always[10:20]({ball})")
+    plan = plan_spec(spec, START, 20.0)
+    assert not plan.planned and plan.formula == spec and len(plan.candidates) == 1
+
+
+def test_either_or_chooses_the_branch_that_fits_its_window():
+    near, far = "dist(x, y, z, 6, 0, 3) <= 1", "dist(x, y, z, 60, 0, 3) <= 1"
+    spec = parse(f"eventually[0:12]({far}) or eventually[0:12]({near})")
+    plan = plan_spec(spec, START, 20.0)
+    assert plan.planned and len(plan.candidates) == 2
+    assert near in str(plan.formula) and far not in str(plan.formula)
+    assert plan.candidates[0].late == 0.0 and plan.candidates[1].late > 0.0
+    # F (A or B) is distributed the same way
+    again = plan_spec(parse(f"eventually[0:12]({far} or {near})"), START, 20.0)
+    assert near in str(again.formula) and far not in str(again.formula)
+
+
+def test_reach_and_stay_enters_within_its_window_and_holds():
+    spec = parse("eventually[10:40](always[0:6](dist(x, y, z, 9, 0, 3) <= 1))")
+    plan = plan_spec(spec, START, 50.0)
+    f = analyse(plan.formula)  # inside the fragment
+    (q,) = f.requirements
+    (a, b, _), = q.hold
+    assert 10.0 <= a <= 40.0 and b == pytest.approx(a + 6.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_a_patrol_unrolled_implies_the_patrol(data):
+    """Any trace that visits the region once in each planned window meets G F: the visits are
+    drawn anywhere in their windows (hypothesis), the trace is away from the region elsewhere."""
+    c = data.draw(st.floats(6.0, 20.0))
+    a, b = data.draw(st.floats(0.0, 10.0)), data.draw(st.floats(12.0, 40.0))
+    region = "abs(x) <= 1"
+    spec = parse(f"always[{a:.3f}:{b:.3f}](eventually[0:{c:.3f}]({region}))")
+    a, b, c = spec.a, spec.b, spec.arg.b  # as parsed
+    width = data.draw(st.sampled_from([0, 1, 2]))
+    plan = plan_spec(spec, START, b + c)
+    cand = plan.candidates[width % len(plan.candidates)]
+    assert cand.visits and all(v.kind == "patrol" for v in cand.visits)
+    f = cand.formula
+    windows = [(g.a, g.b) for g in (f.args if isinstance(f, And) else (f,))]  # the windows flown
+    assert all(a - 1e-9 <= lo and hi <= a + c * len(windows) for lo, hi in windows)
+    dt = 0.01
+    t = np.arange(0.0, b + c + dt / 2, dt)
+    x = np.full_like(t, 5.0)
+    for lo, hi in windows:  # one sample inside each window, drawn
+        inside = np.flatnonzero((t >= lo) & (t <= hi))
+        x[inside[data.draw(st.integers(0, len(inside) - 1))]] = 0.0
+    trace = _trace(t, x)
+    assert robustness(cand.formula, trace) > 0.0  # the trace meets the plan ...
+    assert robustness(spec, trace) > 0.0  # ... and so the spec
+
+
+def test_several_targets_are_ordered_by_travel():
+    a, b, c = "dist(x, y, z, 4, 0, 3) <= 1", "dist(x, y, z, 8, 0, 3) <= 1", "dist(x, y, z, 12, 0, 3) <= 1"
+    spec = parse(f"eventually[0:40]({c}) and eventually[0:40]({a}) and (eventually[0:40]({b}))")
+    plan = plan_spec(spec, START, 40.0)
+    order = [v.point[0] for v in plan.candidates[0].visits]
+    assert order == [4.0, 8.0, 12.0]  # nearest first, no back and forth
+    windows = [(v.t_from, v.t_to) for v in plan.candidates[0].visits]
+    assert all(w1[1] <= w2[0] + 1e-9 for w1, w2 in itertools.pairwise(windows))
+
+
+def test_box_goals_fly_as_their_inscribed_ball():
+    spec = parse("eventually[0:20](abs(x - 10) <= 1 and abs(y) <= 2 and abs(z - 3) <= 1.5)")
+    plan = plan_spec(spec, START, 20.0)
+    assert "dist(x, y, z, 10, 0, 3) <= 1" in str(plan.formula)
+    # inside the ball implies inside the box: the rewrite is a strengthening
+    t = np.array([0.0, 10.0, 20.0])
+    x = np.array([0.0, 10.5, 0.0])
+    tr = _trace(t, x)
+    assert robustness(plan.formula, tr) > 0 and robustness(spec, tr) > 0
+
+
+def test_a_key_before_its_door_keeps_the_until():
+    door = "not (abs(x - 10) <= 1 and abs(y) <= 4 and abs(z - 3) <= 4)"
+    key = "dist(x, y, z, 5, 8, 3) <= 1"
+    spec = parse(f"({door}) until[0:30]({key}) and eventually[30:60](dist(x, y, z, 20, 0, 3) <= 1)")
+    plan = plan_spec(spec, START, 60.0)
+    f = analyse(plan.formula)
+    lits = {type(q.literal).__name__: q for q in f.requirements}
+    assert lits["OutsideBox"].until_left_of  # the door is an obstacle until the key's visit
+
+
+def test_what_cannot_be_planned_is_refused_naming_it():
+    stones = "always[0:30](abs(x) <= 2 or abs(x - 4) <= 2)"
+    spec = parse(f"{stones} and eventually[0:20](dist(x, y, z, 4, 0, 3) <= 1)")
+    with pytest.raises(PlanError, match="union of regions"):
+        plan_spec(spec, START, 30.0)
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "always[0:9](not (abs(x - 5) <= 1 and abs(y) <= 2 and abs(z - 3) <= 3))",
+        "always[0:9](norminf(x - 5, y, z - 3) >= 1)",
+    ],
+)
+def test_the_outside_of_a_box_is_a_box_obstacle(text):
+    (q,) = analyse(parse(text)).requirements
+    assert isinstance(q.literal, OutsideBox)
+    assert q.literal.value(np.array([0.0, 0.0, 3.0])) == pytest.approx(4.0)
+    assert q.literal.value(np.array([5.0, 0.0, 3.0])) < 0.0
+
+
+def test_a_box_row_is_the_exact_second_order_barrier_of_its_exterior_distance():
+    """Face, edge and corner regions: the row equals h'' + (k1 + k2) h' + k1 k2 h of the
+    exterior distance, by finite differences along r(t) = r + v t + a t^2 / 2."""
+    params = SystemParams.paper()
+    share = params.total_mass * params.gravity / 4
+    limits = ForceLimits(0.25 * share, tuple(0.9 * u.max_thrust for u in params.uavs))
+    k1, k2 = 2.0, 3.0
+    lo, hi = (4.0, -1.0, 2.0), (6.0, 1.0, 4.0)
+    row = SafetyRow((0.0, 0.0, 1.0), 0.0, "box", box=(lo, hi))
+    qp = ForceQP(PayloadModel(params), HOCBFOptions(k1=k1, k2=k2), limits, (row,), dt=0.02)
+    rng = np.random.default_rng(5)
+    lit = OutsideBox(lo, hi)
+    normals, offsets = np.zeros((1, 3)), np.zeros(1)
+    for r in ([3.0, 0.0, 3.0], [3.0, 2.0, 3.0], [3.0, 2.0, 5.0], [5.0, 0.0, 5.5]):  # face, edge, corner, top
+        r = np.array(r) + 0.05 * rng.normal(size=3)
+        v, a = rng.normal(size=3), rng.normal(size=3)
+        qp.update_rows(0.0, r, v, normals, offsets)
+        n, off = normals[0], offsets[0]
+        value = -n @ a - (k1 + k2) * (n @ v) + k1 * k2 * (off - n @ r)
+        e = 1e-4
+        h = [lit.value(r + v * s + 0.5 * a * s * s) for s in (-e, 0.0, e)]
+        exact = (h[2] - 2 * h[1] + h[0]) / e**2 + (k1 + k2) * (h[2] - h[0]) / (2 * e) + k1 * k2 * h[1]
+        assert value == pytest.approx(exact, abs=1e-4 * max(1.0, abs(exact)))
+
+
+@pytest.mark.parametrize("family", ["either-or", "door-puzzle", "patrol", "box-behind-ball"])
+def test_a_family_instance_flies_satisfied_with_safety_kept(family, tmp_path):
+    from payloadstl.bench.missions import fly_mission
+    from payloadstl.bench.suite import FAMILIES, instance
+
+    draw = instance(family, random.Random(f"test-{family}"), FAMILIES.index(family), 99)
+    out = fly_mission(draw, "analytic", str(tmp_path))
+    assert out.outcome == "satisfied", out.reason
+    assert out.safety in ("kept", "none") and math.isfinite(out.robustness)
+
+
+def test_the_plan_is_written_with_the_run(tmp_path):
+    import json
+
+    from payloadstl.cli import main
+
+    path = tmp_path / "m.toml"
+    path.write_text(
+        'name = "m"\ndescription = "either or"\nduration = 20.0\n[initial]\nposition = [0.0, 0.0, 3.0]\n'
+        '[spec]\ntext = "eventually[0:12](dist(x, y, z, 60, 0, 3) <= 1) or '
+        'eventually[0:12](dist(x, y, z, 6, 0, 3) <= 1)"\n'
+        '[backend]\nname = "ideal"\n',
+        encoding="utf-8",
+    )
+    assert main(["run", str(path), "--no-figures", "--quiet", "--out", str(tmp_path / "r")]) == 0
+    plan = json.loads((tmp_path / "r" / "plan.json").read_text())
+    assert plan["planned"] and "dist(x, y, z, 6, 0, 3)" in plan["formula"]
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["satisfied"] is True and "60" in summary["spec"]  # judged against the spec as written
+    assert Trace.from_csv(tmp_path / "r" / "trace.csv")["x"][-1] == pytest.approx(6.0, abs=1.0)
