@@ -401,6 +401,16 @@ def safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> tuple[
     return tuple(rows)
 
 
+#: The spec's safety rows keep this much inside their sets (m): the rows act on the estimate,
+#: the verdict on the truth (GPS noise is 2-5 cm); a row whose start lies within it pushes out.
+SAFETY_MARGIN = 0.05
+
+
+def _grown(box: tuple[tuple[float, float, float], tuple[float, float, float]], m: float) -> tuple:
+    lo, hi = box
+    return (lo[0] - m, lo[1] - m, lo[2] - m), (hi[0] + m, hi[1] + m, hi[2] + m)
+
+
 def spec_safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> list[SafetyRow]:
     """The spec's safety conjuncts as rows of their own (docs/controller.md, "Safety rows").
 
@@ -419,7 +429,7 @@ def spec_safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> l
         lit = p.literal
         if isinstance(lit, OutsideBox) and lit.value(start) >= 0.0:
             until = p.t_end if p.t_end < float(sc.duration) else math.inf
-            box = (lit.lo, lit.hi)
+            box = _grown((lit.lo, lit.hi), SAFETY_MARGIN)
             rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, f"spec: {lit.text}", box=box, until=until))
     for q in sc.fragment.requirements:
         ends = [resolve_end(a, b, float(sc.duration)) for a, b, _ in q.hold if a <= 0.0]
@@ -429,7 +439,7 @@ def spec_safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> l
         if isinstance(lit, OutsideBox):
             if compiled is None:
                 end = max(ends) if max(ends) < float(sc.duration) else math.inf
-                box = (lit.lo, lit.hi)
+                box = _grown((lit.lo, lit.hi), SAFETY_MARGIN)
                 rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, f"spec: {lit.text}", box=box, until=end))
             continue
         until = max(ends)
@@ -437,10 +447,11 @@ def spec_safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> l
             until = math.inf
         label = f"spec: {lit.text or lit}"
         if isinstance(lit, HalfSpace):
-            rows.append(SafetyRow(lit.normal, lit.offset, label, until=until))
+            rows.append(SafetyRow(lit.normal, lit.offset - SAFETY_MARGIN, label, until=until))
         else:
             inside = isinstance(lit, Ball)
-            rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, label, center=lit.center, radius=lit.radius,
+            radius = lit.radius - SAFETY_MARGIN if inside else lit.radius + SAFETY_MARGIN
+            rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, label, center=lit.center, radius=radius,
                                   inside=inside, until=until))  # fmt: skip
     return rows
 

@@ -258,7 +258,7 @@ def test_hold_from_start_must_hold_at_start():
         ("always[0:5](eventually[0:1](x <= 1))", "inside 'always"),
         ("always[0:5](vx <= 1)", "signal 'vx'"),
         ("always[0:5](x * y <= 1)", "not in the barrier fragment"),
-        ("always[0:5](not norminf(x, y, z) <= 3)", "not convex"),
+        ("always[0:5](not (x <= 1 and y <= 1))", "bounded axis-aligned box"),
         ("x <= 1", "outside the barrier fragment"),
     ],
 )

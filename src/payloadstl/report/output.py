@@ -27,6 +27,7 @@ if TYPE_CHECKING:
 RUN_FILES = frozenset(
     {
         "trace.csv",
+        "plan.json",
         "summary.json",
         "flight.mcap",
         "sil.json",
