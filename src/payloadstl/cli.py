@@ -110,9 +110,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         "fuzz": lambda: run_fuzz(10_000 if args.quick else 100_000, seed=0),
         "missions": lambda: _bench_missions(args),
         "suite": lambda: _bench_suite(args),
+        "envelope": lambda: _bench_envelope(args),
     }
     results: dict[str, object] = {}
-    for name in args.what or [n for n in runners if n not in ("missions", "suite")]:  # these fly: when asked
+    flying = ("missions", "suite", "envelope")  # these fly many missions: only when asked
+    for name in args.what or [n for n in runners if n not in flying]:
         res = runners[name]()
         results[name] = res.to_json()
         if not args.json:
@@ -120,6 +122,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(results, indent=2))
     return EXIT_OK
+
+
+def _bench_envelope(args: argparse.Namespace) -> Any:
+    from payloadstl.bench.envelope import run_envelope
+
+    return run_envelope(seed=args.seed or 9000, quick=args.quick, workers=args.workers)
 
 
 def _bench_suite(args: argparse.Namespace) -> Any:
@@ -605,8 +613,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "what",
         nargs="*",
-        choices=["stl", "model", "controller", "mujoco", "speed", "fuzz", "missions", "suite"],
-        help="sections to run (default: all but missions and suite, which fly generated missions)",
+        choices=["stl", "model", "controller", "mujoco", "speed", "fuzz", "missions", "suite", "envelope"],
+        help="sections to run (default: all but missions, suite and envelope, which fly many missions)",
     )
     p.add_argument("--count", type=int, default=200, help="missions: how many to generate and fly")
     p.add_argument("--tempting", action="store_true",

@@ -22,6 +22,7 @@ from payloadstl.barriers.explicit import explicit_barrier
 from payloadstl.barriers.synthesis import CompiledBarrier, TermPlan, compile_spec
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.command import UAVCommand
+from payloadstl.control.degrade import Event, Supervisor, SupervisorSettings
 from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow, capability
 from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, acceleration_limit
 from payloadstl.control.mission import MissionController
@@ -64,6 +65,7 @@ class FlightStatus(enum.Enum):
     STOPPED = "stopped"  #: stopped by the user (Ctrl-C, SIGTERM)
     ERROR = "error"  #: stopped by a simulator error
     DECIDED = "decided"  #: stopped once the verdict was certain (``stop_decided``)
+    SET_DOWN = "set-down"  #: the mission could not be held: the payload was set down (control/degrade.py)
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +104,11 @@ class Flight:
     hocbf: HOCBFOptions
     #: with ``stop_decided``: the online monitor's value when the flight stopped (or ended)
     online: OnlineValue | None = None
+    #: the supervisor's events (a set-down: when and why; control/degrade.py)
+    events: tuple[Event, ...] = ()
+    #: the least authority margin (share of UAVs with authority left) and when (s)
+    least_margin: float = 1.0
+    least_margin_t: float = 0.0
 
     @property
     def completed(self) -> bool:
@@ -633,6 +640,9 @@ def fly(
     sim_clock = bool(getattr(backend, "clock_from_observation", False))
     monitor, read = _live_monitor(sc) if live else (None, None)
     online = None
+    ladder = c.force_qp and c.graceful and sc.gamma.mode == "synthesised"
+    supervisor = Supervisor(SupervisorSettings(enabled=ladder), params.n_uavs, rate)
+    floor = max(0.0, ground_height(sc))
     try:
         for k in range(n_steps):
             t = obs.t if sim_clock else k * dt
@@ -653,6 +663,14 @@ def fly(
                     )
                     break
             cmd, rec, _ = controller.step(t, est, obs.contact)
+            if supervisor.update(t, rec.at_cone, rec.at_thrust, rec.recovery):
+                controller.set_down(floor + supervisor.settings.set_down_height)
+            if supervisor.landed(float(est.position[2]), floor, float(est.velocity[2])):
+                ev = supervisor.events[-1]
+                status = FlightStatus.SET_DOWN
+                p = est.position
+                reason = (f"set down at t = {t:.2f} s at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}): from "
+                          f"t = {ev.t:.2f} s {ev.reason}")  # fmt: skip
             roll, pitch, yaw = truth.euler
             p, v = truth.position, truth.velocity
             active = not math.isinf(rec.b)  # a NaN barrier is recorded as NaN, never as met
@@ -682,6 +700,8 @@ def fly(
                     break
             if why is not None:
                 status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}"
+                break
+            if status is FlightStatus.SET_DOWN:
                 break
             if k == n_steps - 1 or (sim_clock and t >= sc.duration - 0.5 * dt):
                 break
@@ -722,7 +742,11 @@ def fly(
         progress(float(columns["t"][-1]), sc.duration)
     if monitor is not None and status is FlightStatus.COMPLETED:
         online = monitor.finish()  # the whole duration: the offline value
-    return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled, hocbf, online)
+    if supervisor.setting_down and status is FlightStatus.COMPLETED:
+        ev = supervisor.events[-1]
+        reason = f"completed while setting down (from t = {ev.t:.2f} s: {ev.reason})"
+    return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled, hocbf, online,
+                  tuple(supervisor.events), supervisor.least_margin, supervisor.least_margin_t)  # fmt: skip
 
 
 def _live_monitor(sc: Scenario) -> tuple[OnlineMonitor, Callable[..., list[float]]]:

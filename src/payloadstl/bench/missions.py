@@ -295,6 +295,8 @@ def fly_mission(
     if flight.status is FlightStatus.DIVERGED or float(z.min()) < -0.05:
         why = flight.reason if flight.status is FlightStatus.DIVERGED else f"payload at z = {z.min():.2f} m"
         outcome = "lost"
+    elif flight.status is FlightStatus.SET_DOWN:  # the mission given up, the payload brought down
+        outcome, why = ("broken" if summary.safety == "broken" else "violated"), flight.reason
     elif flight.status is not FlightStatus.COMPLETED:
         outcome, why = "lost", flight.reason
     elif summary.safety == "broken":

@@ -21,6 +21,15 @@ from payloadstl.control.nominal import NOMINALS, NominalOptions, circulate, movi
 from payloadstl.errors import ParameterError
 from payloadstl.model.payload import PayloadState
 
+#: Set-down (the degradation ladder's last rung): descent speed, m/s, and the damping of the
+#: horizontal velocity over ground, 1/s (small: the payload is meant to go with the wind).
+SET_DOWN_SPEED = 1.0
+MAX_SET_DOWN_SPEED = 2.5
+#: the drift's speed over ground, m/s, beyond which it is braked (gain 1/s): a third or so of
+#: the wind's speed taken off the airspeed halves the drag, and the safety rows can still stop it
+DRIFT_SPEED = 2.5
+DRIFT_BRAKE = 2.0
+
 #: How far ahead (s) the attitude reference's tilt reads a tube's planned acceleration: about
 #: the time the payload's attitude loop takes to follow it.
 TILT_PREVIEW = 0.5
@@ -128,6 +137,8 @@ class MissionController:
         self.fused = fused
         self._fused: FusedStep | None = None
         self._fused_built = False
+        #: set by :meth:`set_down`: the height (z, m) the payload descends to, mission given up
+        self.set_down_height: float | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -270,11 +281,51 @@ class MissionController:
                 v_nom = circulate(v_nom, (rx, ry, rz), active, lim.circulation_reach, self.nominal.max_accel)
         return v_nom, recovery
 
+    def set_down(self, height: float) -> None:
+        """The last rung of the degradation ladder (control/degrade.py): from the next step the
+        mission row is dropped, the disturbance is no longer fought horizontally (the payload
+        drifts with the wind up to ``DRIFT_SPEED``, so that its airspeed, drag and moment fall),
+        and the payload descends to ``height`` (z, m) at most ``SET_DOWN_SPEED``; the safety
+        rows stay. The readable step flies it (the fused one does not know the mode)."""
+        if self._fused is not None:
+            for name, value in self._fused.export_state().items():
+                setattr(self, name, value)
+            if hasattr(self.allocation, "_stale"):
+                self.allocation._stale = False
+        self.set_down_height = float(height)
+        self._fused, self._fused_built, self.fused = None, True, False
+
+    def _time_to_rows(self, state: PayloadState) -> float:
+        """s until the velocity carries the payload onto the nearest safety row (inf: none ahead)."""
+        fqp = self.force_qp
+        if fqp is None or not fqp.safety:
+            return math.inf
+        n, off = fqp._normals, fqp._offsets
+        h = off - n @ state.position
+        closing = n @ state.velocity
+        ahead = closing > 0.1
+        return float(np.min(np.maximum(h[ahead], 0.0) / closing[ahead])) if ahead.any() else math.inf
+
+    def replace_barrier(self, barrier: CompositeBarrier) -> None:
+        """Fly ``barrier`` from the next step on (a set-down, docs/controller.md), the
+        controller's state (previous forces, observer, lean) kept."""
+        if self._fused is not None:
+            for name, value in self._fused.export_state().items():
+                setattr(self, name, value)
+        self.barrier = barrier
+        self._obstacles = (
+            [t for t in barrier.terms if isinstance(t, OutsideBallTerm)] if self.limits.enabled else []
+        )
+        self._negative_since = None
+        self._fused, self._fused_built = None, False
+
     def _build_fused(self) -> None:
         self._fused_built = True
         if self.fused is False:
             return
         self._fused = FusedStep.of(self, TILT_PREVIEW)
+        if self._fused is not None:
+            self._fused.import_state(self)  # at a flight's start: the reset state; later: the one kept
         if self._fused is None and self.fused:
             raise ParameterError(
                 "fused = True but this controller has a part the fused step does not know (it needs "
@@ -323,6 +374,19 @@ class MissionController:
         if lim.observer_time > 0.0:
             self._observe(t, vel, frozen)
         dh = self._d_hat
+        if self.set_down_height is not None:  # the last rung: drift with the wind, descend
+            bv, recovery = INACTIVE, True
+            height = max(0.0, rz - self.set_down_height)
+            # faster when the drift will reach a safety row (a wall, the safe box) before the ground
+            reach = self._time_to_rows(state) - 1.0
+            down = max(SET_DOWN_SPEED, min(MAX_SET_DOWN_SPEED, height / max(reach, 0.5)))
+            vz_ref = -min(down, 0.8 * height)
+            speed = math.hypot(vel[0], vel[1])
+            over = max(0.0, speed - DRIFT_SPEED) / speed if speed > 0.0 else 0.0  # resisted beyond the cap
+            v_nom = (-DRIFT_BRAKE * over * vel[0], -DRIFT_BRAKE * over * vel[1], 1.5 * (vz_ref - vel[2]))
+            # no horizontal cancellation of the disturbance: the payload goes with the wind, its
+            # drag and the moment the UAVs could not hold fade as the airspeed does
+            dh = (0.0, 0.0, dh[2])
         target = (v_nom[0] - dh[0], v_nom[1] - dh[1], v_nom[2] - dh[2])
         f_ref = self.allocation.forces(state, target)
         f_prev = f_ref if self._f_prev is None else self._f_prev

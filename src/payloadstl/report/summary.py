@@ -113,6 +113,10 @@ class RunSummary:
     #: control steps on which a safety row (spec, ground, envelope) used slack: the lexicographic
     #: solve found no force within the UAVs' limits that met it
     safety_slack_steps: int = 0
+    #: the least authority margin of the flight (share of UAVs not at their tilt cone or a
+    #: thrust bound; 1: all have authority left) and when it was reached (s)
+    least_margin: float = 1.0
+    least_margin_t: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of summary.json (an infinite robustness is null)."""
@@ -291,7 +295,11 @@ def summarise(flight: Flight) -> RunSummary:
         source=sc.source,
         overrides=tuple(sc.overrides),
         disturbances=flown_disturbances(sc),
-        events=flown_events(sc),
+        events=flown_events(sc) + tuple(
+            {"t": e.t, "what": f"{e.what}: {e.reason}"} for e in getattr(flight, "events", ())
+        ),
+        least_margin=float(getattr(flight, "least_margin", 1.0)),
+        least_margin_t=float(getattr(flight, "least_margin_t", 0.0)),
         rho_lo=rho_lo,
         rho_hi=rho_hi,
         decided_at=decided_at,
