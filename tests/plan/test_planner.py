@@ -67,8 +67,9 @@ def test_a_patrol_unrolled_implies_the_patrol(data):
     a, b, c = spec.a, spec.b, spec.arg.b  # as parsed
     width = data.draw(st.sampled_from([0, 1, 2]))
     plan = plan_spec(spec, START, b + c)
-    cand = plan.candidates[width % len(plan.candidates)]
-    assert cand.visits and all(v.kind == "patrol" for v in cand.visits)
+    unrolled = [c for c in plan.candidates if c.visits and all(v.kind == "patrol" for v in c.visits)]
+    assert len(unrolled) == 3 and len(plan.candidates) == 4  # three widths, and held throughout
+    cand = unrolled[width]
     f = cand.formula
     windows = [(g.a, g.b) for g in (f.args if isinstance(f, And) else (f,))]  # the windows flown
     assert all(a - 1e-9 <= lo and hi <= a + c * len(windows) for lo, hi in windows)

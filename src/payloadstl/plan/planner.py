@@ -71,6 +71,8 @@ from payloadstl.stl.syntax import (
 MIN_INSCRIBED = 0.25
 #: Most DNF candidates the planner ranks (beyond, the cheapest alternative per conjunct).
 MAX_CANDIDATES = 256
+#: Most visits a patrol is unrolled to (beyond, it is only held).
+MAX_VISITS = 200
 #: Travel estimates: straight-line distance times this (detours around obstacles), m/m.
 DETOUR = 1.3
 #: Time a leg costs beyond its travel, s: the term's fade-in and the lead before its deadline.
@@ -231,15 +233,60 @@ class _Atom:
     left: Formula | None = None  # "until": its left side, held until the visit to psi
 
 
+def nnf(f: Formula) -> Formula:
+    """``f`` with its negations pushed to the predicates (and to the boxes, whose outside is a
+    literal): De Morgan, ``not G = F not``, ``not F = G not``, ``not (a implies b) = a and not b``."""
+    if isinstance(f, Not):
+        g = f.arg
+        if isinstance(g, Not):
+            return nnf(g.arg)
+        if isinstance(g, Or):
+            return And(tuple(nnf(Not(a)) for a in g.args))
+        if isinstance(g, And):
+            if _is_box(g):
+                return f
+            return Or(tuple(nnf(Not(a)) for a in g.args))
+        if isinstance(g, Implies):
+            return And((nnf(g.left), nnf(Not(g.right))))
+        if isinstance(g, Always):
+            return Eventually(nnf(Not(g.arg)), g.a, g.b)
+        if isinstance(g, Eventually):
+            return Always(nnf(Not(g.arg)), g.a, g.b)
+        return f
+    if isinstance(f, And):
+        return And(tuple(nnf(a) for a in f.args))
+    if isinstance(f, Or):
+        return Or(tuple(nnf(a) for a in f.args))
+    if isinstance(f, Implies):
+        return Or((nnf(Not(f.left)), nnf(f.right)))
+    if isinstance(f, Always):
+        return Always(nnf(f.arg), f.a, f.b)
+    if isinstance(f, Eventually):
+        return Eventually(nnf(f.arg), f.a, f.b)
+    if isinstance(f, Until):
+        return Until(nnf(f.left), nnf(f.right), f.a, f.b)
+    return f
+
+
+def _is_box(f: Formula) -> bool:
+    try:
+        lits = _psi_literals(f, str(f))
+    except FragmentError:
+        return False
+    box = box_of(lits)
+    return box is not None and all(math.isfinite(v) for v in (*box[0], *box[1]))
+
+
 def _alternatives(f: Formula) -> list[list[_Atom]]:
-    """The DNF of ``f``: a list of alternatives, each a list of atoms (all must hold)."""
+    """The DNF of ``f``: a list of alternatives, each a list of atoms (all must hold); beyond
+    ``4 MAX_CANDIDATES`` alternatives, :func:`_greedy` chooses (a documented heuristic)."""
     if isinstance(f, And):
         out: list[list[_Atom]] = [[]]
-        for arg in f.args:
-            alts = _alternatives(arg)
+        parts = [_alternatives(arg) for arg in f.args]
+        if math.prod(len(p) for p in parts) > 4 * MAX_CANDIDATES:
+            return [_greedy(parts)]
+        for alts in parts:
             out = [x + y for x in out for y in alts]
-            if len(out) > 4 * MAX_CANDIDATES:
-                raise PlanError(f"'{f}' has more than {4 * MAX_CANDIDATES} alternatives to choose among")
         return out
     if isinstance(f, Or):
         return [alt for arg in f.args for alt in _alternatives(arg)]
@@ -280,6 +327,38 @@ def _alternatives(f: Formula) -> list[list[_Atom]]:
     if _is_state(f):  # a state formula at t = 0
         return [[_Atom("fixed", None, 0.0, 0.0, formula=Always(f, 0.0, 0.0))]]
     raise PlanError(f"'{f}' is outside what the planner handles (it can still be monitored)")
+
+
+def _greedy(parts: list[list[list[_Atom]]]) -> list[_Atom]:
+    """One alternative when there are too many to rank: the conjuncts with one alternative
+    kept; of the others, nearest next (from the first places of those kept, else the origin)
+    the alternative whose first place is nearest."""
+    chosen: list[_Atom] = [a for p in parts if len(p) == 1 for a in p[0]]
+    here = next((pt for a in chosen for pt in [_atom_point(a)] if pt is not None), (0.0, 0.0, 0.0))
+    open_parts = [p for p in parts if len(p) > 1]
+    while open_parts:
+        best = None
+        for i, p in enumerate(open_parts):
+            for alt in p:
+                pt = next((q for a in alt for q in [_atom_point(a)] if q is not None), here)
+                d = math.dist(here, pt)
+                if best is None or d < best[0]:
+                    best = (d, i, alt, pt)
+        if best is None:
+            break
+        _, i, alt, here = best
+        chosen += alt
+        open_parts.pop(i)
+    return chosen
+
+
+def _atom_point(a: _Atom) -> tuple[float, float, float] | None:
+    if a.psi is None:
+        return None
+    try:
+        return _region(a.psi)[1]
+    except FragmentError:
+        return None
 
 
 def _is_state(f: Formula) -> bool:
@@ -326,9 +405,13 @@ class _Task:
     kind: str = "reach"
 
 
-def _tasks(atoms: list[_Atom], width: float = 0.5) -> tuple[list[_Task], list[Formula], list[str]]:
+def _tasks(
+    atoms: list[_Atom], width: float = 0.5, horizon: float = math.inf
+) -> tuple[list[_Task], list[Formula], list[str]]:
     """Visits to schedule, formulas kept as written, and the choices already made; a patrol's
-    visit windows are ``width`` of its period long (module docstring)."""
+    visit windows are ``width`` of its period long (module docstring); ``width`` 0: each
+    patrol held instead (``G[a:b] phi`` implies ``G[a:b] F[0:c] phi``). Windows past the
+    mission's ``horizon`` (s) are cut there."""
     tasks: list[_Task] = []
     fixed: list[Formula] = []
     choices: list[str] = []
@@ -343,17 +426,25 @@ def _tasks(atoms: list[_Atom], width: float = 0.5) -> tuple[list[_Task], list[Fo
         _, point = _region(goal)
         if choice:
             choices.append(choice)
-        if atom.kind == "patrol":
+        if atom.kind == "patrol" and width <= 0.0:  # held: reached by a, kept to the end
+            end = min(atom.b, horizon)
+            tasks.append(_Task(atom, point, goal, None, atom.a, atom.a, max(0.0, end - atom.a), "hold"))
+            choices.append(f"patrol '{atom.psi}' over [{atom.a:g}, {end:g}] s held throughout")
+        elif atom.kind == "patrol":
             # windows [s_k, s_k + w], s_k = a + phase + k (c - w): a visit in each keeps every
             # gap within c (the next window ends c after this one starts), the first within
             # [a, a + c], the last after b; several patrols are phased so their windows alternate
             w = width * atom.c
             step = atom.c - w
             phase = step * patrols.index(atom) / len(patrols)
+            end = min(atom.b, horizon)
+            if (end - atom.a) / step > MAX_VISITS:
+                raise PlanError(f"'patrol {atom.psi}' every {atom.c:g} s over [{atom.a:g}, {end:g}] s "
+                                f"needs more than {MAX_VISITS} visits")  # fmt: skip
             k, s = 0, atom.a + phase
             while True:
                 tasks.append(_Task(atom, point, goal, None, s, s + w, 0.0, "patrol"))
-                if s >= atom.b:
+                if s >= end:
                     break
                 k += 1
                 s = atom.a + phase + k * step
@@ -539,17 +630,17 @@ def plan_spec(
             return MissionPlan(str(formula), (cand,), False, time.perf_counter() - t0)
     except FragmentError:
         pass
-    alternatives = _alternatives(formula)
+    alternatives = _alternatives(nnf(formula))
     if len(alternatives) > MAX_CANDIDATES:
         alternatives = alternatives[:MAX_CANDIDATES]
     candidates: list[Candidate] = []
     reasons: list[str] = []
-    widths = (0.5, 1 / 3, 0.25)  # a patrol's visit windows, as shares of its period: each a candidate
+    widths = (0.5, 1 / 3, 0.25, 0.0)  # a patrol's visit windows (shares of its period), or held
     variants = [(k, atoms, w) for k, atoms in enumerate(alternatives)
                 for w in (widths if any(a.kind == "patrol" for a in atoms) else (0.5,))]  # fmt: skip
     for k, atoms, width in variants:
         try:
-            tasks, fixed, choices = _tasks(atoms, width)
+            tasks, fixed, choices = _tasks(atoms, width, horizon)
             order = _order(tasks, start, speed, accel)
             formulas, visits, more, travel, late = _schedule(order, start, speed, accel, horizon)
             body = fixed + formulas
