@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -222,6 +223,13 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
         sphere(term["center"], term["radius"], "tab:red")
     if obstacles:
         handles.append(Line2D([], [], color="tab:red", lw=0.5, label=f"obstacle ({len(obstacles)})"))
+    for b_lo, b_hi in summary.box_obstacles:  # box obstacles: their edges
+        for p, q in box_edges((b_lo, b_hi), math.inf):
+            ax.plot(*zip(p, q, strict=True), color="tab:red", lw=0.8)
+        ends[0], ends[1] = np.minimum(ends[0], np.array(b_lo)), np.maximum(ends[1], np.array(b_hi))
+    if summary.box_obstacles:
+        label = f"box obstacle ({len(summary.box_obstacles)})"
+        handles.append(Line2D([], [], color="tab:red", lw=0.8, label=label))
     tubes = [term for term in summary.barrier_terms if term.get("kind") == "tube"]
     for term in tubes:  # the planned paths of the tubes
         smp = term["samples"]

@@ -16,7 +16,7 @@ import numpy as np
 from payloadstl import __version__
 from payloadstl.barriers.synthesis import TermPlan
 from payloadstl.errors import PayloadSTLError
-from payloadstl.plan.fragment import Ball, HalfSpace, safety_conjuncts
+from payloadstl.plan.fragment import Ball, HalfSpace, OutsideBox, safety_conjuncts
 from payloadstl.stl import check
 from payloadstl.stl.check import json_float
 
@@ -117,6 +117,8 @@ class RunSummary:
     #: thrust bound; 1: all have authority left) and when it was reached (s)
     least_margin: float = 1.0
     least_margin_t: float = 0.0
+    #: box obstacles of the plan flown: ((lo, hi), ...) corners, m (they have no barrier term)
+    box_obstacles: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of summary.json (an infinite robustness is null)."""
@@ -134,6 +136,8 @@ class RunSummary:
                 value = [{**w.__dict__, "center": list(w.center)} for w in value]
             elif f.name in ("barrier_terms", "overrides", "events"):
                 value = list(value)
+            elif f.name == "box_obstacles":
+                value = [[list(lo), list(hi)] for lo, hi in value]
             elif f.name == "safe_box" and value is not None:
                 value = [list(value[0]), list(value[1])]
             elif f.name in _FLOATS and value is not None:
@@ -185,6 +189,9 @@ class RunSummary:
                 if key in kw:
                     kw[key] = _float_or_inf(kw[key])
             kw["events"] = tuple({"t": float(e["t"]), "what": str(e["what"])} for e in kw.get("events", ()))
+            kw["box_obstacles"] = tuple(
+                (tuple(map(float, b[0])), tuple(map(float, b[1]))) for b in kw.get("box_obstacles", ())
+            )
             kw["disturbances"] = {str(k): str(v) for k, v in dict(kw.get("disturbances", {})).items()}
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise SummaryError(f"{source}: malformed run summary ({type(exc).__name__}: {exc})") from None
@@ -297,6 +304,9 @@ def summarise(flight: Flight) -> RunSummary:
         disturbances=flown_disturbances(sc),
         events=flown_events(sc) + tuple(
             {"t": e.t, "what": f"{e.what}: {e.reason}"} for e in getattr(flight, "events", ())
+        ),
+        box_obstacles=tuple(
+            (p.literal.lo, p.literal.hi) for p in flight.compiled.avoid if isinstance(p.literal, OutsideBox)
         ),
         least_margin=float(getattr(flight, "least_margin", 1.0)),
         least_margin_t=float(getattr(flight, "least_margin_t", 0.0)),
