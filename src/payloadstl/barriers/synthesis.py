@@ -65,6 +65,7 @@ __all__ = [
     "SynthesisOptions",
     "TermPlan",
     "compile_spec",
+    "tube_shrink_margin",
 ]
 
 
@@ -663,6 +664,15 @@ def _shrink_deficit(tube: TubeTerm, k1: float, k2: float, step: float = 0.02) ->
         k = 0 if x < 0.5 else 1
         worst[k] = max(worst[k], -phi)
     return worst[0], worst[1]
+
+
+def tube_shrink_margin(tube: TubeTerm, class_k: tuple[float, float]) -> float:
+    """The least margin (m/s^2) of the tube's shrink condition with the payload on the centre
+    (:func:`_shrink_deficit`): >= 0 when the radius shrinks slowly enough for the HOCBF row;
+    negative, by how much the row cannot be met at the centre (the reach risks it there; the
+    safety rows are rows of their own and do not)."""
+    start_def, end_def = _shrink_deficit(tube, class_k[0], class_k[1])
+    return -max(start_def, end_def)
 
 
 def tube_shrink_shares(tube: TubeTerm, class_k: tuple[float, float]) -> TubeTerm:

@@ -68,6 +68,7 @@ class MissionOutcome:
     seconds: float
     kind: str = "random"
     safety: str = "none"  #: the spec's safety conjuncts on the trace: kept, broken or none
+    tube_margin: float = math.inf  #: least shrink-condition margin of its tubes, m/s^2 (inf: none)
 
 
 def _fmt(v: float) -> str:
@@ -304,8 +305,9 @@ def fly_mission(
         why = f"safety broken: {summary.safety_worst} (robustness {summary.safety_robustness:+.3f} m)"
     else:
         outcome, why = ("satisfied" if rho > 0 else "violated"), f"robustness {rho:+.3f} m"
+    margin = summary.least_tube_margin if summary.least_tube_margin is not None else math.inf
     return MissionOutcome(draw.name, outcome, rho, why, draw.obstacles, time.perf_counter() - t0, draw.kind,
-                          summary.safety)  # fmt: skip
+                          summary.safety, margin)  # fmt: skip
 
 
 def check_overrides(overrides: tuple[str, ...], backend: str) -> None:
@@ -366,6 +368,11 @@ class MissionsResult:
             broken = sum(o.safety == "broken" for o in flown)
             out.append(f"  safety: kept {len(flown) - broken}, broken {broken} "
                        f"(of {len(flown)} with a safety conjunct)")  # fmt: skip
+        margins = [o.tube_margin for o in self.outcomes if math.isfinite(o.tube_margin)]
+        if margins:
+            broken = sum(m < 0 for m in margins)
+            out.append(f"  tubes' shrink condition: least margin {min(margins):+.2f} m/s^2; broken in "
+                       f"{broken} of {len(margins)} missions with tubes (the reach's risk)")  # fmt: skip
         with_obs = [o for o in self.outcomes if o.obstacles]
         if with_obs:
             co = Counter(o.outcome for o in with_obs)

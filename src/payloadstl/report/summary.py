@@ -14,7 +14,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from payloadstl import __version__
-from payloadstl.barriers.synthesis import TermPlan
+from payloadstl.barriers.synthesis import TermPlan, tube_shrink_margin
+from payloadstl.barriers.terms import TubeTerm
 from payloadstl.errors import PayloadSTLError
 from payloadstl.plan.fragment import Ball, HalfSpace, OutsideBox, safety_conjuncts
 from payloadstl.stl import check
@@ -117,6 +118,9 @@ class RunSummary:
     #: thrust bound; 1: all have authority left) and when it was reached (s)
     least_margin: float = 1.0
     least_margin_t: float = 0.0
+    #: the least margin of a tube's shrink condition over the flight's tubes (m/s^2; < 0: the
+    #: reach row cannot be met at the tube's centre there; None without tubes)
+    least_tube_margin: float | None = None
     #: box obstacles of the plan flown: ((lo, hi), ...) corners, m (they have no barrier term)
     box_obstacles: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
 
@@ -234,11 +238,14 @@ def _safe_box(plans: tuple[TermPlan, ...]) -> tuple[tuple[float, ...], tuple[flo
     return (tuple(lo), tuple(hi)) if found else None
 
 
-def _term_entry(term: Any, duration: float) -> dict[str, Any]:
+def _term_entry(term: Any, duration: float, class_k: tuple[float, float] = (2.0, 2.0)) -> dict[str, Any]:
     d = term.to_dict()
     d.pop("t_off")  # t_end below, finite (strict JSON has no infinity)
     end = term.t_off if math.isfinite(term.t_off) else duration
-    return {"label": d.pop("label"), "t_on": d.pop("t_on"), "t_end": end, **d}
+    out = {"label": d.pop("label"), "t_on": d.pop("t_on"), "t_end": end, **d}
+    if isinstance(term, TubeTerm):  # the shrink condition's least margin, m/s^2 (< 0: broken)
+        out["shrink_margin"] = tube_shrink_margin(term, class_k)
+    return out
 
 
 def flown_disturbances(sc: Any) -> dict[str, str]:
@@ -274,7 +281,9 @@ def flown_events(sc: Any) -> tuple[dict[str, Any], ...]:
 
 
 #: optional floats of summary.json written with their sign kept (an infinity as a string)
-_FLOATS = ("min_b", "max_slack", "compiled_slack", "rho_lo", "rho_hi", "safety_robustness")
+_FLOATS = (
+    "min_b", "max_slack", "compiled_slack", "rho_lo", "rho_hi", "safety_robustness", "least_tube_margin",
+)  # fmt: skip
 
 
 def summarise(flight: Flight) -> RunSummary:
@@ -291,6 +300,8 @@ def summarise(flight: Flight) -> RunSummary:
         robustness = online.lo if satisfied else online.hi  # the bound that decided it
         rho_lo, rho_hi, decided_at = online.lo, online.hi, online.t
     slack = tr["slack"]
+    gains = (flight.hocbf.k1, flight.hocbf.k2)
+    terms = tuple(_term_entry(t, sc.duration, gains) for t in flight.compiled.barrier.terms)
     safety, worst, worst_rho = _safety(sc, tr)
     s_slack = tr["safety_slack"] if "safety_slack" in tr else np.zeros(0)
     active = tr["b_active"] > 0 if "b_active" in tr else np.isfinite(tr["b"])
@@ -350,7 +361,8 @@ def summarise(flight: Flight) -> RunSummary:
             "mixed_terms": c.mixed_terms,
             "gamma": sc.gamma.mode,
         },
-        barrier_terms=tuple(_term_entry(t, sc.duration) for t in flight.compiled.barrier.terms),
+        barrier_terms=terms,
+        least_tube_margin=_least_margin(terms),
         waypoints=_waypoints(flight.plans),
         safe_box=_safe_box(flight.plans),  # type: ignore[arg-type]
         compiled_slack=flight.compiled.slack,
@@ -363,6 +375,10 @@ def summarise(flight: Flight) -> RunSummary:
         safety_robustness=worst_rho,
         safety_slack_steps=int(np.sum(s_slack > 1e-6)),
     )
+
+
+def _least_margin(terms: tuple[dict[str, Any], ...]) -> float | None:
+    return min((float(t["shrink_margin"]) for t in terms if "shrink_margin" in t), default=None)
 
 
 def _safety(sc: Any, tr: Any) -> tuple[str, str, float | None]:
