@@ -396,7 +396,6 @@ def safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> tuple[
                 lo[axis] = min(lo[axis], bound - ENVELOPE_MARGIN)
     ground = ground_height(sc)
     rows = [SafetyRow((0.0, 0.0, -1.0), -ground, f"ground: z >= {ground:.2f} m")]
-    rows += spec_safety_rows(sc, compiled)
     for axis, name in enumerate("xyz"):
         e = [0.0, 0.0, 0.0]
         e[axis] = 1.0
@@ -405,7 +404,24 @@ def safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> tuple[
             e[axis] = -1.0
             text = f"envelope: {name} >= {lo[axis]:.1f} m"
             rows.append(SafetyRow((e[0], e[1], e[2]), float(-lo[axis]), text))
-    return tuple(rows)
+    rows += spec_safety_rows(sc, compiled)
+    return _tightest(rows)
+
+
+def _tightest(rows: list[SafetyRow]) -> tuple[SafetyRow, ...]:
+    """The rows without those another implies: of the fixed half-spaces with one normal, kept
+    over the whole flight, only the tightest (a spec's wall makes the envelope's beyond it
+    redundant: each row costs the QP a variable and a row)."""
+    fixed: dict[tuple[float, float, float], SafetyRow] = {}
+    out: list[SafetyRow] = []
+    for row in rows:
+        if row.dynamic:
+            out.append(row)
+            continue
+        key = (round(row.normal[0], 9), round(row.normal[1], 9), round(row.normal[2], 9))
+        if key not in fixed or row.offset < fixed[key].offset:
+            fixed[key] = row
+    return tuple(list(fixed.values()) + out)
 
 
 #: The spec's safety rows keep this much inside their sets (m): the rows act on the estimate,

@@ -87,8 +87,9 @@ def callees_digest() -> str:
 #: ``PARAMS``: eta, nominal (0 zero, 1 damped, 2 pd), kp, kd, max_accel, recovery_after, limits
 #: enabled, observer_time, circulation_reach, class-K (0 linear, 1 square), k1, k2, margin, mixed
 #: terms, robust, attitude kp, kd, lean_time, max_lean, tilt_time, lean stiffness, g, tan of the
-#: inscribed cone, min lift, tilt preview, tube kp, tube kd, exit-flag index.
-PARAMS_SIZE = 28
+#: inscribed cone, min lift, tilt preview, tube kp, tube kd, exit-flag index, the safety slack
+#: above which the step is handed back uncommitted (0: never; the lexicographic solve).
+PARAMS_SIZE = 29
 #: ``STATE``: t_prev, has previous forces, negative since (nan: b not negative), d_hat (3),
 #: previous velocity (3), has it, the acceleration last sent (3), the last acceleration (3).
 STATE_SIZE = 16
@@ -307,7 +308,9 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
     allocation's lean state and attitude reference (updated in place), ``rot, omega, pos, vel``
     the estimated state (R0 body -> world, body rad/s, world m, world m/s). The forces are in
     slot ``FORCES``, the record in ``REC``. Returns 0, or 2 when daqp is not set up yet: nothing
-    is changed then (the caller sets daqp up and calls again).
+    is changed then (the caller sets daqp up and calls again), or 3 when a safety row took
+    more slack than ``PARAMS[28]`` (> 0): nothing is committed then either (the caller takes
+    the step with the lexicographic solve, docs/controller.md "Safety rows").
     """
     prm = _v1(arena, lay, PARAMS)
     st = _v1(arena, lay, STATE)
@@ -420,6 +423,10 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
                 forces[i, j] = x[3 * i + j]
         ax, ay, az, c_rate, c_cone, c_thrust = qout[0], qout[1], qout[2], qout[3], qout[4], qout[5]
         slack, s_safe, status = qout[7], qout[8], qout[6]
+    if prm[28] > 0.0 and s_safe > prm[28]:  # a safety row took slack: nothing committed, the
+        rec = _v1(arena, lay, REC)  # caller takes this step with the lexicographic solve
+        rec[17] = s_safe
+        return 3
     dt = t - t_prev
     g = prm[21]
     if has_prev and not contact and prm[17] > 0.0 and dt > 0.0:  # SixDofAllocation.adapt
@@ -518,6 +525,7 @@ class FusedStep:
             1.0 if opts.mixed_terms else 0.0, opts.robust, gains.kp, gains.kd, gains.lean_time,
             gains.max_lean, gains.tilt_time, alloc._lean_stiffness, alloc.model.params.gravity, tan_in,
             fqp.limits.min_lift, tilt_preview, TUBE_KP, TUBE_KD, float(EXITFLAG_INT32),
+            SAFETY_TOL if (fqp.lexicographic and fqp.safety) else 0.0,
         ])  # fmt: skip
         ar.add(np.zeros(STATE_SIZE))
         ar.add(np.zeros(REC_SIZE))
@@ -529,6 +537,7 @@ class FusedStep:
         self._normals, self._offsets = views[NORMALS], views[OFFSETS]
         self._fqp = fqp
         self._lean, self._rref = alloc.lean_state, alloc._rref_a
+        self._dynamic_rows = bool(fqp._dynamic)
         ms = fqp.nv - 3 * n
         solver = daqp_c.load(views[LM], views[LB][0], views[LB][1], ms)
         if solver is None:
@@ -581,19 +590,15 @@ class FusedStep:
         :meth:`import_state`)."""
         head = self._head
         rot, omega, pos, vel = state.rotation, state.angular_velocity, state.position, state.velocity
-        fqp = self._fqp
-        fqp.update_rows(t, pos, vel, self._normals, self._offsets)
-        lexicographic = fqp.lexicographic and len(fqp.safety) > 0
-        if lexicographic:  # what the kernel changes, to undo it
-            snap = (self._state.copy(), self._fprev.copy(), self._lean.copy(), self._rref.copy())
+        if self._dynamic_rows:
+            self._fqp.update_rows(t, pos, vel, self._normals, self._offsets)
         code = mission_step(*head, rot, omega, pos, vel, t, contact)
         if code == 2:  # the first solve: daqp's set-up on the arrays just written, then the step again
             self.solver.setup()  # its exit flag is the first solve's: the kernel solves again
             if not self.solver.ready:
                 return None
-            mission_step(*head, rot, omega, pos, vel, t, contact)
-        if lexicographic and self._rec[17] > SAFETY_TOL:
-            self._state[:], self._fprev[:], self._lean[:], self._rref[:] = snap
+            code = mission_step(*head, rot, omega, pos, vel, t, contact)
+        if code == 3:  # a safety row took slack; the kernel committed nothing (PARAMS[28])
             return False
         return self._forces.copy(), self._rec.tolist()
 
