@@ -464,6 +464,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 
     defaults = load_scenario(args.scenario, list(args.set or [])).campaign  # [campaign] of the file
     runs = args.runs if args.runs is not None else defaults.runs
+    if args.runs is not None and args.runs < 1:
+        raise CampaignError(f"--runs must be at least 1, got {args.runs}")
     if not runs:
         raise CampaignError("--runs is required (the scenario has no [campaign] runs)")
     spec = CampaignSpec(
@@ -752,7 +754,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_list)
 
     p = sub.add_parser("report", help="rebuild the figures and report.html of a run or campaign folder")
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", help="a run folder (summary.json, trace.csv) or a campaign folder")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("demo", help="fly the delivery mission (as make demo does)")

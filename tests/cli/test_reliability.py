@@ -434,3 +434,8 @@ def test_summary_file_round_trip(tmp_path, capsys):
     _, summary = load_run(out)
     assert summary.to_json() == json.loads((out / "summary.json").read_text())
     assert Path(out / "report.html").is_file()
+
+
+def test_zero_runs_is_refused_as_zero_not_as_missing(tmp_path, capsys):
+    code, _, err = _run(capsys, "campaign", "toy", "--runs", "0", "--out", str(tmp_path / "c"))
+    assert code == 2 and "--runs must be at least 1, got 0" in err and "required" not in err
