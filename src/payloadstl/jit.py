@@ -24,6 +24,27 @@ except ImportError:  # pragma: no cover - exercised on machines without numba
         return deco if not args or not callable(args[0]) else args[0]
 
 
+def sources_digest(modules: tuple[str, ...]) -> str:
+    """SHA-256 (16 hex digits) of the sources of ``modules`` (LF line endings).
+
+    numba's on-disk cache of a module is keyed by that module's file only: a constant or a
+    kernel it takes from another module is baked into the cached code, and an edit there
+    leaves the cache stale (it happened: a changed array layout gave garbage forces). Each
+    cached kernel module therefore names its ``CALLEE_MODULES`` and writes their digest as
+    ``CALLEES_DIGEST`` in its own source; an edit to a callee changes the digest, the test
+    (``tests/test_kernel_caches.py``) says the new value, and writing it recompiles the cache.
+    """
+    import hashlib
+    import importlib
+
+    h = hashlib.sha256()
+    for name in modules:
+        module = importlib.import_module(name)
+        with open(str(module.__file__), "rb") as f:
+            h.update(f.read().replace(b"\r\n", b"\n"))
+    return h.hexdigest()[:16]
+
+
 def _c_calls() -> tuple[Any, Any]:
     """Two numba intrinsics that call a C function by its address (an int64), so that a
     kernel calls MuJoCo's or daqp's C API without a ctypes object among its arguments: numba

@@ -28,6 +28,10 @@ from payloadstl.barriers.temporal import Constant, Exponential, Linear, SmoothSt
 from payloadstl.barriers.terms import EPS, BallTerm, HalfSpaceTerm, OutsideBallTerm, Term, TubeTerm
 from payloadstl.jit import njit
 
+#: Modules whose code or constants this module's cached kernels bake in (payloadstl.jit.sources_digest).
+CALLEE_MODULES = ("payloadstl.barriers.terms", "payloadstl.barriers.temporal", "payloadstl.jit")
+CALLEES_DIGEST = "b9623207cdedc05a"
+
 WIDTH = 27
 #: ``out`` of :func:`composite_eval`: b, grad (3), hess (6), b_t, b_tt, grad_t (3), active, dominant.
 OUT_SIZE = 17

@@ -63,7 +63,7 @@ CALLEE_MODULES = (
     "payloadstl.control.daqp_c",
     "payloadstl.jit",
 )
-CALLEES_DIGEST = "a6da5adee4ffb085"
+CALLEES_DIGEST = "6d57b94103eb1829"
 
 
 def callees_digest() -> str:

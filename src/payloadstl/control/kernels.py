@@ -29,6 +29,10 @@ from payloadstl.control.daqp_c import UPDATE_D, UPDATE_M
 from payloadstl.jit import call_int_ptr2, call_ptr2, njit
 from payloadstl.model.payload import PayloadModel
 
+#: Modules whose code or constants this module's cached kernels bake in (payloadstl.jit.sources_digest).
+CALLEE_MODULES = ("payloadstl.control.daqp_c", "payloadstl.jit")
+CALLEES_DIGEST = "db268b3c64d7f6d6"
+
 #: ``inp`` of :func:`force_setup`: d (3), v_nom (3), grad b (3), rhs, active (1 or 0).
 INPUT_SIZE = 11
 #: ``model`` of :func:`force_setup` and :func:`six_dof_forces`: m_T, g, c (3), Jbar row-major (9)

@@ -23,6 +23,10 @@ import numpy as np
 from payloadstl.jit import AVAILABLE as AVAILABLE
 from payloadstl.jit import call_ptr2, njit
 
+#: Modules whose code or constants this module's cached kernels bake in (payloadstl.jit.sources_digest).
+CALLEE_MODULES = ("payloadstl.jit",)
+CALLEES_DIGEST = "beb57584b0c19454"
+
 
 @njit(cache=True, inline="always")
 def _quat(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
