@@ -115,6 +115,16 @@ def test_a_key_before_its_door_keeps_the_until():
     assert lits["OutsideBox"].until_left_of  # the door is an obstacle until the key's visit
 
 
+def test_a_row_of_stones_that_is_one_box_flies_as_that_box():
+    stones = " or ".join(f"(abs(x - {4 * k}) <= 2.5 and abs(y) <= 2.5 and abs(z - 3) <= 2)" for k in range(4))
+    spec = parse(f"always[0:30]({stones}) and eventually[0:20](dist(x, y, z, 12, 0, 3) <= 1)")
+    plan = plan_spec(spec, START, 30.0)
+    assert "abs(x - 6) <= 8.5 and abs(y - 0) <= 2.5 and abs(z - 3) <= 2" in str(plan.formula)
+    t = np.linspace(0.0, 30.0, 301)
+    x = np.clip(t, 0.0, 12.0)
+    assert robustness(plan.formula, _trace(t, x)) > 0 and robustness(spec, _trace(t, x)) > 0
+
+
 def test_what_cannot_be_planned_is_refused_naming_it():
     stones = "always[0:30](abs(x) <= 2 or abs(x - 4) <= 2)"
     spec = parse(f"{stones} and eventually[0:20](dist(x, y, z, 4, 0, 3) <= 1)")

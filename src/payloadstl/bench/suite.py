@@ -118,8 +118,8 @@ def instance(family: str, rng: random.Random, index: int, seed: int) -> MissionD
         lines.append(f"eventually[0:50]({_ball(key, 1.0)})")
         lines.append(f"eventually[50:80](always[0:8]({_ball((L, 0.0, z), 1.0)}))")
         duration, obstacles = 90.0, 3
-    elif family == "stepping-stones":  # always on a union of stones: not planned (refused)
-        stones = [_box((4.0 * k, 0.0, z), (2.5, 2.5, 2.0)) for k in range(6)]
+    elif family == "stepping-stones":  # always on a union of stones, offset sideways: refused
+        stones = [_box((4.0 * k, rng.uniform(-1.0, 1.0) if k else 0.0, z), (2.5, 2.5, 2.0)) for k in range(6)]
         lines.append("always[0:60](" + " or ".join(f"({s})" for s in stones) + ")")
         lines.append(f"eventually[0:50]({_ball((20.0, 0.0, z), 1.0)})")
     elif family == "nonlinear-reach-avoid":  # the paper's fragment: a ball obstacle, a ball goal

@@ -55,6 +55,7 @@ from payloadstl.plan.fragment import (
 from payloadstl.stl.syntax import (
     Always,
     And,
+    BinOp,
     Call,
     Const,
     Eventually,
@@ -268,6 +269,42 @@ def nnf(f: Formula) -> Formula:
     return f
 
 
+def merge_boxes(union: Or) -> Formula | None:
+    """The box a union of boxes is, when it is one (an equivalence), else None: two boxes with
+    the same extent on two axes whose intervals on the third overlap or touch are one box;
+    merged until no pair merges."""
+    boxes: list[list[list[float]]] = []
+    for arg in union.args:
+        try:
+            box = box_of(_psi_literals(arg, str(arg)))
+        except FragmentError:
+            return None
+        if box is None or not all(math.isfinite(v) for v in (*box[0], *box[1])):
+            return None
+        boxes.append([list(box[0]), list(box[1])])
+    changed = True
+    while changed and len(boxes) > 1:
+        changed = False
+        for i, j in itertools.combinations(range(len(boxes)), 2):
+            (lo1, hi1), (lo2, hi2) = boxes[i], boxes[j]
+            same = [k for k in range(3) if abs(lo1[k] - lo2[k]) < 1e-9 and abs(hi1[k] - hi2[k]) < 1e-9]
+            if len(same) >= 2:
+                k = next((k for k in range(3) if k not in same), same[0])
+                if max(lo1[k], lo2[k]) <= min(hi1[k], hi2[k]) + 1e-9:
+                    lo1[k], hi1[k] = min(lo1[k], lo2[k]), max(hi1[k], hi2[k])
+                    boxes.pop(j)
+                    changed = True
+                    break
+    if len(boxes) != 1:
+        return None
+    lo, hi = boxes[0]
+    parts = []
+    for k, name in enumerate("xyz"):
+        c, h = (lo[k] + hi[k]) / 2, (hi[k] - lo[k]) / 2
+        parts.append(Predicate(Call("abs", (BinOp("-", Var(name), Const(c)),)), "<=", Const(h)))
+    return And(tuple(parts))
+
+
 def _is_box(f: Formula) -> bool:
     try:
         lits = _psi_literals(f, str(f))
@@ -314,6 +351,10 @@ def _alternatives(f: Formula) -> list[list[_Atom]]:
             return [[_Atom("patrol", inner.arg, f.a, f.b, inner.b)]]
         if isinstance(inner, And) and all(not _is_state(x) for x in inner.args):  # G (A and B) = G A and G B
             return _alternatives(And(tuple(Always(x, f.a, f.b) for x in inner.args)))
+        if isinstance(inner, Or):  # a union of boxes that is one box (overlapping stones in a row)
+            merged = merge_boxes(inner)
+            if merged is not None:
+                return _alternatives(Always(merged, f.a, f.b))
         _check_state(inner, f)
         if f.a <= 0.0 or _is_safety(inner):
             return [[_Atom("fixed", None, f.a, f.b, formula=f)]]
