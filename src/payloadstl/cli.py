@@ -249,6 +249,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     overrides = list(args.set or [])
     if args.seed is not None:
+        if args.seed < 0:
+            raise ScenarioError(f"--seed must be >= 0, got {args.seed}")
         overrides.append(f"seed={args.seed}")
     sc = load_scenario(args.scenario, overrides)
     stamp = f"{datetime.now(UTC):%Y%m%dT%H%M%SZ}"

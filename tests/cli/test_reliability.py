@@ -439,3 +439,8 @@ def test_summary_file_round_trip(tmp_path, capsys):
 def test_zero_runs_is_refused_as_zero_not_as_missing(tmp_path, capsys):
     code, _, err = _run(capsys, "campaign", "toy", "--runs", "0", "--out", str(tmp_path / "c"))
     assert code == 2 and "--runs must be at least 1, got 0" in err and "required" not in err
+
+
+def test_a_negative_seed_is_named_as_the_flag_given(capsys):
+    code, _, err = _run(capsys, "run", "toy", "--seed", "-1", "--no-figures")
+    assert code == 2 and "--seed must be >= 0, got -1" in err and "--set" not in err
