@@ -75,7 +75,9 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     text, origin = _read_spec(args.spec)
     formula = parse(text, origin=origin)
     bad = 0
+    judged = 0
     for item in monitor_csv(formula, sys.stdin):
+        judged += item.value is not None
         if item.value is None:
             bad += 1
             print(f"payloadstl monitor: {item.error}", file=sys.stderr)
@@ -90,6 +92,9 @@ def cmd_monitor(args: argparse.Namespace) -> int:
             head = "end of input" if item.end else f"t = {v.t:<10g}"
             print(f"{head} rho in [{_fmt(v.lo)}, {_fmt(v.hi)}]  {v.verdict}")
         sys.stdout.flush()  # a pipe reader sees each line as it is judged
+    if not judged:  # a header and nothing else (or only bad lines): there is no verdict to give
+        print("payloadstl monitor: no samples after the CSV header: nothing to judge", file=sys.stderr)
+        return EXIT_BAD_INPUT
     return EXIT_BAD_INPUT if bad and args.strict else EXIT_OK
 
 

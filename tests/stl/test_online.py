@@ -179,6 +179,9 @@ def test_the_monitor_command_reads_a_pipe(monkeypatch, capsys):
     monkeypatch.setattr("sys.stdin", io.StringIO("x,y\n1,2\n"))
     assert main(["monitor", "--spec", "always[0:1](x <= 1)"]) == 2
     assert "column t" in capsys.readouterr().err
+    monkeypatch.setattr("sys.stdin", io.StringIO("t,x\n"))  # a header alone: no verdict, said so
+    assert main(["monitor", "--spec", "always[0:1](x <= 1)"]) == 2
+    assert "no samples after the CSV header" in capsys.readouterr().err
 
 
 def test_a_run_folder_shows_the_interval_closing(tmp_path):
