@@ -134,8 +134,10 @@ class Limits:
     min_cos_tilt: float
     min_cos_uav_tilt: float
 
-    def violation(self, state: PayloadState) -> str | None:
-        """Why ``state`` counts as diverged, or None."""
+    def violation(self, state: PayloadState, walls: bool = True) -> str | None:
+        """Why ``state`` counts as diverged, or None; ``walls`` False: leaving the safe region
+        does not end the flight (a set-down blown out of it lands there, its safety conjunct
+        reported broken; a fall, a tilt, a runaway or a non-finite state still ends it)."""
         p = state.position
         x, y, z = float(p[0]), float(p[1]), float(p[2])
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(state.velocity))):
@@ -145,7 +147,7 @@ class Limits:
             return f"the payload is {dist:.1f} m from the origin (limit {self.max_distance:g} m)"
         if z < self.floor_z:
             return f"the payload fell below the ground (z = {z:.2f} m, limit {self.floor_z:g} m)"
-        for (nx, ny, nz), bound, text in self.walls:
+        for (nx, ny, nz), bound, text in self.walls if walls else ():
             if nx * x + ny * y + nz * z > bound:
                 return f"the payload left the safe region {text} by more than the margin"
         if float(state.rotation[2, 2]) < self.min_cos_tilt:
@@ -663,7 +665,7 @@ def fly(
         for k in range(n_steps):
             t = obs.t if sim_clock else k * dt
             truth = obs.truth
-            why = limits.violation(truth)
+            why = limits.violation(truth, walls=not supervisor.setting_down)
             if why is not None and not np.all(np.isfinite(truth.position)):
                 status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}"
                 break  # a non-finite state is not recorded: the trace keeps every finite row

@@ -27,17 +27,30 @@ def test_the_set_down_starts_only_when_saturated_and_in_recovery_for_the_window(
     assert sup.landed(0.3, 0.0, -0.2) and not sup.landed(1.0, 0.0, -0.2) and not sup.landed(0.2, 0.0, -1.5)
 
 
-def test_past_the_wind_envelope_the_payload_is_set_down_not_lost(tmp_path):
-    """A 10 m/s mean wind on the guarantee profile (Dryden, heavier payload, latency): no
+CASES = {
+    "10 m/s": ["disturbance.wind_speed=9.99", "disturbance.wind_heading=257.6",
+               "disturbance.payload_mass_scale=1.23", "disturbance.control_latency=0.015",
+               "disturbance.payload_com_offset=[0.023, 0.0008, 0.014]", "sensors.gps_pos_sigma=0.034",
+               "disturbance.rotor_fault_time=35.7", "disturbance.rotor_fault_uav=1",
+               "disturbance.rotor_fault_rotor=2", "seed=9405"],
+    # blown out of the safe box while coming down: the box's row is released, the payload
+    # lands outside it (the conjunct reported broken), not "diverged"
+    "11.6 m/s": ["disturbance.wind_speed=11.57", "disturbance.wind_heading=124.3",
+                 "disturbance.payload_mass_scale=1.254", "disturbance.control_latency=0.01",
+                 "disturbance.payload_com_offset=[-0.0073, -0.0296, 0.0295]", "sensors.gps_pos_sigma=0.0288",
+                 "disturbance.rotor_fault_time=47.9", "disturbance.rotor_fault_uav=1",
+                 "disturbance.rotor_fault_rotor=4", "seed=9601"],
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_past_the_wind_envelope_the_payload_is_set_down_not_lost(tmp_path, case):
+    """A 10-12 m/s mean wind on the guarantee profile (Dryden, heavier payload, latency): no
     controller holds the mission; the ladder sets the payload down before it is lost."""
     pytest.importorskip("mujoco")
     from payloadstl.cli import main
 
-    sets = ["disturbance.wind_speed=9.99", "disturbance.wind_heading=257.6",
-            "disturbance.payload_mass_scale=1.23", "disturbance.control_latency=0.015",
-            "disturbance.payload_com_offset=[0.023, 0.0008, 0.014]", "sensors.gps_pos_sigma=0.034",
-            "disturbance.rotor_fault_time=35.7", "disturbance.rotor_fault_uav=1",
-            "disturbance.rotor_fault_rotor=2", "seed=9405"]  # fmt: skip
+    sets = CASES[case]
     out = tmp_path / "r"
     args = [a for s in sets for a in ("--set", s)]
     code = main(["run", "delivery-guarantee", *args, "--no-figures", "--quiet", "--out", str(out)])

@@ -14,7 +14,7 @@ from payloadstl.barriers.compose import INACTIVE, BarrierValue, CompositeBarrier
 from payloadstl.barriers.terms import OutsideBallTerm
 from payloadstl.control.allocation import Allocation
 from payloadstl.control.command import UAVCommand
-from payloadstl.control.force_qp import ForceQP
+from payloadstl.control.force_qp import INACTIVE_H, ForceQP
 from payloadstl.control.fused import FusedStep
 from payloadstl.control.hocbf_qp import HOCBFQP, QPResult, hocbf_row
 from payloadstl.control.nominal import NOMINALS, NominalOptions, circulate, moving_tube
@@ -24,6 +24,8 @@ from payloadstl.model.payload import PayloadState
 #: Set-down (the degradation ladder's last rung): descent speed, m/s, and the damping of the
 #: horizontal velocity over ground, 1/s (small: the payload is meant to go with the wind).
 SET_DOWN_SPEED = 1.0
+#: m past a safety row at which a set-down releases it (MissionController._release_broken_rows)
+RELEASE_DEPTH = 0.3
 MAX_SET_DOWN_SPEED = 2.5
 #: the drift's speed over ground, m/s, beyond which it is braked (gain 1/s): a third or so of
 #: the wind's speed taken off the airspeed halves the drag, and the safety rows can still stop it
@@ -295,6 +297,17 @@ class MissionController:
         self.set_down_height = float(height)
         self._fused, self._fused_built, self.fused = None, True, False
 
+    @staticmethod
+    def _release_broken_rows(fqp: ForceQP, state: PayloadState) -> None:
+        """In a set-down, a safety row the wind has already carried the payload 0.3 m past is
+        released (made inactive): it cannot be restored, and holding it pits the UAVs against
+        the wind again (they climbed to 50 m trying); the ground row is kept (it is the fall)."""
+        h = fqp._offsets - fqp._normals @ state.position
+        for k in np.flatnonzero(h < -RELEASE_DEPTH):
+            if fqp._normals[k, 2] < -0.99 and fqp.safety[k].label.startswith("ground"):
+                continue
+            fqp._offsets[k] = float(fqp._normals[k] @ state.position) + INACTIVE_H
+
     def _time_to_rows(self, state: PayloadState) -> float:
         """s until the velocity carries the payload onto the nearest safety row (inf: none ahead)."""
         fqp = self.force_qp
@@ -394,6 +407,8 @@ class MissionController:
         # the mission row, infeasible there, would outweigh the damping and leave the payload
         # orbiting its stop with the tangential velocity it had
         fqp.update_rows(t, state.position, state.velocity)
+        if self.set_down_height is not None:
+            self._release_broken_rows(fqp, state)
         res = fqp.solve(state, INACTIVE if recovery else bv, v_nom, dh, f_prev, f_ref)
         psi1 = hocbf_row(bv, (vel[0], vel[1], vel[2]), fqp.options)[2] if recovery and bv.active else res.psi1
         forces = res.forces
