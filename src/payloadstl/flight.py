@@ -326,7 +326,11 @@ def choose_plan(
     for k in range(len(plan.candidates)):
         trial = sc.with_plan(plan.with_choice(k, tuple(rejected)))
         try:
-            return trial, build_barrier(trial, accel_limit, level)
+            compiled = build_barrier(trial, accel_limit, level)
+            hocbf = controller_options(trial, compiled)
+            if hocbf.alpha == "linear" and trial.gamma.mode == "synthesised":  # as fly checks it
+                compiled.check_floor(hocbf.margin / (hocbf.k1 * hocbf.k2))
+            return trial, compiled
         except PayloadSTLError as exc:
             first = first or exc
             rejected.append(f"#{k + 1}: {str(exc).splitlines()[0][:200]}")
