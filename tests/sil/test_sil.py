@@ -325,7 +325,10 @@ def test_real_time_sil_reports_latency_and_deadlines(tmp_path):
     assert sim["mode"] == "realtime" and sim["steps"] == 150
     assert wall >= 3.0  # paced by the wall clock
     assert set(sim["latency_ms"]) == {"p50", "p99", "max"} and sim["latency_ms"]["p50"] < 20.0
-    assert sim["deadline_misses"] >= 0 and sim["period_jitter_ms"]["p50"] < 20.0
+    # the node answers within its period: a handful of misses on a loaded machine, not a
+    # systematic one (the end-of-flight work is no longer counted as a miss)
+    assert sim["deadline_misses"] <= 0.1 * sim["steps"] and sim["period_jitter_ms"]["p50"] < 20.0
+    assert sim["status"] == "completed" and "the node ended the flight" in sim["reason"]
 
 
 def test_a_late_node_in_real_time_misses_deadlines_skips_states_and_flies_on(monkeypatch):
