@@ -278,33 +278,74 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
     return "path3d.png"
 
 
-def plot_monitor(run_dir: Path, online: Any, summary: RunSummary) -> str:
-    """monitor.png: the robustness interval [lo, hi] after each sample (the online monitor), the
-    moment it decided, and its final value; infinite bounds drawn at the edge of the plot."""
-    plt = _pyplot()
-    t, lo, hi = np.asarray(online.t), np.asarray(online.lo), np.asarray(online.hi)
-    finite = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]])
-    span = (float(finite.min()), float(finite.max())) if finite.size else (-1.0, 1.0)
-    pad = 0.15 * (span[1] - span[0]) + 0.2
-    bottom, top = span[0] - pad, span[1] + pad
-    fig, ax = plt.subplots(figsize=(7, 3.4), dpi=110)
-    ax.fill_between(t, np.clip(lo, bottom, top), np.clip(hi, bottom, top), color="tab:blue", alpha=0.25, lw=0,
-                    label="robustness interval [lo, hi]")  # fmt: skip
-    ax.plot(t, np.clip(lo, bottom, top), color="tab:blue", lw=0.8)
-    ax.plot(t, np.clip(hi, bottom, top), color="tab:blue", lw=0.8)
+def _closes_at(t: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float | None:
+    """The first time (s) an interval excludes 0 for good (its verdict certain), or None."""
+    certain = (lo > 0.0) | (hi < 0.0)
+    if not certain.any() or not certain[-1]:
+        return None
+    open_at = np.flatnonzero(~certain)
+    k = int(open_at[-1]) + 1 if open_at.size else 0
+    return float(t[min(k, t.size - 1)])
+
+
+def _interval_panel(ax: Any, t: np.ndarray, lo: np.ndarray, hi: np.ndarray, final: float, label: str) -> None:
+    """One [lo, hi] band, its y-range around the final value (an infinite or far bound is drawn
+    at the panel's edge, with an arrow-like marker), the moment it closes marked."""
+    ends = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]])
+    centre = final if math.isfinite(final) else (float(np.median(ends)) if ends.size else 0.0)
+    half = max(1.0, 0.6 * abs(centre))
+    bottom, top = min(centre - half, -0.2), max(centre + half, 0.2)
+    clo, chi = np.clip(lo, bottom, top), np.clip(hi, bottom, top)
+    ax.fill_between(t, clo, chi, color="tab:blue", alpha=0.25, lw=0)
+    ax.plot(t, clo, color="tab:blue", lw=0.8)
+    ax.plot(t, chi, color="tab:blue", lw=0.8)
+    clipped = (lo < bottom) | (hi > top)
+    if clipped.any():  # where a bound is beyond the view: a grey strip at that edge
+        strip = 0.04 * (top - bottom)
+        ax.fill_between(t, top - strip, top, where=hi > top, color="0.6", lw=0, alpha=0.6)
+        ax.fill_between(t, bottom, bottom + strip, where=lo < bottom, color="0.6", lw=0, alpha=0.6)
     ax.axhline(0.0, color="k", lw=0.6)
-    ax.axhline(summary.robustness, color="tab:green" if summary.satisfied else "tab:red", lw=0.9, ls="--",
-               label=f"final robustness {summary.robustness:+.3f} m")  # fmt: skip
-    if online.decided_at is not None:
-        ax.axvline(online.decided_at, color="tab:purple", lw=1.0, ls=":",
-                   label=f"{online.verdict} certain at t = {online.decided_at:g} s")  # fmt: skip
+    if math.isfinite(final):
+        ax.axhline(final, color="tab:green" if final > 0 else "tab:red", lw=0.8, ls="--")
+    closes = _closes_at(t, lo, hi)
+    if closes is not None:
+        ax.axvline(closes, color="tab:purple", lw=0.9, ls=":")
+    shown = f"{final:+.3f} m" if math.isfinite(final) else ("+inf" if final > 0 else "-inf")
+    when = f", certain at t = {closes:g} s" if closes is not None else ""
+    ax.set_title(f"{label}  (final {shown}{when})", fontsize=7, loc="left")
     ax.set_ylim(bottom, top)
     ax.set_xlim(t[0], t[-1])
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("robustness [m]")
-    ax.set_title("online monitor: what the robustness can still be (inf drawn at the edge)", fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    ax.tick_params(labelsize=7)
+
+
+#: conjunct panels drawn in monitor.png (beyond, the note says how many are left out)
+MAX_PANELS = 6
+
+
+def plot_monitor(run_dir: Path, online: Any, summary: RunSummary) -> str:
+    """monitor.png: the online monitor's robustness interval [lo, hi] after each sample, for
+    the spec and for each top-level conjunct (a panel each, its own y-range around its final
+    value; a bound beyond the view drawn as a grey strip at the edge), and when each became
+    certain."""
+    plt = _pyplot()
+    t = np.asarray(online.t, dtype=float)
+    conj = list(getattr(online, "conjuncts", ()))[:MAX_PANELS]
+    finals = {c.spec: c.robustness for c in summary.conjuncts}
+    n = 1 + len(conj)
+    fig, axes = plt.subplots(n, 1, figsize=(7, 1.6 + 1.35 * n), dpi=110, sharex=True, squeeze=False)
+    _interval_panel(axes[0][0], t, np.asarray(online.lo, dtype=float), np.asarray(online.hi, dtype=float),
+                    float(summary.robustness), "the spec")  # fmt: skip
+    for k, (text, lo, hi) in enumerate(conj, start=1):
+        label = text if len(text) <= 70 else text[:67] + "..."
+        final = float(finals.get(text, float(np.asarray(lo)[-1])))
+        _interval_panel(axes[k][0], t, np.asarray(lo, dtype=float), np.asarray(hi, dtype=float), final, label)
+    axes[-1][0].set_xlabel("t [s]")
+    fig.supylabel("robustness [m]", fontsize=8)
+    more = len(getattr(online, "conjuncts", ())) - len(conj)
+    note = f"; {more} more conjunct(s) in monitor.csv" if more > 0 else ""
+    fig.suptitle("online monitor: the interval the robustness can still take (band), final value (dashed), "
+                 f"when certain (dotted){note}", fontsize=8)  # fmt: skip
     fig.tight_layout()
     fig.savefig(run_dir / "monitor.png")
     plt.close(fig)
