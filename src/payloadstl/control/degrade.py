@@ -36,7 +36,6 @@ class SupervisorSettings:
     share: float = 0.9  #: share of those steps saturated and in recovery that starts the set-down
     saturated_margin: float = 0.5  #: a step is saturated when at most this share of UAVs has authority left
     set_down_height: float = 0.1  #: m above the ground the descent aims at
-    descent_speed: float = 0.6  #: m/s of the planned descent (the time the set-down's window gives)
     landed_speed: float = 0.6  #: m/s of vertical speed below which the payload counts as set down
     landed_within: float = 0.3  #: m above the set-down height that counts as down
 
@@ -91,10 +90,6 @@ class Supervisor:
         s = self.settings
         low = z <= ground + s.set_down_height + s.landed_within
         return self.setting_down and low and abs(vz) <= s.landed_speed
-
-    def descent_time(self, height: float) -> float:
-        """s the set-down's window gives for a descent of ``height`` m (with 3 s to settle)."""
-        return max(0.0, height) / self.settings.descent_speed + 3.0
 
 
 __all__ = ["Event", "Supervisor", "SupervisorSettings"]

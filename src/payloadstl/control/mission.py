@@ -319,19 +319,6 @@ class MissionController:
         ahead = closing > 0.1
         return float(np.min(np.maximum(h[ahead], 0.0) / closing[ahead])) if ahead.any() else math.inf
 
-    def replace_barrier(self, barrier: CompositeBarrier) -> None:
-        """Fly ``barrier`` from the next step on (a set-down, docs/controller.md), the
-        controller's state (previous forces, observer, lean) kept."""
-        if self._fused is not None:
-            for name, value in self._fused.export_state().items():
-                setattr(self, name, value)
-        self.barrier = barrier
-        self._obstacles = (
-            [t for t in barrier.terms if isinstance(t, OutsideBallTerm)] if self.limits.enabled else []
-        )
-        self._negative_since = None
-        self._fused, self._fused_built = None, False
-
     def _build_fused(self) -> None:
         self._fused_built = True
         if self.fused is False:

@@ -186,7 +186,7 @@ def _region(psi: Formula) -> tuple[list[Literal], tuple[float, float, float] | N
 
 def _ball_formula(c: tuple[float, float, float], r: float) -> Formula:
     call = Call("dist", (Var("x"), Var("y"), Var("z"), Const(c[0]), Const(c[1]), Const(c[2])))
-    return Predicate(call, "<=", Const(math.floor(r * 1e6) / 1e6))  # never past the box
+    return Predicate(call, "<=", Const(math.floor(r * 1e6 + 1e-6) / 1e6))  # to the micrometre
 
 
 def _goal(psi: Formula) -> tuple[Formula, str | None]:
@@ -439,7 +439,6 @@ class _Task:
     atom: _Atom
     point: tuple[float, float, float] | None
     psi: Formula
-    choice: str | None
     a: float
     b: float
     dwell: float = 0.0
@@ -469,7 +468,7 @@ def _tasks(
             choices.append(choice)
         if atom.kind == "patrol" and width <= 0.0:  # held: reached by a, kept to the end
             end = min(atom.b, horizon)
-            tasks.append(_Task(atom, point, goal, None, atom.a, atom.a, max(0.0, end - atom.a), "hold"))
+            tasks.append(_Task(atom, point, goal, atom.a, atom.a, max(0.0, end - atom.a), "hold"))
             choices.append(f"patrol '{atom.psi}' over [{atom.a:g}, {end:g}] s held throughout")
         elif atom.kind == "patrol":
             # windows [s_k, s_k + w], s_k = a + phase + k (c - w): a visit in each keeps every
@@ -484,7 +483,7 @@ def _tasks(
                                 f"needs more than {MAX_VISITS} visits")  # fmt: skip
             k, s = 0, atom.a + phase
             while True:
-                tasks.append(_Task(atom, point, goal, None, s, s + w, 0.0, "patrol"))
+                tasks.append(_Task(atom, point, goal, s, s + w, 0.0, "patrol"))
                 if s >= end:
                     break
                 k += 1
@@ -492,13 +491,13 @@ def _tasks(
             choices.append(f"patrol '{atom.psi}' over [{atom.a:g}, {atom.b:g}] s: {k + 1} visits in "
                            f"windows of {w:.2f} s every {step:.2f} s (gaps <= {atom.c:g} s)")  # fmt: skip
         elif atom.kind == "until":
-            tasks.append(_Task(atom, point, goal, None, atom.a, atom.b, 0.0, "until"))
+            tasks.append(_Task(atom, point, goal, atom.a, atom.b, 0.0, "until"))
         elif atom.kind == "stay":
-            tasks.append(_Task(atom, point, goal, None, atom.a, atom.b, atom.c, "stay"))
+            tasks.append(_Task(atom, point, goal, atom.a, atom.b, atom.c, "stay"))
         elif atom.kind == "hold":
-            tasks.append(_Task(atom, point, goal, None, atom.a, atom.a, atom.b - atom.a, "hold"))
+            tasks.append(_Task(atom, point, goal, atom.a, atom.a, atom.b - atom.a, "hold"))
         else:
-            tasks.append(_Task(atom, point, goal, None, atom.a, atom.b, 0.0, "reach"))
+            tasks.append(_Task(atom, point, goal, atom.a, atom.b, 0.0, "reach"))
     return _merged(tasks), fixed, choices
 
 
