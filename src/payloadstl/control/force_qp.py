@@ -363,6 +363,26 @@ class ForceQP:
             nrm[k, 0], nrm[k, 1], nrm[k, 2] = nx, ny, nz
             off[k] = nx * px + ny * py + nz * pz + h
 
+    def time_to_rows(self, pos: np.ndarray, vel: np.ndarray) -> float:
+        """s until velocity ``vel`` carries position ``pos`` (world m, m/s) onto the nearest
+        safety row as last written (inf: none ahead)."""
+        if not self.safety:
+            return math.inf
+        h = self._offsets - self._normals @ pos
+        closing = self._normals @ vel
+        ahead = closing > 0.1
+        return float(np.min(np.maximum(h[ahead], 0.0) / closing[ahead])) if ahead.any() else math.inf
+
+    def release_rows_behind(self, pos: np.ndarray, depth: float) -> None:
+        """Make inactive every safety row ``pos`` lies more than ``depth`` (m) past, but the
+        ground's (a set-down, docs/controller.md: such a row cannot be restored, and holding it
+        pits the UAVs against the wind again; the ground row is the fall)."""
+        h = self._offsets - self._normals @ pos
+        for k in np.flatnonzero(h < -depth):
+            if self._normals[k, 2] < -0.99 and self.safety[k].label.startswith("ground"):
+                continue
+            self._offsets[k] = float(self._normals[k] @ pos) + INACTIVE_H
+
     def _hard_safety(
         self,
         state: PayloadState,

@@ -14,19 +14,19 @@ from payloadstl.barriers.compose import INACTIVE, BarrierValue, CompositeBarrier
 from payloadstl.barriers.terms import OutsideBallTerm
 from payloadstl.control.allocation import Allocation
 from payloadstl.control.command import UAVCommand
-from payloadstl.control.force_qp import INACTIVE_H, ForceQP
+from payloadstl.control.force_qp import ForceQP
 from payloadstl.control.fused import FusedStep
 from payloadstl.control.hocbf_qp import HOCBFQP, QPResult, hocbf_row
 from payloadstl.control.nominal import NOMINALS, NominalOptions, circulate, moving_tube
 from payloadstl.errors import ParameterError
 from payloadstl.model.payload import PayloadState
 
-#: Set-down (the degradation ladder's last rung): descent speed, m/s, and the damping of the
-#: horizontal velocity over ground, 1/s (small: the payload is meant to go with the wind).
+#: Set-down (the degradation ladder's last rung): descent speed, m/s, and the most it may
+#: take when the drift would reach a safety row before the ground.
 SET_DOWN_SPEED = 1.0
-#: m past a safety row at which a set-down releases it (MissionController._release_broken_rows)
-RELEASE_DEPTH = 0.3
 MAX_SET_DOWN_SPEED = 2.5
+#: m past a safety row at which a set-down releases it (ForceQP.release_rows_behind)
+RELEASE_DEPTH = 0.3
 #: the drift's speed over ground, m/s, beyond which it is braked (gain 1/s): a third or so of
 #: the wind's speed taken off the airspeed halves the drag, and the safety rows can still stop it
 DRIFT_SPEED = 2.5
@@ -290,34 +290,17 @@ class MissionController:
         and the payload descends to ``height`` (z, m) at most ``SET_DOWN_SPEED``; the safety
         rows stay. The readable step flies it (the fused one does not know the mode)."""
         if self._fused is not None:
-            for name, value in self._fused.export_state().items():
-                setattr(self, name, value)
-            if hasattr(self.allocation, "_stale"):
-                self.allocation._stale = False
+            self._take_state(self._fused)
         self.set_down_height = float(height)
         self._fused, self._fused_built, self.fused = None, True, False
 
-    @staticmethod
-    def _release_broken_rows(fqp: ForceQP, state: PayloadState) -> None:
-        """In a set-down, a safety row the wind has already carried the payload 0.3 m past is
-        released (made inactive): it cannot be restored, and holding it pits the UAVs against
-        the wind again (they climbed to 50 m trying); the ground row is kept (it is the fall)."""
-        h = fqp._offsets - fqp._normals @ state.position
-        for k in np.flatnonzero(h < -RELEASE_DEPTH):
-            if fqp._normals[k, 2] < -0.99 and fqp.safety[k].label.startswith("ground"):
-                continue
-            fqp._offsets[k] = float(fqp._normals[k] @ state.position) + INACTIVE_H
-
-    def _time_to_rows(self, state: PayloadState) -> float:
-        """s until the velocity carries the payload onto the nearest safety row (inf: none ahead)."""
-        fqp = self.force_qp
-        if fqp is None or not fqp.safety:
-            return math.inf
-        n, off = fqp._normals, fqp._offsets
-        h = off - n @ state.position
-        closing = n @ state.velocity
-        ahead = closing > 0.1
-        return float(np.min(np.maximum(h[ahead], 0.0) / closing[ahead])) if ahead.any() else math.inf
+    def _take_state(self, fused: FusedStep) -> None:
+        """The fused kernel's controller state into this controller's attributes (the readable
+        step goes on from it; the kernel keeps the attitude reference up to date)."""
+        for name, value in fused.export_state().items():
+            setattr(self, name, value)
+        if hasattr(self.allocation, "_stale"):
+            self.allocation._stale = False
 
     def _build_fused(self) -> None:
         self._fused_built = True
@@ -345,10 +328,7 @@ class MissionController:
             self._fused = None
             return self._step_forces(self.force_qp, t, state, contact)  # type: ignore[arg-type]
         if isinstance(out, bool):  # a safety row took slack: this step readable, its lexicographic solve
-            for name, value in fused.export_state().items():
-                setattr(self, name, value)
-            if hasattr(self.allocation, "_stale"):
-                self.allocation._stale = False  # the kernel keeps the reference up to date
+            self._take_state(fused)
             done = self._step_forces(self.force_qp, t, state, contact)  # type: ignore[arg-type]
             fused.import_state(self)
             return done
@@ -378,7 +358,7 @@ class MissionController:
             bv, recovery = INACTIVE, True
             height = max(0.0, rz - self.set_down_height)
             # faster when the drift will reach a safety row (a wall, the safe box) before the ground
-            reach = self._time_to_rows(state) - 1.0
+            reach = fqp.time_to_rows(state.position, state.velocity) - 1.0
             down = max(SET_DOWN_SPEED, min(MAX_SET_DOWN_SPEED, height / max(reach, 0.5)))
             vz_ref = -min(down, 0.8 * height)
             speed = math.hypot(vel[0], vel[1])
@@ -395,7 +375,7 @@ class MissionController:
         # orbiting its stop with the tangential velocity it had
         fqp.update_rows(t, state.position, state.velocity)
         if self.set_down_height is not None:
-            self._release_broken_rows(fqp, state)
+            fqp.release_rows_behind(state.position, RELEASE_DEPTH)
         res = fqp.solve(state, INACTIVE if recovery else bv, v_nom, dh, f_prev, f_ref)
         psi1 = hocbf_row(bv, (vel[0], vel[1], vel[2]), fqp.options)[2] if recovery and bv.active else res.psi1
         forces = res.forces
