@@ -29,7 +29,15 @@ from payloadstl.control.mission import MissionController
 from payloadstl.control.nominal import NominalOptions
 from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.model.payload import PayloadModel, PayloadState
-from payloadstl.plan.fragment import Ball, FragmentError, HalfSpace, OutsideBall, OutsideBox, resolve_end
+from payloadstl.plan.fragment import (
+    Ball,
+    FragmentError,
+    HalfSpace,
+    InsideUnion,
+    OutsideBall,
+    OutsideBox,
+    resolve_end,
+)
 from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
 from payloadstl.sim.options import SceneObject
@@ -384,7 +392,7 @@ def safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> tuple[
     start = np.asarray(sc.initial.position, dtype=float)
     points = [start]
     for q in sc.fragment.requirements if sc.fragment is not None else ():
-        if isinstance(q.literal, Ball | OutsideBall | OutsideBox):  # stops and obstacles
+        if isinstance(q.literal, Ball | OutsideBall | OutsideBox | InsideUnion):  # stops, obstacles, boxes
             c = np.asarray(q.literal.center)
             points += [c - q.literal.radius, c + q.literal.radius]
     for term in sc.gamma.terms if sc.gamma.mode == "explicit" else ():
@@ -456,18 +464,24 @@ def spec_safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> l
     rows: list[SafetyRow] = []
     for p in compiled.avoid if compiled is not None else ():  # box obstacles, until-left ones included
         lit = p.literal
+        until = p.t_end if p.t_end < float(sc.duration) else math.inf
         if isinstance(lit, OutsideBox) and lit.value(start) >= 0.0:
-            until = p.t_end if p.t_end < float(sc.duration) else math.inf
             box = _grown((lit.lo, lit.hi), SAFETY_MARGIN)
             rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, f"spec: {lit.text}", box=box, until=until))
+        elif isinstance(lit, InsideUnion) and lit.value(start) >= 0.0:
+            rows += union_rows(lit, f"spec: {lit.text}", until)
     for q in sc.fragment.requirements:
         ends = [resolve_end(a, b, float(sc.duration)) for a, b, _ in q.hold if a <= 0.0]
         lit = q.literal
         if not ends or lit.value(start) < 0.0:
             continue
+        end = max(ends) if max(ends) < float(sc.duration) else math.inf
+        if isinstance(lit, InsideUnion):
+            if compiled is None:
+                rows += union_rows(lit, f"spec: {lit.text}", end)
+            continue
         if isinstance(lit, OutsideBox):
             if compiled is None:
-                end = max(ends) if max(ends) < float(sc.duration) else math.inf
                 box = _grown((lit.lo, lit.hi), SAFETY_MARGIN)
                 rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, f"spec: {lit.text}", box=box, until=end))
             continue
@@ -483,6 +497,15 @@ def spec_safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> l
             rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, label, center=lit.center, radius=radius,
                                   inside=inside, until=until))  # fmt: skip
     return rows
+
+
+def union_rows(lit: InsideUnion, label: str, until: float) -> list[SafetyRow]:
+    """The six face rows that keep the payload inside a union of boxes (a corridor), each box
+    shrunk by :data:`SAFETY_MARGIN`; the force QP writes the faces of the box the payload is
+    in (:meth:`ForceQP.update_rows`, docs/controller.md "Corridors")."""
+    boxes = tuple(_grown(b, -SAFETY_MARGIN) for b in lit.boxes)
+    boxes = tuple(b for b in boxes if all(b[0][i] < b[1][i] for i in range(3))) or boxes
+    return [SafetyRow((0.0, 0.0, 1.0), 0.0, label, union=boxes, face=k, until=until) for k in range(6)]
 
 
 def scene_of(sc: Scenario) -> tuple[SceneObject, ...]:

@@ -11,16 +11,21 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from payloadstl.barriers.synthesis import DeadlineError, compile_spec
 from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow
 from payloadstl.control.hocbf_qp import HOCBFOptions
 from payloadstl.model.payload import PayloadModel
 from payloadstl.params import SystemParams
-from payloadstl.plan.fragment import OutsideBox, analyse
+from payloadstl.plan.fragment import FragmentError, InsideUnion, OutsideBox, analyse
+from payloadstl.plan.path import Corridor
 from payloadstl.plan.planner import PlanError, plan_spec
 from payloadstl.stl import Trace, parse, robustness
 from payloadstl.stl.syntax import And
 
 START = np.array([0.0, 0.0, 3.0])
+#: an L: along x, then along y (the straight line from the start to (10.5, 10) leaves it)
+L_CORRIDOR = ("(abs(x - 5.5) <= 6.5 and abs(y) <= 1.5 and abs(z - 3) <= 1.5) or "
+              "(abs(x - 10.5) <= 1.5 and abs(y - 5) <= 6.5 and abs(z - 3) <= 1.5)")  # fmt: skip
 
 
 def _trace(t: np.ndarray, x: np.ndarray) -> dict[str, np.ndarray]:
@@ -119,19 +124,110 @@ def test_a_row_of_stones_that_is_one_box_flies_as_that_box():
     stones = " or ".join(f"(abs(x - {4 * k}) <= 2.5 and abs(y) <= 2.5 and abs(z - 3) <= 2)" for k in range(4))
     spec = parse(f"always[0:30]({stones}) and eventually[0:20](dist(x, y, z, 12, 0, 3) <= 1)")
     plan = plan_spec(spec, START, 30.0)
-    assert "abs(x - 6) <= 8.5 and abs(y - 0) <= 2.5 and abs(z - 3) <= 2" in str(plan.formula)
+    union = analyse(plan.formula).requirements[0].literal
+    assert isinstance(union, InsideUnion) and union.boxes == (((-2.5, -2.5, 1.0), (14.5, 2.5, 5.0)),)
     t = np.linspace(0.0, 30.0, 301)
     x = np.clip(t, 0.0, 12.0)
     assert robustness(plan.formula, _trace(t, x)) > 0 and robustness(spec, _trace(t, x)) > 0
 
 
-def test_what_cannot_be_planned_is_refused_naming_it():
-    stones = "always[0:30](abs(x) <= 2 or abs(x - 4) <= 2)"
+@pytest.mark.parametrize(
+    ("stones", "match"),
+    [
+        ("always[0:30](abs(x) <= 2 or abs(x - 4) <= 2)", "not a bounded axis-aligned box"),
+        ("always[0:30](dist(x, y, z, 0, 0, 3) <= 2 or dist(x, y, z, 4, 0, 3) <= 2)", "not a bounded"),
+    ],
+)
+def test_what_cannot_be_planned_is_refused_naming_it(stones, match):
     spec = parse(f"{stones} and eventually[0:20](dist(x, y, z, 4, 0, 3) <= 1)")
-    with pytest.raises(PlanError, match="union of regions"):
+    with pytest.raises(PlanError, match=match):
         plan_spec(spec, START, 30.0)
 
 
+def test_a_union_of_boxes_is_a_corridor_literal_with_the_disjunctions_robustness():
+    """InsideUnion's value, the path planner's Corridor depth and the monitor's robustness of
+    the disjunction agree at random points, inside and outside."""
+    spec = parse(f"always[0:1]({L_CORRIDOR})")
+    (q,) = analyse(spec).requirements
+    lit = q.literal
+    assert isinstance(lit, InsideUnion) and len(lit.boxes) == 2 and q.hold[0][:2] == (0.0, 1.0)
+    corridor = Corridor(lit.boxes)
+    rng = np.random.default_rng(3)
+    for p in rng.uniform([-3.0, -4.0, 0.0], [15.0, 14.0, 6.0], size=(200, 3)):
+        tr = {"t": np.array([0.0, 1.0]), **{c: np.full(2, p[i]) for i, c in enumerate("xyz")}}
+        rho = robustness(parse(L_CORRIDOR), tr)
+        assert lit.value(p) == pytest.approx(rho, abs=1e-9)
+        assert corridor.distance(p) == pytest.approx(rho, abs=1e-9)
+    with pytest.raises(FragmentError, match="planner makes it"):
+        analyse(parse(f"eventually[0:5]({L_CORRIDOR})"))
+    # held from t = 0 by its rows (a strengthening of a later window): a start outside is refused
+    with pytest.raises(DeadlineError, match=r"start .* is outside it"):
+        compile_spec(parse(f"always[5:9]({L_CORRIDOR})"), np.array([5.0, 5.0, 3.0]), 10.0)
+
+
+def test_a_corridors_rows_are_the_faces_of_the_box_the_payload_is_in():
+    """Along the L: the rows are box 1's faces until the payload is deeper in box 2 (and box
+    2's faces already meet their first-order condition), then box 2's; the point is inside
+    the active box (less the margin) at every step, and a point moving fast toward box 2's
+    far face does not switch."""
+    boxes = ((( -1.0, -1.5, 1.5), (12.0, 1.5, 4.5)), ((9.0, -1.5, 1.5), (12.0, 11.5, 4.5)))
+    rows = tuple(SafetyRow((0.0, 0.0, 1.0), 0.0, "corridor", union=boxes, face=k) for k in range(6))
+    qp = _qp(rows)
+    normals, offsets = np.zeros((6, 3)), np.zeros(6)
+    path = [np.array([x, 0.0, 3.0]) for x in np.linspace(0.0, 10.5, 60)]
+    path += [np.array([10.5, y, 3.0]) for y in np.linspace(0.0, 10.0, 60)]
+    seen = []
+    for a, b in itertools.pairwise(path):
+        v = (b - a) / 0.1
+        qp.update_rows(0.0, a, v, normals, offsets)
+        k = qp.corridor_box[boxes]
+        seen.append(k)
+        lo, hi = boxes[k]
+        assert np.all(np.asarray(lo) <= a) and np.all(a <= np.asarray(hi))
+        assert np.all(normals @ a <= offsets + 1e-12)  # the rows hold at the point
+        face = [(-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1)]
+        assert np.array_equal(normals, np.array(face, dtype=float))
+        assert np.allclose(offsets, [-lo[0], hi[0], -lo[1], hi[1], -lo[2], hi[2]])
+    assert seen[0] == 0 and seen[-1] == 1 and qp.corridor_switches == 1
+    fresh = _qp(rows)
+    fresh.update_rows(0.0, np.array([10.0, 0.0, 3.0]), np.zeros(3), normals, offsets)
+    assert fresh.corridor_box[boxes] == 0
+    fresh.update_rows(0.0, np.array([10.5, 1.2, 3.0]), np.array([0.0, 0.0, 60.0]), normals, offsets)
+    assert fresh.corridor_box[boxes] == 0  # deeper in box 2, but rushing at its ceiling: not ready
+
+
+def _qp(rows: tuple[SafetyRow, ...]) -> ForceQP:
+    params = SystemParams.paper()
+    share = params.total_mass * params.gravity / 4
+    limits = ForceLimits(0.25 * share, tuple(0.9 * u.max_thrust for u in params.uavs))
+    return ForceQP(PayloadModel(params), HOCBFOptions(k1=2.0, k2=3.0), limits, rows, dt=0.02)
+
+
+@pytest.mark.parametrize("tubes", [True, False])
+def test_an_l_corridor_is_flown_inside_the_union(tubes, tmp_path):
+    """The straight line to the stop leaves the L: with the planned tube the payload follows
+    the corridor; with tubes off (the funnel pulls it straight at the wall) the corridor's
+    rows still keep it inside, the mission met or not."""
+    from payloadstl.flight import fly
+    from payloadstl.scenario import load_scenario
+
+    path = tmp_path / "l.toml"
+    path.write_text(
+        'name = "l"\ndescription = "an L corridor"\nduration = 30.0\n[initial]\nposition = [0.0, 0.0, 3.0]\n'
+        f'[spec]\ntext = "always[0:30]({L_CORRIDOR}) and eventually[0:22](always[0:5]'
+        '(dist(x, y, z, 10.5, 10, 3) <= 1))"\n[backend]\nname = "analytic"\n',
+        encoding="utf-8",
+    )
+    overrides = [] if tubes else ["gamma.tubes=false", "gamma.check_deadlines=false"]
+    sc = load_scenario(str(path), overrides)
+    flight = fly(sc)
+    lit = analyse(parse(f"always[0:30]({L_CORRIDOR})")).requirements[0].literal
+    pts = np.column_stack([flight.trace["x"], flight.trace["y"], flight.trace["z"]])
+    depth = min(lit.value(p) for p in pts)
+    assert depth > 0.0, f"left the corridor by {-depth:.3f} m"
+    assert (pts[:, 1] > 2.0).any() and (pts[:, 0] < 8.0).any()  # in each box alone: the rows moved
+    if tubes:
+        assert robustness(sc.formula, flight.trace) > 0.5
 @pytest.mark.parametrize(
     "text",
     [

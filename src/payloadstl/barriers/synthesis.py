@@ -37,6 +37,7 @@ from payloadstl.plan.fragment import (
     Fragment,
     FragmentError,
     HalfSpace,
+    InsideUnion,
     Literal,
     OutsideBall,
     OutsideBox,
@@ -47,6 +48,7 @@ from payloadstl.plan.fragment import (
 )
 from payloadstl.plan.path import (
     Block,
+    Corridor,
     Obstacle,
     PathError,
     Sphere,
@@ -190,8 +192,9 @@ class CompiledBarrier:
     plans: tuple[TermPlan, ...]
     slack: float | None = None
     required: tuple[RequiredPoint, ...] = ()
-    #: box obstacles (``OutsideBox``): no barrier term; the planned paths go around them and
-    #: the force QP keeps each with a safety row of its own over its plan's windows
+    #: box obstacles (``OutsideBox``) and unions of boxes held (``InsideUnion``, corridors): no
+    #: barrier term; the planned paths go around (inside) them and the force QP keeps each
+    #: with safety rows of its own over its plan's windows
     avoid: tuple[TermPlan, ...] = ()
 
     def peak(self) -> float | None:
@@ -226,6 +229,10 @@ class _Group:
     reach: list[Window] = field(default_factory=list)
     hold: list[Window] = field(default_factory=list)
     until_left_of: list[tuple[Literal, ...]] = field(default_factory=list)
+
+
+#: Literals kept by safety rows only, never a term of the mission's barrier (docs/planner.md).
+ROW_ONLY = (OutsideBox, InsideUnion)
 
 
 def _visits(q: Requirement, horizon: float) -> list[_Group]:
@@ -305,8 +312,8 @@ def compile_spec(
             g.hold.append((0.0, t_star, f"left side of until (reached by t = {t_star:g} s)"))
         if g.until_left_of:
             plans[k] = _plan(g, start, plans, opts, horizon, groups)
-    avoid = tuple(plans[k] for k in sorted(plans) if isinstance(plans[k].literal, OutsideBox))
-    ordered = [plans[k] for k in sorted(plans) if not isinstance(plans[k].literal, OutsideBox)]
+    avoid = tuple(plans[k] for k in sorted(plans) if isinstance(plans[k].literal, ROW_ONLY))
+    ordered = [plans[k] for k in sorted(plans) if not isinstance(plans[k].literal, ROW_ONLY)]
     terms = [_term(p, opts) for p in ordered]
     required = _required_points(ordered, terms, start)
     eta = opts.sharpness or _choose_eta(terms, required, opts.gap_fraction)
@@ -428,6 +435,8 @@ def _obstacles_and_walls(groups: list[_Group], t0: float, t1: float) -> tuple[li
             spheres.append(Sphere(lit.center, lit.radius, lit.text))
         elif isinstance(lit, OutsideBox):
             spheres.append(Block(lit.lo, lit.hi, lit.text))
+        elif isinstance(lit, InsideUnion) and g.hold:
+            spheres.append(Corridor(lit.boxes, lit.text))
         elif isinstance(lit, HalfSpace) and g.hold and not g.reach:
             walls.append(Wall(lit.normal, lit.offset, lit.text))
     return spheres, walls
@@ -449,7 +458,12 @@ def _plan(
     t_on = min(t_on, need)
     point, slack = _predicted_point(plans, t_on, start)
     held = g.hold and not g.reach and need <= t_on + 1e-9
-    if isinstance(lit, OutsideBall | OutsideBox) or need <= 1e-9 or held:
+    if isinstance(lit, InsideUnion) and lit.value(start) < 0.0:
+        raise DeadlineError(
+            f"'{sources[0]}': the union '{lit.text}' is kept from t = 0 (its safety rows), but the start "
+            f"{_point(start)} is outside it"
+        )
+    if isinstance(lit, OutsideBall | OutsideBox | InsideUnion) or need <= 1e-9 or held:
         # must hold from activation: the predicate itself, checked at the predicted point
         if lit.value(point) - slack <= 0 and need <= 1e-9:
             raise DeadlineError(
@@ -708,6 +722,6 @@ def _term(p: TermPlan, opts: SynthesisOptions) -> BallTerm | OutsideBallTerm | H
         return BallTerm(center=lit.center, gamma=p.gamma, eps=eps, **window)  # type: ignore[arg-type]
     if isinstance(lit, OutsideBall):
         return OutsideBallTerm(center=lit.center, radius=lit.radius, **window)  # type: ignore[arg-type]
-    if isinstance(lit, OutsideBox):  # pragma: no cover - compile_spec keeps these out of the terms
-        raise TypeError("a box obstacle has no barrier term (its safety row keeps it)")
+    if isinstance(lit, ROW_ONLY):  # pragma: no cover - compile_spec keeps these out of the terms
+        raise TypeError("a box obstacle or a corridor has no barrier term (its safety rows keep it)")
     return HalfSpaceTerm(normal=lit.normal, gamma=p.gamma, **window)  # type: ignore[arg-type]

@@ -44,7 +44,11 @@ def _f(v: float) -> str:
 
 
 def _box(c: Vec3, h: Vec3) -> str:
-    return " and ".join(f"abs({n} - {_f(c[i])}) <= {_f(h[i])}" for i, n in enumerate("xyz"))
+    return " and ".join(f"abs({_minus(n, c[i])}) <= {_f(h[i])}" for i, n in enumerate("xyz"))
+
+
+def _minus(name: str, v: float) -> str:
+    return f"{name} - {_f(v)}" if v >= 0 else f"{name} + {_f(-v)}"
 
 
 def _ball(c: Vec3, r: float) -> str:
@@ -118,10 +122,18 @@ def instance(family: str, rng: random.Random, index: int, seed: int) -> MissionD
         lines.append(f"eventually[0:50]({_ball(key, 1.0)})")
         lines.append(f"eventually[50:80](always[0:8]({_ball((L, 0.0, z), 1.0)}))")
         duration, obstacles = 90.0, 3
-    elif family == "stepping-stones":  # always on a union of stones, offset sideways: refused
-        stones = [_box((4.0 * k, rng.uniform(-1.0, 1.0) if k else 0.0, z), (2.5, 2.5, 2.0)) for k in range(6)]
+    elif family == "stepping-stones":  # stay on a union of stones that turns: reach the last one
+        stones, c = [], (0.0, 0.0, z)
+        runs = [rng.randint(1, 2) for _ in range(4)]  # stones ahead, sideways, ahead, sideways
+        steps = [(1.0, 0.0) if r % 2 == 0 else (0.0, side) for r, n in enumerate(runs) for _ in range(n)]
+        for k in range(len(steps) + 1):
+            if k:  # 2.6-3.0 m on from the last stone, ahead or sideways, 0.3 m off its line
+                step, jitter = rng.uniform(2.6, 3.0), rng.uniform(-0.3, 0.3)
+                dx, dy = steps[k - 1]
+                c = (c[0] + dx * step + dy * jitter, c[1] + dy * step + dx * jitter, z)
+            stones.append(_box(c, (rng.uniform(2.2, 2.6), rng.uniform(2.2, 2.6), 2.0)))
         lines.append("always[0:60](" + " or ".join(f"({s})" for s in stones) + ")")
-        lines.append(f"eventually[0:50]({_ball((20.0, 0.0, z), 1.0)})")
+        lines.append(f"eventually[0:50](always[0:5]({_ball(c, 1.0)}))")
     elif family == "nonlinear-reach-avoid":  # the paper's fragment: a ball obstacle, a ball goal
         lines.append(f"always[0:{duration:g}]({_avoid_ball((L / 2, rng.uniform(-0.5, 0.5), z), 2.5)})")
         goal = (L, 0.0, z)

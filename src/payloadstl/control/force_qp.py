@@ -128,11 +128,17 @@ class SafetyRow:
     until: float = math.inf
     #: an axis-aligned box ``(lo, hi)`` to stay outside of (m): the row of its exterior distance
     box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    #: a union of boxes ``((lo, hi), ...)`` to stay inside (m, a corridor): six rows share it,
+    #: ``face`` 0-5 (-x, +x, -y, +y, -z, +z) of the box the payload is in
+    union: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] | None = None
+    face: int = 0
 
     @property
     def dynamic(self) -> bool:
-        """Its row changes with the state or the time (a ball, a box, or a window that ends)."""
-        return self.center is not None or self.box is not None or math.isfinite(self.until)
+        """Its row changes with the state or the time (a ball, a box, a corridor, or a window
+        that ends)."""
+        shaped = self.center is not None or self.box is not None or self.union is not None
+        return shaped or math.isfinite(self.until)
 
 
 #: A safety slack above this (m/s^2) after the weighted solve starts the lexicographic one.
@@ -229,6 +235,9 @@ class ForceQP:
         self._normals = np.array([r.normal for r in self.safety], dtype=float).reshape(-1, 3)
         self._offsets = np.array([r.offset for r in self.safety], dtype=float)
         self._dynamic = tuple(k for k, r in enumerate(self.safety) if r.dynamic)
+        #: per corridor (its boxes): the index of the box whose faces are the rows
+        self.corridor_box: dict[tuple, int] = {}
+        self.corridor_switches = 0  #: times a corridor's rows moved to another box
         self.lexicographic = True  #: safety rows met exactly whenever the hard limits allow
         self.hard_solves = 0  #: steps the lexicographic solve ran
         self.hard_failed = 0  #: of those, steps where no force within the hard limits met them
@@ -332,12 +341,22 @@ class ForceQP:
         kk = k1 * k2
         px, py, pz = float(pos[0]), float(pos[1]), float(pos[2])
         vx, vy, vz = float(vel[0]), float(vel[1]), float(vel[2])
+        for row in {r.union: r for r in self.safety if r.union is not None and t <= r.until}.values():
+            self._corridor_step(row.union, (px, py, pz), (vx, vy, vz))  # type: ignore[arg-type]
         for k in self._dynamic:
             row = self.safety[k]
             if t > row.until:
                 nx, ny, nz = row.normal
                 nrm[k, 0], nrm[k, 1], nrm[k, 2] = nx, ny, nz
                 off[k] = nx * px + ny * py + nz * pz + INACTIVE_H
+                continue
+            if row.union is not None:
+                lo, hi = row.union[self.corridor_box[row.union]]
+                axis, upper = divmod(row.face, 2)
+                n = [0.0, 0.0, 0.0]
+                n[axis] = 1.0 if upper else -1.0
+                nrm[k, 0], nrm[k, 1], nrm[k, 2] = n
+                off[k] = hi[axis] if upper else -lo[axis]
                 continue
             if row.box is not None:
                 nx, ny, nz, h = _box_row(row.box, (px, py, pz), (vx, vy, vz), kk)
@@ -362,6 +381,50 @@ class ForceQP:
                 nx, ny, nz, h = -ux, -uy, -uz, rho - row.radius + bend
             nrm[k, 0], nrm[k, 1], nrm[k, 2] = nx, ny, nz
             off[k] = nx * px + ny * py + nz * pz + h
+
+    def _corridor_step(
+        self,
+        boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...],
+        p: tuple[float, float, float],
+        v: tuple[float, float, float],
+    ) -> None:
+        """Choose the box of a corridor whose faces are its rows at position ``p``, velocity
+        ``v`` (world m, m/s).
+
+        The first time: the box the payload is deepest in. Then the rows move to another box
+        only when the payload is deeper in it (by 1 cm, against chatter) and every face of it
+        already meets its first-order condition ``h >= 0``, ``h' + k1 h >= 0`` (so that the new
+        rows start feasible: docs/controller.md, "Corridors"). While in the overlap of two
+        boxes the payload is inside both, so the switch never leaves the union.
+        """
+        k1 = self.safety_gains[0]
+
+        def depth(b: tuple) -> float:
+            lo, hi = b
+            return min(p[0] - lo[0], hi[0] - p[0], p[1] - lo[1], hi[1] - p[1], p[2] - lo[2], hi[2] - p[2])
+
+        def ready(b: tuple) -> bool:
+            lo, hi = b
+            for i in range(3):
+                if p[i] - lo[i] < 0.0 or hi[i] - p[i] < 0.0:
+                    return False
+                if v[i] + k1 * (p[i] - lo[i]) < 0.0 or -v[i] + k1 * (hi[i] - p[i]) < 0.0:
+                    return False
+            return True
+
+        depths = [depth(b) for b in boxes]
+        now = self.corridor_box.get(boxes)
+        if now is None:
+            self.corridor_box[boxes] = int(np.argmax(depths))
+            return
+        best = max(
+            (j for j in range(len(boxes)) if j != now and depths[j] > depths[now] + 0.01 and ready(boxes[j])),
+            key=lambda j: depths[j],
+            default=None,
+        )
+        if best is not None:
+            self.corridor_box[boxes] = best
+            self.corridor_switches += 1
 
     def time_to_rows(self, pos: np.ndarray, vel: np.ndarray) -> float:
         """s until velocity ``vel`` carries position ``pos`` (world m, m/s) onto the nearest

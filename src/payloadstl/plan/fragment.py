@@ -37,6 +37,7 @@ from payloadstl.stl.syntax import (
     Formula,
     Neg,
     Not,
+    Or,
     Predicate,
     Until,
     Var,
@@ -142,6 +143,56 @@ class OutsideBox:
         raise FragmentError(f"'not ({self.text})' (inside a box) is written as the box itself")
 
 
+@dataclass(frozen=True)
+class InsideUnion:
+    """Inside at least one of the axis-aligned boxes ``lo_k <= r <= hi_k`` (a corridor, stepping
+    stones), m, world: a region to stay in, held over a window from t = 0.
+
+    Its value is the STL robustness of the disjunction: the largest over the boxes of the
+    least margin of the box's six faces (inside a box: the distance to its nearest face; so a
+    lower bound of the distance to the union's boundary, negative outside every box).
+    """
+
+    boxes: tuple[tuple[Vec3, Vec3], ...]
+    text: str = field(default="", compare=False)
+
+    @property
+    def bound(self) -> float:
+        return 0.0
+
+    @property
+    def lo(self) -> Vec3:
+        """The union's bounding box, lower corner (m)."""
+        return _vec3([min(b[0][i] for b in self.boxes) for i in range(3)])
+
+    @property
+    def hi(self) -> Vec3:
+        """The union's bounding box, upper corner (m)."""
+        return _vec3([max(b[1][i] for b in self.boxes) for i in range(3)])
+
+    @property
+    def center(self) -> Vec3:
+        return _vec3([(a + b) / 2 for a, b in zip(self.lo, self.hi, strict=True)])
+
+    @property
+    def radius(self) -> float:
+        """The bounding box's half-diagonal, m."""
+        return 0.5 * math.dist(self.lo, self.hi)
+
+    def value(self, r: np.ndarray) -> float:
+        p = np.asarray(r, dtype=float)
+        return max(_box_robustness(p, lo, hi) for lo, hi in self.boxes)
+
+    def negated(self) -> InsideUnion:
+        raise FragmentError(f"'not ({self.text})' (outside a union of boxes) is not in the fragment: "
+                            "write the obstacles one by one")  # fmt: skip
+
+
+def _box_robustness(p: np.ndarray, lo: Vec3, hi: Vec3) -> float:
+    """STL robustness of ``lo <= p <= hi``: the least of the six faces' margins, m."""
+    return float(min(np.min(p - np.asarray(lo)), np.min(np.asarray(hi) - p)))
+
+
 def box_exterior_distance(r: np.ndarray, lo: Vec3, hi: Vec3) -> float:
     """Signed distance (m) from ``r`` to the box ``[lo, hi]``: positive outside, negative inside."""
     lo_a, hi_a = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
@@ -174,7 +225,7 @@ def box_of(lits: list[Literal]) -> tuple[Vec3, Vec3] | None:
     return _vec3(lo), _vec3(hi)
 
 
-Literal = Ball | OutsideBall | HalfSpace | OutsideBox
+Literal = Ball | OutsideBall | HalfSpace | OutsideBox | InsideUnion
 
 #: A window ``(a, b, source text)`` in seconds; ``b`` may be inf (resolved by the synthesis).
 Window = tuple[float, float, str]
@@ -334,10 +385,68 @@ def _psi_literals(f: Formula, context: str) -> list[Literal]:
         return [OutsideBox(box[0], box[1], str(f))]
     if isinstance(f, And):
         return [lit for a in f.args for lit in _psi_literals(a, context)]
+    if isinstance(f, Or):
+        return [union_of(f, context)]
     raise FragmentError(
         f"subformula '{f}' inside '{context}' is outside the barrier fragment "
         "(under a temporal operator only predicates, their negations and 'and' are allowed)"
     )
+
+
+def union_of(f: Or, context: str) -> InsideUnion:
+    """The :class:`InsideUnion` of a disjunction of bounded axis-aligned boxes.
+
+    Raises
+    ------
+    FragmentError
+        When a disjunct is not such a box (named in the message).
+    """
+    boxes = []
+    for arg in f.args:
+        try:
+            box = box_of(_psi_literals(arg, context))
+        except FragmentError:
+            box = None
+        if box is None or not all(math.isfinite(v) for v in (*box[0], *box[1])):
+            raise FragmentError(
+                f"'{arg}' in the union '{f}' (inside '{context}') is not a bounded axis-aligned box: a "
+                "union held over time is enforced for boxes only (it can still be monitored)"
+            )
+        boxes.append(box)
+    return InsideUnion(merged_boxes(tuple(dict.fromkeys(boxes))), str(f))
+
+
+def merged_boxes(boxes: tuple[tuple[Vec3, Vec3], ...]) -> tuple[tuple[Vec3, Vec3], ...]:
+    """The same union with fewer boxes (an equivalence): two boxes with the same extent on two
+    axes whose intervals on the third overlap or touch are one box; merged until no pair merges."""
+    out = [[list(lo), list(hi)] for lo, hi in boxes]
+    changed = True
+    while changed and len(out) > 1:
+        changed = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                (lo1, hi1), (lo2, hi2) = out[i], out[j]
+                same = [k for k in range(3) if abs(lo1[k] - lo2[k]) < 1e-9 and abs(hi1[k] - hi2[k]) < 1e-9]
+                if len(same) < 2:
+                    continue
+                k = next((k for k in range(3) if k not in same), same[0])
+                if max(lo1[k], lo2[k]) <= min(hi1[k], hi2[k]) + 1e-9:
+                    lo1[k], hi1[k] = min(lo1[k], lo2[k]), max(hi1[k], hi2[k])
+                    out.pop(j)
+                    changed = True
+                    break
+            if changed:
+                break
+    return tuple((_vec3(lo), _vec3(hi)) for lo, hi in out)
+
+
+def _no_union(lits: list[Literal], f: Formula) -> list[Literal]:
+    if any(isinstance(lit, InsideUnion) for lit in lits):
+        raise FragmentError(
+            f"'{f}': a union of regions to reach is a choice: the planner makes it "
+            "(payloadstl plan); the barrier fragment holds a union, it does not reach one"
+        )
+    return lits
 
 
 def analyse(formula: Formula) -> Fragment:
@@ -365,11 +474,12 @@ def analyse(formula: Formula) -> Fragment:
             return
         if isinstance(f, Always | Eventually):
             table = hold if isinstance(f, Always) else reach
-            for lit in _psi_literals(f.arg, str(f)):
+            lits = _psi_literals(f.arg, str(f))
+            for lit in lits if isinstance(f, Always) else _no_union(lits, f):
                 table.setdefault(touch(lit), []).append((f.a, f.b, str(f)))
             return
         if isinstance(f, Until):
-            right = tuple(_psi_literals(f.right, str(f)))
+            right = tuple(_no_union(_psi_literals(f.right, str(f)), f))
             for lit in right:
                 reach.setdefault(touch(lit), []).append((f.a, f.b, str(f)))
             for lit in _psi_literals(f.left, str(f)):

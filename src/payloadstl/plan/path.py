@@ -1,8 +1,9 @@
 """Collision-free paths for the payload: planned by OMPL, smoothed, checked for clearance.
 
 A reach leg from the point the payload is held at (the start, or the previous stop) to
-a stop's centre needs a path around the mission's obstacles (outside-ball literals),
-inside its half-spaces (boxes, floors) and above the ground. When one obstacle blocks the
+a stop's centre needs a path around the mission's obstacles (outside-ball and outside-box
+literals), inside its half-spaces (boxes, floors) and corridors (a union of boxes held,
+:class:`Corridor`) and above the ground. When one obstacle blocks the
 straight leg, :func:`plan_leg` takes the exact shortest path around it
 (:func:`around_sphere`: tangent, arc, tangent on the ball inflated by the tube's radius
 and the clearance) if that keeps clear of the others. Otherwise it asks OMPL's
@@ -86,12 +87,52 @@ class Block:
         return math.sqrt(out2) if out2 > 0.0 else -inside
 
 
-Obstacle = Sphere | Block
+@dataclass(frozen=True)
+class Corridor:
+    """A region to stay in: the union of axis-aligned boxes ``lo_k <= r <= hi_k`` (world m).
+
+    Its :meth:`distance` is positive inside (the free side, as an obstacle's is outside):
+    the largest over the boxes of the least face margin, a lower bound of the distance to
+    the union's boundary. ``center`` and ``radius`` bound it by a ball.
+    """
+
+    boxes: tuple[tuple[Vec3, Vec3], ...]
+    text: str = ""
+
+    @property
+    def lo(self) -> Vec3:
+        lo = [min(b[0][i] for b in self.boxes) for i in range(3)]
+        return (lo[0], lo[1], lo[2])
+
+    @property
+    def hi(self) -> Vec3:
+        hi = [max(b[1][i] for b in self.boxes) for i in range(3)]
+        return (hi[0], hi[1], hi[2])
+
+    @property
+    def center(self) -> Vec3:
+        lo, hi = self.lo, self.hi
+        return (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2]))
+
+    @property
+    def radius(self) -> float:
+        return 0.5 * math.dist(self.lo, self.hi)
+
+    def distance(self, p: Point) -> float:
+        """Signed depth of ``p`` in the union (m; negative outside every box)."""
+        x, y, z = float(p[0]), float(p[1]), float(p[2])
+        best = -math.inf
+        for (l0, l1, l2), (h0, h1, h2) in self.boxes:
+            best = max(best, min(x - l0, h0 - x, y - l1, h1 - y, z - l2, h2 - z))
+        return best
+
+
+Obstacle = Sphere | Block | Corridor
 
 
 def surface_distance(p: Point, obstacle: Obstacle) -> float:
     """Signed distance (m) from ``p`` to an obstacle's surface (negative inside)."""
-    if isinstance(obstacle, Block):
+    if isinstance(obstacle, Block | Corridor):
         return obstacle.distance(p)
     return math.dist(p, obstacle.center) - obstacle.radius
 
@@ -194,7 +235,7 @@ def clearance(p: Point, spheres: Sequence[Obstacle]) -> tuple[float, int]:
 
 def segment_clearance(a: Point, b: Point, sphere: Obstacle) -> float:
     """Distance (m) from the segment [a, b] to the obstacle's surface (negative: it crosses it)."""
-    if isinstance(sphere, Block):  # sampled every 5 cm (the box's distance is not a quadratic)
+    if isinstance(sphere, Block | Corridor):  # sampled every 5 cm (a box's distance is not a quadratic)
         pa, pb = np.asarray(a, float), np.asarray(b, float)
         n = max(2, math.ceil(float(np.linalg.norm(pb - pa)) / 0.05) + 1)
         return min(sphere.distance(pa + (pb - pa) * (i / (n - 1))) for i in range(n))
@@ -461,6 +502,9 @@ def plan_leg(
                 hi[axis] = min(hi[axis], bound)
             else:
                 lo[axis] = max(lo[axis], bound)
+    for s in spheres:  # a corridor bounds the search to itself
+        if isinstance(s, Corridor):
+            lo, hi = np.maximum(lo, s.lo), np.minimum(hi, s.hi)
     lo = np.minimum(lo, np.minimum(a, b))
     hi = np.maximum(hi, np.maximum(a, b))
 

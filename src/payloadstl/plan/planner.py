@@ -51,6 +51,7 @@ from payloadstl.plan.fragment import (
     _psi_literals,
     analyse,
     box_of,
+    union_of,
 )
 from payloadstl.stl.syntax import (
     Always,
@@ -270,31 +271,11 @@ def nnf(f: Formula) -> Formula:
 
 
 def merge_boxes(union: Or) -> Formula | None:
-    """The box a union of boxes is, when it is one (an equivalence), else None: two boxes with
-    the same extent on two axes whose intervals on the third overlap or touch are one box;
-    merged until no pair merges."""
-    boxes: list[list[list[float]]] = []
-    for arg in union.args:
-        try:
-            box = box_of(_psi_literals(arg, str(arg)))
-        except FragmentError:
-            return None
-        if box is None or not all(math.isfinite(v) for v in (*box[0], *box[1])):
-            return None
-        boxes.append([list(box[0]), list(box[1])])
-    changed = True
-    while changed and len(boxes) > 1:
-        changed = False
-        for i, j in itertools.combinations(range(len(boxes)), 2):
-            (lo1, hi1), (lo2, hi2) = boxes[i], boxes[j]
-            same = [k for k in range(3) if abs(lo1[k] - lo2[k]) < 1e-9 and abs(hi1[k] - hi2[k]) < 1e-9]
-            if len(same) >= 2:
-                k = next((k for k in range(3) if k not in same), same[0])
-                if max(lo1[k], lo2[k]) <= min(hi1[k], hi2[k]) + 1e-9:
-                    lo1[k], hi1[k] = min(lo1[k], lo2[k]), max(hi1[k], hi2[k])
-                    boxes.pop(j)
-                    changed = True
-                    break
+    """The box a union of boxes is, when it is one (an equivalence, :func:`merged_boxes`), else None."""
+    try:
+        boxes = union_of(union, str(union)).boxes
+    except FragmentError:
+        return None
     if len(boxes) != 1:
         return None
     lo, hi = boxes[0]
@@ -351,10 +332,12 @@ def _alternatives(f: Formula) -> list[list[_Atom]]:
             return [[_Atom("patrol", inner.arg, f.a, f.b, inner.b)]]
         if isinstance(inner, And) and all(not _is_state(x) for x in inner.args):  # G (A and B) = G A and G B
             return _alternatives(And(tuple(Always(x, f.a, f.b) for x in inner.args)))
-        if isinstance(inner, Or):  # a union of boxes that is one box (overlapping stones in a row)
+        if isinstance(inner, Or):  # a union of boxes: one box (stones in a row), or a corridor
             merged = merge_boxes(inner)
             if merged is not None:
                 return _alternatives(Always(merged, f.a, f.b))
+            _check_union(inner, f)
+            return [[_Atom("fixed", None, f.a, f.b, formula=f)]]
         _check_state(inner, f)
         if f.a <= 0.0 or _is_safety(inner):
             return [[_Atom("fixed", None, f.a, f.b, formula=f)]]
@@ -409,6 +392,15 @@ def _is_state(f: Formula) -> bool:
         args = (f.arg,) if isinstance(f, Not) else f.args
         return all(_is_state(a) for a in args)
     return False
+
+
+def _check_union(psi: Or, where: Always) -> None:
+    """A union held over time is a corridor: boxes only (held from t = 0 by its rows, a
+    strengthening: the compiler refuses it when the start is outside)."""
+    try:
+        union_of(psi, str(where))
+    except FragmentError as exc:
+        raise PlanError(str(exc)) from None
 
 
 def _check_state(psi: Formula, where: Formula) -> None:

@@ -230,6 +230,13 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
     if summary.box_obstacles:
         label = f"box obstacle ({len(summary.box_obstacles)})"
         handles.append(Line2D([], [], color="tab:red", lw=0.8, label=label))
+    for b_lo, b_hi in summary.corridor_boxes:  # the boxes of a corridor: their edges
+        for p, q in box_edges((b_lo, b_hi), math.inf):
+            ax.plot(*zip(p, q, strict=True), color="tab:olive", lw=0.6, alpha=0.8)
+        ends[0], ends[1] = np.minimum(ends[0], np.array(b_lo)), np.maximum(ends[1], np.array(b_hi))
+    if summary.corridor_boxes:
+        label = f"corridor ({len(summary.corridor_boxes)} boxes)"
+        handles.append(Line2D([], [], color="tab:olive", lw=0.6, label=label))
     tubes = [term for term in summary.barrier_terms if term.get("kind") == "tube"]
     for term in tubes:  # the planned paths of the tubes
         smp = term["samples"]

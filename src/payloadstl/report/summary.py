@@ -17,7 +17,7 @@ from payloadstl import __version__
 from payloadstl.barriers.synthesis import TermPlan, tube_shrink_margin
 from payloadstl.barriers.terms import TubeTerm
 from payloadstl.errors import PayloadSTLError
-from payloadstl.plan.fragment import Ball, HalfSpace, OutsideBox, safety_conjuncts
+from payloadstl.plan.fragment import Ball, HalfSpace, InsideUnion, OutsideBox, safety_conjuncts
 from payloadstl.stl import check
 from payloadstl.stl.check import json_float
 
@@ -123,6 +123,8 @@ class RunSummary:
     least_tube_margin: float | None = None
     #: box obstacles of the plan flown: ((lo, hi), ...) corners, m (they have no barrier term)
     box_obstacles: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
+    #: the boxes of the corridors held (unions of boxes the payload stays in), m
+    corridor_boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of summary.json (an infinite robustness is null)."""
@@ -140,7 +142,7 @@ class RunSummary:
                 value = [{**w.__dict__, "center": list(w.center)} for w in value]
             elif f.name in ("barrier_terms", "overrides", "events"):
                 value = list(value)
-            elif f.name == "box_obstacles":
+            elif f.name in ("box_obstacles", "corridor_boxes"):
                 value = [[list(lo), list(hi)] for lo, hi in value]
             elif f.name == "safe_box" and value is not None:
                 value = [list(value[0]), list(value[1])]
@@ -193,9 +195,8 @@ class RunSummary:
                 if key in kw:
                     kw[key] = _float_or_inf(kw[key])
             kw["events"] = tuple({"t": float(e["t"]), "what": str(e["what"])} for e in kw.get("events", ()))
-            kw["box_obstacles"] = tuple(
-                (tuple(map(float, b[0])), tuple(map(float, b[1]))) for b in kw.get("box_obstacles", ())
-            )
+            for key in ("box_obstacles", "corridor_boxes"):
+                kw[key] = tuple((tuple(map(float, b[0])), tuple(map(float, b[1]))) for b in kw.get(key, ()))
             kw["disturbances"] = {str(k): str(v) for k, v in dict(kw.get("disturbances", {})).items()}
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise SummaryError(f"{source}: malformed run summary ({type(exc).__name__}: {exc})") from None
@@ -318,6 +319,9 @@ def summarise(flight: Flight) -> RunSummary:
         ),
         box_obstacles=tuple(
             (p.literal.lo, p.literal.hi) for p in flight.compiled.avoid if isinstance(p.literal, OutsideBox)
+        ),
+        corridor_boxes=tuple(
+            b for p in flight.compiled.avoid if isinstance(p.literal, InsideUnion) for b in p.literal.boxes
         ),
         least_margin=float(getattr(flight, "least_margin", 1.0)),
         least_margin_t=float(getattr(flight, "least_margin_t", 0.0)),
