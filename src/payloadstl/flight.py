@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from payloadstl.barriers.explicit import explicit_barrier
-from payloadstl.barriers.synthesis import CompiledBarrier, TermPlan, compile_spec
+from payloadstl.barriers.synthesis import CompiledBarrier, SynthesisOptions, TermPlan, compile_spec
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.command import UAVCommand
 from payloadstl.control.degrade import Event, Supervisor, SupervisorSettings
@@ -31,13 +31,17 @@ from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.plan.fragment import (
     Ball,
+    Fragment,
     FragmentError,
     HalfSpace,
     InsideUnion,
+    Literal,
     OutsideBall,
     OutsideBox,
+    analyse,
     resolve_end,
 )
+from payloadstl.replanning import InFlightChooser
 from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
 from payloadstl.sim.options import SceneObject
@@ -264,10 +268,29 @@ def build_barrier(sc: Scenario, accel_limit: float, level: float | None = None) 
         return CompiledBarrier(explicit_barrier(sc.gamma.terms), ())
     if sc.fragment is None:  # the planner's reason (the subformula it cannot plan)
         raise FragmentError(sc.plan_error or f"'{sc.formula}' is outside the barrier fragment")
+    opts = synthesis_options(sc, accel_limit, level)
+    return compile_spec(sc.fragment, np.asarray(sc.initial.position), sc.duration, opts)
+
+
+def synthesis_options(sc: Scenario, accel_limit: float, level: float | None = None) -> SynthesisOptions:
+    """The barrier compiler's settings of a scenario (:func:`build_barrier`)."""
     ground = ground_height(sc) if sc.controller.force_qp else None
     gains = (sc.controller.k1, sc.controller.k2)
-    opts = sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit, level), ground=ground, class_k=gains)
-    return compile_spec(sc.fragment, np.asarray(sc.initial.position), sc.duration, opts)
+    return sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit, level), ground=ground, class_k=gains)
+
+
+def in_flight_chooser(sc: Scenario, accel_limit: float, level: float | None) -> InFlightChooser | None:
+    """The re-chooser of a planned flight with candidates to choose from (``gamma.rechoose``),
+    else None. It compiles what is left of a candidate with the flight's own settings."""
+    plan = sc.plan
+    if plan is None or len(plan.candidates) < 2 or not sc.gamma.rechoose or sc.gamma.mode != "synthesised":
+        return None
+    opts = synthesis_options(sc, accel_limit, level)
+
+    def compile_left(fragment: Fragment, start: np.ndarray, t: float) -> CompiledBarrier:
+        return compile_spec(fragment, np.asarray(start, dtype=float), sc.duration, opts)
+
+    return InFlightChooser(plan, sc.formula, sc.duration, compile_left, opts.max_speed, accel_limit)
 
 
 @dataclass(frozen=True)
@@ -373,12 +396,24 @@ GROUND_CLEARANCE = 0.3
 
 def ground_height(sc: Scenario) -> float:
     """The height (z, m) the payload's centre keeps above: ``min(0.3 m, start - 0.1 m, every
-    stop's centre - r* - 0.1 m)``, so that a landing's touchdown is allowed."""
+    stop's centre - r* - 0.1 m)``, so that a landing's touchdown is allowed (the stops of
+    every candidate of the plan: a re-plan in flight may fly any)."""
     lows = [GROUND_CLEARANCE, float(sc.initial.position[2]) - 0.1]
-    if sc.fragment is not None:
-        frac = sc.gamma.radius_fraction
-        lows += [ball.center[2] - frac * ball.radius - 0.1 for ball in sc.fragment.waypoints()]
+    frac = sc.gamma.radius_fraction
+    lows += [b.center[2] - frac * b.radius - 0.1 for b in mission_literals(sc) if isinstance(b, Ball)]
     return min(lows)
+
+
+def mission_literals(sc: Scenario) -> list[Literal]:
+    """The literals of the plan flown and of the planner's other candidates (a re-plan in
+    flight may fly any of them: the implicit rows must leave room for all)."""
+    frags = [sc.fragment] if sc.fragment is not None else []
+    for cand in sc.plan.candidates if sc.plan is not None else ():
+        try:
+            frags.append(analyse(cand.formula))
+        except PayloadSTLError:
+            continue
+    return list(dict.fromkeys(q.literal for f in frags for q in f.requirements))
 
 
 def safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> tuple[SafetyRow, ...]:
@@ -391,10 +426,10 @@ def safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> tuple[
     """
     start = np.asarray(sc.initial.position, dtype=float)
     points = [start]
-    for q in sc.fragment.requirements if sc.fragment is not None else ():
-        if isinstance(q.literal, Ball | OutsideBall | OutsideBox | InsideUnion):  # stops, obstacles, boxes
-            c = np.asarray(q.literal.center)
-            points += [c - q.literal.radius, c + q.literal.radius]
+    for lit in mission_literals(sc):
+        if isinstance(lit, Ball | OutsideBall | OutsideBox | InsideUnion):  # stops, obstacles, boxes
+            c = np.asarray(lit.center)
+            points += [c - lit.radius, c + lit.radius]
     for term in sc.gamma.terms if sc.gamma.mode == "explicit" else ():
         points.append(np.asarray(term.center))
     pts = np.array(points)
@@ -688,6 +723,7 @@ def fly(
     ladder = c.force_qp and c.graceful and sc.gamma.mode == "synthesised"
     supervisor = Supervisor(SupervisorSettings(enabled=ladder), params.n_uavs, rate)
     floor = max(0.0, ground_height(sc))
+    chooser = in_flight_chooser(sc, accel, level) if c.force_qp else None
     try:
         for k in range(n_steps):
             t = obs.t if sim_clock else k * dt
@@ -708,6 +744,11 @@ def fly(
                     )
                     break
             cmd, rec, _ = controller.step(t, est, obs.contact)
+            if chooser is not None and not supervisor.setting_down:
+                switch = chooser.step(t, est.position, est.velocity)
+                if switch is not None:  # flown from the next step
+                    controller.replace_barrier(switch.compiled.barrier)
+                    compiled = switch.compiled
             if supervisor.update(t, rec.at_cone, rec.at_thrust, rec.recovery):
                 controller.set_down(floor + supervisor.settings.set_down_height)
             if supervisor.landed(float(est.position[2]), floor, float(est.velocity[2])):
@@ -790,8 +831,13 @@ def fly(
     if supervisor.setting_down and status is FlightStatus.COMPLETED:
         ev = supervisor.events[-1]
         reason = f"completed while setting down (from t = {ev.t:.2f} s: {ev.reason})"
+    events = tuple(supervisor.events)
+    if chooser is not None and chooser.events:
+        events = tuple(sorted(events + tuple(chooser.events), key=lambda e: e.t))
+        if chooser.switches:  # the record names the candidate flown last
+            sc = sc.with_plan(chooser.record())
     return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled, hocbf, online,
-                  tuple(supervisor.events), supervisor.least_margin, supervisor.least_margin_t)  # fmt: skip
+                  events, supervisor.least_margin, supervisor.least_margin_t)  # fmt: skip
 
 
 def _live_monitor(sc: Scenario) -> tuple[OnlineMonitor, Callable[..., list[float]]]:

@@ -48,6 +48,11 @@ class GammaSection:
         "a reach leg whose straight funnel meets an obstacle, or misses its deadline, becomes a tube "
         "along a planned, timed path (false: the straight funnels of version 2)",
     )
+    rechoose: bool = setting(
+        True,
+        "re-choose the plan in flight: when the planner's chosen candidate can no longer be met "
+        "and another still can, fly what is left of the other from the current state",
+    )
     terms: tuple[ExplicitTerm, ...] = setting(
         (), "explicit ball barriers (mode = 'explicit')", parse=_parse_terms, dump=_dump_terms
     )

@@ -294,6 +294,19 @@ class MissionController:
         self.set_down_height = float(height)
         self._fused, self._fused_built, self.fused = None, True, False
 
+    def replace_barrier(self, barrier: CompositeBarrier) -> None:
+        """Fly ``barrier`` from the next step (a plan re-chosen in flight, docs/planner.md): the
+        controller's state (forces, observer, filters) is kept, the recovery clock restarts,
+        the fused step is rebuilt over the new barrier (or the readable one goes on)."""
+        if self._fused is not None:
+            self._take_state(self._fused)
+        self.barrier = barrier
+        self._obstacles = (
+            [t for t in barrier.terms if isinstance(t, OutsideBallTerm)] if self.limits.enabled else []
+        )
+        self._negative_since = None
+        self._fused, self._fused_built = None, self.set_down_height is not None
+
     def _take_state(self, fused: FusedStep) -> None:
         """The fused kernel's controller state into this controller's attributes (the readable
         step goes on from it; the kernel keeps the attitude reference up to date)."""

@@ -514,18 +514,35 @@ def _merged(tasks: list[_Task]) -> list[_Task]:
     return out
 
 
+def _past(task: _Task, t_start: float) -> bool:
+    """A visit whose window closed before ``t_start`` (re-planning in flight): not scheduled,
+    written with its own window (the flight's history says whether it was met)."""
+    return t_start > 0.0 and task.kind in ("reach", "until", "patrol") and task.b < t_start
+
+
 def _simulate(
-    order: list[_Task], start: np.ndarray, speed: float, accel: float, extra: float = 0.0
+    order: list[_Task],
+    start: np.ndarray,
+    speed: float,
+    accel: float,
+    extra: float = 0.0,
+    t_start: float = 0.0,
 ) -> tuple[float, float, list[float], list[float], list[float]]:
-    """Visit ``order`` from ``start`` at t = 0 as the synthesis will fly it: each visit's term
-    opens when the previous visit's window closes (``opens``, not before its own window), and
-    the payload is there ``LEG_OVERHEAD`` + the travel time later (``arrive``); each window
-    closes ``extra`` s after the arrival (``due``), within its own.
+    """Visit ``order`` from ``start`` at ``t_start`` (s) as the synthesis will fly it: each
+    visit's term opens when the previous visit's window closes (``opens``, not before its own
+    window), and the payload is there ``LEG_OVERHEAD`` + the travel time later (``arrive``);
+    each window closes ``extra`` s after the arrival (``due``), within its own. Visits whose
+    window closed before ``t_start`` keep their window and cost nothing.
 
     Returns (travel m, lateness s, opens, arrivals, dues)."""
-    prev_end, pos, travel, late = 0.0, start, 0.0, 0.0
+    prev_end, pos, travel, late = t_start, start, 0.0, 0.0
     opens_l, arrivals, dues = [], [], []
     for task in order:
+        if _past(task, t_start):
+            opens_l.append(task.a)
+            arrivals.append(task.a)
+            dues.append(task.b)
+            continue
         p = np.asarray(task.point if task.point is not None else pos, dtype=float)
         d = DETOUR * float(np.linalg.norm(p - pos))
         opens = prev_end if task.kind == "stay" else max(prev_end, task.a)
@@ -544,7 +561,9 @@ def _simulate(
     return travel, late, opens_l, arrivals, dues
 
 
-def _order(tasks: list[_Task], start: np.ndarray, speed: float, accel: float) -> list[_Task]:
+def _order(
+    tasks: list[_Task], start: np.ndarray, speed: float, accel: float, t_start: float = 0.0
+) -> list[_Task]:
     """The visit order: by window, the tasks whose windows overlap permuted (exact up to six)."""
     if len(tasks) <= 1:
         return tasks
@@ -561,7 +580,7 @@ def _order(tasks: list[_Task], start: np.ndarray, speed: float, accel: float) ->
                        tuple(sorted(flexible, key=lambda t: (t.a, t.b)))])  # fmt: skip
     for perm in orders:
         order = _merge(list(perm), anchored)
-        travel, late, _, _, _ = _simulate(order, start, speed, accel)
+        travel, late, _, _, _ = _simulate(order, start, speed, accel, 0.0, t_start)
         key = (late, travel)
         if key < best_key:
             best, best_key = order, key
@@ -585,19 +604,26 @@ def _window_fmt(v: float) -> str:
     return f"{v:.3f}".rstrip("0").rstrip(".")
 
 
-def _schedule(order: list[_Task], start: np.ndarray, speed: float, accel: float, horizon: float
-              ) -> tuple[list[Formula], list[Visit], list[str], float, float]:  # fmt: skip
+def _schedule(
+    order: list[_Task], start: np.ndarray, speed: float, accel: float, horizon: float, t_start: float = 0.0
+) -> tuple[list[Formula], list[Visit], list[str], float, float]:
     """The fragment's formulas for the visits in ``order``: windows narrowed inside their own so
     that each opens when the previous closes (the synthesis then flies one leg after the
     other); the spare time of the tightest window shared evenly among the visits."""
-    _, _, _, arr, _ = _simulate(order, start, speed, accel)
-    spare = min((t.b - a for t, a in zip(order, arr, strict=True)), default=0.0)
+    _, _, _, arr, _ = _simulate(order, start, speed, accel, 0.0, t_start)
+    spare = min((t.b - a for t, a in zip(order, arr, strict=True) if not _past(t, t_start)), default=0.0)
     extra = min(MAX_EXTRA, max(1.0, spare / max(1, len(order))))
-    travel, late, opens_l, arrivals, dues = _simulate(order, start, speed, accel, extra)
+    travel, late, opens_l, arrivals, dues = _simulate(order, start, speed, accel, extra, t_start)
     formulas: list[Formula] = []
     visits: list[Visit] = []
     choices: list[str] = []
     for task, opens, arrive, due in zip(order, opens_l, arrivals, dues, strict=True):
+        if _past(task, t_start):  # its own window: the flight's history judges it
+            if task.kind == "until" and task.atom.left is not None:
+                formulas.append(Until(task.atom.left, task.psi, task.a, task.b))
+            else:
+                formulas.append(Eventually(task.psi, task.a, task.b))
+            continue
         if task.kind in ("reach", "until", "patrol"):
             if task.kind == "until" and task.atom.left is not None:
                 formulas.append(Until(task.atom.left, task.psi, *_inward(opens, due)))
@@ -643,11 +669,13 @@ def plan_spec(
     horizon: float,
     speed: float = 1.5,
     accel: float = 1.0,
+    t_start: float = 0.0,
 ) -> MissionPlan:
     """Every choice ``formula`` leaves open, made (module docstring): its candidates, best first.
 
-    ``start`` (world, m) the payload's position at t = 0, ``horizon`` (s) the mission's
-    duration, ``speed`` (m/s) and ``accel`` (m/s^2) the travel estimate's limits.
+    ``start`` (world, m) the payload's position at ``t_start`` (s; 0 before the flight, the
+    current time when re-planning in flight), ``horizon`` (s) the mission's duration,
+    ``speed`` (m/s) and ``accel`` (m/s^2) the travel estimate's limits.
 
     Raises
     ------
@@ -657,7 +685,7 @@ def plan_spec(
     t0 = time.perf_counter()
     start = np.asarray(start, dtype=float)
     try:  # inside the fragment as written, its visits in sequence: nothing to choose
-        if _in_sequence(analyse(formula)):
+        if t_start <= 0.0 and _in_sequence(analyse(formula)):
             cand = Candidate(formula, (), (), 0.0, 0.0)
             return MissionPlan(str(formula), (cand,), False, time.perf_counter() - t0)
     except FragmentError:
@@ -673,8 +701,8 @@ def plan_spec(
     for k, atoms, width in variants:
         try:
             tasks, fixed, choices = _tasks(atoms, width, horizon)
-            order = _order(tasks, start, speed, accel)
-            formulas, visits, more, travel, late = _schedule(order, start, speed, accel, horizon)
+            order = _order(tasks, start, speed, accel, t_start)
+            formulas, visits, more, travel, late = _schedule(order, start, speed, accel, horizon, t_start)
             body = fixed + formulas
             f = body[0] if len(body) == 1 else And(tuple(body))
             analyse(f)

@@ -6,7 +6,7 @@ is a massless capsule fixed to it; each UAV is a child body with a ball joint at
 (``inertiafromgeom="false"``). RK4 at 1 ms, contacts off in flight. Around ``mj_step``
 this module adds what MuJoCo does not simulate: the UAV autopilots, rotor speed lag,
 thrust and yaw moments, RotorS rotor drag and rolling moment, quadratic drag of the
-payload frame, rods and UAV frames, wind (constant, plus seeded first-order gusts or
+payload frame, rods and UAV frames, wind (constant, a discrete 1-cosine gust, seeded first-order gusts or
 Dryden turbulence), and, through :mod:`payloadstl.sim.sensors`, GPS/IMU noise and
 the estimator that the mission controller sees.
 
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -206,6 +207,7 @@ class MuJoCoBackend:
         contacts: bool = False,
         com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
         turbulence: DrydenTurbulence | None = None,
+        gust: Callable[[float], tuple[float, float, float]] | None = None,
     ) -> None:
         mujoco = import_mujoco()
         if not (dt > 0 and math.isfinite(dt)):
@@ -234,6 +236,8 @@ class MuJoCoBackend:
         self.gust = np.zeros(3)
         self.turbulence = turbulence
         self.turb = np.zeros(3)  # Dryden gust, sampled once per control period
+        #: a discrete gust's wind at time t (world m/s), sampled once per control period
+        self.gust_at = gust
         self.frame_hook: FrameHook | None = None  # called as hook(t, data) after each physics step
         self.compiled = kernels.AVAILABLE if compiled is None else bool(compiled and kernels.AVAILABLE)
         self.fault = fault  # (thrust fraction left, time s, UAV index, rotor index)
@@ -391,7 +395,8 @@ class MuJoCoBackend:
         if self.turbulence is not None:
             self.turb = self.turbulence.step(n_steps * self.dt)
         t = self.turb
-        wind0 = (air.wind[0] + t[0], air.wind[1] + t[1], air.wind[2] + t[2])
+        g = self.gust_at(self.t) if self.gust_at is not None else (0.0, 0.0, 0.0)
+        wind0 = (air.wind[0] + t[0] + g[0], air.wind[1] + t[1] + g[1], air.wind[2] + t[2] + g[2])
         decay = math.exp(-self.dt / air.gust_time_constant) if air.gust_sigma > 0 else 0.0
         kick = air.gust_sigma * math.sqrt(1.0 - decay * decay) if air.gust_sigma > 0 else 0.0
         if self.compiled:
@@ -553,4 +558,5 @@ def build_mujoco(setup: BackendSetup) -> MuJoCoBackend:
         contacts=opts.contacts,
         com_offset=d.payload_com_offset,
         turbulence=d.turbulence_model(setup.air.wind),
+        gust=d.gust if d.gust_speed > 0 and d.gust_duration > 0 else None,
     )

@@ -115,7 +115,7 @@ class AirOptions:
 class DisturbanceSection:
     """``[disturbance]``: what a real flight meets that the controller does not model (seeded).
 
-    Wind and turbulence act through the drag of ``[air]`` (MuJoCo). The plant-model
+    Wind, gusts and turbulence act through the drag of ``[air]`` (MuJoCo). The plant-model
     mismatch changes the simulated payload only; the controller keeps the nominal model.
     The GPS outage applies to the MuJoCo estimator; the control latency to every backend.
     """
@@ -139,6 +139,14 @@ class DisturbanceSection:
     turbulence_altitude: float = setting(
         6.0, "altitude of the Dryden scale lengths (clamped to 10-1000 ft)", unit="m", ge=0, le=1000
     )
+    gust_speed: float = setting(
+        0.0, "a discrete gust (1-cosine rise and fall, MIL-F-8785C shape): its peak horizontal speed",
+        unit="m/s", ge=0, le=30,
+    )
+    gust_heading: float = setting(0.0, "direction the gust blows toward, from +x toward +y", unit="deg")
+    gust_start: float = setting(0.0, "when the gust starts to rise", unit="s", ge=0)
+    gust_duration: float = setting(0.0, "the gust's length, rise and fall included (0: none)", unit="s", ge=0)
+    gust_ramp: float = setting(1.0, "the gust's rise (and fall) time", unit="s", gt=0)
     payload_mass_scale: float = setting(1.0, "simulated payload mass / nominal", gt=0.1, le=5)
     inertia_scale: float = setting(1.0, "simulated payload inertia / nominal", gt=0.1, le=5)
     payload_com_offset: Vec3 = setting(
@@ -167,6 +175,20 @@ class DisturbanceSection:
         h = math.radians(self.wind_heading)
         return (self.wind_speed * math.cos(h), self.wind_speed * math.sin(h), self.wind_vertical)
 
+    def gust(self, t: float) -> Vec3:
+        """The discrete gust's wind at time ``t`` (s), world m/s: ``V (1 - cos(pi s / ramp)) / 2``
+        rising over ``gust_ramp`` from ``gust_start``, ``V`` held, the mirror image at the end."""
+        if self.gust_speed <= 0 or self.gust_duration <= 0:
+            return (0.0, 0.0, 0.0)
+        s = t - self.gust_start
+        if s <= 0.0 or s >= self.gust_duration:
+            return (0.0, 0.0, 0.0)
+        ramp = min(self.gust_ramp, 0.5 * self.gust_duration)
+        edge = min(s, self.gust_duration - s)
+        share = 1.0 if edge >= ramp else 0.5 * (1.0 - math.cos(math.pi * edge / ramp))
+        h = math.radians(self.gust_heading)
+        return (self.gust_speed * share * math.cos(h), self.gust_speed * share * math.sin(h), 0.0)
+
     def turbulence_model(self, mean_wind: Vec3) -> DrydenTurbulence | None:
         """The Dryden gust generator for this mean wind (world, m/s), or None."""
         if self.turbulence != "dryden":
@@ -190,6 +212,8 @@ class DisturbanceSection:
             out["wind"] = f"wind_speed = {self.wind_speed:g}, wind_vertical = {self.wind_vertical:g}"
         if self.turbulence != "none":
             out["turbulence"] = f"turbulence = {self.turbulence!r}"
+        if self.gust_speed > 0 and self.gust_duration > 0:
+            out["wind"] = f"gust_speed = {self.gust_speed:g}, gust_duration = {self.gust_duration:g}"
         if self.gps_outage_duration > 0:
             out["gps_outage"] = f"gps_outage_duration = {self.gps_outage_duration:g}"
         if self.rotor_fault < 1:
