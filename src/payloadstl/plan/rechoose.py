@@ -38,14 +38,15 @@ MAX_SAMPLES = 360_000
 
 def least_time(d: float, v0: float, speed: float, accel: float) -> float:
     """Least time (s) to cover ``d`` m starting at ``v0`` m/s along the way (negative: away),
-    at most ``speed`` m/s and ``accel`` m/s^2, arriving at any speed (a lower bound of a
-    real flight's time)."""
+    accelerating at ``accel`` m/s^2 up to ``speed`` m/s (or keeping ``v0`` if faster), arriving
+    at any speed: a lower bound of a real flight's time."""
     if d <= 0.0:
         return 0.0
+    if v0 >= speed:  # already faster than the cap: it may keep its speed
+        return d / v0
     t = 0.0
     if v0 < 0.0:  # stop first: that costs time and distance
         t, d, v0 = -v0 / accel, d + v0 * v0 / (2.0 * accel), 0.0
-    v0 = min(v0, speed)
     d_acc = (speed * speed - v0 * v0) / (2.0 * accel)
     if d <= d_acc:
         return t + (-v0 + math.sqrt(v0 * v0 + 2.0 * accel * d)) / accel
