@@ -652,7 +652,8 @@ def fly(
     ``on_step(t, interval, b)``, when given, is called every control step with the online
     monitor's interval after it and the barrier value (nan when no term is active): the SIL
     node publishes them. ``on_plan(compiled)``, when given, is called once the barrier is
-    planned, before the first step (the node publishes the scene: stops, obstacles, tubes).
+    planned, before the first step (the node publishes the scene: stops, obstacles, tubes), and
+    again after each re-plan in flight.
 
     With ``stop_decided`` the online monitor (:mod:`payloadstl.stl.online`) judges every
     control step and the flight stops, status ``decided``, as soon as the verdict is certain
@@ -749,6 +750,8 @@ def fly(
                 if switch is not None:  # flown from the next step
                     controller.replace_barrier(switch.compiled.barrier)
                     compiled = switch.compiled
+                    if on_plan is not None:
+                        on_plan(compiled)
             if supervisor.update(t, rec.at_cone, rec.at_thrust, rec.recovery):
                 controller.set_down(floor + supervisor.settings.set_down_height)
             if supervisor.landed(float(est.position[2]), floor, float(est.velocity[2])):

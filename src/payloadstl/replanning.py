@@ -96,11 +96,13 @@ class InFlightChooser:
         if why is None:
             return None
         if len(self.switches) >= MAX_SWITCHES:
-            return self._give_up(t, why, f"{MAX_SWITCHES} switches already")
+            self._give_up(t, why, f"{MAX_SWITCHES} switches already")
+            return None
         try:  # the spec planned again from here and now (its windows, not the narrowed ones)
             again = plan_spec(self.spec, p, self.horizon, t_start=t)
         except PayloadSTLError as exc:
-            return self._give_up(t, why, f"planning again: {str(exc).splitlines()[0][:160]}")
+            self._give_up(t, why, f"planning again: {str(exc).splitlines()[0][:160]}")
+            return None
         flown = {str(c.formula) for c in self.flown}
         refusals = []
         for k, cand in enumerate(again.candidates):
@@ -131,12 +133,12 @@ class InFlightChooser:
             self.events.append(Event(t, f"re-planned from t = {t:.2f} s: {what}", why))
             self.fragment = left
             return sw
-        return self._give_up(t, why, "; ".join(refusals[:3]) or "no other candidate")
+        self._give_up(t, why, "; ".join(refusals[:3]) or "no other candidate")
+        return None
 
     def _give_up(self, t: float, why: str, others: str) -> None:
         self._stuck = True
         self.events.append(Event(t, "the plan flown can no longer be met", f"{why}; no other: {others}"))
-        return None
 
     def record(self) -> MissionPlan:
         """The plan as flown: the planner's candidates, then each one flown after a switch (the

@@ -114,7 +114,6 @@ def test_a_gust_that_makes_the_first_choice_late_is_flown_out_by_re_planning(tmp
     event in the summary and the plan record. Without re-choosing the same flight fails."""
     pytest.importorskip("mujoco")
     from payloadstl.report.summary import summarise
-
     from payloadstl.stl import robustness
 
     sc, flight = _either_or(tmp_path, 6.0)

@@ -90,12 +90,16 @@ def test_the_wire_format_is_ros2s_cdr_read_by_an_independent_decoder():
     )
 
     scene = scene_markers(
-        [((10.0, 10.0, 5.0), 1.0)], [((5.0, 5.0, 3.0), 1.5)], [[(0.0, 0.0, 1.0), (1.0, 2.0, 3.0)]]
+        [((10.0, 10.0, 5.0), 1.0)], [((5.0, 5.0, 3.0), 1.5)], [[(0.0, 0.0, 1.0), (1.0, 2.0, 3.0)]],
+        [(((0.0, -1.0, 2.0), (4.0, 1.0, 3.0)), True)],
     )
     got = ts.deserialize_cdr(scene.serialize(), "visualization_msgs/msg/MarkerArray")
-    assert [(m.ns, m.type) for m in got.markers] == [("stops", 2), ("obstacles", 2), ("tubes", 4)]
+    kinds = [(m.ns, m.type) for m in got.markers]
+    assert kinds == [("stops", 2), ("obstacles", 2), ("corridors", 1), ("tubes", 4)]
+    cube = got.markers[2]
+    assert (cube.pose.position.x, cube.scale.x, cube.scale.y, cube.scale.z) == (2.0, 4.0, 2.0, 1.0)
     assert got.markers[0].scale.x == 2.0 and got.markers[1].pose.position.z == 3.0
-    assert [(p.x, p.y, p.z) for p in got.markers[2].points] == [(0.0, 0.0, 1.0), (1.0, 2.0, 3.0)]
+    assert [(p.x, p.y, p.z) for p in got.markers[3].points] == [(0.0, 0.0, 1.0), (1.0, 2.0, 3.0)]
     assert cmd.serialize()[:2] == b"\x00\x01"  # plain CDR, little endian: what rmw_cyclonedds sends
 
 

@@ -9,6 +9,7 @@ the run folder has the static path3d.png only.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -69,8 +70,16 @@ def write_view3d(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSum
                                  line=line, showlegend=k == 0))  # fmt: skip
     pts = np.column_stack([trace["x"], trace["y"], trace["z"]])
     extent = float(np.max(np.nanmax(pts, axis=0) - np.nanmin(pts, axis=0))) + 1.0
-    edges = box_edges(summary.safe_box, extent)
-    if edges:
+    groups = [
+        ("box obstacle", [e for b in summary.box_obstacles for e in box_edges(b, math.inf)],
+         {"color": "red", "width": 3}),
+        ("corridor", [e for b in summary.corridor_boxes for e in box_edges(b, math.inf)],
+         {"color": "olive", "width": 2}),
+        ("safe box", box_edges(summary.safe_box, extent), {"color": "gray", "dash": "dot", "width": 2}),
+    ]  # fmt: skip
+    for name, edges, line in groups:
+        if not edges:
+            continue
         xs: list[float | None] = []
         ys: list[float | None] = []
         zs: list[float | None] = []
@@ -78,8 +87,7 @@ def write_view3d(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSum
             xs += [p[0], q[0], None]
             ys += [p[1], q[1], None]
             zs += [p[2], q[2], None]
-        data.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name="safe box",
-                                 line={"color": "gray", "dash": "dot", "width": 2}))  # fmt: skip
+        data.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name=name, line=line))
     fig = go.Figure(data=data)
     fig.update_layout(
         title=f"{summary.scenario}: {'satisfied' if summary.satisfied else 'violated'}, robustness "

@@ -24,10 +24,11 @@ from payloadstl.control.command import UAVCommand
 from payloadstl.errors import BackendUnavailable
 from payloadstl.flight import Flight, fly
 from payloadstl.model.payload import PayloadState
+from payloadstl.plan.fragment import Ball, InsideUnion, OutsideBox
 from payloadstl.scenario import Scenario
 from payloadstl.sil import dds
 from payloadstl.sil import messages as msg
-from payloadstl.sil.wire import command_msg, scene_markers, state_of
+from payloadstl.sil.wire import Box, command_msg, scene_markers, state_of
 from payloadstl.sim.backend import FrameHook, Observation
 from payloadstl.stl.online import OnlineValue
 
@@ -196,9 +197,16 @@ class RemoteBackend:
         self._w_cmd.write(command_msg(UAVCommand(np.zeros((n, 3)), np.zeros(n)), self._seq, self._t, 0.0))
 
     def publish_scene(self, compiled: CompiledBarrier) -> None:
-        """The planned scene (latched): the spec's stops, the obstacles, each tube's centre."""
-        fragment = self._sc.fragment
-        stops = [(b.center, b.radius) for b in fragment.waypoints()] if fragment is not None else []
+        """The planned scene (latched; again after a re-plan in flight): the plan's stops, the
+        obstacles (balls and boxes), the corridors' boxes, each tube's centre."""
+        stops = list(dict.fromkeys((p.literal.center, p.literal.radius) for p in compiled.plans
+                                   if isinstance(p.literal, Ball)))  # fmt: skip
+        boxes: list[tuple[Box, bool]] = []
+        for p in compiled.avoid:
+            if isinstance(p.literal, OutsideBox):
+                boxes.append(((p.literal.lo, p.literal.hi), False))
+            elif isinstance(p.literal, InsideUnion):
+                boxes += [(b, True) for b in p.literal.boxes]
         obstacles, tubes = [], []
         for term in compiled.barrier.terms:
             d = term.to_dict()
@@ -207,7 +215,7 @@ class RemoteBackend:
             elif d.get("kind") == "tube":
                 smp = d["samples"]
                 tubes.append(list(zip(smp["x"], smp["y"], smp["z"], strict=True)))
-        self._w_scene.write(scene_markers(stops, obstacles, tubes))
+        self._w_scene.write(scene_markers(stops, obstacles, tubes, boxes))
 
     def publish_robustness(self, t: float, v: OnlineValue, b: float) -> None:
         self._w_rob.write(msg.Robustness(msg.Header(msg.Time.of(t), "world"), v.lo, v.hi, v.verdict, b))

@@ -8,6 +8,8 @@ specifies for ``child_frame_id``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from payloadstl.control.command import UAVCommand
@@ -125,22 +127,28 @@ def static_transforms(attachments: list[tuple[float, float, float]]) -> msg.TFMe
     ])  # fmt: skip
 
 
-SPHERE, LINE_STRIP = 2, 4  # visualization_msgs/Marker types
+CUBE, SPHERE, LINE_STRIP = 1, 2, 4  # visualization_msgs/Marker types
+#: an axis-aligned box ``(lo, hi)``, world m
+Box = tuple[tuple[float, float, float], tuple[float, float, float]]
 
 
 def scene_markers(
     stops: list[tuple[tuple[float, float, float], float]],
     obstacles: list[tuple[tuple[float, float, float], float]],
     tubes: list[list[tuple[float, float, float]]],
+    boxes: Sequence[tuple[Box, bool]] = (),
 ) -> msg.MarkerArray:
     """visualization_msgs/MarkerArray in the world frame: each stop a green sphere of its
-    tolerance, each obstacle a red sphere, each tube's planned centre an orange line (m)."""
+    tolerance, each obstacle a red sphere, each tube's planned centre an orange line (m);
+    ``boxes`` ``((lo, hi), inside)``: a box obstacle a red cube, a corridor's box (inside
+    True) an olive one."""
     out: list[msg.Marker] = []
 
     def add(
-        ns: str, kind: int, centre: tuple[float, float, float], d: float, rgba: tuple[float, ...],
-        points: list[msg.Point] | None = None,
+        ns: str, kind: int, centre: tuple[float, float, float], d: float | tuple[float, float, float],
+        rgba: tuple[float, ...], points: list[msg.Point] | None = None,
     ) -> None:  # fmt: skip
+        sx, sy, sz = (d, d, d) if isinstance(d, float | int) else d
         pose = msg.Pose(msg.Point(*map(float, centre)), msg.Quaternion())
         out.append(
             msg.Marker(
@@ -149,7 +157,7 @@ def scene_markers(
                 id=len(out),
                 type=kind,
                 pose=pose,
-                scale=msg.Vector3(d, d, d),
+                scale=msg.Vector3(float(sx), float(sy), float(sz)),
                 color=msg.ColorRGBA(*rgba),
                 points=points or [],
             )
@@ -159,6 +167,11 @@ def scene_markers(
         add("stops", SPHERE, c, 2.0 * r, (0.1, 0.7, 0.2, 0.35))
     for c, r in obstacles:
         add("obstacles", SPHERE, c, 2.0 * r, (0.85, 0.1, 0.1, 0.6))
+    for (lo, hi), inside in boxes:
+        centre = ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2)
+        size = (hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])
+        rgba = (0.55, 0.6, 0.1, 0.15) if inside else (0.85, 0.1, 0.1, 0.6)
+        add("corridors" if inside else "box obstacles", CUBE, centre, size, rgba)
     for pts in tubes:
         add(
             "tubes",
