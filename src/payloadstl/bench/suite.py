@@ -113,7 +113,7 @@ def instance(family: str, rng: random.Random, index: int, seed: int) -> MissionD
         duration, obstacles = 80.0, 1
     elif family == "door-puzzle":  # the door is shut until its key is visited
         wall_y = 2.5 + 1.5
-        key = (rng.uniform(6, 10), -8.0 * side, z)
+        key = (rng.uniform(5.0, L / 2 - 3.0), -8.0 * side, z)  # clear of the wall (1 m thick at L / 2)
         door = (L / 2, 0.0, z)
         for s in (-1.0, 1.0):  # walls either side of the doorway
             c = (L / 2, s * (wall_y + 5.0), z)

@@ -10,7 +10,8 @@ from the current state and flies it (``flight.fly``, docs/planner.md "Re-choosin
 Everything here is on the fragment (literals and windows), not on the barrier:
 
 - :func:`hopeless`: a requirement of the plan flown can no longer be met. A reach window
-  closed unmet, a hold window open while its literal is broken, or a reach whose window
+  closed unmet, a hold window open while its literal is broken (by more than
+  :data:`HOLD_TOLERANCE`, the estimate's error), or a reach whose window
   closes before the payload could get there at the most the airframe can do (the remaining
   distance at ``speed`` and ``accel`` from its current velocity, never decelerating: a lower
   bound of the time, so the verdict is conservative: a plan is called hopeless only when
@@ -34,6 +35,9 @@ from payloadstl.plan.fragment import Fragment, Literal, OutsideBall, OutsideBox,
 
 #: How far back the history is kept, in samples (a 50 Hz flight of 2 hours).
 MAX_SAMPLES = 360_000
+#: A hold counts as broken on the estimate only beyond this, m (the estimate's error: a noisy
+#: estimate a few cm outside a stop it holds is not a reason to give the plan up).
+HOLD_TOLERANCE = 0.05
 
 
 def least_time(d: float, v0: float, speed: float, accel: float) -> float:
@@ -88,7 +92,7 @@ class History:
             return found
         for i in range(start, end):
             if a - 1e-9 <= self.t[i] <= b + 1e-9:
-                ok = lit.value(self.p[i]) >= 0.0
+                ok = lit.value(self.p[i]) >= (0.0 if kind == "met" else -HOLD_TOLERANCE)
                 if ok if kind == "met" else not ok:
                     found = ok
                     end = i + 1
@@ -129,7 +133,8 @@ def hopeless(
                 return (f"'{src}': {lit.text} is {gap:.1f} m away, at least {need:.1f} s at {speed:g} m/s "
                         f"and {accel:.2g} m/s^2, its window closes in {b - t:.1f} s")  # fmt: skip
         for a, b, src in q.hold:
-            if a <= t <= b and lit.value(p) < 0.0 and not isinstance(lit, OutsideBall | OutsideBox):
+            broken = lit.value(p) < -HOLD_TOLERANCE
+            if a <= t <= b and broken and not isinstance(lit, OutsideBall | OutsideBox):
                 return f"'{src}': {lit.text} is broken at t = {t:.2f} s inside its window"
     return None
 

@@ -69,6 +69,10 @@ def _tube_envelopes(
     return out
 
 
+#: path3d.png: a flight less tall than this share of its width is drawn with its z stretched.
+FLAT_SHARE = 0.35
+
+
 def box_edges(
     box: tuple[Any, Any] | None, extent: float
 ) -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
@@ -266,12 +270,20 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
             title += "; safe region " + ", ".join(bounds) + " m" + far
     ax.scatter(trace["x"][0], trace["y"][0], trace["z"][0], color="k", s=15)
     handles.append(Line2D([], [], color="k", marker="o", lw=0, label="start"))
-    # equal metres: one cube around everything drawn
-    mid, half = 0.5 * (ends[0] + ends[1]), 0.5 * float(np.max(ends[1] - ends[0])) * 1.05 + 0.25
+    # equal metres: one cube around everything drawn; a flat flight (its height less than
+    # FLAT_SHARE of its width) keeps equal metres in x and y and its z stretched, said in the title
+    mid, span = 0.5 * (ends[0] + ends[1]), ends[1] - ends[0]
+    half = 0.5 * float(np.max(span)) * 1.05 + 0.25
+    half_z = 0.5 * float(span[2]) * 1.05 + 0.25
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_box_aspect((1.0, 1.0, 1.0))
+    if half_z < FLAT_SHARE * half:
+        ax.set_zlim(mid[2] - half_z, mid[2] + half_z)
+        ax.set_box_aspect((1.0, 1.0, FLAT_SHARE))
+        title += f" (z stretched x{FLAT_SHARE * half / half_z:.1f})"
+    else:
+        ax.set_zlim(mid[2] - half, mid[2] + half)
+        ax.set_box_aspect((1.0, 1.0, 1.0))
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
         axis.set_major_locator(MaxNLocator(5))
     ax.set_xlabel("x [m]")

@@ -199,8 +199,11 @@ class RemoteBackend:
     def publish_scene(self, compiled: CompiledBarrier) -> None:
         """The planned scene (latched; again after a re-plan in flight): the plan's stops, the
         obstacles (balls and boxes), the corridors' boxes, each tube's centre."""
+        fragment = self._sc.fragment
         stops = list(dict.fromkeys((p.literal.center, p.literal.radius) for p in compiled.plans
                                    if isinstance(p.literal, Ball)))  # fmt: skip
+        if not compiled.plans and fragment is not None:  # terms written out: the spec's stops
+            stops = [(b.center, b.radius) for b in fragment.waypoints()]
         boxes: list[tuple[Box, bool]] = []
         for p in compiled.avoid:
             if isinstance(p.literal, OutsideBox):
