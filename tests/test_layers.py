@@ -2,7 +2,8 @@
 
 Layers, lowest first: ``errors``, ``jit``, ``draws``, ``registry``, ``schema``, ``params``;
 ``stl``; ``plan``; ``model``; ``barriers``; ``control``; ``sim``; then the top: ``scenario``,
-``flight``, ``replanning``, ``report``, ``bench``, ``cli``. A module may import its own layer and the ones below it.
+``flight``, ``replanning``, ``report``, ``bench``, ``cli``. A module may import its own layer and
+the ones below it.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ import payloadstl
 
 SRC = Path(payloadstl.__file__).parent
 BASE = {"errors", "registry", "schema", "params", "jit", "draws", "__init__"}
-TOP = {"scenario", "flight", "replanning", "campaign", "report", "bench", "sil", "cli", "examples", "__main__"}
+TOP = {
+    "scenario", "flight", "replanning", "campaign", "report", "bench", "sil", "cli", "examples", "__main__",
+}  # fmt: skip
 #: package -> the first-level names under payloadstl it may import (besides itself)
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
