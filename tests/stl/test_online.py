@@ -51,6 +51,46 @@ def test_interval_contains_the_final_value_and_closes_on_it(phi, trace):
         assert nxt.lo >= prev.lo - 1e-12 and nxt.hi <= prev.hi + 1e-12
 
 
+def _continued(trace, k: int, how: str) -> dict[str, np.ndarray]:
+    """The first ``k`` samples, then the rest of the time grid as ``how``: ``stop`` (the trace
+    ends now), ``hold`` (the last value kept), ``+50`` / ``-50`` (both signals far away), or
+    ``drawn`` (the trace as it goes on)."""
+    if how == "stop":
+        return {c: np.asarray(v[:k]) for c, v in trace.items()}
+    out = {c: np.array(v, dtype=float) for c, v in trace.items()}
+    for c in ("x", "y"):
+        if how == "hold":
+            out[c][k:] = out[c][k - 1]
+        elif how in ("+50", "-50"):
+            out[c][k:] = float(how)
+    return out
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(formulas(step=1.0), st.one_of(uniform_traces(1.0, min_len=2), nonuniform_traces()))
+def test_the_interval_holds_every_continuation_not_only_the_drawn_one(phi, trace):
+    """At every prefix, the interval contains the robustness of the trace ending there and of
+    the continuations an adversary would pick (the last value held, both signals at +50 or
+    -50 m for the rest of the grid) besides the drawn one: it bounds what the future can do,
+    not only what it did."""
+    try:
+        values, _ = _fly(phi, trace)
+    except SpecError:
+        return
+    n = len(trace["t"])
+    for k in range(1, n + 1):
+        v = values[k - 1]
+        for how in ("stop", "hold", "+50", "-50", "drawn"):
+            if how != "stop" and k == n:
+                continue
+            try:
+                rho = robustness(phi, _continued(trace, k, how))
+            except SpecError:  # an expression undefined on that continuation
+                continue
+            inside = v.lo - 1e-9 <= rho <= v.hi + 1e-9 or (math.isinf(rho) and rho in (v.lo, v.hi))
+            assert inside, f"prefix {k}/{n}, continuation {how}: {rho} outside [{v.lo}, {v.hi}]"
+
+
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(flat_formulas(), st.one_of(uniform_traces(1.0), uniform_traces(0.3), nonuniform_traces()))
 def test_the_compiled_flat_monitor_equals_the_tree_monitor(phi, trace):
