@@ -17,13 +17,14 @@ import pytest
 import payloadstl
 
 SRC = Path(payloadstl.__file__).parent
-BASE = {"errors", "registry", "schema", "params", "jit", "draws", "__init__"}
+BASE = {"errors", "registry", "schema", "params", "jit", "draws", "columns", "__init__"}
 TOP = {
     "scenario", "flight", "replanning", "campaign", "report", "bench", "sil", "cli", "examples", "__main__",
 }  # fmt: skip
 #: package -> the first-level names under payloadstl it may import (besides itself)
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
+    "columns": set(),
     "jit": set(),
     "draws": {"errors"},
     "registry": {"errors"},

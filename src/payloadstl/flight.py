@@ -20,6 +20,7 @@ import numpy as np
 
 from payloadstl.barriers.explicit import explicit_barrier
 from payloadstl.barriers.synthesis import CompiledBarrier, SynthesisOptions, TermPlan, compile_spec
+from payloadstl.columns import ESTIMATE_COLUMNS, TRACE_COLUMNS
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.command import UAVCommand
 from payloadstl.control.degrade import Event, Supervisor, SupervisorSettings
@@ -47,20 +48,6 @@ from payloadstl.sim.backend import Backend, BackendSetup, make_backend
 from payloadstl.sim.options import SceneObject
 from payloadstl.stl import Trace
 from payloadstl.stl.online import OnlineMonitor, OnlineValue
-
-#: Columns of trace.csv before the per-UAV ones. ``b_active`` is 1 when a barrier term is
-#: active; when it is 0 there is no constraint and ``b``, ``psi1`` are written as 0.
-TRACE_COLUMNS = (
-    "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw",
-    "b", "psi1", "qp_status", "slack", "ax_cmd", "ay_cmd", "az_cmd", "solve_us", "step_us", "b_active",
-    "v_scale", "recovery", "dist_x", "dist_y", "dist_z",
-    "at_rate", "at_cone", "at_thrust", "safety_slack", "lean", "observer_frozen",
-)  # fmt: skip
-
-#: Columns of the estimate (when the backend has sensors), after the per-UAV ones.
-ESTIMATE_COLUMNS = (
-    "x_est", "y_est", "z_est", "vx_est", "vy_est", "vz_est", "roll_est", "pitch_est", "yaw_est",
-)  # fmt: skip
 
 Progress = Callable[[float, float], None]
 

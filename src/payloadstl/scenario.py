@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from payloadstl.barriers.settings import GammaSection
+from payloadstl.columns import flown_signals
 from payloadstl.control.settings import ControllerSection
 from payloadstl.draws import CampaignError, Distribution
 from payloadstl.errors import ParameterError, PayloadSTLError, ScenarioError, SpecError
@@ -33,6 +34,8 @@ from payloadstl.plan.planner import MissionPlan, plan_spec
 from payloadstl.schema import Source, dump_section, load_section, setting
 from payloadstl.sim.options import AirOptions, BackendSection, DisturbanceSection, SensorOptions
 from payloadstl.stl import Formula, parse
+from payloadstl.stl.parse import unknown_signal_error
+from payloadstl.stl.syntax import variables
 
 Vec3 = tuple[float, float, float]
 PRESETS = ("paper", "regular")
@@ -384,6 +387,7 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()
     object.__setattr__(sc, "source", where)
     object.__setattr__(sc, "overrides", tuple(overrides))
     _ = sc.params, sc.formula  # validate now: errors name the file
+    _check_signals(sc)
     if sc.disturbance.rotor_fault_uav > sc.params.n_uavs:
         raise ScenarioError(
             f"{where}: disturbance.rotor_fault_uav = {sc.disturbance.rotor_fault_uav}, but the system has "
@@ -392,6 +396,16 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()
     if sc.fragment is not None:
         _check_waypoints(sc.fragment, where)
     return sc
+
+
+def _check_signals(sc: Scenario) -> None:
+    """Every signal the spec reads is a column the flight records (a typo is named with its
+    line, column and the nearest names, not refused later as outside the fragment)."""
+    known = flown_signals(sc.params.n_uavs)
+    missing = [v for v in variables(sc.formula) if v.name not in known]
+    if missing:
+        err = unknown_signal_error(sc.spec.text, f"{sc.source} [spec] text", missing[0], known)
+        raise ScenarioError(str(err))
 
 
 def _check_waypoints(fragment: Fragment, where: str) -> None:

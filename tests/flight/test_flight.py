@@ -121,6 +121,18 @@ def test_scenario_spec_error_shows_caret(tmp_path):
     assert "lower bound above" in msg and "^" in msg and "s.toml" in msg
 
 
+def test_a_mistyped_signal_is_named_where_it_is_written(tmp_path):
+    text = 'duration = 5.0\n[spec]\ntext = "eventually[0:4](dist(x, y, zz, 5, 0, 3) <= 1)"\n'
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(_write(tmp_path, text))
+    msg = str(info.value)
+    assert "[spec] text:1:28: unknown signal 'zz'; did you mean 'z'" in msg and "^^" in msg
+    assert "fragment" not in msg
+    # every column a flight records may be read (thrusts of each UAV, the estimate)
+    ok = 'duration = 5.0\n[spec]\ntext = "always[0:4](uav4_thrust >= 0 and z_est >= -1 and b >= -99)"\n'
+    assert load_scenario(_write(tmp_path, ok)).formula is not None
+
+
 def test_waypoint_outside_safe_box(tmp_path):
     spec = "eventually[0:5](dist(x, y, z, 60, 0, 0) <= 1) and always[0:5](norminf(x, y, z) <= 50)"
     text = f'duration = 5.0\n[spec]\ntext = "{spec}"\n'

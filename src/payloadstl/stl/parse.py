@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from payloadstl.errors import SpecError
@@ -90,6 +91,20 @@ def _error(source: str, origin: str, token: Token, message: str) -> SpecError:
     err.line = token.line  # type: ignore[attr-defined]
     err.column = token.column  # type: ignore[attr-defined]
     return err
+
+
+def unknown_signal_error(source: str, origin: str, var: Var, known: Sequence[str]) -> SpecError:
+    """The error of a spec that reads a column the trace it is judged on does not have: where
+    (with the caret, from ``var.pos``), and the nearest known names."""
+    import difflib
+
+    near = difflib.get_close_matches(var.name, known, n=3, cutoff=0.5)
+    hint = f"; did you mean {' or '.join(repr(n) for n in near)}?" if near else ""
+    message = f"unknown signal {var.name!r}{hint} (a flight records {', '.join(known)})"
+    if var.pos is None:
+        return SpecError(f"{origin}: {message}" if origin else message)
+    line, column = var.pos
+    return _error(source, origin, Token("name", var.name, 0, line, column), message)
 
 
 def tokenize(source: str, origin: str = "") -> list[Token]:

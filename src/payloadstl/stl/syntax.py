@@ -475,11 +475,16 @@ def conjuncts(formula: Formula) -> tuple[Formula, ...]:
 
 def signals(formula: Formula) -> frozenset[str]:
     """Names of all trace columns that ``formula`` reads."""
-    names: set[str] = set()
+    return frozenset(v.name for v in variables(formula))
+
+
+def variables(formula: Formula) -> list[Var]:
+    """Every column reference in ``formula``, in the order written (with its position)."""
+    names: list[Var] = []
 
     def expr(e: Expr) -> None:
         if isinstance(e, Var):
-            names.add(e.name)
+            names.append(e)
         elif isinstance(e, Neg):
             expr(e.arg)
         elif isinstance(e, BinOp):
@@ -497,4 +502,4 @@ def signals(formula: Formula) -> frozenset[str]:
             walk(child)
 
     walk(formula)
-    return frozenset(names)
+    return names
