@@ -780,8 +780,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"payloadstl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt as exc:
-        print("payloadstl: interrupted", file=sys.stderr)
-        return EXIT_SIGTERM if isinstance(exc, Terminated) else EXIT_SIGINT
+        detail = f": {exc}" if type(exc).__name__ == "CampaignInterrupted" else ""
+        print(f"payloadstl {args.command}: interrupted{detail}", file=sys.stderr)
+        term = isinstance(exc, Terminated) or isinstance(exc.__cause__, Terminated)
+        return EXIT_SIGTERM if term else EXIT_SIGINT
     except BrokenPipeError:  # the reader went away (| head): the work is done, say nothing more
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

@@ -184,6 +184,30 @@ def test_a_falsification_interrupted_mid_flight_stops_and_says_so(tmp_path, sig,
     assert saved["interrupted"] is True and 1 <= saved["evaluations"] < 60
 
 
+def test_a_campaign_interrupted_at_the_terminal_says_where_its_records_are(tmp_path):
+    """Ctrl-C reaches the whole process group (the workers too): one line says how many runs are
+    recorded and that the same command continues; no worker traceback, no Dask warning."""
+    out = tmp_path / "c"
+    cmd = [sys.executable, "-m", "payloadstl", "campaign", "toy-full", "--runs", "400", "--workers", "2",
+           "--no-figures", "--out", str(out)]  # fmt: skip
+    master, slave = _terminal()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=slave, text=True, cwd=tmp_path,
+                            start_new_session=True)  # fmt: skip
+    os.close(slave)
+    seen = _read_until(master, re.compile(rb"\b(\d+)/400\b"), lambda m: int(m.group(1)) >= 2, 300.0)
+    assert seen, "the campaign never recorded a run"
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, _ = proc.communicate(timeout=120)
+    err = _drain(master)
+    assert proc.returncode == 130, err + stdout
+    assert "Traceback" not in err and "CancelledError" not in err, err
+    line = re.search(r"interrupted: (\d+) of 400 runs recorded in .*results\.csv; the same command again "
+                     r"continues", err)  # fmt: skip
+    assert line, err
+    rows = (out / "results.csv").read_text().splitlines()[1:]
+    assert len(rows) == int(line.group(1)) and 2 <= len(rows) < 400
+
+
 def _terminal() -> tuple[int, int]:
     """A pseudo-terminal (master, slave) of 24 x 120 (a size-0 terminal hides tqdm's bar)."""
     master, slave = pty.openpty()

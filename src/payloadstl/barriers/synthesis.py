@@ -568,7 +568,10 @@ def _tube(
                 continue
         if not tried:
             raise
-        raise type(first)(f"{first}; a thinner tube ({', '.join(tried)}) does not make it either") from None
+        raise type(first)(
+            f"{first}; tried again with a tube thinner than the default ({', '.join(tried)}): it does not "
+            "make it either"
+        ) from None
 
 
 def _tube_once(
@@ -628,7 +631,8 @@ def _tube_once(
             raise DeadlineError(
                 f"'{sources[0]}': the leg from {_point(point)} to {lit.text}{around} is "
                 f"{length:.1f} m long; at v <= {v_lim:.2f} m/s and a <= {a_lim:.2f} m/s^2 it needs "
-                f"{t_min:.1f} s, the window gives {max(window, 0.0):.1f} s (t = {t_on:g} to {t_arrive:g} s)"
+                f"{t_min:.1f} s, the window gives {max(window, 0.0):.1f} s (t = {t_on:g} to {t_arrive:g} s: "
+                f"arriving {lead:.2f} s before it closes at {need:g} s)"
             )
         timing = quickest  # inside the tolerance by the deadline, at the centre a little later
     else:

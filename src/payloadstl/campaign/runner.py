@@ -19,6 +19,8 @@ from __future__ import annotations
 import json
 import logging
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -136,11 +138,52 @@ def _client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
     # 10 ms, the blocked-loop tick every 20 ms, the memory monitor every 100 ms) takes the GIL
     # from it, and here a run took 30 % longer with a loop waking every 10 ms beside it, 20 %
     # at 100 ms, nothing at 1 s (docs/campaigns.md). Nobody reads the profiles.
-    with dask.config.set(QUIET_WORKERS):
-        cluster = LocalCluster(
-            n_workers=workers or 2, threads_per_worker=1, processes=True, dashboard_address=":0"
-        )
-    return Client(cluster), cluster
+    # The workers start with SIGINT ignored (inherited): a Ctrl-C at the terminal reaches the
+    # whole process group, and only this process should act on it (cancel, close, say where the
+    # records are), not every worker with its own traceback.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None
+    try:
+        with dask.config.set(QUIET_WORKERS):
+            cluster = LocalCluster(
+                n_workers=workers or 2, threads_per_worker=1, processes=True, dashboard_address=":0"
+            )
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    client = Client(cluster)
+    client.run(_quiet_cancels)
+    return client, cluster
+
+
+def _quiet_cancels() -> None:
+    """On a worker: a task cancelled by an interrupted campaign is expected, not a warning."""
+    logging.getLogger("distributed.worker.state_machine").setLevel(logging.ERROR)
+
+
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+class CampaignInterrupted(KeyboardInterrupt):
+    """A campaign stopped by Ctrl-C or SIGTERM: ``done`` of ``runs`` recorded in ``out``."""
+
+    def __init__(self, done: int, runs: int, out: Path) -> None:
+        super().__init__(f"{done} of {runs} runs recorded in {out / 'results.csv'}; the same command "
+                         "again continues with the others")  # fmt: skip
+        self.done, self.runs, self.out = done, runs, out
+
+
+def _cancel(client: Any, futures: list[Any]) -> None:
+    """Cancel what is still queued or flying, without Dask's CancelledError warnings."""
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)
+    try:
+        client.cancel(futures, force=True)
+    except Exception:  # the cluster may be going down with the interrupt: nothing to cancel then
+        pass
+    finally:
+        quiet.setLevel(level)
 
 
 def _close(client: Any, cluster: Any) -> None:
@@ -212,18 +255,22 @@ def run_campaign(
                 n_done, n_ok = len(mine), sum(r["satisfied"] == "True" for r in mine)
                 if progress is not None:
                     progress(n_done, spec.runs, n_ok)  # the bar starts before the first run ends
-                for fut in as_completed(futures):
-                    i = futures[fut]
-                    try:
-                        rec = fut.result()
-                    except Exception as exc:
-                        rec = error_record(f"{type(exc).__name__}: {exc}", 0.0)
-                    results.append({"seed": spec.seed_start + i, **spec.draws(i), **rec})
-                    new_runs += 1
-                    n_done += 1
-                    n_ok += bool(rec["satisfied"])
-                    if progress is not None:
-                        progress(n_done, spec.runs, n_ok)
+                try:
+                    for fut in as_completed(futures):
+                        i = futures[fut]
+                        try:
+                            rec = fut.result()
+                        except Exception as exc:
+                            rec = error_record(f"{type(exc).__name__}: {exc}", 0.0)
+                        results.append({"seed": spec.seed_start + i, **spec.draws(i), **rec})
+                        new_runs += 1
+                        n_done += 1
+                        n_ok += bool(rec["satisfied"])
+                        if progress is not None:
+                            progress(n_done, spec.runs, n_ok)
+                except KeyboardInterrupt as exc:  # every record so far is in results.csv already
+                    _cancel(client, list(futures))
+                    raise CampaignInterrupted(n_done, spec.runs, out) from exc
                 flown_s = time.perf_counter() - t0  # the campaign's own flights
                 if keep_worst > 0:  # on the workers, side by side, while they are up
                     keep_lowest(spec, out, keep_worst, client=client)
