@@ -20,6 +20,12 @@ import numpy as np
 from payloadstl.report.plots import _pyplot, envelopes
 from payloadstl.scenario import key_unit
 
+#: The campaign's figures with what each shows.
+CAMPAIGN_CAPTIONS = {
+    "robustness.png": "Robustness of every run: the satisfied ones (left), all that flew (right, 0 marked)",
+    "sensitivity.png": "Robustness against each varied setting",
+    "worst.png": "The lowest satisfied runs, flown again: their paths",
+}
 
 def _number(text: str) -> float:
     """A drawn value as a number: itself, a vector's norm, or NaN."""
@@ -61,19 +67,31 @@ def plot_campaign(
     fig, (left, right) = plt.subplots(1, 2, figsize=(10.5, 3.6), dpi=110)
     from matplotlib.ticker import MaxNLocator
 
+    seen = shown[np.isfinite(shown)]
+    spread = float(np.ptp(seen)) if seen.size else 0.0
+    # one value for every run (a deterministic backend, or draws that change nothing): bins
+    # around it, said in the title, rather than 40 empty bins of an arbitrary unit width
+    span = None if spread > 1e-9 or not seen.size else (float(seen[0]) - 0.05, float(seen[0]) + 0.05)
     if ok.any():
-        left.hist(shown[ok], bins=30, color="tab:green")
+        left.hist(shown[ok], bins=30, range=span, color="tab:green")
     left.set_xlabel("robustness [m], satisfied runs")
     left.set_ylabel("runs")
     left.yaxis.set_major_locator(MaxNLocator(integer=True))
-    left.set_title(f"{int(ok.sum())} of {len(rows)} satisfied", fontsize=9)
+    same = f"; every run {float(seen[0]):+.4g} m" if span is not None else ""
+    left.set_title(f"{int(ok.sum())} of {len(rows)} satisfied{same}", fontsize=9)
     if shown.size:
-        right.hist([shown[ok], shown[~ok]], bins=40, stacked=True, color=["tab:green", "tab:red"],
-                   label=["satisfied", "not satisfied"])  # fmt: skip
+        counts, _, _ = right.hist(
+            [shown[ok], shown[~ok]], bins=40, range=span, stacked=True, color=["tab:green", "tab:red"],
+            label=["satisfied", "not satisfied"],
+        )
+        top = np.asarray(counts[-1], dtype=float)  # stacked: the last row is the total per bin
+        nonzero = top[top > 0]
+        if nonzero.size and nonzero.max() / nonzero.min() >= 20:  # log only when counts span decades
+            right.set_yscale("log")
+        right.yaxis.set_major_locator(MaxNLocator(integer=True))
     right.axvline(0.0, color="k", lw=0.8)
-    right.set_xlabel("robustness [m], all runs that flew (-inf drawn at the lowest finite value)")
+    right.set_xlabel("robustness [m], all runs (-inf at the lowest finite)")
     right.set_ylabel("runs")
-    right.set_yscale("log")
     right.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "robustness.png")
@@ -160,7 +178,11 @@ def write_campaign_report(out: Path, summary: dict[str, Any], replays: Sequence[
     quant = ", ".join(f"{k} {num(v)}" for k, v in summary.get("robustness_quantiles", {}).items()) or "none"
     name = e(str(summary.get("scenario", "")))
     head = "<tr><th>seed</th><th>robustness [m]</th><th>status</th><th>replay</th></tr>"
-    images = "".join(f'<h2>{e(f)}</h2><img src="{e(f)}" style="max-width:100%">' for f in figures)
+    images = "".join(
+        f'<h2>{e(CAMPAIGN_CAPTIONS.get(f, f))}</h2><img src="{e(f)}" alt="{e(CAMPAIGN_CAPTIONS.get(f, f))}" '
+        f'style="max-width:100%"><p><small>{e(f)}</small></p>'
+        for f in figures
+    )
     failures = ", ".join(f"{e(k)}: {v}" for k, v in summary.get("failures_by_status", {}).items()) or "none"
     errors = summary.get("errors", [])
     error_rows = "".join(f"<tr><td>{x['seed']}</td><td>{e(str(x['message']))}</td></tr>" for x in errors)

@@ -52,6 +52,18 @@ class OutputError(PayloadSTLError):
     """An output location that would lose a user's data, or that cannot be written."""
 
 
+#: The run folder's figures, in the report's order, with what each shows.
+FIGURE_CAPTIONS = {
+    "trajectory.png": "Payload position against time, per axis, with each stop's tolerance while its term "
+    "holds it and the barrier's envelope (the tube or funnel: centre +- Gamma).",
+    "barrier.png": "The mission barrier b (>= 0: the reach and hold terms met) and the HOCBF row, with the "
+    "steps the QP took slack and recovery.",
+    "monitor.png": "The online monitor: the robustness interval [lo, hi] of each top-level conjunct as the "
+    "flight went, and when each became certain.",
+    "path3d.png": "The flown path in 3-D with the stops, obstacles, corridors, the planned tube centres and "
+    "the safe region.",
+}
+
 def is_run_folder(path: Path) -> bool:
     """True for a folder written by :func:`write_run` (summary.json, trace.csv, only run files)."""
     if not path.is_dir() or path.is_symlink():
@@ -355,8 +367,9 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
     prov_rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in provenance)
     term_rows = "".join(_term_row(t) for t in summary.barrier_terms)
     figs = "".join(
-        f'<figure><img src="{name}" alt="{name}"><figcaption>{name}</figcaption></figure>'
-        for name in ("trajectory.png", "barrier.png", "monitor.png", "path3d.png")
+        f'<figure><img src="{name}" alt="{html.escape(text)}"><figcaption>{html.escape(text)} '
+        f"<small>({name})</small></figcaption></figure>"
+        for name, text in FIGURE_CAPTIONS.items()
         if (run_dir / name).exists()
     )
     video = '<video src="video.mp4" controls width="640"></video>' if (run_dir / "video.mp4").exists() else ""

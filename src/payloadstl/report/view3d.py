@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from payloadstl.report.plots import box_edges
+from payloadstl.report.plots import FLAT_SHARE, box_edges
 from payloadstl.report.summary import RunSummary
 
 FILE = "view3d.html"
@@ -89,10 +89,32 @@ def write_view3d(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSum
             zs += [p[2], q[2], None]
         data.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name=name, line=line))
     fig = go.Figure(data=data)
+    # metres equal in x and y; a flat flight's z stretched to FLAT_SHARE of the width (as path3d.png),
+    # said in the title; the ranges hold everything drawn, and the camera sees all of it at once
+    lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)
+    balls = [(w.center, w.radius) for w in summary.waypoints]
+    balls += [(o["center"], o["radius"]) for o in obstacles]
+    for c, r in balls:
+        lo, hi = np.minimum(lo, np.asarray(c) - r), np.maximum(hi, np.asarray(c) + r)
+    for b_lo, b_hi in (*summary.box_obstacles, *summary.corridor_boxes):
+        lo, hi = np.minimum(lo, np.asarray(b_lo)), np.maximum(hi, np.asarray(b_hi))
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * 1.05 + 0.25
+    half_xy = float(max(half[0], half[1]))
+    half_z = max(float(half[2]), FLAT_SHARE * half_xy) if half[2] < half_xy else float(half[2])
+    stretched = f" (z stretched x{half_z / float(half[2]):.1f})" if half_z > half[2] * 1.001 else ""
+    ranges = [(mid[0] - half_xy, mid[0] + half_xy), (mid[1] - half_xy, mid[1] + half_xy)]
+    ranges.append((mid[2] - float(half[2]), mid[2] + float(half[2])))
     fig.update_layout(
         title=f"{summary.scenario}: {'satisfied' if summary.satisfied else 'violated'}, robustness "
-        f"{summary.robustness:+.3f} m",
-        scene={"aspectmode": "data", "xaxis_title": "x [m]", "yaxis_title": "y [m]", "zaxis_title": "z [m]"},
+        f"{summary.robustness:+.3f} m{stretched}",
+        scene={
+            "aspectmode": "manual",
+            "aspectratio": {"x": 1.0, "y": 1.0, "z": half_z / half_xy if stretched else half[2] / half_xy},
+            "xaxis": {"title": "x [m]", "range": list(ranges[0])},
+            "yaxis": {"title": "y [m]", "range": list(ranges[1])},
+            "zaxis": {"title": "z [m]", "range": list(ranges[2]), "nticks": 5},
+            "camera": {"eye": {"x": 1.4, "y": -1.5, "z": 0.8}},
+        },
         margin={"l": 0, "r": 0, "t": 40, "b": 0}, legend={"x": 0, "y": 1},
     )  # fmt: skip
     fig.write_html(run_dir / FILE, include_plotlyjs=True, full_html=True)
