@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -68,34 +69,86 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from payloadstl.stl import parse
-    from payloadstl.stl.check import json_float
-    from payloadstl.stl.online import monitor_csv
+    from payloadstl.stl.online import SampleRun, monitor_blocks
 
     text, origin = _read_spec(args.spec)
     formula = parse(text, origin=origin)
     bad = 0
     judged = 0
-    for item in monitor_csv(formula, sys.stdin):
+    out = sys.stdout
+    for item in monitor_blocks(formula, _stdin_blocks()):
+        if isinstance(item, SampleRun):
+            judged += len(item.t)
+            out.write(_monitor_lines(item, args.json))
+            continue
         judged += item.value is not None
         if item.value is None:
             bad += 1
+            out.flush()
             print(f"payloadstl monitor: {item.error}", file=sys.stderr)
             if args.strict:
                 return EXIT_BAD_INPUT
             continue
         v = item.value
-        if args.json:
-            obj = {"t": v.t, "lo": json_float(v.lo), "hi": json_float(v.hi), "verdict": v.verdict}
-            print(json.dumps({**obj, "end": True} if item.end else obj))
-        else:
-            head = "end of input" if item.end else f"t = {v.t:<10g}"
-            print(f"{head} rho in [{_fmt(v.lo)}, {_fmt(v.hi)}]  {v.verdict}")
-        sys.stdout.flush()  # a pipe reader sees each line as it is judged
+        run = SampleRun(np.array([v.t]), np.array([v.lo]), np.array([v.hi]))
+        out.write(_monitor_lines(run, args.json, end=item.end))
+        out.flush()
+    out.flush()
     if not judged:  # a header and nothing else (or only bad lines): there is no verdict to give
         print("payloadstl monitor: no samples after the CSV header: nothing to judge", file=sys.stderr)
         return EXIT_BAD_INPUT
     return EXIT_BAD_INPUT if bad and args.strict else EXIT_OK
+
+
+def _stdin_blocks() -> Iterator[str]:
+    """Standard input as it arrives: what one read returns (up to 64 KiB), decoded; the output
+    of each block is flushed before the next read, so a pipe reader sees each line judged."""
+    import codecs
+    import io
+
+    try:
+        fd = sys.stdin.fileno()
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):  # a text stream (tests)
+        while block := sys.stdin.read(1 << 16):
+            yield block
+        return
+    decoder = codecs.getincrementaldecoder("utf-8")(errors="replace")
+    while True:
+        sys.stdout.flush()
+        chunk = os.read(fd, 1 << 16)
+        if not chunk:
+            tail = decoder.decode(b"", final=True)
+            if tail:
+                yield tail
+            return
+        yield decoder.decode(chunk)
+
+
+def _monitor_lines(run: Any, as_json: bool, end: bool = False) -> str:
+    """The output lines of judged samples: text (``t = ... rho in [lo, hi]  verdict``) or JSON."""
+    from payloadstl.stl.online import verdict_of
+
+    out = []
+    for t, lo, hi in zip(run.t.tolist(), run.lo.tolist(), run.hi.tolist(), strict=True):
+        verdict = verdict_of(lo, hi)
+        if as_json:
+            tail = ', "end": true' if end else ""
+            pair = f'"lo": {_json_num(lo)}, "hi": {_json_num(hi)}'
+            out.append(f'{{"t": {t!r}, {pair}, "verdict": "{verdict}"{tail}}}')
+        else:
+            head = "end of input" if end else f"t = {t:<10g}"
+            out.append(f"{head} rho in [{_fmt(lo)}, {_fmt(hi)}]  {verdict}")
+    return "\n".join(out) + "\n" if out else ""
+
+
+def _json_num(v: float) -> str:
+    """A float as JSON (what ``json.dumps`` of :func:`payloadstl.stl.check.json_float` writes)."""
+    if math.isfinite(v):
+        return repr(v)
+    return '"nan"' if math.isnan(v) else ('"inf"' if v > 0 else '"-inf"')
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 
 import numpy as np
 import pytest
@@ -196,6 +197,60 @@ def test_flight_length_trace_is_exact_at_the_end():
     phi = parse("eventually[5:15](x <= 0.5) and always[15:25](abs(x) <= 3) and always[0:40](y <= 4)")
     _, final = _fly(phi, trace)
     assert final.lo == robustness(phi, trace)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    formulas(step=1.0),
+    st.lists(
+        st.one_of(
+            st.tuples(st.floats(0, 3), *[st.floats(-10, 10, allow_nan=False)] * 2),
+            st.sampled_from(["bad,line,x", "1,2", "", "nan,1,2", "5,inf,0", " 7 , 1 , 2 "]),
+        ),
+        max_size=25,
+    ),
+    st.lists(st.integers(1, 40), min_size=1, max_size=8),
+)
+def test_blocks_judge_every_line_as_line_by_line_does(phi, rows, cuts):
+    """The CLI's block reader (any split of the text, lines across blocks, bad lines among good
+    ones, times going back) yields exactly what the line-by-line reader does, in order."""
+    from payloadstl.stl.online import SampleRun, monitor_blocks, monitor_csv
+
+    t = 0.0
+    lines = ["t,x,y"]
+    for r in rows:
+        if isinstance(r, str):
+            lines.append(r)
+        else:
+            t += r[0] - 0.5  # sometimes back in time: refused
+            lines.append(f"{t!r},{r[1]!r},{r[2]!r}")
+    text = "\n".join(lines) + "\n"
+    blocks, i = [], 0
+    for c in itertools.cycle(cuts):
+        if i >= len(text):
+            break
+        blocks.append(text[i : i + c])
+        i += c
+
+    def flat(items):
+        out = []
+        for it in items:
+            if isinstance(it, SampleRun):
+                rows_ = zip(it.t, it.lo, it.hi, strict=True)
+                out += [("v", float(a), float(b), float(c)) for a, b, c in rows_]
+            elif it.value is not None:
+                out.append(("end" if it.end else "v", it.value.t, it.value.lo, it.value.hi))
+            else:
+                out.append(("error", it.error))
+        return out
+
+    try:
+        expected = flat(monitor_csv(phi, text.splitlines(True)))
+    except SpecError as exc:
+        with pytest.raises(SpecError, match=re.escape(str(exc)[:40])):
+            flat(monitor_blocks(phi, blocks))
+        return
+    assert flat(monitor_blocks(phi, blocks)) == expected
 
 
 def test_the_monitor_command_reads_a_pipe(monkeypatch, capsys):

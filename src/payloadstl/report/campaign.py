@@ -71,17 +71,17 @@ def plot_campaign(
     spread = float(np.ptp(seen)) if seen.size else 0.0
     # one value for every run (a deterministic backend, or draws that change nothing): bins
     # around it, said in the title, rather than 40 empty bins of an arbitrary unit width
-    span = None if spread > 1e-9 or not seen.size else (float(seen[0]) - 0.05, float(seen[0]) + 0.05)
+    one = None if spread > 1e-9 or not seen.size else (float(seen[0]) - 0.05, float(seen[0]) + 0.05)
     if ok.any():
-        left.hist(shown[ok], bins=30, range=span, color="tab:green")
+        left.hist(shown[ok], bins=30, range=one, color="tab:green")
     left.set_xlabel("robustness [m], satisfied runs")
     left.set_ylabel("runs")
     left.yaxis.set_major_locator(MaxNLocator(integer=True))
-    same = f"; every run {float(seen[0]):+.4g} m" if span is not None else ""
+    same = f"; every run {float(seen[0]):+.4g} m" if one is not None else ""
     left.set_title(f"{int(ok.sum())} of {len(rows)} satisfied{same}", fontsize=9)
     if shown.size:
         counts, _, _ = right.hist(
-            [shown[ok], shown[~ok]], bins=40, range=span, stacked=True, color=["tab:green", "tab:red"],
+            [shown[ok], shown[~ok]], bins=40, range=one, stacked=True, color=["tab:green", "tab:red"],
             label=["satisfied", "not satisfied"],
         )
         top = np.asarray(counts[-1], dtype=float)  # stacked: the last row is the total per bin

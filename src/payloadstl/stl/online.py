@@ -35,6 +35,8 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from payloadstl.errors import SpecError
 from payloadstl.stl.functions import FUNCTIONS
 from payloadstl.stl.online_flat import COMPILED, FlatEngine, compile_flat, is_flat
@@ -529,6 +531,38 @@ class OnlineMonitor:
             raise SpecError(f"sample at t = {t:g} has {len(values)} values, the monitor {len(self.signals)}")
         return self._take(t, [float(v) for v in values])
 
+    def update_many(self, ts: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """Take a block of samples: times ``ts`` (n,), values ``values`` (n, signals) in the order of
+        :attr:`signals`. Returns the root's ``lo``, ``hi`` after each sample taken and how many
+        were taken: all, or up to (not including) the first whose time is not after the last,
+        whose value is not finite or at which a predicate is undefined (the caller takes that
+        one with :meth:`update_values`, which says why)."""
+        ts = np.ascontiguousarray(ts, dtype=float)
+        values = np.ascontiguousarray(values, dtype=float).reshape(len(ts), len(self.signals))
+        n = len(ts)
+        if self._ended:
+            return np.empty(0), np.empty(0), 0
+        prev = np.concatenate([[self._last], ts[:-1]]) if n else ts
+        ok = np.isfinite(ts) & (ts > prev) & np.isfinite(values).all(axis=1)
+        good = n if ok.all() else int(np.argmin(ok))
+        lo, hi = np.empty(good), np.empty(good)
+        adapter = self._engine
+        if isinstance(adapter, _FlatAdapter):
+            taken = adapter.engine.run(ts[:good], values[:good], lo, hi)
+        else:
+            taken = 0
+            for i in range(good):
+                try:
+                    v = self._engine.take(float(ts[i]), values[i].tolist(), self._n + i)
+                except SpecError:
+                    break
+                lo[i], hi[i] = v[-2], v[-1]
+                taken += 1
+        if taken:
+            self._n += taken
+            self._last = float(ts[taken - 1])
+        return lo[:taken], hi[:taken], taken
+
     def _check_time(self, t: float) -> float:
         if self._ended:
             raise SpecError("the trace has ended (finish() was called): no more samples")
@@ -638,6 +672,110 @@ class StreamLine:
     end: bool = False  # the value at the end of the input (the trace ended: exact)
 
 
+@dataclass(frozen=True)
+class SampleRun:
+    """Consecutive judged samples of :func:`monitor_blocks`: times (s) and the root's interval
+    after each (arrays of one length)."""
+
+    t: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+def monitor_blocks(formula: Formula | str, blocks: Iterable[str]) -> Iterator[SampleRun | StreamLine]:
+    """:func:`monitor_csv` over CSV text arriving in blocks of any size (a line may span two):
+    the same values and messages, in the same order, but the well-formed lines of a block are
+    parsed and judged together (:meth:`OnlineMonitor.update_many`, one compiled call for the
+    flat engine) and yielded as one :class:`SampleRun`; a skipped line, and the end of the
+    input, as a :class:`StreamLine`. Every complete line of a block is judged before the next
+    block is read, so a reader of a pipe sees each result as soon as its line arrived."""
+    pending = ""
+    mon: OnlineMonitor | None = None
+    header: list[str] = []
+    number = 0
+    k_t, order = 0, np.zeros(0, dtype=np.int64)
+
+    def judge(m: OnlineMonitor, lines: list[str], first: int) -> Iterator[SampleRun | StreamLine]:
+        width = len(header)
+        rows: list[list[float]] = []
+        where: list[tuple[int, str]] = []
+        for k, raw in enumerate(lines):
+            text = raw.strip()
+            if not text:
+                continue
+            cells = text.split(",")
+            if len(cells) == width:
+                try:
+                    rows.append([float(c) for c in cells])
+                    where.append((first + k, text))
+                    continue
+                except ValueError:
+                    pass
+            yield from flush(m, rows, where)
+            rows, where = [], []
+            yield from monitor_line(m, header, k_t, first + k, text)
+        yield from flush(m, rows, where)
+
+    def flush(m: OnlineMonitor, rows: list[list[float]], where: list[tuple[int, str]]
+              ) -> Iterator[SampleRun | StreamLine]:  # fmt: skip
+        mon = m
+        start = 0
+        data = np.array(rows, dtype=float).reshape(len(rows), len(header))
+        while start < len(rows):
+            lo, hi, taken = mon.update_many(data[start:, k_t], data[start:][:, order])
+            if taken:
+                yield SampleRun(data[start : start + taken, k_t].copy(), lo, hi)
+            start += taken
+            if start < len(rows):  # this one is refused: the per-line path words why
+                yield from monitor_line(mon, header, k_t, *where[start])
+                start += 1
+
+    for block in blocks:
+        pending += block
+        *lines, pending = pending.split("\n")
+        if mon is None and lines:
+            header = [h.strip() for h in lines[0].strip().split(",")]
+            if "t" not in header:
+                raise SpecError(f"line 1: the CSV header must have a column t, got {', '.join(header)}")
+            mon = OnlineMonitor(formula, [h for h in header if h != "t"])
+            k_t = header.index("t")
+            order = np.array([header.index(s) for s in mon.signals], dtype=np.int64)
+            number, lines = 1, lines[1:]
+        if mon is not None and lines:
+            yield from judge(mon, lines, number + 1)
+            number += len(lines)
+    if mon is None:
+        if not pending.strip():
+            raise SpecError("no input: the first line must be the CSV header (t and the signal names)")
+        yield from monitor_blocks(formula, [pending + "\n"])
+        return
+    if pending.strip():
+        yield from judge(mon, [pending], number + 1)
+        number += 1
+    if mon.samples:
+        yield StreamLine(number + 1, mon.finish(), end=True)
+
+
+def monitor_line(
+    mon: OnlineMonitor, header: list[str], k_t: int, number: int, text: str
+) -> Iterator[StreamLine]:
+    """One CSV data line through ``mon``: its value, or why it is skipped (:func:`monitor_csv`)."""
+    cells = [c.strip() for c in text.split(",")]
+    if len(cells) != len(header):
+        yield StreamLine(number, error=f"line {number}: {len(cells)} values, the header has {len(header)}")
+        return
+    try:
+        vals = [float(c) for c in cells]
+    except ValueError:
+        yield StreamLine(number, error=f"line {number}: not numbers: {text[:60]!r}")
+        return
+    sample = {h: v for h, v in zip(header, vals, strict=True) if h != "t"}
+    try:
+        yield StreamLine(number, mon.update(vals[k_t], sample))
+    except SpecError as exc:
+        yield StreamLine(number, error=f"line {number}: {exc}")
+
+
 def monitor_csv(formula: Formula | str, lines: Iterable[str]) -> Iterator[StreamLine]:
     """Monitor CSV text line by line: the header (``t`` and the signal names), then samples.
 
@@ -663,23 +801,8 @@ def monitor_csv(formula: Formula | str, lines: Iterable[str]) -> Iterator[Stream
     number = 1
     for number, raw in enumerate(it, start=2):
         text = raw.strip()
-        if not text:
-            continue
-        cells = [c.strip() for c in text.split(",")]
-        if len(cells) != len(header):
-            why = f"{len(cells)} values, the header has {len(header)}"
-            yield StreamLine(number, error=f"line {number}: {why}")
-            continue
-        try:
-            vals = [float(c) for c in cells]
-        except ValueError:
-            yield StreamLine(number, error=f"line {number}: not numbers: {text[:60]!r}")
-            continue
-        sample = {h: v for h, v in zip(header, vals, strict=True) if h != "t"}
-        try:
-            yield StreamLine(number, mon.update(vals[k_t], sample))
-        except SpecError as exc:
-            yield StreamLine(number, error=f"line {number}: {exc}")
+        if text:
+            yield from monitor_line(mon, header, k_t, number, text)
     if mon.samples:
         yield StreamLine(number + 1, mon.finish(), end=True)
 
@@ -689,7 +812,9 @@ __all__ = [
     "MonitorTrace",
     "OnlineMonitor",
     "OnlineValue",
+    "SampleRun",
     "StreamLine",
+    "monitor_blocks",
     "monitor_csv",
     "monitor_trace",
     "verdict_of",

@@ -431,11 +431,30 @@ def flat_step(t: float, ended: bool, ints: np.ndarray, fl: np.ndarray) -> int:
     return -1
 
 
+def flat_run(
+    ts: np.ndarray, vals: np.ndarray, ints: np.ndarray, fl: np.ndarray, sig: int, root: int,
+    lo: np.ndarray, hi: np.ndarray,
+) -> int:  # fmt: skip
+    """:func:`flat_step` over the samples ``ts`` (n,), ``vals`` (n, signals): the root's interval
+    after each into ``lo``, ``hi``; returns n, or the index of the first sample at which a
+    predicate is undefined (that sample and those after it are not taken)."""
+    n, m = vals.shape
+    for i in range(n):
+        for j in range(m):
+            fl[sig + j] = vals[i, j]
+        if flat_step(ts[i], False, ints, fl) >= 0:
+            return i
+        lo[i] = fl[root]
+        hi[i] = fl[root + 1]
+    return n
+
+
 try:  # numba compiles the kernel when installed (the stl package stands alone: no payloadstl.jit here)
     from numba import njit
 
     COMPILED = True
     flat_step = njit(cache=True)(flat_step)
+    flat_run = njit(cache=True)(flat_run)
 except ImportError:  # pragma: no cover - exercised on machines without numba
     COMPILED = False
 
@@ -475,9 +494,13 @@ class FlatEngine:
         """One sample (or the end): -1, or the slot of an undefined predicate."""
         return flat_step(t, ended, self.ints, self.fl)
 
+    def run(self, ts: np.ndarray, vals: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
+        """:func:`flat_run` over a block of samples (the root's intervals into ``lo``, ``hi``)."""
+        return int(flat_run(ts, vals, self.ints, self.fl, self.sig, self.out + self.n_out - 2, lo, hi))
+
     def intervals(self) -> list[float]:
         """lo0, hi0, lo1, hi1, ... of the conjuncts, then the root's lo, hi."""
         return self.fl[self.out : self.out + self.n_out].tolist()
 
 
-__all__ = ["COMPILED", "FlatEngine", "FlatProgram", "compile_flat", "flat_step", "is_flat"]
+__all__ = ["COMPILED", "FlatEngine", "FlatProgram", "compile_flat", "flat_run", "flat_step", "is_flat"]
