@@ -28,6 +28,14 @@ from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow, capabil
 from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, acceleration_limit
 from payloadstl.control.mission import MissionController
 from payloadstl.control.nominal import NominalOptions
+from payloadstl.control.settings import (
+    ENVELOPE_MARGIN,
+    GROUND_CLEARANCE,
+    MARGIN_SHARE,
+    SAFETY_MARGIN,
+    TILT_SHARE,
+    TRUST_FLOOR,
+)
 from payloadstl.errors import PayloadSTLError, ScenarioError
 from payloadstl.model.payload import PayloadModel, PayloadState
 from payloadstl.plan.fragment import (
@@ -195,10 +203,6 @@ def flight_accel_limit(sc: Scenario) -> float:
     return acceleration_limit(total_thrust, params.total_mass, params.gravity, sc.controller.authority)
 
 
-#: Share of ``g tan(max_lean)`` a tube may be timed with when the reference tilts (measured:
-#: tubes at 1.8 m/s^2, half of it for the paper's system, ended outside their stop in a
-#: tenth of the generated missions; the tilt lags the plan on tall rods).
-TILT_SHARE = 0.6
 
 
 def reach_accel_limits(sc: Scenario, accel_limit: float, level: float | None = None) -> tuple[float, float]:
@@ -231,17 +235,15 @@ def reach_accel_limit(sc: Scenario, accel_limit: float) -> float:
     return min(accel_limit, cap.any_direction)
 
 
-#: Share of the reach acceleration (:func:`reach_accel_limit`) the PD nominal's pull may use.
-NOMINAL_SHARE = 1.0
 
 
 def nominal_of(sc: Scenario, reach: float) -> NominalOptions:
-    """The nominal's settings, its pull capped at ``NOMINAL_SHARE`` of what the UAVs can give
+    """The nominal's settings, its pull capped at what the UAVs can give
     the level payload (``reach``, m/s^2) with the force QP: a payload pulled faster than it can
     brake overshoots its stop."""
     n = sc.controller.nominal_options()
     if sc.controller.force_qp:
-        n = replace(n, max_accel=min(n.max_accel, NOMINAL_SHARE * reach))
+        n = replace(n, max_accel=min(n.max_accel, reach))
     return n
 
 
@@ -355,8 +357,6 @@ def choose_plan(
     raise first if first is not None else FragmentError(f"'{sc.formula}': the planner found no candidate")
 
 
-#: With a relative margin, the floor delta / (k1 k2) is at most this share of the smallest peak of b.
-MARGIN_SHARE = 0.2
 
 
 def controller_options(sc: Scenario, compiled: CompiledBarrier) -> HOCBFOptions:
@@ -375,10 +375,6 @@ def controller_options(sc: Scenario, compiled: CompiledBarrier) -> HOCBFOptions:
     return opts
 
 
-#: The envelope (implicit safety rows) lies this far beyond everything the mission names, m.
-ENVELOPE_MARGIN = 10.0
-#: The ground row keeps the payload's centre at least this high when the mission allows, m.
-GROUND_CLEARANCE = 0.3
 
 
 def ground_height(sc: Scenario) -> float:
@@ -460,9 +456,6 @@ def _tightest(rows: list[SafetyRow]) -> tuple[SafetyRow, ...]:
     return tuple(list(fixed.values()) + out)
 
 
-#: The spec's safety rows keep this much inside their sets (m): the rows act on the estimate,
-#: the verdict on the truth (GPS noise is 2-5 cm); a row whose start lies within it pushes out.
-SAFETY_MARGIN = 0.05
 
 
 def _grown(box: tuple[tuple[float, float, float], tuple[float, float, float]], m: float) -> tuple:
@@ -552,9 +545,6 @@ def force_limits_of(sc: Scenario, share: float) -> ForceLimits:
     )
 
 
-#: Least half-width of the force QP's trust region around the nominal, m/s^2 (a heavy system's
-#: level capability, 0.6 m/s^2 for n3-heavy, left the rows no room: 9 s of recovery).
-TRUST_FLOOR = 1.0
 
 
 def force_qp_of(

@@ -10,6 +10,28 @@ from payloadstl.control.mission import CommandLimits
 from payloadstl.control.nominal import NOMINALS, NominalOptions
 from payloadstl.schema import setting
 
+# ---------------------------------------------------------------- the controller's policy
+# Constants the flight set-up applies to every scenario (not settings a scenario writes):
+# each is a measured choice, documented where it was measured.
+
+#: Share of ``g tan(max_lean)`` a tube may be timed with when the reference tilts (measured:
+#: tubes at 1.8 m/s^2, half of it for the paper's system, ended outside their stop in a
+#: tenth of the generated missions; the tilt lags the plan on tall rods).
+TILT_SHARE = 0.6
+#: With a relative margin, the floor delta / (k1 k2) is at most this share of the smallest
+#: peak of b (docs/controller.md, the relative margin).
+MARGIN_SHARE = 0.2
+#: The envelope (implicit safety rows) lies this far beyond everything the mission names, m.
+ENVELOPE_MARGIN = 10.0
+#: The ground row keeps the payload's centre at least this high when the mission allows, m.
+GROUND_CLEARANCE = 0.3
+#: The spec's safety rows keep this much inside their sets (m): the rows act on the estimate,
+#: the verdict on the truth (GPS noise is 2-5 cm); a row whose start lies within it pushes out.
+SAFETY_MARGIN = 0.05
+#: Least half-width of the force QP's trust region around the nominal, m/s^2 (a heavy system's
+#: level capability, 0.6 m/s^2 for n3-heavy, left the rows no room: 9 s of recovery).
+TRUST_FLOOR = 1.0
+
 _H = HOCBFOptions
 _N = NominalOptions
 _A = AttitudeGains
