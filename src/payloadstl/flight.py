@@ -26,7 +26,7 @@ from payloadstl.control.command import UAVCommand
 from payloadstl.control.degrade import Event, Supervisor, SupervisorSettings
 from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow, capability
 from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, acceleration_limit
-from payloadstl.control.mission import MissionController
+from payloadstl.control.mission import ControlRecord, MissionController
 from payloadstl.control.nominal import NominalOptions
 from payloadstl.control.settings import (
     ENVELOPE_MARGIN,
@@ -614,6 +614,71 @@ def check_controllable(sc: Scenario, model: PayloadModel) -> None:
         )
 
 
+@dataclass(frozen=True)
+class Mission:
+    """A flight set up, before any backend (:func:`assemble`): the scenario flying its chosen
+    plan, the barrier compiled for it, the constraint settings flown, the controller (its
+    QP, allocation and limits), the supervisor of the degradation ladder, the in-flight
+    re-chooser (None without candidates), the divergence limits and the ground height (m).
+
+    The controller, supervisor and chooser are stateful: a Mission is flown once.
+    """
+
+    scenario: Scenario
+    compiled: CompiledBarrier
+    hocbf: HOCBFOptions
+    accel_limit: float
+    controller: MissionController
+    supervisor: Supervisor
+    chooser: InFlightChooser | None
+    limits: Limits
+    floor: float
+    #: each UAV's hover force, N
+    hover_share: float
+
+
+def assemble(sc: Scenario) -> Mission:
+    """Set the flight of ``sc`` up without flying it: the plan chosen and compiled, the
+    margins made relative, the QP, allocation, controller, supervisor and re-chooser built.
+
+    Raises :class:`ScenarioError` when the UAVs cannot hold the payload's attitude
+    (:func:`check_controllable`), and the planner's or compiler's refusal of the spec.
+    """
+    params = sc.params
+    model = PayloadModel(params)  # the controller's model of the plant
+    check_controllable(sc, model)
+    accel = flight_accel_limit(sc)
+    level = reach_accel_limit(sc, accel)  # one capability LP per flight
+    sc, compiled = choose_plan(sc, accel, level)
+    hocbf = controller_options(sc, compiled)
+    if hocbf.alpha == "linear" and sc.gamma.mode == "synthesised":
+        compiled.check_floor(hocbf.margin / (hocbf.k1 * hocbf.k2))
+    share = params.total_mass * params.gravity / params.n_uavs  # each UAV's hover force, N
+    c = sc.controller
+    allocation = make_allocation(
+        model, c.allocation, yaw_ref=sc.initial.yaw, kp=c.attitude_kp, kd=c.attitude_kd,
+        lean_time=c.lean_time if c.graceful else 0.0, max_lean=math.radians(c.max_lean),
+        tilt_time=c.tilt_time if c.force_qp else 0.0,
+    )  # fmt: skip
+    controller = MissionController(
+        compiled.barrier,
+        HOCBFQP(hocbf, accel),
+        allocation,
+        nominal_of(sc, level),
+        params.n_uavs,
+        sc.initial.yaw,
+        force_limits=[c.uav_authority * u.max_thrust for u in params.uavs] if c.graceful else None,
+        limits=c.command_limits(),
+        min_lift=c.min_lift * share,
+        force_qp=force_qp_of(sc, model, hocbf, share, level, compiled=compiled) if c.force_qp else None,
+    )
+    ladder = c.force_qp and c.graceful and sc.gamma.mode == "synthesised"
+    supervisor = Supervisor(SupervisorSettings(enabled=ladder), params.n_uavs, c.rate_hz)
+    chooser = in_flight_chooser(sc, accel, level) if c.force_qp else None
+    return Mission(sc, compiled, hocbf, accel, controller, supervisor, chooser, limits_of(sc),
+                   max(0.0, ground_height(sc)), share)  # fmt: skip
+
+
 def fly(
     sc: Scenario,
     backend: Backend | None = None,
@@ -624,19 +689,8 @@ def fly(
     on_step: Callable[[float, OnlineValue, float], None] | None = None,
     on_plan: Callable[[CompiledBarrier], None] | None = None,
 ) -> Flight:
-    """Fly the scenario; ``progress(t, duration)`` is called about once per simulated second.
-
-    ``on_step(t, interval, b)``, when given, is called every control step with the online
-    monitor's interval after it and the barrier value (nan when no term is active): the SIL
-    node publishes them. ``on_plan(compiled)``, when given, is called once the barrier is
-    planned, before the first step (the node publishes the scene: stops, obstacles, tubes), and
-    again after each re-plan in flight.
-
-    With ``stop_decided`` the online monitor (:mod:`payloadstl.stl.online`) judges every
-    control step and the flight stops, status ``decided``, as soon as the verdict is certain
-    (its interval, not a value, is then the record: ``Flight.online``). With ``stop_above``
-    (m) it also stops once the robustness is certain to exceed that value (``lo >
-    stop_above``: a falsification candidate that cannot beat the lowest found so far).
+    """Fly the scenario: :func:`assemble`, then :func:`fly_mission` on ``backend`` (the
+    scenario's own when None).
 
     Raises :class:`ScenarioError` before flying when the scenario switches on a disturbance
     the backend does not model (see :func:`check_disturbances`), or when the UAVs cannot hold
@@ -644,180 +698,230 @@ def fly(
     """
     backend = backend or backend_for(sc)
     check_disturbances(sc, backend)
-    params = sc.params
-    model = PayloadModel(params)  # the controller's model of the plant
-    check_controllable(sc, model)
-    accel = flight_accel_limit(sc)
-    level = reach_accel_limit(sc, accel)  # one capability LP per flight
-    sc, compiled = choose_plan(sc, accel, level)
+    mission = assemble(sc)
+    return fly_mission(mission, backend, progress=progress, stop_decided=stop_decided,
+                       stop_above=stop_above, on_step=on_step, on_plan=on_plan)  # fmt: skip
+
+
+def fly_mission(
+    mission: Mission,
+    backend: Backend,
+    *,
+    progress: Progress | None = None,
+    stop_decided: bool = False,
+    stop_above: float | None = None,
+    on_step: Callable[[float, OnlineValue, float], None] | None = None,
+    on_plan: Callable[[CompiledBarrier], None] | None = None,
+) -> Flight:
+    """Fly an assembled mission on ``backend``: the loop and the record.
+
+    ``progress(t, duration)`` is called about once per simulated second. ``on_step(t,
+    interval, b)``, when given, is called every control step with the online monitor's
+    interval after it and the barrier value (nan when no term is active): the SIL node
+    publishes them. ``on_plan(compiled)``, when given, is called before the first step (the
+    node publishes the scene: stops, obstacles, tubes) and again after each re-plan in flight.
+
+    With ``stop_decided`` the online monitor (:mod:`payloadstl.stl.online`) judges every
+    control step and the flight stops, status ``decided``, as soon as the verdict is certain
+    (its interval, not a value, is then the record: ``Flight.online``). With ``stop_above``
+    (m) it also stops once the robustness is certain to exceed that value (``lo >
+    stop_above``: a falsification candidate that cannot beat the lowest found so far).
+    """
     if on_plan is not None:
-        on_plan(compiled)
-    hocbf = controller_options(sc, compiled)
-    if hocbf.alpha == "linear" and sc.gamma.mode == "synthesised":
-        compiled.check_floor(hocbf.margin / (hocbf.k1 * hocbf.k2))
-    qp = HOCBFQP(hocbf, accel)
-    share = params.total_mass * params.gravity / params.n_uavs  # each UAV's hover force, N
-    yaw0 = sc.initial.yaw
-    c = sc.controller
-    allocation = make_allocation(
-        model, c.allocation, yaw_ref=yaw0, kp=c.attitude_kp, kd=c.attitude_kd,
-        lean_time=c.lean_time if c.graceful else 0.0, max_lean=math.radians(c.max_lean),
-        tilt_time=c.tilt_time if c.force_qp else 0.0,
-    )  # fmt: skip
-    controller = MissionController(
-        compiled.barrier,
-        qp,
-        allocation,
-        nominal_of(sc, level),
-        params.n_uavs,
-        yaw0,
-        force_limits=[sc.controller.uav_authority * u.max_thrust for u in params.uavs]
-        if sc.controller.graceful
-        else None,
-        limits=sc.controller.command_limits(),
-        min_lift=sc.controller.min_lift * share,
-        force_qp=force_qp_of(sc, model, hocbf, share, level, compiled=compiled) if c.force_qp else None,
-    )
-    state0 = PayloadState.hover(params, sc.initial.position, yaw=yaw0)
-    obs = backend.reset(state0, seed=sc.seed)
-    rate = sc.controller.rate_hz
-    dt = 1.0 / rate
-    n_steps = round(sc.duration * rate) + 1
-    limits = limits_of(sc)
-    latency = sc.disturbance.control_latency
-    held = UAVCommand(np.tile([0.0, 0.0, share], (params.n_uavs, 1)), np.full(params.n_uavs, yaw0))
-    rows: list[list[float]] = []
-    est_rows: list[list[float]] = []
-    thrusts: list[np.ndarray] = []
-    status, reason = FlightStatus.COMPLETED, "completed"
-    t_wall = time.perf_counter()
-    next_report = 0.0
-    t = 0.0
-    live = stop_decided or stop_above is not None or on_step is not None
-    # a backend on the wall clock (SIL in real time) may skip periods: its time is the record's
-    sim_clock = bool(getattr(backend, "clock_from_observation", False))
-    monitor, read = _live_monitor(sc) if live else (None, None)
-    online = None
-    ladder = c.force_qp and c.graceful and sc.gamma.mode == "synthesised"
-    supervisor = Supervisor(SupervisorSettings(enabled=ladder), params.n_uavs, rate)
-    floor = max(0.0, ground_height(sc))
-    chooser = in_flight_chooser(sc, accel, level) if c.force_qp else None
-    try:
-        for k in range(n_steps):
-            t = obs.t if sim_clock else k * dt
-            truth = obs.truth
-            why = limits.violation(truth, walls=not supervisor.setting_down)
-            if why is not None and not np.all(np.isfinite(truth.position)):
-                status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}"
-                break  # a non-finite state is not recorded: the trace keeps every finite row
-            est = obs.estimate
-            est_row: list[float] = []
-            if est is not truth:
-                er, ep, ey = est.euler
-                est_row = [*est.position.tolist(), *est.velocity.tolist(), er, ep, ey]
-                if not all(math.isfinite(c) for c in est_row):
-                    status, reason = (
-                        FlightStatus.DIVERGED,
-                        f"diverged at t = {t:.2f} s: the estimate is not finite",
-                    )
+        on_plan(mission.compiled)
+    loop = _Loop(mission, backend, progress, on_step, on_plan, stop_decided, stop_above)
+    return loop.run()
+
+
+class _Loop:
+    """The control loop of one flight and its record (:func:`fly_mission`)."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        backend: Backend,
+        progress: Progress | None,
+        on_step: Callable[[float, OnlineValue, float], None] | None,
+        on_plan: Callable[[CompiledBarrier], None] | None,
+        stop_decided: bool,
+        stop_above: float | None,
+    ) -> None:
+        self.m, self.backend, self.sc = mission, backend, mission.scenario
+        self.progress, self.on_step, self.on_plan = progress, on_step, on_plan
+        self.stop_decided, self.stop_above = stop_decided, stop_above
+        sc, params = self.sc, self.sc.params
+        self.compiled = mission.compiled
+        state0 = PayloadState.hover(params, sc.initial.position, yaw=sc.initial.yaw)
+        self.obs = backend.reset(state0, seed=sc.seed)
+        self.dt = 1.0 / sc.controller.rate_hz
+        self.n_steps = round(sc.duration * sc.controller.rate_hz) + 1
+        self.latency = sc.disturbance.control_latency
+        n = params.n_uavs
+        self.held = UAVCommand(np.tile([0.0, 0.0, mission.hover_share], (n, 1)), np.full(n, sc.initial.yaw))
+        self.rows: list[list[float]] = []
+        self.est_rows: list[list[float]] = []
+        self.thrusts: list[np.ndarray] = []
+        self.status, self.reason = FlightStatus.COMPLETED, "completed"
+        self.next_report = 0.0
+        self.t = 0.0
+        live = stop_decided or stop_above is not None or on_step is not None
+        # a backend on the wall clock (SIL in real time) may skip periods: its time is the record's
+        self.sim_clock = bool(getattr(backend, "clock_from_observation", False))
+        self.monitor: OnlineMonitor | None = None
+        self.read: Callable[..., list[float]] | None = None
+        if live:
+            self.monitor, self.read = _live_monitor(sc)
+        self.online: OnlineValue | None = None
+
+    def run(self) -> Flight:
+        t_wall = time.perf_counter()
+        try:
+            for k in range(self.n_steps):
+                if self._step(k):
                     break
-            cmd, rec, _ = controller.step(t, est, obs.contact)
-            if chooser is not None and not supervisor.setting_down:
-                switch = chooser.step(t, est.position, est.velocity)
-                if switch is not None:  # flown from the next step
-                    controller.replace_barrier(switch.compiled.barrier)
-                    compiled = switch.compiled
-                    if on_plan is not None:
-                        on_plan(compiled)
-            if supervisor.update(t, rec.at_cone, rec.at_thrust, rec.recovery):
-                controller.set_down(floor + supervisor.settings.set_down_height)
-            if supervisor.landed(float(est.position[2]), floor, float(est.velocity[2])):
-                ev = supervisor.events[-1]
-                status = FlightStatus.SET_DOWN
-                p = est.position
-                reason = (f"set down at t = {t:.2f} s at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}): from "
-                          f"t = {ev.t:.2f} s {ev.reason}")  # fmt: skip
-            roll, pitch, yaw = truth.euler
-            p, v = truth.position, truth.velocity
-            active = not math.isinf(rec.b)  # a NaN barrier is recorded as NaN, never as met
-            rows.append([
-                t, p[0], p[1], p[2], v[0], v[1], v[2], roll, pitch, yaw,
-                rec.b if active else 0.0, rec.psi1 if active else 0.0, rec.status,
-                rec.slack,  # NaN on a failed solve (docs/controller.md)
-                rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us, 1.0 if active else 0.0,
-                rec.v_scale, 1.0 if rec.recovery else 0.0, rec.d_hat[0], rec.d_hat[1], rec.d_hat[2],
-                rec.at_rate, rec.at_cone, rec.at_thrust,
-                rec.safety_slack, rec.lean,
-                1.0 if rec.frozen else 0.0,
-            ])  # fmt: skip
-            thrusts.append(obs.rotor_thrusts.sum(axis=1))
-            if est_row:
-                est_rows.append(est_row)
-            if monitor is not None and read is not None and why is None:
-                online = monitor.update_values(t, read(rows[-1], thrusts[-1], est_row))
-                if on_step is not None:
-                    on_step(t, online, rec.b)
-                if (stop_decided and online.verdict != "open") or (
-                    stop_above is not None and online.lo > stop_above
-                ):
-                    status = FlightStatus.DECIDED
-                    reason = (f"decided at t = {t:.2f} s: {online.verdict}, robustness in "
-                              f"[{online.lo:.4g}, {online.hi:.4g}]")  # fmt: skip
-                    break
-            if why is not None:
-                status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}"
-                break
-            if status is FlightStatus.SET_DOWN:
-                break
-            if k == n_steps - 1 or (sim_clock and t >= sc.duration - 0.5 * dt):
-                break
-            try:
-                if latency >= dt - 0.5 * sc.backend.dt:  # a whole period late
-                    obs = backend.step(held, dt)
-                    held = cmd
-                elif latency > 0.0:  # the command reaches the UAVs `latency` s late
-                    backend.step(held, latency)
-                    obs = backend.step(cmd, dt - latency)
-                    held = cmd
-                else:
-                    obs = backend.step(cmd, dt)
-            except FloatingPointError as exc:
-                status, reason = FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {exc}"
-                break
-            if progress is not None and t >= next_report:
-                progress(t, sc.duration)
-                next_report += 1.0
-    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM turned into an interrupt by the CLI
-        what = getattr(exc, "what", "interrupted (Ctrl-C)")
-        status, reason = FlightStatus.STOPPED, f"stopped at t = {t:.2f} s: {what}"
-    n_rows = min(len(rows), len(thrusts), len(est_rows) if est_rows else len(rows))
-    del rows[n_rows:], thrusts[n_rows:], est_rows[n_rows:]  # an interrupt may cut a row short
-    if not rows:
-        raise FlightError(f"{sc.name}: {reason}; nothing was flown") from None
-    wall = time.perf_counter() - t_wall
-    data = np.array(rows, dtype=float)
-    columns = {name: data[:, i] for i, name in enumerate(TRACE_COLUMNS)}
-    thrust_arr = np.array(thrusts)
-    for i in range(params.n_uavs):
-        columns[f"uav{i + 1}_thrust"] = thrust_arr[:, i]
-    if est_rows and len(est_rows) == data.shape[0]:
-        est_arr = np.array(est_rows)
-        for i, name in enumerate(ESTIMATE_COLUMNS):
-            columns[name] = est_arr[:, i]
-    if progress is not None:
-        progress(float(columns["t"][-1]), sc.duration)
-    if monitor is not None and status is FlightStatus.COMPLETED:
-        online = monitor.finish()  # the whole duration: the offline value
-    if supervisor.setting_down and status is FlightStatus.COMPLETED:
-        ev = supervisor.events[-1]
-        reason = f"completed while setting down (from t = {ev.t:.2f} s: {ev.reason})"
-    events = tuple(supervisor.events)
-    if chooser is not None and chooser.events:
-        events = tuple(sorted(events + tuple(chooser.events), key=lambda e: e.t))
-        if chooser.switches:  # the record names the candidate flown last
-            sc = sc.with_plan(chooser.record())
-    return Flight(sc, backend.name, Trace(columns), status, reason, wall, accel, compiled, hocbf, online,
-                  events, supervisor.least_margin, supervisor.least_margin_t)  # fmt: skip
+        except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM turned into an interrupt by the CLI
+            what = getattr(exc, "what", "interrupted (Ctrl-C)")
+            self.status, self.reason = FlightStatus.STOPPED, f"stopped at t = {self.t:.2f} s: {what}"
+        return self._record(time.perf_counter() - t_wall)
+
+    def _end(self, status: FlightStatus, reason: str) -> bool:
+        self.status, self.reason = status, reason
+        return True
+
+    def _step(self, k: int) -> bool:
+        """Control step ``k``: judge the state, command, record, advance; True when the flight ends."""
+        obs, m, sc = self.obs, self.m, self.sc
+        t = self.t = obs.t if self.sim_clock else k * self.dt
+        truth = obs.truth
+        why = m.limits.violation(truth, walls=not m.supervisor.setting_down)
+        if why is not None and not np.all(np.isfinite(truth.position)):
+            # a non-finite state is not recorded: the trace keeps every finite row
+            return self._end(FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}")
+        est = obs.estimate
+        est_row: list[float] = []
+        if est is not truth:
+            er, ep, ey = est.euler
+            est_row = [*est.position.tolist(), *est.velocity.tolist(), er, ep, ey]
+            if not all(math.isfinite(c) for c in est_row):
+                why = "the estimate is not finite"
+                return self._end(FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}")
+        cmd, rec, _ = m.controller.step(t, est, obs.contact)
+        self._supervise(t, est, rec)
+        self.rows.append(_trace_row(t, truth, rec))
+        self.thrusts.append(obs.rotor_thrusts.sum(axis=1))
+        if est_row:
+            self.est_rows.append(est_row)
+        if self.monitor is not None and self.read is not None and why is None:
+            signals = self.read(self.rows[-1], self.thrusts[-1], est_row)
+            online = self.online = self.monitor.update_values(t, signals)
+            if self.on_step is not None:
+                self.on_step(t, online, rec.b)
+            if (self.stop_decided and online.verdict != "open") or (
+                self.stop_above is not None and online.lo > self.stop_above
+            ):
+                return self._end(FlightStatus.DECIDED, f"decided at t = {t:.2f} s: {online.verdict}, "
+                                 f"robustness in [{online.lo:.4g}, {online.hi:.4g}]")  # fmt: skip
+        if why is not None:
+            return self._end(FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {why}")
+        if self.status is FlightStatus.SET_DOWN:
+            return True
+        if k == self.n_steps - 1 or (self.sim_clock and t >= sc.duration - 0.5 * self.dt):
+            return True
+        try:
+            self._advance(cmd)
+        except FloatingPointError as exc:
+            return self._end(FlightStatus.DIVERGED, f"diverged at t = {t:.2f} s: {exc}")
+        if self.progress is not None and t >= self.next_report:
+            self.progress(t, sc.duration)
+            self.next_report += 1.0
+        return False
+
+    def _supervise(self, t: float, est: PayloadState, rec: ControlRecord) -> None:
+        """The re-chooser and the degradation ladder after the step at ``t`` (the estimate ``est``,
+        the controller's record ``rec``)."""
+        m = self.m
+        if m.chooser is not None and not m.supervisor.setting_down:
+            switch = m.chooser.step(t, est.position, est.velocity)
+            if switch is not None:  # flown from the next step
+                m.controller.replace_barrier(switch.compiled.barrier)
+                self.compiled = switch.compiled
+                if self.on_plan is not None:
+                    self.on_plan(self.compiled)
+        if m.supervisor.update(t, rec.at_cone, rec.at_thrust, rec.recovery):
+            m.controller.set_down(m.floor + m.supervisor.settings.set_down_height)
+        if m.supervisor.landed(float(est.position[2]), m.floor, float(est.velocity[2])):
+            ev = m.supervisor.events[-1]
+            p = est.position
+            self.status = FlightStatus.SET_DOWN
+            self.reason = (f"set down at t = {t:.2f} s at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}): from "
+                           f"t = {ev.t:.2f} s {ev.reason}")  # fmt: skip
+
+    def _advance(self, cmd: UAVCommand) -> None:
+        """One control period of the backend, the command delayed by the control latency."""
+        dt, latency, backend = self.dt, self.latency, self.backend
+        if latency >= dt - 0.5 * self.sc.backend.dt:  # a whole period late
+            self.obs = backend.step(self.held, dt)
+            self.held = cmd
+        elif latency > 0.0:  # the command reaches the UAVs `latency` s late
+            backend.step(self.held, latency)
+            self.obs = backend.step(cmd, dt - latency)
+            self.held = cmd
+        else:
+            self.obs = backend.step(cmd, dt)
+
+    def _record(self, wall: float) -> Flight:
+        """The flight's record from the rows so far."""
+        sc, m = self.sc, self.m
+        rows, thrusts, est_rows = self.rows, self.thrusts, self.est_rows
+        n_rows = min(len(rows), len(thrusts), len(est_rows) if est_rows else len(rows))
+        del rows[n_rows:], thrusts[n_rows:], est_rows[n_rows:]  # an interrupt may cut a row short
+        if not rows:
+            raise FlightError(f"{sc.name}: {self.reason}; nothing was flown") from None
+        data = np.array(rows, dtype=float)
+        columns = {name: data[:, i] for i, name in enumerate(TRACE_COLUMNS)}
+        thrust_arr = np.array(thrusts)
+        for i in range(sc.params.n_uavs):
+            columns[f"uav{i + 1}_thrust"] = thrust_arr[:, i]
+        if est_rows and len(est_rows) == data.shape[0]:
+            est_arr = np.array(est_rows)
+            for i, name in enumerate(ESTIMATE_COLUMNS):
+                columns[name] = est_arr[:, i]
+        if self.progress is not None:
+            self.progress(float(columns["t"][-1]), sc.duration)
+        online, reason = self.online, self.reason
+        if self.monitor is not None and self.status is FlightStatus.COMPLETED:
+            online = self.monitor.finish()  # the whole duration: the offline value
+        sup = m.supervisor
+        if sup.setting_down and self.status is FlightStatus.COMPLETED:
+            ev = sup.events[-1]
+            reason = f"completed while setting down (from t = {ev.t:.2f} s: {ev.reason})"
+        events = tuple(sup.events)
+        if m.chooser is not None and m.chooser.events:
+            events = tuple(sorted(events + tuple(m.chooser.events), key=lambda e: e.t))
+            if m.chooser.switches:  # the record names the candidate flown last
+                sc = sc.with_plan(m.chooser.record())
+        return Flight(
+            sc, self.backend.name, Trace(columns), self.status, reason, wall, m.accel_limit, self.compiled,
+            m.hocbf, online, events, sup.least_margin, sup.least_margin_t,
+        )  # fmt: skip
+
+
+def _trace_row(t: float, truth: PayloadState, rec: ControlRecord) -> list[float]:
+    """One row of trace.csv's first columns (:data:`TRACE_COLUMNS`): the true state, then the
+    controller's record (a NaN barrier recorded as NaN, never as met)."""
+    roll, pitch, yaw = truth.euler
+    p, v = truth.position, truth.velocity
+    active = not math.isinf(rec.b)
+    return [
+        t, p[0], p[1], p[2], v[0], v[1], v[2], roll, pitch, yaw,
+        rec.b if active else 0.0, rec.psi1 if active else 0.0, rec.status,
+        rec.slack,  # NaN on a failed solve (docs/controller.md)
+        rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us, 1.0 if active else 0.0,
+        rec.v_scale, 1.0 if rec.recovery else 0.0, rec.d_hat[0], rec.d_hat[1], rec.d_hat[2],
+        rec.at_rate, rec.at_cone, rec.at_thrust,
+        rec.safety_slack, rec.lean,
+        1.0 if rec.frozen else 0.0,
+    ]  # fmt: skip
 
 
 def _live_monitor(sc: Scenario) -> tuple[OnlineMonitor, Callable[..., list[float]]]:

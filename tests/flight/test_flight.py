@@ -327,3 +327,20 @@ def test_uavs_on_one_line_are_refused_before_flying(n, tmp_path, capsys):
     assert main(args) == 2
     assert "lie on one line" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_mission_is_set_up_without_a_backend_then_flown_the_same():
+    """assemble() builds the plan, barrier and controller with no backend in sight (the
+    delivery names MuJoCo; none is made); fly_mission() of it on a backend flies exactly what
+    fly() flies."""
+    from payloadstl.flight import Mission, assemble, backend_for, fly_mission
+
+    sc = load_scenario("hub-landing", ["duration=6"])
+    mission = assemble(sc)
+    assert isinstance(mission, Mission) and mission.compiled.barrier.terms
+    assert mission.controller.barrier is mission.compiled.barrier and mission.chooser is None
+    flown = fly_mission(mission, backend_for(sc))
+    again = fly(sc)
+    for c in again.trace.keys():
+        if c not in ("solve_us", "step_us"):
+            assert np.array_equal(flown.trace[c], again.trace[c], equal_nan=True), c
