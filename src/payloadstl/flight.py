@@ -310,7 +310,8 @@ class PlannedMission:
             out.append(f"  {leg['how']:<8} {leg['literal']}  on {p.t_on:.2f} s, reached by {p.t_star:.2f} s, "
                        f"held to {p.t_end:.2f} s{need}")  # fmt: skip
         for p in self.compiled.avoid:
-            out.append(f"  avoid    {p.literal.text}  (a safety row of its own) until {p.t_end:.2f} s")
+            text = getattr(p.literal, "label", p.literal.text)
+            out.append(f"  avoid    {text}  (safety rows of its own) until {p.t_end:.2f} s")
         return out
 
 
@@ -484,7 +485,7 @@ def spec_safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> l
             box = _grown((lit.lo, lit.hi), SAFETY_MARGIN)
             rows.append(SafetyRow((0.0, 0.0, 1.0), 0.0, f"spec: {lit.text}", box=box, until=until))
         elif isinstance(lit, InsideUnion) and lit.value(start) >= 0.0:
-            rows += union_rows(lit, f"spec: {lit.text}", until)
+            rows += union_rows(lit, f"spec: {lit.label}", until)
     for q in sc.fragment.requirements:
         ends = [resolve_end(a, b, float(sc.duration)) for a, b, _ in q.hold if a <= 0.0]
         lit = q.literal
@@ -493,7 +494,7 @@ def spec_safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> l
         end = max(ends) if max(ends) < float(sc.duration) else math.inf
         if isinstance(lit, InsideUnion):
             if compiled is None:
-                rows += union_rows(lit, f"spec: {lit.text}", end)
+                rows += union_rows(lit, f"spec: {lit.label}", end)
             continue
         if isinstance(lit, OutsideBox):
             if compiled is None:
@@ -518,8 +519,8 @@ def union_rows(lit: InsideUnion, label: str, until: float) -> list[SafetyRow]:
     """The six face rows that keep the payload inside a union of boxes (a corridor), each box
     shrunk by :data:`SAFETY_MARGIN`; the force QP writes the faces of the box the payload is
     in (:meth:`ForceQP.update_rows`, docs/controller.md "Corridors")."""
-    boxes = tuple(_grown(b, -SAFETY_MARGIN) for b in lit.boxes)
-    boxes = tuple(b for b in boxes if all(b[0][i] < b[1][i] for i in range(3))) or boxes
+    shrunk = tuple(_grown(b, -SAFETY_MARGIN) for b in lit.boxes)
+    boxes = tuple(b for b in shrunk if all(b[0][i] < b[1][i] for i in range(3))) or tuple(lit.boxes)
     return [SafetyRow((0.0, 0.0, 1.0), 0.0, label, union=boxes, face=k, until=until) for k in range(6)]
 
 

@@ -341,6 +341,6 @@ def test_a_mission_is_set_up_without_a_backend_then_flown_the_same():
     assert mission.controller.barrier is mission.compiled.barrier and mission.chooser is None
     flown = fly_mission(mission, backend_for(sc))
     again = fly(sc)
-    for c in again.trace.keys():
+    for c in again.trace:
         if c not in ("solve_us", "step_us"):
             assert np.array_equal(flown.trace[c], again.trace[c], equal_nan=True), c

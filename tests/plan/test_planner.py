@@ -11,13 +11,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from payloadstl.barriers.synthesis import DeadlineError, compile_spec
+from payloadstl.barriers.synthesis import DeadlineError, SynthesisOptions, compile_spec
 from payloadstl.control.force_qp import ForceLimits, ForceQP, SafetyRow
 from payloadstl.control.hocbf_qp import HOCBFOptions
 from payloadstl.model.payload import PayloadModel
 from payloadstl.params import SystemParams
 from payloadstl.plan.fragment import FragmentError, InsideUnion, OutsideBox, analyse
-from payloadstl.plan.path import Corridor
+from payloadstl.plan.path import Corridor, PathError
 from payloadstl.plan.planner import PlanError, plan_spec
 from payloadstl.stl import Trace, parse, robustness
 from payloadstl.stl.syntax import And
@@ -297,3 +297,22 @@ def test_the_plan_is_written_with_the_run(tmp_path):
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["satisfied"] is True and "60" in summary["spec"]  # judged against the spec as written
     assert Trace.from_csv(tmp_path / "r" / "trace.csv")["x"][-1] == pytest.approx(6.0, abs=1.0)
+
+
+def test_a_corridor_that_leaves_no_room_is_refused_saying_why_and_briefly():
+    """Boxes overlapping by 0.5 m leave a 0.25 m deep junction: no tube fits in one box
+    there; the refusal says so, names the corridor shortly, and a union of too many boxes is
+    refused before anything is planned."""
+    from payloadstl.plan.fragment import MAX_UNION_BOXES
+
+    stone = "(abs(x - {}) <= 1.5 and abs(y - {}) <= 1.5 and abs(z - 3) <= 1.5)"
+    boxes = " or ".join(stone.format(2.5 * k, (k % 2) * 0.5) for k in range(10))
+    goal = "eventually[0:150](dist(x, y, z, 22.5, 0, 3) <= 1)"
+    spec = parse(f"always[0:200]({boxes}) and {goal}")
+    with pytest.raises(PathError, match=r"inside the corridor .*\(10 boxes\).*overlap by less than") as info:
+        compile_spec(spec, START, 200.0, SynthesisOptions(accel_limit=2.0))
+    assert len(str(info.value)) < 1200
+    many = " or ".join(f"(abs(x - {2 * k}) <= 1.5 and abs(y - {k % 3}) <= 1.5 and abs(z - 3) <= 1.5)"
+                       for k in range(MAX_UNION_BOXES + 1))  # fmt: skip
+    with pytest.raises(FragmentError, match=f"at most {MAX_UNION_BOXES} boxes"):
+        analyse(parse(f"always[0:10]({many})"))

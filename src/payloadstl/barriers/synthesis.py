@@ -436,7 +436,7 @@ def _obstacles_and_walls(groups: list[_Group], t0: float, t1: float) -> tuple[li
         elif isinstance(lit, OutsideBox):
             spheres.append(Block(lit.lo, lit.hi, lit.text))
         elif isinstance(lit, InsideUnion) and g.hold:
-            spheres.append(Corridor(lit.boxes, lit.text))
+            spheres.append(Corridor(lit.boxes, lit.label))
         elif isinstance(lit, HalfSpace) and g.hold and not g.reach:
             walls.append(Wall(lit.normal, lit.offset, lit.text))
     return spheres, walls
@@ -460,8 +460,8 @@ def _plan(
     held = g.hold and not g.reach and need <= t_on + 1e-9
     if isinstance(lit, InsideUnion) and lit.value(start) < 0.0:
         raise DeadlineError(
-            f"'{sources[0]}': the union '{lit.text}' is kept from t = 0 (its safety rows), but the start "
-            f"{_point(start)} is outside it"
+            f"'{sources[0][:120]}': the union '{lit.label}' is kept from t = 0 (its safety rows), "
+            f"but the start {_point(start)} is outside it"
         )
     if isinstance(lit, OutsideBall | OutsideBox | InsideUnion) or need <= 1e-9 or held:
         # must hold from activation: the predicate itself, checked at the predicted point

@@ -161,6 +161,13 @@ class InsideUnion:
         return 0.0
 
     @property
+    def label(self) -> str:
+        """The text, shortened for messages when the union is long."""
+        if len(self.text) <= 120:
+            return self.text
+        return f"{self.text[:80]} ... ({len(self.boxes)} boxes)"
+
+    @property
     def lo(self) -> Vec3:
         """The union's bounding box, lower corner (m)."""
         return _vec3([min(b[0][i] for b in self.boxes) for i in range(3)])
@@ -393,6 +400,11 @@ def _psi_literals(f: Formula, context: str) -> list[Literal]:
     )
 
 
+#: The most boxes a corridor may have (each control step looks at every box; planning checks
+#: them at every sampled point).
+MAX_UNION_BOXES = 64
+
+
 def union_of(f: Or, context: str) -> InsideUnion:
     """The :class:`InsideUnion` of a disjunction of bounded axis-aligned boxes.
 
@@ -401,6 +413,11 @@ def union_of(f: Or, context: str) -> InsideUnion:
     FragmentError
         When a disjunct is not such a box (named in the message).
     """
+    if len(f.args) > MAX_UNION_BOXES:
+        raise FragmentError(
+            f"the union inside '{context[:80]}' has {len(f.args)} regions; at most {MAX_UNION_BOXES} boxes "
+            "are kept by the corridor's rows (merge boxes that line up, or split the mission)"
+        )
     boxes = []
     for arg in f.args:
         try:

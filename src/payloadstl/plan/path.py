@@ -541,6 +541,14 @@ def plan_leg(
     if best is None:
         _, j = clearance(a + 0.5 * (b - a), spheres)
         what = spheres[j].text if j >= 0 else "the walls"
+        corridor = next((s for s in spheres if isinstance(s, Corridor)), None)
+        if corridor is not None and (j < 0 or spheres[j] is corridor):
+            raise PathError(
+                f"{where}: no path from {_point(a)} to {_point(b)} keeps the tube (radius up to "
+                f"{full - need:.2f} m) {need:.2f} m inside the corridor '{corridor.text}': the tube must fit "
+                f"in one box at every point ({full:.2f} m deep), so boxes that overlap by less than "
+                f"{2 * full:.2f} m leave no room"
+            )
         raise PathError(
             f"{where}: no path from {_point(a)} to {_point(b)} keeps the tube "
             f"(radius up to {full - need:.2f} m) {need:.2f} m clear of '{what}' and inside the walls"
