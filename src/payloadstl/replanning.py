@@ -100,7 +100,7 @@ class InFlightChooser:
             return None
         try:  # the spec planned again from here and now (its windows, not the narrowed ones)
             again = plan_spec(self.spec, p, self.horizon, t_start=t)
-        except PayloadSTLError as exc:
+        except Exception as exc:  # in flight: any failure keeps the plan flown, and is said
             self._give_up(t, why, f"planning again: {str(exc).splitlines()[0][:160]}")
             return None
         flown = {str(c.formula) for c in self.flown}
@@ -123,7 +123,7 @@ class InFlightChooser:
                 continue
             try:
                 compiled = self._compile(left, p, t)
-            except PayloadSTLError as exc:
+            except Exception as exc:  # in flight: a failed compile is a refusal, never a crash
                 refusals.append(f"#{k + 1}: {str(exc).splitlines()[0][:160]}")
                 continue
             what = next((c for c in cand.choices if c.startswith("branch ")), str(cand.formula)[:160])
