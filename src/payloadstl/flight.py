@@ -310,8 +310,11 @@ class PlannedMission:
             out.append(f"  {leg['how']:<8} {leg['literal']}  on {p.t_on:.2f} s, reached by {p.t_star:.2f} s, "
                        f"held to {p.t_end:.2f} s{need}")  # fmt: skip
         for p in self.compiled.avoid:
-            text = getattr(p.literal, "label", p.literal.text)
-            out.append(f"  avoid    {text}  (safety rows of its own) until {p.t_end:.2f} s")
+            if isinstance(p.literal, InsideUnion):
+                out.append(f"  inside   {p.literal.label}  (the face rows of the box the payload is in) "
+                           f"until {p.t_end:.2f} s")  # fmt: skip
+            else:
+                out.append(f"  avoid    {p.literal.text}  (a safety row of its own) until {p.t_end:.2f} s")
         return out
 
 
