@@ -299,17 +299,42 @@ def test_the_plan_is_written_with_the_run(tmp_path):
     assert Trace.from_csv(tmp_path / "r" / "trace.csv")["x"][-1] == pytest.approx(6.0, abs=1.0)
 
 
+def test_stones_overlapping_less_than_the_tube_fly_on_their_rows(tmp_path):
+    """Stones stepping diagonally overlap by 0.8 m (a 0.4 m deep junction: no tube fits in one
+    box there): the leg is planned keeping 0.15 m inside the corridor, the rows keep the
+    payload in one box at a time, the mission is met and the payload never leaves the stones."""
+    from payloadstl.flight import fly
+    from payloadstl.scenario import load_scenario
+
+    stones = " or ".join(f"(abs(x - {3.2 * k:g}) <= 2 and abs(y - {3.2 * k:g}) <= 2 and abs(z - 3) <= 2)"
+                         for k in range(4))  # fmt: skip
+    spec = f"always[0:40]({stones}) and eventually[0:30](always[0:5](dist(x, y, z, 9.6, 9.6, 3) <= 1))"
+    path = tmp_path / "d.toml"
+    path.write_text(
+        'name = "d"\ndescription = "diagonal stones"\nduration = 40.0\n'
+        f'[initial]\nposition = [0.0, 0.0, 3.0]\n[spec]\ntext = "{spec}"\n[backend]\nname = "analytic"\n',
+        encoding="utf-8",
+    )
+    sc = load_scenario(str(path))
+    flight = fly(sc)
+    lit = analyse(parse(f"always[0:40]({stones})")).requirements[0].literal
+    pts = np.column_stack([flight.trace["x"], flight.trace["y"], flight.trace["z"]])
+    assert min(lit.value(p) for p in pts) > 0.0
+    assert robustness(sc.formula, flight.trace) > 0.1
+    assert any(p.tube is not None for p in flight.compiled.plans)
+
+
 def test_a_corridor_that_leaves_no_room_is_refused_saying_why_and_briefly():
-    """Boxes overlapping by 0.5 m leave a 0.25 m deep junction: no tube fits in one box
-    there; the refusal says so, names the corridor shortly, and a union of too many boxes is
-    refused before anything is planned."""
+    """Boxes overlapping by 0.2 m leave a 0.1 m deep junction: no tube fits in one box there,
+    nor the 0.15 m the rows need to switch boxes; the refusal says so, names the corridor
+    shortly, and a union of too many boxes is refused before anything is planned."""
     from payloadstl.plan.fragment import MAX_UNION_BOXES
 
     stone = "(abs(x - {}) <= 1.5 and abs(y - {}) <= 1.5 and abs(z - 3) <= 1.5)"
-    boxes = " or ".join(stone.format(2.5 * k, (k % 2) * 0.5) for k in range(10))
-    goal = "eventually[0:150](dist(x, y, z, 22.5, 0, 3) <= 1)"
+    boxes = " or ".join(stone.format(2.8 * k, (k % 2) * 0.5) for k in range(10))
+    goal = "eventually[0:150](dist(x, y, z, 25.2, 0, 3) <= 1)"
     spec = parse(f"always[0:200]({boxes}) and {goal}")
-    with pytest.raises(PathError, match=r"inside the corridor .*\(10 boxes\).*overlap by less than") as info:
+    with pytest.raises(PathError, match=r"inside the corridor .*\(10 boxes\).*only 0.15 m inside") as info:
         compile_spec(spec, START, 200.0, SynthesisOptions(accel_limit=2.0))
     assert len(str(info.value)) < 1200
     many = " or ".join(f"(abs(x - {2 * k}) <= 1.5 and abs(y - {k % 3}) <= 1.5 and abs(z - 3) <= 1.5)"

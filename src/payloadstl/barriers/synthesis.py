@@ -103,6 +103,9 @@ class SynthesisOptions:
     tube_margin: float = 0.5  # tube radius at the start: the previous stop's r* plus this, m
     tube_radius: float = 0.5  # tube radius between its first and last quarter (at least r*), m
     clearance: float = 0.3  # the tube keeps this far from every obstacle, m
+    #: the depth a leg keeps inside a corridor instead of the tube's (None: the tube's); set by
+    #: the last fallback of :func:`_tube` for corridors whose junctions are shallower
+    corridor_depth: float | None = None
     tube_accel_fraction: float = 0.5  # share of accel_limit the tube centre may use (then 0.8)
     max_speed: float = 3.0  # cap on the tube centre's speed, m/s
     #: what the UAVs can give the payload in any direction (m/s^2): the tubes' time budget
@@ -534,6 +537,9 @@ def tube_peak_accel(tube: TubeTerm, step: float = 0.05) -> float:
 #: clearance) in m. The obstacle terms stay in the barrier, so a thin tube risks the reach, not
 #: the payload; a shorter detour with gentler bends often makes a window the default misses.
 THIN_TUBES = ((0.3, 0.15),)
+#: The depth (m) a leg keeps inside a corridor when no tube fits in one box at its junctions:
+#: above the rows' 5 cm margin, so the rows can switch boxes in the overlap (docs/planner.md).
+CORRIDOR_DEPTH = 0.15
 
 
 def _tube(
@@ -566,6 +572,19 @@ def _tube(
                 return _tube_once(*args, thin)
             except (DeadlineError, PathError):
                 continue
+        if any(isinstance(s, Corridor) for s in spheres) and isinstance(first, PathError):
+            # junctions shallower than the tube: the path only keeps CORRIDOR_DEPTH inside, the
+            # corridor's rows (which outrank the reach) keep the payload in one box there
+            radius, clear = THIN_TUBES[0]
+            thin = replace(
+                opts, tube_radius=min(radius, opts.tube_radius), clearance=min(clear, opts.clearance),
+                corridor_depth=CORRIDOR_DEPTH,
+            )
+            tried.append(f"the thin tube only {CORRIDOR_DEPTH:g} m inside the corridor")
+            try:
+                return _tube_once(*args, thin)
+            except (DeadlineError, PathError):
+                pass
         if not tried:
             raise
         raise type(first)(
@@ -604,7 +623,7 @@ def _tube_once(
     def radius(x: float) -> float:
         return tube_radius(x, g0, cruise, target, TUBE_SHRINK)[0]
 
-    leg = plan_leg(point, goal, spheres, walls, radius, opts.clearance, where)
+    leg = plan_leg(point, goal, spheres, walls, radius, opts.clearance, where, inside=opts.corridor_depth)
     path = leg.path
     length = path.length
     # b >= 0 at arrival already puts the payload within r* = R / 2 of the stop: a short lead

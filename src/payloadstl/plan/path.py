@@ -428,13 +428,17 @@ def plan_leg(
     where: str,
     seeds: int = 3,
     iterations: int = 1500,
+    inside: float | None = None,
 ) -> LegPlan:
     """A path from ``start`` to ``goal`` (world m) keeping ``radius(progress) + need`` from every
     obstacle, progress in [0, 1] along the path, and ``need`` inside every wall.
 
     ``radius`` is the tube's radius as the path is travelled (m); near the ends the
     required clearance is relaxed to what the end point itself has (the stops are where
-    the spec puts them). The straight segment is returned when it is clear.
+    the spec puts them). The straight segment is returned when it is clear. ``inside`` (m),
+    when given, is the depth asked inside a :class:`Corridor` instead of the tube's
+    (a corridor whose junctions are shallower than the tube: its rows, not the tube, keep
+    the payload in one box there).
 
     Raises
     ------
@@ -446,18 +450,35 @@ def plan_leg(
     length = float(np.linalg.norm(b - a))
     full = max(radius(0.0), radius(0.5), radius(1.0)) + need
 
+    own = [k for k, s in enumerate(spheres) if inside is not None and isinstance(s, Corridor)]
+    corridors = [(k, s) for k, s in enumerate(spheres) if k in own and isinstance(s, Corridor)]
+    solid = [s for k, s in enumerate(spheres) if k not in own]
+    index = [k for k in range(len(spheres)) if k not in own]
+    ca0, cb0 = clearance(a, solid)[0], clearance(b, solid)[0]  # the ends' own clearance, once
+    corridor_ends = [(s.distance(a), s.distance(b)) for _, s in corridors]
+
     def required(p: np.ndarray, progress: float) -> float:
         # what the tube needs here; near an end at most what the end point itself has
-        ca = clearance(a, spheres)[0] + float(np.linalg.norm(p - a))
-        cb = clearance(b, spheres)[0] + float(np.linalg.norm(p - b))
+        ca = ca0 + float(np.linalg.norm(p - a))
+        cb = cb0 + float(np.linalg.norm(p - b))
         return min(radius(progress) + need, 0.95 * ca, 0.95 * cb)
+
+    def margin_at(p: np.ndarray, progress: float) -> tuple[float, int]:
+        """The least margin at ``p`` over the obstacles and corridors, and whose it is."""
+        c, j = clearance(p, solid)
+        worst, k = (c - required(p, progress), index[j]) if j >= 0 else (math.inf, -1)
+        for (n, corridor), (da, db) in zip(corridors, corridor_ends, strict=True):
+            da_p, db_p = da + float(np.linalg.norm(p - a)), db + float(np.linalg.norm(p - b))
+            depth = corridor.distance(p) - min(float(inside or 0.0), 0.95 * da_p, 0.95 * db_p)
+            if depth < worst:
+                worst, k = depth, n
+        return worst, k
 
     def check(path: GeometricPath) -> tuple[float, int]:
         worst, k = math.inf, -1
         pts = path.samples(0.05)
         for i, p in enumerate(pts):
-            c, j = clearance(p, spheres)
-            margin = c - required(p, i / max(len(pts) - 1, 1))
+            margin, j = margin_at(p, i / max(len(pts) - 1, 1))
             if margin < worst:
                 worst, k = margin, j
             for w in walls:
@@ -514,7 +535,7 @@ def plan_leg(
             p = np.array([x, y, z])
             progress = min(1.0, float(np.linalg.norm(p - a)) / length)
             room = spare * min(1.0, progress * length, (1.0 - progress) * length)
-            if clearance(p, spheres)[0] < required(p, progress) + room:
+            if margin_at(p, progress)[0] < room:
                 return False
             return all(float(np.dot(w.normal, p)) <= w.offset for w in walls)
 
