@@ -60,6 +60,29 @@ def test_reach_and_stay_enters_within_its_window_and_holds():
     assert 10.0 <= a <= 40.0 and b == pytest.approx(a + 6.0)
 
 
+@pytest.mark.parametrize(
+    ("text", "shifted"),
+    [
+        ("eventually[0:20](always[2:5](dist(x, y, z, 9, 0, 3) <= 1))",
+         "eventually[2:22](always[0:3](dist(x, y, z, 9, 0, 3) <= 1))"),
+        ("always[0:20](eventually[3:9](dist(x, y, z, 4, 0, 3) <= 1))",
+         "always[3:23](eventually[0:6](dist(x, y, z, 4, 0, 3) <= 1))"),
+    ],
+)
+def test_a_delayed_inner_window_is_shifted_to_start_at_zero(text, shifted):
+    """F[a:b] G[c:d] = F[a+c:b+c] G[0:d-c] and G[a:b] F[c:d] = G[a+c:b+c] F[0:d-c]: the same
+    plan as the shifted form, and on random traces the same robustness."""
+    spec, same = parse(text), parse(shifted)
+    assert [c.formula for c in plan_spec(spec, START, 60.0).candidates] == [
+        c.formula for c in plan_spec(same, START, 60.0).candidates
+    ]
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 40.0, 0.25)
+    for _ in range(20):
+        x = np.cumsum(rng.normal(0.0, 0.8, t.size))
+        assert robustness(spec, _trace(t, x)) == pytest.approx(robustness(same, _trace(t, x)))
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.data())
 def test_a_patrol_unrolled_implies_the_patrol(data):

@@ -316,6 +316,10 @@ def _alternatives(f: Formula) -> list[list[_Atom]]:
             return [alt for arg in inner.args for alt in _alternatives(Eventually(arg, f.a, f.b))]
         if isinstance(inner, Eventually):  # F[a:b] F[c:d] = F[a+c:b+d]
             return _alternatives(Eventually(inner.arg, f.a + inner.a, f.b + inner.b))
+        if isinstance(inner, Always) and inner.a > 0.0 and math.isfinite(inner.b):
+            # F[a:b] G[c:d] phi = F[a+c:b+c] G[0:d-c] phi (the hold's start is the witness)
+            held = Always(inner.arg, 0.0, inner.b - inner.a)
+            return _alternatives(Eventually(held, f.a + inner.a, f.b + inner.a))
         if isinstance(inner, Always) and inner.a == 0.0 and math.isfinite(inner.b):  # reach and stay
             return [[_Atom("stay", inner.arg, f.a, f.b, inner.b)]]
         if isinstance(inner, And) and any(not _is_state(x) for x in inner.args):
@@ -327,6 +331,10 @@ def _alternatives(f: Formula) -> list[list[_Atom]]:
         inner = f.arg
         if isinstance(inner, Always):
             return _alternatives(Always(inner.arg, f.a + inner.a, f.b + inner.b))
+        if isinstance(inner, Eventually) and inner.a > 0.0 and math.isfinite(inner.b) and inner.b > inner.a:
+            # G[a:b] F[c:d] phi = G[a+c:b+c] F[0:d-c] phi
+            visit = Eventually(inner.arg, 0.0, inner.b - inner.a)
+            return _alternatives(Always(visit, f.a + inner.a, f.b + inner.a))
         if isinstance(inner, Eventually) and inner.a == 0.0 and math.isfinite(inner.b) and inner.b > 0:
             _check_state(inner.arg, f)
             return [[_Atom("patrol", inner.arg, f.a, f.b, inner.b)]]
