@@ -159,6 +159,7 @@ def test_a_row_of_stones_that_is_one_box_flies_as_that_box():
     [
         ("always[0:30](abs(x) <= 2 or abs(x - 4) <= 2)", "not a bounded axis-aligned box"),
         ("always[0:30](dist(x, y, z, 0, 0, 3) <= 2 or dist(x, y, z, 4, 0, 3) <= 2)", "not a bounded"),
+        ("eventually[0:10](always[0:5](eventually[0:2](x >= 1)))", "three temporal operators deep"),
     ],
 )
 def test_what_cannot_be_planned_is_refused_naming_it(stones, match):

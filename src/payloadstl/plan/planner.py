@@ -321,6 +321,7 @@ def _alternatives(f: Formula) -> list[list[_Atom]]:
             held = Always(inner.arg, 0.0, inner.b - inner.a)
             return _alternatives(Eventually(held, f.a + inner.a, f.b + inner.a))
         if isinstance(inner, Always) and inner.a == 0.0 and math.isfinite(inner.b):  # reach and stay
+            _check_depth(inner.arg, f)
             return [[_Atom("stay", inner.arg, f.a, f.b, inner.b)]]
         if isinstance(inner, And) and any(not _is_state(x) for x in inner.args):
             raise PlanError(f"'{f}': a conjunction of temporal requirements under eventually is not planned "
@@ -336,6 +337,7 @@ def _alternatives(f: Formula) -> list[list[_Atom]]:
             visit = Eventually(inner.arg, 0.0, inner.b - inner.a)
             return _alternatives(Always(visit, f.a + inner.a, f.b + inner.a))
         if isinstance(inner, Eventually) and inner.a == 0.0 and math.isfinite(inner.b) and inner.b > 0:
+            _check_depth(inner.arg, f)
             _check_state(inner.arg, f)
             return [[_Atom("patrol", inner.arg, f.a, f.b, inner.b)]]
         if isinstance(inner, And) and all(not _is_state(x) for x in inner.args):  # G (A and B) = G A and G B
@@ -400,6 +402,13 @@ def _is_state(f: Formula) -> bool:
         args = (f.arg,) if isinstance(f, Not) else f.args
         return all(_is_state(a) for a in args)
     return False
+
+
+def _check_depth(psi: Formula, where: Formula) -> None:
+    """Under two temporal operators only a state formula (no third level)."""
+    if not _is_state(psi):
+        raise PlanError(f"'{where}': three temporal operators deep ('{psi}' under two) is not planned "
+                        "(it can still be checked and monitored)")  # fmt: skip
 
 
 def _check_union(psi: Or, where: Always) -> None:
