@@ -154,6 +154,18 @@ def test_a_row_of_stones_that_is_one_box_flies_as_that_box():
     assert robustness(plan.formula, _trace(t, x)) > 0 and robustness(spec, _trace(t, x)) > 0
 
 
+def test_a_place_an_until_forbids_is_visited_after_the_until_is_met():
+    """(not B) until A and F G B: B lies on the way to A and is nearer, but it is forbidden
+    until A: A is visited first (travel alone would put B first)."""
+    b_ball, a_ball = "dist(x, y, z, 6, 0, 3) <= 1", "dist(x, y, z, 12, 0, 3) <= 1"
+    until = f"(dist(x, y, z, 6, 0, 3) >= 1.5) until[0:30] ({a_ball})"
+    spec = parse(f"{until} and eventually[0:45](always[0:3]({b_ball}))")
+    plan = plan_spec(spec, START, 50.0)
+    visits = plan.candidates[0].visits
+    assert [v.kind for v in visits] == ["until", "stay"]
+    assert "12" in visits[0].region and visits[0].t_to <= visits[1].t_from + 1e-9
+
+
 @pytest.mark.parametrize(
     ("stones", "match"),
     [

@@ -595,13 +595,57 @@ def _order(
     else:  # by deadline, then by opening: a documented heuristic beyond six
         orders = iter([tuple(sorted(flexible, key=lambda t: (t.b, t.a))),
                        tuple(sorted(flexible, key=lambda t: (t.a, t.b)))])  # fmt: skip
+    after = _precedence(tasks)
     for perm in orders:
         order = _merge(list(perm), anchored)
+        if after and not _respects(order, after):
+            if len(flexible) <= 6:
+                continue  # the exact search: orders that visit a region while an until forbids it are out
+            order = _respected(order, after)
         travel, late, _, _, _ = _simulate(order, start, speed, accel, 0.0, t_start)
         key = (late, travel)
         if key < best_key:
             best, best_key = order, key
     return best if best is not None else tasks
+
+
+def _precedence(tasks: list[_Task]) -> dict[int, set[int]]:
+    """``phi until psi`` with an avoid-type ``phi`` forbids ``phi``'s region until ``psi`` is
+    visited: every visit whose place lies in that region must come after the until's visit.
+    Returns, by task id, the ids of the until tasks it must follow."""
+    out: dict[int, set[int]] = {}
+    for u in tasks:
+        if u.kind != "until" or u.atom.left is None:
+            continue
+        try:
+            lits = _psi_literals(u.atom.left, str(u.atom.left))
+        except FragmentError:
+            continue
+        for task in tasks:
+            inside = task.point is not None and any(lit.value(np.asarray(task.point)) < 0 for lit in lits)
+            if task is not u and inside:
+                out.setdefault(id(task), set()).add(id(u))
+    return out
+
+
+def _respects(order: list[_Task], after: dict[int, set[int]]) -> bool:
+    seen: set[int] = set()
+    for task in order:
+        if not after.get(id(task), set()) <= seen:
+            return False
+        seen.add(id(task))
+    return True
+
+
+def _respected(order: list[_Task], after: dict[int, set[int]]) -> list[_Task]:
+    """``order`` with each visit moved just after the untils it must follow (a stable fix)."""
+    out: list[_Task] = []
+    waiting = list(order)
+    while waiting:
+        done = {id(t) for t in out}
+        k = next((i for i, t in enumerate(waiting) if after.get(id(t), set()) <= done), 0)
+        out.append(waiting.pop(k))
+    return out
 
 
 def _merge(flexible: list[_Task], anchored: list[_Task]) -> list[_Task]:
