@@ -199,6 +199,52 @@ def test_flight_length_trace_is_exact_at_the_end():
     assert final.lo == robustness(phi, trace)
 
 
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(formulas(step=0.5), st.one_of(uniform_traces(0.5, max_len=30), nonuniform_traces(max_len=30)))
+def test_the_endpoint_shortcut_gives_the_loops_intervals(phi, trace):
+    """A window over a window over a state formula aggregates its moving part at two samples,
+    not over the lag: every prefix's interval equals the plain loop's, bit for bit."""
+    import payloadstl.stl.online as online
+
+    def fly(flag: bool):
+        online.ENDPOINTS = flag
+        try:
+            return _fly(phi, trace, "tree")
+        except SpecError as exc:
+            return str(exc)
+        finally:
+            online.ENDPOINTS = True
+
+    fast, slow = fly(True), fly(False)
+    if isinstance(slow, str):
+        assert fast == slow
+        return
+    for a, b in zip([*fast[0], fast[1]], [*slow[0], slow[1]], strict=True):
+        assert (a.lo, a.hi, a.conjuncts) == (b.lo, b.hi, b.conjuncts)
+
+
+@pytest.mark.parametrize("outer", ["always", "eventually"])
+@pytest.mark.parametrize("inner", ["always", "eventually"])
+def test_the_endpoint_shortcut_on_long_nested_windows(outer, inner):
+    """The same comparison where the lag is long (a 3 s inner window at 10 Hz, 300 samples):
+    both endpoints of the moving part matter here (each alone gives other intervals)."""
+    import payloadstl.stl.online as online
+
+    phi = parse(f"{outer}[1:12]({inner}[0:3](x >= 0.2)) and {outer}[2:9]({inner}[0.5:2](y <= 0.5))")
+    rng = np.random.default_rng(8)
+    t = np.arange(300) * 0.1
+    trace = {"t": t, "x": np.cumsum(rng.normal(0, 0.3, t.size)), "y": np.cumsum(rng.normal(0, 0.3, t.size))}
+    got = []
+    for flag in (True, False):
+        online.ENDPOINTS = flag
+        try:
+            got.append(_fly(phi, trace, "tree"))
+        finally:
+            online.ENDPOINTS = True
+    (fast, fast_end), (slow, slow_end) = got
+    assert [(v.lo, v.hi) for v in [*fast, fast_end]] == [(v.lo, v.hi) for v in [*slow, slow_end]]
+
+
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     formulas(step=1.0),

@@ -291,15 +291,41 @@ class _Window(_Node):
             agg = op(agg, vals[j])
         self.folds[i] = (max(upto, stop + 1), agg)
         lo = hi = agg
-        for j in range(max(first, nf), last + 1):  # the part of the window still moving
-            clo, chi = child.interval(m, j)
-            lo, hi = op(lo, clo), op(hi, chi)
+        j0 = max(first, nf)
+        if ENDPOINTS and last >= j0 and _over_state(child):
+            # the part still moving is a window over a state formula at samples whose windows
+            # are all open: each one's known part is [its start, the newest sample], so its lo
+            # and hi are running max/min over shrinking suffixes, monotone in j, and their
+            # min or max over j is reached at j0 or at last (exactly: no loop over the lag)
+            for j in (j0, last):
+                clo, chi = child.interval(m, j)
+                lo, hi = op(lo, clo), op(hi, chi)
+        else:
+            for j in range(j0, last + 1):  # the part of the window still moving
+                clo, chi = child.interval(m, j)
+                lo, hi = op(lo, clo), op(hi, chi)
         if open_end:  # more samples may come into the window: any value, or none
             if self.is_min:
                 lo = -INF
             else:
                 hi = INF
         return lo, hi
+
+
+#: The endpoint shortcut of a window over a window over a state formula (``_Window._open``);
+#: False: the plain loop (the tests compare the two, interval by interval).
+ENDPOINTS = True
+
+
+def _over_state(node: _Node) -> bool:
+    """``node`` is a window whose operand is a state formula (final at every sample at once)."""
+    return isinstance(node, _Window) and _is_state_node(node.children[0])
+
+
+def _is_state_node(node: _Node) -> bool:
+    if isinstance(node, _Predicate):
+        return True
+    return isinstance(node, _Boolean) and all(_is_state_node(c) for c in node.children)
 
 
 class _Until(_Node):
