@@ -244,6 +244,11 @@ class _Window(_Node):
         self.next = 0  # next child index to enter the wedge
         # incremental aggregates of the final child values for queried samples: i -> (upto, agg)
         self.folds: dict[int, tuple[int, float]] = {}
+        # over every final child value so far: the indices whose value beats every later one
+        # (max: decreasing values; min: increasing), so that the aggregate of a suffix
+        # [s, newest] is the first such index >= s (an open window's known part, O(log n))
+        self.suffix_idx: list[int] = []
+        self.suffix_val: list[float] = []
 
     def _better(self, x: float, y: float) -> bool:
         return x <= y if self.is_min else x >= y
@@ -272,6 +277,19 @@ class _Window(_Node):
             self.finals.append(vals[self.wedge[0]] if self.wedge else self.identity)
             self.folds.pop(i, None)
 
+    def _suffix(self, vals: list[float], s: int) -> float:
+        """min (always) or max (eventually) of ``vals[s:]``, the stack extended to ``vals``."""
+        idx, val = self.suffix_idx, self.suffix_val
+        for j in range(idx[-1] + 1 if idx else 0, len(vals)):
+            v = vals[j]
+            while val and self._better(v, val[-1]):
+                idx.pop()
+                val.pop()
+            idx.append(j)
+            val.append(v)
+        k = bisect.bisect_left(idx, s)
+        return val[k] if k < len(idx) else self.identity
+
     def _open(self, m: _Monitor, i: int) -> Interval:
         if i >= len(m.t):
             return (-INF, INF)  # a sample not seen yet
@@ -282,14 +300,17 @@ class _Window(_Node):
         open_end = m.t[-1] < end - 2 * m.tol  # samples inside the window may still come
         # final child values in [first, min(last, nf - 1)]: folded once, extended as they come
         nf = len(child.finals)
-        upto, agg = self.folds.get(i, (first, self.identity))
-        upto = max(upto, first)  # no sample before the window's start is folded in
         stop = min(last, nf - 1)
         vals = child.finals
         op = min if self.is_min else max
-        for j in range(upto, stop + 1):
-            agg = op(agg, vals[j])
-        self.folds[i] = (max(upto, stop + 1), agg)
+        if ENDPOINTS and stop == len(m.t) - 1 and stop >= first:  # a suffix: the stack's answer
+            agg = self._suffix(vals, first)
+        else:
+            upto, agg = self.folds.get(i, (first, self.identity))
+            upto = max(upto, first)  # no sample before the window's start is folded in
+            for j in range(upto, stop + 1):
+                agg = op(agg, vals[j])
+            self.folds[i] = (max(upto, stop + 1), agg)
         lo = hi = agg
         j0 = max(first, nf)
         if ENDPOINTS and last >= j0 and _over_state(child):
