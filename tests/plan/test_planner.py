@@ -377,3 +377,19 @@ def test_a_corridor_that_leaves_no_room_is_refused_saying_why_and_briefly():
                        for k in range(MAX_UNION_BOXES + 1))  # fmt: skip
     with pytest.raises(FragmentError, match=f"at most {MAX_UNION_BOXES} boxes"):
         analyse(parse(f"always[0:10]({many})"))
+
+
+def test_a_row_released_by_a_set_down_stays_released():
+    """A set-down releases the safety rows the payload was carried past (docs/controller.md);
+    a dynamic row (a ball, a box, a corridor's face) is written anew every step, and must
+    stay released, not come back the next step."""
+    ball = SafetyRow((0.0, 0.0, 1.0), 0.0, "spec: obstacle", center=(5.0, 0.0, 3.0), radius=1.0)
+    wall = SafetyRow((1.0, 0.0, 0.0), 10.0, "spec: wall")
+    qp = _qp((ball, wall))
+    inside = np.array([5.0, 0.0, 3.2])  # 0.8 m inside the ball
+    qp.update_rows(0.0, inside, np.zeros(3))
+    qp.release_rows_behind(inside, 0.3)
+    assert qp.released == {0}
+    qp.update_rows(0.02, inside, np.zeros(3))
+    h = qp._offsets - qp._normals @ inside
+    assert h[0] > 1e5 and h[1] == pytest.approx(5.0)  # the ball released, the wall kept

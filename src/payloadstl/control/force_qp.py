@@ -235,6 +235,8 @@ class ForceQP:
         self._normals = np.array([r.normal for r in self.safety], dtype=float).reshape(-1, 3)
         self._offsets = np.array([r.offset for r in self.safety], dtype=float)
         self._dynamic = tuple(k for k, r in enumerate(self.safety) if r.dynamic)
+        #: rows released by a set-down (:meth:`release_rows_behind`), inactive from then on
+        self.released: set[int] = set()
         #: per corridor (its boxes): the index of the box whose faces are the rows
         self.corridor_box: dict[tuple, int] = {}
         self.corridor_switches = 0  #: times a corridor's rows moved to another box
@@ -345,7 +347,7 @@ class ForceQP:
             self._corridor_step(row.union, (px, py, pz), (vx, vy, vz))  # type: ignore[arg-type]
         for k in self._dynamic:
             row = self.safety[k]
-            if t > row.until:
+            if t > row.until or k in self.released:
                 nx, ny, nz = row.normal
                 nrm[k, 0], nrm[k, 1], nrm[k, 2] = nx, ny, nz
                 off[k] = nx * px + ny * py + nz * pz + INACTIVE_H
@@ -445,6 +447,7 @@ class ForceQP:
             if self._normals[k, 2] < -0.99 and self.safety[k].label.startswith("ground"):
                 continue
             self._offsets[k] = float(self._normals[k] @ pos) + INACTIVE_H
+            self.released.add(int(k))  # a dynamic row stays released: update_rows skips it
 
     def _hard_safety(
         self,
