@@ -186,14 +186,27 @@ def _cancel(client: Any, futures: list[Any]) -> None:
         quiet.setLevel(level)
 
 
-def _close(client: Any, cluster: Any) -> None:
+#: After an interrupt, how long closing the client and the cluster may take (s): a worker
+#: in the middle of a flight does not answer, and its process is ended instead.
+CLOSE_TIMEOUT = 10.0
+
+
+def _close(client: Any, cluster: Any, interrupted: bool = False) -> None:
+    """Close the client and the local cluster. After an interrupt nothing is waited for past
+    :data:`CLOSE_TIMEOUT`: the records are in results.csv already, the busy workers' flights
+    are dropped (a close that times out is not an error to report: the interrupt is)."""
     quiet = logging.getLogger("distributed")
     level = quiet.level
     quiet.setLevel(logging.CRITICAL)  # closing races heartbeats: harmless, but noisy
     try:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        for part in (client, cluster):
+            if part is None:
+                continue
+            try:
+                part.close(timeout=CLOSE_TIMEOUT) if interrupted else part.close()
+            except Exception:  # a busy worker: the cluster's close ends its process
+                if not interrupted:
+                    raise
     finally:
         quiet.setLevel(level)
 
@@ -242,6 +255,7 @@ def run_campaign(
         todo = [i for i in range(spec.runs) if spec.seed_start + i not in done]
         if todo:
             client, cluster = _client(workers, scheduler)
+            stopped = False
             try:
                 futures = {
                     client.submit(
@@ -269,13 +283,14 @@ def run_campaign(
                         if progress is not None:
                             progress(n_done, spec.runs, n_ok)
                 except KeyboardInterrupt as exc:  # every record so far is in results.csv already
+                    stopped = True
                     _cancel(client, list(futures))
                     raise CampaignInterrupted(n_done, spec.runs, out) from exc
                 flown_s = time.perf_counter() - t0  # the campaign's own flights
                 if keep_worst > 0:  # on the workers, side by side, while they are up
                     keep_lowest(spec, out, keep_worst, client=client)
             finally:
-                _close(client, cluster)
+                _close(client, cluster, interrupted=stopped)
         else:
             flown_s = time.perf_counter() - t0
             if keep_worst > 0:
