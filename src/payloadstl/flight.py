@@ -11,6 +11,7 @@ mission) stops the run with its reason; the partial trace is kept.
 from __future__ import annotations
 
 import enum
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -50,6 +51,7 @@ from payloadstl.plan.fragment import (
     analyse,
     resolve_end,
 )
+from payloadstl.plan.planner import Candidate
 from payloadstl.replanning import InFlightChooser
 from payloadstl.scenario import Scenario
 from payloadstl.sim.backend import Backend, BackendSetup, make_backend
@@ -394,13 +396,22 @@ def ground_height(sc: Scenario) -> float:
 def mission_literals(sc: Scenario) -> list[Literal]:
     """The literals of the plan flown and of the planner's other candidates (a re-plan in
     flight may fly any of them: the implicit rows must leave room for all)."""
-    frags = [sc.fragment] if sc.fragment is not None else []
-    for cand in sc.plan.candidates if sc.plan is not None else ():
+    own = [q.literal for q in sc.fragment.requirements] if sc.fragment is not None else []
+    others = _candidate_literals(sc.plan.candidates) if sc.plan is not None else ()
+    return list(dict.fromkeys([*own, *others]))
+
+
+@functools.lru_cache(maxsize=16)
+def _candidate_literals(candidates: tuple[Candidate, ...]) -> tuple[Literal, ...]:
+    """Every candidate's literals, analysed once per plan (``choose_plan`` builds a barrier
+    per candidate, each asking for them)."""
+    out: dict[Literal, None] = {}
+    for cand in candidates:
         try:
-            frags.append(analyse(cand.formula))
+            out.update(dict.fromkeys(q.literal for q in analyse(cand.formula).requirements))
         except PayloadSTLError:
             continue
-    return list(dict.fromkeys(q.literal for f in frags for q in f.requirements))
+    return tuple(out)
 
 
 def safety_rows(sc: Scenario, compiled: CompiledBarrier | None = None) -> tuple[SafetyRow, ...]:

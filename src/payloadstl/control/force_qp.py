@@ -239,6 +239,8 @@ class ForceQP:
         self.released: set[int] = set()
         #: per corridor (its boxes): the index of the box whose faces are the rows
         self.corridor_box: dict[tuple, int] = {}
+        #: each corridor once (its six rows share it) with the end of its window, s
+        self._corridors = tuple(dict.fromkeys((r.union, r.until) for r in self.safety if r.union is not None))
         self.corridor_switches = 0  #: times a corridor's rows moved to another box
         self.lexicographic = True  #: safety rows met exactly whenever the hard limits allow
         self.hard_solves = 0  #: steps the lexicographic solve ran
@@ -343,8 +345,9 @@ class ForceQP:
         kk = k1 * k2
         px, py, pz = float(pos[0]), float(pos[1]), float(pos[2])
         vx, vy, vz = float(vel[0]), float(vel[1]), float(vel[2])
-        for row in {r.union: r for r in self.safety if r.union is not None and t <= r.until}.values():
-            self._corridor_step(row.union, (px, py, pz), (vx, vy, vz))  # type: ignore[arg-type]
+        for union, until in self._corridors:
+            if t <= until:
+                self._corridor_step(union, (px, py, pz), (vx, vy, vz))
         for k in self._dynamic:
             row = self.safety[k]
             if t > row.until or k in self.released:
