@@ -266,8 +266,12 @@ def build_barrier(sc: Scenario, accel_limit: float, level: float | None = None) 
 def synthesis_options(sc: Scenario, accel_limit: float, level: float | None = None) -> SynthesisOptions:
     """The barrier compiler's settings of a scenario (:func:`build_barrier`)."""
     ground = ground_height(sc) if sc.controller.force_qp else None
-    gains = (sc.controller.k1, sc.controller.k2)
-    return sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit, level), ground=ground, class_k=gains)
+    c = sc.controller
+    relative = c.relative_margin and sc.gamma.mode == "synthesised" and c.alpha == "linear"
+    return replace(
+        sc.gamma.synthesis(*reach_accel_limits(sc, accel_limit, level), ground=ground, class_k=(c.k1, c.k2)),
+        alpha=c.alpha, margin=c.margin, margin_share=MARGIN_SHARE if relative else None,
+    )  # fmt: skip
 
 
 def in_flight_chooser(sc: Scenario, accel_limit: float, level: float | None) -> InFlightChooser | None:

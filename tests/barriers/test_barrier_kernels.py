@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from payloadstl.barriers import BallTerm, CompositeBarrier, Constant, SmoothStep
+from payloadstl.barriers.shrink import RowGains, shrink_law
 from payloadstl.barriers.temporal import Exponential, Linear
 from payloadstl.barriers.terms import HalfSpaceTerm, OutsideBallTerm, TubeTerm
 from payloadstl.jit import AVAILABLE
@@ -42,6 +44,10 @@ def _terms(rng: np.random.Generator) -> list:
     out.append(HalfSpaceTerm((0.6, 0.8, 0.0), Linear(8.0, -0.1), "wall", t_on=2.0, fade_in=0.5))
     out.append(_tube(rng, 0))
     out.append(_tube(rng, 1))
+    fast = _tube(rng, 0)  # its radius as a law of time (barriers.shrink): the kernel reads the law
+    law = shrink_law(fast, RowGains(2.0, 2.0, "linear", 0.1))
+    assert law is not None
+    out.append(replace(fast, radius_law=law))
     return out
 
 

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from payloadstl.barriers import CompositeBarrier, Constant
-from payloadstl.barriers.synthesis import DeadlineError, SynthesisOptions, compile_spec, tube_shrink_shares
+from payloadstl.barriers.synthesis import DeadlineError, SynthesisOptions, compile_spec
 from payloadstl.barriers.terms import BallTerm, OutsideBallTerm, TubeTerm
 from payloadstl.plan.path import GeometricPath, Sphere, around_sphere, plan_leg
 from payloadstl.plan.timing import curve_speed_cap, minimum_time, rest_to_rest
@@ -207,31 +208,89 @@ def _short_fast_tube() -> TubeTerm:
     return TubeTerm(path, timing, 1.2, 0.2, (3.0, 0.0, 2.0), 0.5, 0.25, 0.1, "fast")
 
 
-def _row_on_centre(tube: TubeTerm, k1: float, k2: float) -> float:
-    """Smallest b'' + (k1 + k2) b' + k1 k2 b / 2 with the payload on the centre, by finite differences."""
+def _row_on_centre(tube: TubeTerm, k1: float, k2: float, delta: float = 0.0) -> float:
+    """Smallest b'' + (k1 + k2) b' + k1 k2 b / 2 - delta with the payload on the centre (and
+    following it), by finite differences of the term's own value: independent of the radius's
+    derivatives and of the condition's code. Over the motion and the radius law's tail."""
+    t1 = tube.timing.t1 if tube.radius_law is None else max(tube.timing.t1, tube.radius_law.t1)
     worst = math.inf
-    for t in np.linspace(tube.timing.t0 + 0.01, tube.timing.t1 - 0.01, 200):
+    for t in np.linspace(tube.timing.t0 + 0.01, t1 - 0.01, 400):
 
         def b(tt: float) -> float:
             return tube.eval(tube.reference(tt)[0], tt).b
 
         d1 = (b(t + 1e-4) - b(t - 1e-4)) / 2e-4
         d2 = (b(t + 1e-3) - 2 * b(t) + b(t - 1e-3)) / 1e-6
-        worst = min(worst, d2 + (k1 + k2) * d1 + 0.5 * k1 * k2 * b(t))
+        worst = min(worst, d2 + (k1 + k2) * d1 + 0.5 * k1 * k2 * b(t) - delta)
     return worst
 
 
-def test_radius_shrinks_no_faster_than_the_row_follows():
+def test_a_tube_the_row_cannot_follow_is_flown_with_a_radius_law_that_meets_the_row():
+    from payloadstl.barriers.shrink import RowGains, shrink_margin
+    from payloadstl.barriers.synthesis import shaped_tube
+    from payloadstl.plan.fragment import Ball
+
     tube = _short_fast_tube()
-    assert _row_on_centre(tube, 2.0, 2.0) < -0.5  # a quarter of the path is too quick here
-    shaped = tube_shrink_shares(tube, (2.0, 2.0))
-    assert shaped.shrink > tube.shrink
-    assert _row_on_centre(shaped, 2.0, 2.0) > _row_on_centre(tube, 2.0, 2.0) + 0.5
-    # a tube the row already follows is left as it is
+    gains = RowGains(2.0, 2.0, "linear", 0.08)
+    assert _row_on_centre(tube, 2.0, 2.0, 0.08) < -5.0  # 1 m of shrink in 3 s: far too quick
+    lit = Ball((3.0, 0.0, 2.0), 0.6)
+    shaped = shaped_tube(tube, gains, lit, need=8.0, where="'test'")
+    assert shaped.radius_law is not None
+    # met everywhere, with the finite-difference row (the law keeps 0.02 m/s^2 at its knots)
+    assert _row_on_centre(shaped, 2.0, 2.0, 0.08) > 0.0
+    assert shrink_margin(shaped, gains) > 0.0
+    # the law starts at the planned radius and settles on the end radius, C^2 in between
+    assert shaped.radius(0.0) == (1.2, 0.0, 0.0)
+    assert shaped.radius(shaped.radius_law.t1 + 1.0)[0] == pytest.approx(0.2, abs=1e-6)
+    for t in np.linspace(0.05, shaped.radius_law.t1 - 0.05, 50):
+        _, dg, ddg = shaped.radius(t)
+        ahead, behind = shaped.radius(t + 1e-5), shaped.radius(t - 1e-5)
+        assert dg == pytest.approx((ahead[0] - behind[0]) / 2e-5, abs=1e-5)
+        assert ddg == pytest.approx((ahead[1] - behind[1]) / 2e-5, abs=1e-3)
+    # a deadline before the law has shrunk the ball inside 0.9 R is refused, saying why
+    with pytest.raises(DeadlineError, match="shrinks too slowly"):
+        shaped_tube(tube, gains, Ball((3.0, 0.0, 2.0), 0.45), need=3.0, where="'test'")  # 0.455 m at 3 s
+    # an end radius the margin cannot hold has no law at all
+    with pytest.raises(DeadlineError, match="cannot shrink to its end radius"):
+        shaped_tube(tube, RowGains(2.0, 2.0, "linear", 0.5), lit, need=8.0, where="'test'")
+
+
+def test_a_tube_the_row_follows_keeps_its_planned_radius():
+    from payloadstl.barriers.shrink import RowGains
+    from payloadstl.barriers.synthesis import shaped_tube, tube_shrink_shares
+    from payloadstl.plan.fragment import Ball
+
+    tube = _short_fast_tube()
     slow = TubeTerm(tube.path, rest_to_rest(3.0, 0.0, 1.0, 0.3, 1.2, duration=20.0), 0.6, 0.4,
                     (3.0, 0.0, 2.0), 0.5, 0.25, 0.1, "slow")  # fmt: skip
     assert _row_on_centre(slow, 2.0, 2.0) > 0
-    assert tube_shrink_shares(slow, (2.0, 2.0)) == slow
+    gains = RowGains(2.0, 2.0)
+    assert tube_shrink_shares(slow, gains) == slow
+    assert shaped_tube(slow, gains, Ball((3.0, 0.0, 2.0), 1.0), 20.0, "'test'") == slow
+
+
+def test_the_fade_in_is_counted_in_the_shrink_condition():
+    """During a fade-in the smooth min adds -ln(w) / eta; the condition evaluates it exactly
+    (against finite differences of that term) and, before eta is known, only where negative."""
+    from payloadstl.barriers.compose import fade_weight
+    from payloadstl.barriers.shrink import RowGains, centre_row
+
+    tube = replace(_short_fast_tube(), t_on=0.0, fade_in=0.2)
+    gains = RowGains(2.0, 2.0, "linear", 0.0, 1.0)
+    ts, psi = centre_row(tube, gains)
+    _, worst = centre_row(tube, gains, worst_fade=True)
+    assert np.all(worst <= psi + 1e-12)
+
+    def fade(tt: float) -> float:
+        return -math.log(fade_weight(tube, tt)[0])
+
+    for k in np.flatnonzero((ts > 0.05) & (ts < 0.15))[::3]:
+        t = float(ts[k])
+        g, dg, ddg = tube.radius(t)
+        d1 = (fade(t + 1e-5) - fade(t - 1e-5)) / 2e-5
+        d2 = (fade(t + 1e-4) - 2 * fade(t) + fade(t - 1e-4)) / 1e-8
+        want = ddg + d2 + 4.0 * (dg + d1) + 2.0 * (g - tube.eps + fade(t))
+        assert psi[k] == pytest.approx(want, rel=1e-4, abs=1e-3)
 
 
 def _gap_spec(w: float):

@@ -14,7 +14,8 @@ Row of ``terms`` (one per term, :data:`WIDTH` floats): 0 kind (0 ball, 1 outside
 1 linear, 2 exponential, 3 smoothstep), 12-15 its parameters; a tube's 16 radius at the
 start, 17 cruise, 18 end, 19 start share, 20 end share, 21 length of its time law, 22 first
 knot in ``knots``, 23 pieces, 24 first entry in ``profiles``, 25 phases, 26 first
-coefficient in ``coef``.
+coefficient in ``coef``, 27 first entry of its radius law in ``profiles`` and 28 its phases
+(0: the radius of the progress, ``TubeTerm.radius_law``).
 """
 
 from __future__ import annotations
@@ -30,9 +31,9 @@ from payloadstl.jit import njit
 
 #: Modules whose code or constants this module's cached kernels bake in (payloadstl.jit.sources_digest).
 CALLEE_MODULES = ("payloadstl.barriers.terms", "payloadstl.barriers.temporal", "payloadstl.jit")
-CALLEES_DIGEST = "b9623207cdedc05a"
+CALLEES_DIGEST = "75be104f5d9a09e6"
 
-WIDTH = 27
+WIDTH = 29
 #: ``out`` of :func:`composite_eval`: b, grad (3), hess (6), b_t, b_tt, grad_t (3), active, dominant.
 OUT_SIZE = 17
 #: Terms whose weight exp(-(b_j - ln w_j - min)) is below this add nothing in double precision.
@@ -101,6 +102,10 @@ def pack(terms: tuple[Term, ...]) -> PackedTerms | None:
             tm = term.timing
             row[24], row[25] = float(len(profiles)), float(len(tm.j))
             profiles.extend([*tm.t, *tm.j, *tm.p, *tm.v, *tm.a])
+            law = term.radius_law
+            if law is not None:
+                row[27], row[28] = float(len(profiles)), float(len(law.j))
+                profiles.extend([*law.t, *law.j, *law.p, *law.v, *law.a])
         else:
             return None
         row[1:7] = [term.t_on, term.t_off, term.fade_in, term.fade_out, term.t_on + term.fade_in,
@@ -219,7 +224,10 @@ def _tube(row: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray
     cdd = np.empty(3)
     s, sd, sdd = tube_centre(row, knots, coef, prof, t, c, cd, cdd)
     # radius (TubeTerm._radius)
-    if length <= 0.0:
+    if row[28] > 0.0:  # a law of time: the drop from the start radius
+        drop, ddrop, dddrop = _law(prof, int(row[27]), int(row[28]), row[16] - row[18], t)
+        g, dg, ddg = row[16] - drop, -ddrop, -dddrop
+    elif length <= 0.0:
         g, dg, ddg = row[18], 0.0, 0.0
     else:
         x = s / length

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from payloadstl.barriers.compose import CompositeBarrier, fade_weight
+from payloadstl.barriers.shrink import RowGains, centre_row, shrink_law, shrink_margin
 from payloadstl.barriers.temporal import SMOOTHSTEP_MAX_ACCEL, Constant, SmoothStep, TemporalFunction
 from payloadstl.barriers.terms import BallTerm, HalfSpaceTerm, OutsideBallTerm, TubeTerm, tube_radius
 from payloadstl.errors import SpecError
@@ -119,6 +120,12 @@ class SynthesisOptions:
     #: the controller's HOCBF gains (k1, k2, 1/s): a tube's radius shrinks no faster than the
     #: HOCBF row can follow with the payload on the centre (:func:`tube_shrink_shares`)
     class_k: tuple[float, float] = (2.0, 2.0)
+    #: the controller's class-K function (``"linear"`` or ``"square"``) and HOCBF margin delta
+    #: (m/s^2); ``margin_share``: the flight makes delta relative, at most this share of
+    #: ``k1 k2 b_peak`` (None: absolute). The tubes' radii are shaped for that row.
+    alpha: str = "linear"
+    margin: float = 0.0
+    margin_share: float | None = None
 
 
 #: Longest leg a tube is planned for, m.
@@ -132,8 +139,6 @@ JERK_RATE = 4.0
 
 #: Shares of a tube's path its radius may take to shrink from the start, and to the end.
 SHRINK_LADDER = (0.25, 0.35, 0.5)
-#: Share of the barrier's value at the centre the shrink may use up (the rest: tracking error).
-SHRINK_BUDGET = 0.5
 
 
 def _point(p: np.ndarray | tuple[float, ...]) -> str:
@@ -183,6 +188,12 @@ class TermPlan:
     tube: TubeTerm | None = None
 
 
+def _settled(term: BallTerm | TubeTerm) -> float:
+    """When a term's radius has reached its end value: a tube's radius law's end (s)."""
+    law = getattr(term, "radius_law", None)
+    return law.t1 if law is not None else -math.inf
+
+
 @dataclass(frozen=True)
 class CompiledBarrier:
     """Result of :func:`compile_spec`.
@@ -205,7 +216,7 @@ class CompiledBarrier:
         if len(self.plans) != len(self.barrier.terms):
             return None  # written-out terms: no plan
         vals = [
-            t.eval(t.center, max(p.t_star, t.t_on))[0]
+            t.eval(t.center, max(p.t_star, t.t_on, _settled(t)))[0]
             for p, t in zip(self.plans, self.barrier.terms, strict=True)
             if isinstance(t, BallTerm | TubeTerm) and isinstance(p.literal, Ball)
         ]
@@ -675,55 +686,49 @@ def _tube_once(
         fade_in=opts.fade if t_on > 0 else 0.0,
         fade_out=opts.fade,
     )
-    return tube_shrink_shares(tube, opts.class_k)
+    return shaped_tube(tube, row_gains(opts, target, tube.eps), lit, need, where)
 
 
-def _shrink_deficit(tube: TubeTerm, k1: float, k2: float, step: float = 0.02) -> tuple[float, float]:
-    """Worst deficit of the HOCBF row with the payload on the centre, in the first and second half.
-
-    There ``b = Gamma - eps`` and the row ``b'' + (k1 + k2) b' + k1 k2 b >= 0`` involves the radius
-    alone: a radius that shrinks faster makes the row infeasible wherever the payload is, and near
-    the centre, where the barrier's gradient vanishes, the QP answers with a large acceleration in
-    whatever direction the payload happens to lie. Only ``SHRINK_BUDGET`` of ``k1 k2 b`` is
-    counted (the rest covers tracking). Deficits in m/s^2, 0 when the row holds.
-    """
-    t0, t1 = tube.timing.t0, tube.timing.t1
-    n = max(2, math.ceil((t1 - t0) / step) + 1)
-    ts = np.linspace(t0, t1, n)
-    s, sd, sdd = tube.timing.sample(ts)
-    length = max(tube.timing.length, 1e-12)
-    se = tube.shrink if math.isnan(tube.shrink_end) else tube.shrink_end
-    worst = [0.0, 0.0]
-    for x, v, a in zip(s / length, sd / length, sdd / length, strict=True):
-        g, gx, gxx = tube_radius(float(x), tube.radius_start, tube.cruise(), tube.radius_end, tube.shrink, se)
-        dg, ddg = gx * v, gxx * v * v + gx * a
-        phi = ddg + (k1 + k2) * dg + SHRINK_BUDGET * k1 * k2 * (g - tube.eps)
-        k = 0 if x < 0.5 else 1
-        worst[k] = max(worst[k], -phi)
-    return worst[0], worst[1]
+def row_gains(opts: SynthesisOptions, target: float, eps: float) -> RowGains:
+    """The HOCBF row a tube ending at radius ``target`` (eps ``eps``) is shaped for: the
+    controller's gains and class-K function, its margin (made relative as the flight makes it,
+    bounded by this tube's own ``target - eps``: never less than the flight's) and the
+    smallest smooth-min sharpness the composite may take (the fade-in counted at it)."""
+    k1, k2 = opts.class_k
+    delta = opts.margin
+    if opts.margin_share is not None:
+        delta = min(delta, opts.margin_share * k1 * k2 * max(target - eps, 0.0))
+    return RowGains(k1, k2, opts.alpha, delta, opts.sharpness or ETA_LADDER[0])
 
 
-def tube_shrink_margin(tube: TubeTerm, class_k: tuple[float, float]) -> float:
-    """The least margin (m/s^2) of the tube's shrink condition with the payload on the centre
-    (:func:`_shrink_deficit`): >= 0 when the radius shrinks slowly enough for the HOCBF row;
-    negative, by how much the row cannot be met at the centre (the reach risks it there; the
-    safety rows are rows of their own and do not)."""
-    start_def, end_def = _shrink_deficit(tube, class_k[0], class_k[1])
-    return -max(start_def, end_def)
+def _shrink_deficit(tube: TubeTerm, gains: RowGains) -> tuple[float, float]:
+    """Worst deficit of the condition (:mod:`payloadstl.barriers.shrink`) of the radius planned
+    in the progress, in the first and the second half of the motion (m/s^2, 0 when it holds)."""
+    ts, psi = centre_row(tube, gains, planned=True, worst_fade=True)
+    mid = 0.5 * (tube.timing.t0 + tube.timing.t1)
+    first, second = psi[ts < mid], psi[ts >= mid]
+    start = max(0.0, -float(first.min())) if first.size else 0.0
+    end = max(0.0, -float(second.min())) if second.size else 0.0
+    return start, end
 
 
-def tube_shrink_shares(tube: TubeTerm, class_k: tuple[float, float]) -> TubeTerm:
+def tube_shrink_margin(tube: TubeTerm, gains: RowGains) -> float:
+    """The least margin (m/s^2) of the tube's shrink condition with the payload on the centre,
+    for the radius flown (:func:`payloadstl.barriers.shrink.shrink_margin`)."""
+    return shrink_margin(tube, gains)
+
+
+def tube_shrink_shares(tube: TubeTerm, gains: RowGains) -> TubeTerm:
     """The tube with the shortest shrinks of :data:`SHRINK_LADDER` its HOCBF row can follow.
 
     Each end's share grows along the ladder until the row holds with the payload on the
-    centre (:func:`_shrink_deficit`); at the ladder's end the longest is kept (the row gives
-    way there, softly, and the flight records it).
+    centre (:func:`_shrink_deficit`); at the ladder's end the longest is kept, and
+    :func:`shaped_tube` gives it a radius law of time where it still does not hold.
     """
-    k1, k2 = class_k
     ladder = [x for x in SHRINK_LADDER if x > tube.shrink]
     start, end = tube.shrink, tube.shrink
     for share in ladder:
-        start_def, end_def = _shrink_deficit(replace(tube, shrink=start, shrink_end=end), k1, k2)
+        start_def, end_def = _shrink_deficit(replace(tube, shrink=start, shrink_end=end), gains)
         if start_def <= 0.0 and end_def <= 0.0:
             break
         start = share if start_def > 0.0 else start
@@ -731,6 +736,38 @@ def tube_shrink_shares(tube: TubeTerm, class_k: tuple[float, float]) -> TubeTerm
     if start == end == tube.shrink:
         return tube
     return replace(tube, shrink=start, shrink_end=end)
+
+
+def shaped_tube(tube: TubeTerm, gains: RowGains, lit: Ball, need: float, where: str) -> TubeTerm:
+    """The tube whose radius meets the shrink condition: the planned one where it does (the
+    shares of :func:`tube_shrink_shares`), else the radius law of time of
+    :func:`payloadstl.barriers.shrink.shrink_law` (a fatter tube where the plan shrank too
+    fast), checked to put the tube ball within 0.9 R of the stop by the deadline ``need``.
+
+    Raises :class:`DeadlineError` when no law settles on the end radius, or the law's tube is
+    still too wide at the deadline. The square class-K function keeps the planned radius (the
+    law integrates the linear row; the square row's margin is recorded, not enforced).
+    """
+    tube = tube_shrink_shares(tube, gains)
+    if gains.alpha != "linear" or shrink_margin(tube, gains, planned=True, worst_fade=True) >= 0.0:
+        return tube
+    law = shrink_law(tube, gains)
+    if law is None:
+        raise DeadlineError(
+            f"{where}: the tube to {lit.text} cannot shrink to its end radius {tube.radius_end:.2f} m: the HOCBF "
+            f"row (margin {gains.delta:.2f} m/s^2, gains {gains.k1:g}, {gains.k2:g}) cannot hold it there"
+        )
+    shaped = replace(tube, radius_law=law)
+    c = np.asarray(shaped.reference(need)[0])
+    wide = float(np.linalg.norm(c - np.asarray(lit.center))) + shaped.radius(need)[0]
+    if wide > 0.9 * lit.radius:
+        raise DeadlineError(
+            f"{where}: the tube to {lit.text} shrinks too slowly for the HOCBF row to follow at its centre: "
+            f"at the deadline t = {need:g} s its ball reaches {wide:.2f} m from the stop, beyond 0.9 R = "
+            f"{0.9 * lit.radius:.2f} m (its radius {shaped.radius(need)[0]:.2f} m; the planned one shrank "
+            f"from {tube.radius_start:.2f} m faster than the row allows)"
+        )
+    return shaped
 
 
 def _term(p: TermPlan, opts: SynthesisOptions) -> BallTerm | OutsideBallTerm | HalfSpaceTerm | TubeTerm:

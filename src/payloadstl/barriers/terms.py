@@ -245,6 +245,10 @@ class TubeTerm:
     target: bool = field(default=True)
     #: share of the path over which the radius shrinks to its end value (nan: ``shrink``)
     shrink_end: float = math.nan
+    #: the radius as a law of time, when the one in the progress shrinks faster than the HOCBF
+    #: row can follow at the centre (``barriers.synthesis.shrink_law``): its ``s(t)`` is the
+    #: drop ``radius_start - Gamma(t)`` (m), exact and C^2; None: the radius of the progress
+    radius_law: JerkProfile | None = None
 
     def reference(self, t: float) -> tuple[Vec3, Vec3, Vec3]:
         """``(c, c', c'')`` of the centre at time t: world m, m/s, m/s^2."""
@@ -267,9 +271,19 @@ class TubeTerm:
 
     def radius(self, t: float) -> tuple[float, float, float]:
         """``(Gamma, Gamma', Gamma'')`` at time t: m, m/s, m/s^2."""
-        return self._radius(self.timing.eval(t))
+        return self._radius(self.timing.eval(t), t)
 
-    def _radius(self, law: tuple[float, float, float]) -> tuple[float, float, float]:
+    def planned_radius(self, t: float) -> tuple[float, float, float]:
+        """The radius of the progress alone (:func:`tube_radius` along the time law; what the
+        path was planned for), ``(Gamma, Gamma', Gamma'')`` at time t: m, m/s, m/s^2."""
+        return self._radius(self.timing.eval(t), t, planned=True)
+
+    def _radius(
+        self, law: tuple[float, float, float], t: float, planned: bool = False
+    ) -> tuple[float, float, float]:
+        if self.radius_law is not None and not planned:
+            drop, ddrop, dddrop = self.radius_law.eval(t)
+            return self.radius_start - drop, -ddrop, -dddrop
         length = self.timing.length
         if length <= 0.0:
             return self.radius_end, 0.0, 0.0
@@ -283,7 +297,7 @@ class TubeTerm:
     def eval(self, r: Vec3, t: float) -> TermValue:
         law = self.timing.eval(t)  # s(t) once for the centre and the radius
         (cx, cy, cz), (vx, vy, vz), (ax, ay, az) = self._centre(law)
-        g, dg, ddg = self._radius(law)
+        g, dg, ddg = self._radius(law, t)
         dx, dy, dz = r[0] - cx, r[1] - cy, r[2] - cz
         d = math.sqrt(dx * dx + dy * dy + dz * dz + self.eps * self.eps)
         if d < EPS:
@@ -305,8 +319,11 @@ class TubeTerm:
         return TermValue(g - d, (-ux, -uy, -uz), hess, b_t, b_tt, grad_t)
 
     def samples(self, step: float = 0.25) -> dict[str, list[float]]:
-        """The centre and radius every ``step`` s over the motion (for reports and plots)."""
+        """The centre and radius every ``step`` s over the motion and the radius's shrink (for
+        reports and plots)."""
         t0, t1 = self.timing.t0, self.timing.t1
+        if self.radius_law is not None:
+            t0, t1 = min(t0, self.radius_law.t0), max(t1, self.radius_law.t1)
         n = max(2, math.ceil((t1 - t0) / step) + 1)
         ts = [t0 + (t1 - t0) * k / (n - 1) for k in range(n)]
         cs = [self.reference(t)[0] for t in ts]
@@ -329,6 +346,7 @@ class TubeTerm:
             "length": self.path.length,
             "moves": [self.timing.t0, self.timing.t1],
             "eps": self.eps,
+            "radius_in_time": self.radius_law is not None,
             "samples": self.samples(),
             **_window(self),
         }

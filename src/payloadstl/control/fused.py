@@ -63,7 +63,7 @@ CALLEE_MODULES = (
     "payloadstl.control.daqp_c",
     "payloadstl.jit",
 )
-CALLEES_DIGEST = "6d57b94103eb1829"
+CALLEES_DIGEST = "58be3b2431d44e65"
 
 
 def callees_digest() -> str:

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from payloadstl import __version__
+from payloadstl.barriers.shrink import RowGains
 from payloadstl.barriers.synthesis import TermPlan, tube_shrink_margin
 from payloadstl.barriers.terms import TubeTerm
 from payloadstl.errors import PayloadSTLError
@@ -239,13 +240,13 @@ def _safe_box(plans: tuple[TermPlan, ...]) -> tuple[tuple[float, ...], tuple[flo
     return (tuple(lo), tuple(hi)) if found else None
 
 
-def _term_entry(term: Any, duration: float, class_k: tuple[float, float] = (2.0, 2.0)) -> dict[str, Any]:
+def _term_entry(term: Any, duration: float, gains: RowGains | None = None) -> dict[str, Any]:
     d = term.to_dict()
     d.pop("t_off")  # t_end below, finite (strict JSON has no infinity)
     end = term.t_off if math.isfinite(term.t_off) else duration
     out = {"label": d.pop("label"), "t_on": d.pop("t_on"), "t_end": end, **d}
     if isinstance(term, TubeTerm):  # the shrink condition's least margin, m/s^2 (< 0: broken)
-        out["shrink_margin"] = tube_shrink_margin(term, class_k)
+        out["shrink_margin"] = tube_shrink_margin(term, gains or RowGains())
     return out
 
 
@@ -301,7 +302,8 @@ def summarise(flight: Flight) -> RunSummary:
         robustness = online.lo if satisfied else online.hi  # the bound that decided it
         rho_lo, rho_hi, decided_at = online.lo, online.hi, online.t
     slack = tr["slack"]
-    gains = (flight.hocbf.k1, flight.hocbf.k2)
+    h = flight.hocbf  # the row flown: its gains, class-K function, margin and the barrier's sharpness
+    gains = RowGains(h.k1, h.k2, h.alpha, h.margin, flight.compiled.barrier.eta)
     terms = tuple(_term_entry(t, sc.duration, gains) for t in flight.compiled.barrier.terms)
     safety, worst, worst_rho = _safety(sc, tr)
     s_slack = tr["safety_slack"] if "safety_slack" in tr else np.zeros(0)
