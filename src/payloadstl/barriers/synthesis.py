@@ -754,8 +754,9 @@ def shaped_tube(tube: TubeTerm, gains: RowGains, lit: Ball, need: float, where: 
     law = shrink_law(tube, gains)
     if law is None:
         raise DeadlineError(
-            f"{where}: the tube to {lit.text} cannot shrink to its end radius {tube.radius_end:.2f} m: the HOCBF "
-            f"row (margin {gains.delta:.2f} m/s^2, gains {gains.k1:g}, {gains.k2:g}) cannot hold it there"
+            f"{where}: the tube to {lit.text} cannot shrink to its end radius {tube.radius_end:.2f} m: "
+            f"the HOCBF row (margin {gains.delta:.2f} m/s^2, gains {gains.k1:g}, {gains.k2:g}) cannot "
+            "hold it there"
         )
     shaped = replace(tube, radius_law=law)
     c = np.asarray(shaped.reference(need)[0])
