@@ -112,3 +112,28 @@ def test_generated_missions_are_never_lost(tmp_path):
     for o in result.outcomes:
         if o.outcome != "satisfied":  # kept to replay
             assert (tmp_path / "kept" / f"{o.name}.toml").exists()
+
+
+def test_a_hurried_leg_from_a_wide_stop_flies_a_radius_law_that_keeps_the_shrink_condition(tmp_path):
+    """A 4 m hop in 4.5 s from a stop of R = 1.4 m to one of R = 0.35 m: the radius planned in
+    the progress would shrink 1 m in a few seconds, faster than the HOCBF row follows at the
+    centre. The tube flies a radius law of time instead; summary.json says so per tube, with
+    the margin of the condition on the radius flown (>= 0) and the centre's peak acceleration."""
+    from payloadstl.report.summary import summarise
+
+    spec = (
+        "eventually[0:8](dist(x, y, z, 3, 0, 3) <= 1.4) and always[8:12](dist(x, y, z, 3, 0, 3) <= 1.4) and "
+        "eventually[12:16.5](dist(x, y, z, 7, 0, 3) <= 0.35) and always[16.5:20](dist(x, y, z, 7, 0, 3) <= 0.35)"
+    )
+    sc = _scenario(tmp_path, "hurried", spec, 20.0)
+    flight = fly(sc)
+    assert flight.status is FlightStatus.COMPLETED, flight.reason
+    tubes = flight.compiled.tubes()
+    assert any(t.radius_law is not None for t in tubes)
+    summary = summarise(flight)
+    entries = [t for t in summary.barrier_terms if t.get("kind") == "tube"]
+    assert entries and any(t["radius_in_time"] for t in entries)
+    assert all(t["shrink_margin"] >= 0.0 for t in entries)
+    assert all(0.0 < t["peak_accel"] < 10.0 for t in entries)
+    assert summary.least_tube_margin is not None and summary.least_tube_margin >= 0.0
+    assert check(sc.formula, flight.trace).satisfied

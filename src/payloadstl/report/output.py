@@ -264,6 +264,12 @@ def _term_row(term: dict[str, Any]) -> str:
             f"{_fmt(t1)} s; radius {_fmt(term['radius_start'])} -> {_fmt(term['radius_cruise'])} -> "
             f"{_fmt(term['radius_end'])} m"
         )
+        if term.get("radius_in_time"):
+            how += " (shrinking as a law of time: the planned radius shrank faster than the HOCBF row follows)"
+        if "shrink_margin" in term:
+            how += f"; shrink condition margin {_fmt(term['shrink_margin'])} m/s^2"
+        if "peak_accel" in term:
+            how += f"; centre's peak acceleration {_fmt(term['peak_accel'])} m/s^2"
     elif kind == "ball" and isinstance(term.get("gamma"), dict):
         how = "Gamma " + ", ".join(f"{k} = {_fmt(v)}" for k, v in term["gamma"].items())
     elif kind == "outside":

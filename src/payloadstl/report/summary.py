@@ -15,7 +15,7 @@ import numpy as np
 
 from payloadstl import __version__
 from payloadstl.barriers.shrink import RowGains
-from payloadstl.barriers.synthesis import TermPlan, tube_shrink_margin
+from payloadstl.barriers.synthesis import TermPlan, tube_peak_accel, tube_shrink_margin
 from payloadstl.barriers.terms import TubeTerm
 from payloadstl.errors import PayloadSTLError
 from payloadstl.plan.fragment import Ball, HalfSpace, InsideUnion, OutsideBox, safety_conjuncts
@@ -247,6 +247,7 @@ def _term_entry(term: Any, duration: float, gains: RowGains | None = None) -> di
     out = {"label": d.pop("label"), "t_on": d.pop("t_on"), "t_end": end, **d}
     if isinstance(term, TubeTerm):  # the shrink condition's least margin, m/s^2 (< 0: broken)
         out["shrink_margin"] = tube_shrink_margin(term, gains or RowGains())
+        out["peak_accel"] = tube_peak_accel(term)  # the centre's, m/s^2: its peak, not an average
     return out
 
 
