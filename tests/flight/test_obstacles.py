@@ -123,7 +123,8 @@ def test_a_hurried_leg_from_a_wide_stop_flies_a_radius_law_that_keeps_the_shrink
 
     spec = (
         "eventually[0:8](dist(x, y, z, 3, 0, 3) <= 1.4) and always[8:12](dist(x, y, z, 3, 0, 3) <= 1.4) and "
-        "eventually[12:16.5](dist(x, y, z, 7, 0, 3) <= 0.35) and always[16.5:20](dist(x, y, z, 7, 0, 3) <= 0.35)"
+        "eventually[12:16.5](dist(x, y, z, 7, 0, 3) <= 0.35) and "
+        "always[16.5:20](dist(x, y, z, 7, 0, 3) <= 0.35)"
     )
     sc = _scenario(tmp_path, "hurried", spec, 20.0)
     flight = fly(sc)

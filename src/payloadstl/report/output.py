@@ -265,7 +265,7 @@ def _term_row(term: dict[str, Any]) -> str:
             f"{_fmt(term['radius_end'])} m"
         )
         if term.get("radius_in_time"):
-            how += " (shrinking as a law of time: the planned radius shrank faster than the HOCBF row follows)"
+            how += " (shrinking as a law of time: the planned one shrank faster than the HOCBF row follows)"
         if "shrink_margin" in term:
             how += f"; shrink condition margin {_fmt(term['shrink_margin'])} m/s^2"
         if "peak_accel" in term:
