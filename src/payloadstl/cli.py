@@ -649,14 +649,12 @@ def _fps(text: str) -> float:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="payloadstl",
-        description="Multi-UAV payload missions in Signal Temporal Logic.",
-    )
-    parser.add_argument("--version", action="version", version=f"payloadstl {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+#: The scenario argument of sim, node and sil.
+SIL_SCENARIO_HELP = "the scenario (shipped name or .toml; the node and the simulator must load the same)"
 
+
+def _parser_monitor(sub: Any) -> None:
+    """The ``monitor`` command's arguments."""
     p = sub.add_parser(
         "monitor", help="judge samples as they come: CSV lines on stdin -> robustness interval"
     )
@@ -665,12 +663,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true", help="stop at the first bad line (exit 2)")
     p.set_defaults(func=cmd_monitor)
 
+
+def _parser_check(sub: Any) -> None:
+    """The ``check`` command's arguments."""
     p = sub.add_parser("check", help="robustness of a trace against an STL spec")
     p.add_argument("--spec", required=True, help="STL text, or @FILE to read it from a file")
     p.add_argument("--trace", required=True, help="CSV file with a header and a 't' column")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_check)
 
+
+def _parser_bench(sub: Any) -> None:
+    """The ``bench`` command's arguments."""
     p = sub.add_parser("bench", help="benchmarks (medians and ratios against references)")
     p.add_argument(
         "what",
@@ -693,6 +697,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-reference", action="store_true", help="skip slow reference tools")
     p.set_defaults(func=cmd_bench)
 
+
+def _parser_run(sub: Any) -> None:
+    """The ``run`` command's arguments."""
     p = sub.add_parser("run", help="fly a scenario and write its run folder")
     p.add_argument("scenario", help="shipped scenario name (payloadstl list) or a .toml file")
     p.add_argument("--backend", choices=BACKENDS.names(), help="simulator (default: the scenario's)")
@@ -711,9 +718,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_run)
 
-    sil_help = "the scenario (shipped name or .toml; the node and the simulator must load the same)"
+
+def _parser_sim(sub: Any) -> None:
+    """The ``sim`` command's arguments."""
     p = sub.add_parser("sim", help="serve a simulator over DDS (ROS 2 topics) for a payloadstl node")
-    p.add_argument("scenario", help=sil_help)
+    p.add_argument("scenario", help=SIL_SCENARIO_HELP)
     p.add_argument("--backend", choices=BACKENDS.names(), help="simulator (default: the scenario's)")
     p.add_argument("--realtime", action="store_true", help="wall-clock periods (default: lockstep)")
     p.add_argument("--drop", type=_drop, default=0.0, help="inject message loss: drop this share of commands")
@@ -725,8 +734,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write sim.json into this folder")
     p.set_defaults(func=cmd_sim)
 
+
+def _parser_node(sub: Any) -> None:
+    """The ``node`` command's arguments."""
     p = sub.add_parser("node", help="fly a scenario as a DDS node against a payloadstl sim")
-    p.add_argument("scenario", help=sil_help)
+    p.add_argument("scenario", help=SIL_SCENARIO_HELP)
     p.add_argument("--domain", type=_domain, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
                    help="DDS domain id (default $ROS_DOMAIN_ID or 0)")  # fmt: skip
     p.add_argument("--timeout", type=float, default=5.0, help="s without a state: the simulator is lost")
@@ -736,10 +748,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an earlier run folder at --out")
     p.set_defaults(func=cmd_node)
 
+
+def _parser_sil(sub: Any) -> None:
+    """The ``sil`` command's arguments."""
     p = sub.add_parser(
         "sil", help="software in the loop: the simulator and the node as two processes over DDS"
     )
-    p.add_argument("scenario", help=sil_help)
+    p.add_argument("scenario", help=SIL_SCENARIO_HELP)
     p.add_argument("--backend", choices=BACKENDS.names(), help="simulator (default: the scenario's)")
     p.add_argument("--realtime", action="store_true", help="wall-clock periods (default: lockstep)")
     p.add_argument("--drop", type=_drop, default=0.0, help="inject message loss: drop this share of commands")
@@ -750,6 +765,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an earlier run folder at --out")
     p.set_defaults(func=cmd_sil)
 
+
+def _parser_campaign(sub: Any) -> None:
+    """The ``campaign`` command's arguments."""
     p = sub.add_parser("campaign", help="fly many seeded missions with drawn disturbances (Dask)")
     p.add_argument("scenario", help="shipped scenario name or a .toml file")
     p.add_argument("--runs", type=int, help="number of missions (default: the scenario's [campaign] runs)")
@@ -785,6 +803,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_campaign)
 
+
+def _parser_falsify(sub: Any) -> None:
+    """The ``falsify`` command's arguments."""
     p = sub.add_parser("falsify", help="search the --vary ranges for the lowest robustness")
     p.add_argument("scenario", help="shipped scenario name or a .toml file")
     p.add_argument(
@@ -797,12 +818,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="folder for falsify.json and the worst run's folder")
     p.set_defaults(func=cmd_falsify)
 
+
+def _parser_plan(sub: Any) -> None:
+    """The ``plan`` command's arguments."""
     p = sub.add_parser("plan", help="plan a scenario without flying it: the choices, the legs, their windows")
     p.add_argument("scenario", help="shipped scenario name (payloadstl list) or a .toml file")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     p.add_argument("--out", help="also write the plan as JSON to this file")
     p.set_defaults(func=cmd_plan)
 
+
+def _parser_show(sub: Any) -> None:
+    """The ``show`` command's arguments."""
     p = sub.add_parser("show", help="print a scenario fully resolved (every key, defaults included) as TOML")
     p.add_argument("scenario", help="shipped scenario name (payloadstl list) or a .toml file")
     p.add_argument(
@@ -810,16 +837,48 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_show)
 
+
+def _parser_list(sub: Any) -> None:
+    """The ``list`` command's arguments."""
     p = sub.add_parser("list", help="list the shipped scenarios")
     p.set_defaults(func=cmd_list)
 
+
+def _parser_report(sub: Any) -> None:
+    """The ``report`` command's arguments."""
     p = sub.add_parser("report", help="rebuild the figures and report.html of a run or campaign folder")
     p.add_argument("run_dir", help="a run folder (summary.json, trace.csv) or a campaign folder")
     p.set_defaults(func=cmd_report)
 
+
+def _parser_demo(sub: Any) -> None:
+    """The ``demo`` command's arguments."""
     p = sub.add_parser("demo", help="fly the delivery mission (as make demo does)")
     p.add_argument("--out", default="runs/demo-delivery", help="run folder (default runs/demo-delivery)")
     p.set_defaults(func=cmd_demo)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="payloadstl",
+        description="Multi-UAV payload missions in Signal Temporal Logic.",
+    )
+    parser.add_argument("--version", action="version", version=f"payloadstl {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _parser_monitor(sub)
+    _parser_check(sub)
+    _parser_bench(sub)
+    _parser_run(sub)
+    _parser_sim(sub)
+    _parser_node(sub)
+    _parser_sil(sub)
+    _parser_campaign(sub)
+    _parser_falsify(sub)
+    _parser_plan(sub)
+    _parser_show(sub)
+    _parser_list(sub)
+    _parser_report(sub)
+    _parser_demo(sub)
     return parser
 
 

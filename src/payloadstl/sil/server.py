@@ -109,78 +109,48 @@ def _stats(xs: list[float]) -> dict[str, float]:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
-def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None) -> SimReport:
-    """Serve one flight of scenario ``sc`` on ``backend`` (see module docstring).
+class _Publisher:
+    """The simulator's writers on one bus, and one period's messages from an observation."""
 
-    ``stop`` (optional, a ``threading.Event``-like with ``is_set``) ends the service early
-    (status ``stopped``).
-    """
-    params = backend.params
-    n = params.n_uavs
-    rate = sc.controller.rate_hz
-    period = 1.0 / rate
-    bus = dds.Bus(options.domain_id)
-    w_info, w_state = bus.writer(dds.SIM_INFO), bus.writer(dds.STATE)
-    w_clock, w_odom, w_truth = bus.writer(dds.CLOCK), bus.writer(dds.ODOM), bus.writer(dds.ODOM_TRUTH)
-    w_uavs = [bus.writer(dds.uav_odom(k + 1)) for k in range(n)]
-    w_pose = bus.writer(dds.POSE)
-    w_tf, w_tf_static = bus.writer(dds.TF), bus.writer(dds.TF_STATIC)
-    w_tf_static.write(static_transforms([u.attachment for u in params.uavs]))
-    model = PayloadModel(params)  # the UAV positions for TF (their CoM at the rod tips)
-    sensors = getattr(backend, "sensors", None)
-    w_imu = bus.writer(dds.IMU) if sensors is not None else None
-    r_cmd = bus.reader(dds.COMMAND)
-    models = sorted(getattr(backend, "disturbances", frozenset()))
-    name = str(backend.name)
-    w_info.write(msg.SimInfo(sc.name, name, float(backend.dt), period, options.mode, models, n))
-    mode = options.mode
-    matched = dds.wait_until(
-        lambda: r_cmd.matched() > 0 and len(w_state.get_matched_subscriptions()) > 0, options.connect_timeout
-    )
-    if not matched:
-        return SimReport("no-node", f"no node connected within {options.connect_timeout:g} s", mode, name)
-    state0 = PayloadState.hover(params, sc.initial.position, yaw=sc.initial.yaw)
-    obs = backend.reset(state0, seed=sc.seed)
-    rng = np.random.default_rng(options.drop_seed)
-    share = params.total_mass * params.gravity / n
-    last = UAVCommand(np.tile([0.0, 0.0, share], (n, 1)), np.full(n, sc.initial.yaw))
-    missing_run = 0
-    counts = {
-        "commands": 0,
-        "dropped": 0,
-        "malformed": 0,
-        "held": 0,
-        "failsafe_steps": 0,
-        "deadline_misses": 0,
-    }
-    failsafe_at: float | None = None
-    hold_point: np.ndarray | None = None
-    lost_at: float | None = None
-    latency: list[float] = []
-    jitter: list[float] = []
-    last_heard = time.monotonic()
-    t0_wall = time.monotonic()
-    status, reason = "completed", "completed"
-    k = 0
+    def __init__(self, bus: dds.Bus, sc: Scenario, backend: Backend, options: SimOptions) -> None:
+        params = backend.params
+        n = params.n_uavs
+        self.n = n
+        self.w_info, self.w_state = bus.writer(dds.SIM_INFO), bus.writer(dds.STATE)
+        self.w_clock, self.w_odom = bus.writer(dds.CLOCK), bus.writer(dds.ODOM)
+        self.w_truth = bus.writer(dds.ODOM_TRUTH)
+        self.w_uavs = [bus.writer(dds.uav_odom(k + 1)) for k in range(n)]
+        self.w_pose = bus.writer(dds.POSE)
+        self.w_tf, w_tf_static = bus.writer(dds.TF), bus.writer(dds.TF_STATIC)
+        w_tf_static.write(static_transforms([u.attachment for u in params.uavs]))
+        self.model = PayloadModel(params)  # the UAV positions for TF (their CoM at the rod tips)
+        self.sensors = getattr(backend, "sensors", None)
+        self.w_imu = bus.writer(dds.IMU) if self.sensors is not None else None
+        models = sorted(getattr(backend, "disturbances", frozenset()))
+        period = 1.0 / sc.controller.rate_hz
+        info = msg.SimInfo(sc.name, str(backend.name), float(backend.dt), period, options.mode, models, n)
+        self.w_info.write(info)
 
-    def publish(k: int, t: float, status: str = "ok") -> float:
+    def publish(self, obs: Any, k: int, t: float, status: str = "ok") -> float:
+        """Send state ``k`` at simulated time ``t`` (s); returns the monotonic time it was sent."""
         truth, est = obs.truth, obs.estimate
-        w_clock.write(msg.Clock(msg.Time.of(t)))
-        w_truth.write(payload_odometry(t, truth))
-        w_odom.write(payload_odometry(t, est))
-        w_pose.write(pose_stamped(t, truth))
-        if w_imu is not None and sensors is not None:
-            w_imu.write(imu(t, est.rotation, sensors.imu_rates, sensors.imu_specific_force))
-        uav_p, uav_v = model.uav_positions(truth), model.uav_velocities(truth)
-        for j, w in enumerate(w_uavs):  # each UAV's CoM (the rod tip), attitude and body rates
+        self.w_clock.write(msg.Clock(msg.Time.of(t)))
+        self.w_truth.write(payload_odometry(t, truth))
+        self.w_odom.write(payload_odometry(t, est))
+        self.w_pose.write(pose_stamped(t, truth))
+        sensors = self.sensors
+        if self.w_imu is not None and sensors is not None:
+            self.w_imu.write(imu(t, est.rotation, sensors.imu_rates, sensors.imu_specific_force))
+        uav_p, uav_v = self.model.uav_positions(truth), self.model.uav_velocities(truth)
+        for j, w in enumerate(self.w_uavs):  # each UAV's CoM (the rod tip), attitude and body rates
             w.write(odometry(t, uav_p[j], truth.uav_rotations[j], uav_v[j], truth.uav_angular_velocities[j],
                              f"uav{j + 1}"))  # fmt: skip
-        w_tf.write(transforms(t, truth, uav_p))
-        w_state.write(
+        self.w_tf.write(transforms(t, truth, uav_p))
+        self.w_state.write(
             msg.PlantState(
                 msg.Header(msg.Time.of(t), "world"),
                 k,
-                n,
+                self.n,
                 state_vector(truth),
                 [] if est is truth else state_vector(est),
                 np.asarray(obs.rotor_thrusts, dtype=float).ravel().tolist(),
@@ -190,108 +160,179 @@ def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None)
         )
         return time.monotonic()
 
-    sent = publish(0, 0.0)
-    t = 0.0  # simulated time of the state just sent
-    # the state at t = duration is the flight's last: the node records it and ends the flight
-    # (its monitor's final value, its result) without answering it, so no command is awaited for
-    # it (awaiting one paced in real time counted the node's end-of-flight work as a deadline miss)
-    end_t = float(sc.duration) - 0.5 * period
-    try:
-        while t < end_t:
-            if stop is not None and stop.is_set():
-                status, reason = "stopped", f"stopped at t = {t:.2f} s"
-                break
-            cmd = None
-            hold = period
-            if lost_at is None:
-                paced = options.mode == "realtime" and k > options.warmup
-                if paced:
-                    deadline = t0_wall + t + period
-                else:  # lockstep, and real time's warm-up (the node's first steps compile and fill caches)
-                    # the node's first steps compile (numba, cold: tens of seconds on a busy machine)
-                    warming = k <= options.warmup
-                    deadline = time.monotonic() + (
-                        options.connect_timeout if warming else options.command_timeout
-                    )
-                    if not warming:  # the node-lost limit is checked when it falls due, not after a full wait
-                        deadline = min(deadline, last_heard + options.node_timeout + 1e-3)
-                kind, cmd, got_hold = _await_command(r_cmd, k, n, deadline, counts, rng, options.drop)
-                if kind == "end":
-                    status, reason = "completed", f"the node ended the flight at t = {t:.2f} s"
-                    break
-                if cmd is not None:
-                    hold = got_hold
-                    last_heard = time.monotonic()
-                    if k > options.warmup:  # the warm-up steps time numba compiling, not the loop
-                        latency.append(last_heard - sent)
-                if kind == "ok" and k == options.warmup:  # real time starts now: this state "was sent"
-                    t0_wall = last_heard - t - 0.5 * period  # half a period ago
-                elif k > options.warmup and time.monotonic() - last_heard > options.node_timeout:
-                    lost_at = t
-                if kind == "late" and paced:
-                    counts["deadline_misses"] += 1
-            if cmd is not None:
-                missing_run = 0
-                last = cmd
-            else:
-                missing_run += 1
-                if missing_run == 1 and lost_at is None:
-                    counts["held"] += 1
-                    cmd = last
-                else:
-                    if failsafe_at is None or hold_point is None:
-                        failsafe_at, hold_point = t, obs.truth.position.copy()
-                    counts["failsafe_steps"] += 1
-                    cmd = _failsafe(obs.truth, hold_point, params, sc.initial.yaw, options)
-            if lost_at is not None and t - lost_at >= options.failsafe_hold:
-                status = "node-lost"
-                reason = (
-                    f"no command for {options.node_timeout:g} s (node lost at t = {lost_at:.2f} s): "
-                    f"the failsafe held position for {options.failsafe_hold:g} s, then the simulator stopped"
-                )
-                break
-            try:
-                obs = backend.step(cmd, hold)
-            except FloatingPointError as exc:
-                status, reason = "diverged", f"diverged at t = {t:.2f} s: {exc}"
-                break
-            k += 1
-            t += hold
-            if options.mode == "realtime" and k > options.warmup:
-                tick = t0_wall + t
-                now = time.monotonic()
-                if now < tick:
-                    time.sleep(tick - now)
-                jitter.append(abs(time.monotonic() - tick))
-            sent = publish(k, t, "failsafe" if missing_run > 1 else "ok")
-        if status == "completed" and lost_at is None and t >= end_t:
-            grace = time.monotonic() + options.node_timeout
-            kind, _, _ = _await_command(r_cmd, k, n, grace, counts, rng, 0.0)
+
+class _Service:
+    """One flight served (:func:`serve`): the loop's state and one method per part of a period."""
+
+    def __init__(
+        self, sc: Scenario, backend: Backend, options: SimOptions, out: _Publisher, r_cmd: Any
+    ) -> None:
+        self.sc, self.backend, self.options, self.out, self.r_cmd = sc, backend, options, out, r_cmd
+        params = backend.params
+        self.n = params.n_uavs
+        self.period = 1.0 / sc.controller.rate_hz
+        state0 = PayloadState.hover(params, sc.initial.position, yaw=sc.initial.yaw)
+        self.obs = backend.reset(state0, seed=sc.seed)
+        self.rng = np.random.default_rng(options.drop_seed)
+        share = params.total_mass * params.gravity / self.n
+        self.last = UAVCommand(np.tile([0.0, 0.0, share], (self.n, 1)), np.full(self.n, sc.initial.yaw))
+        self.missing_run = 0
+        self.counts = dict.fromkeys(
+            ("commands", "dropped", "malformed", "held", "failsafe_steps", "deadline_misses"), 0
+        )
+        self.failsafe_at: float | None = None
+        self.hold_point: np.ndarray | None = None
+        self.lost_at: float | None = None
+        self.latency: list[float] = []
+        self.jitter: list[float] = []
+        self.last_heard = time.monotonic()
+        self.t0_wall = time.monotonic()
+        self.status, self.reason = "completed", "completed"
+        self.k = 0
+        self.t = 0.0  # simulated time of the state just sent
+        self.sent = out.publish(self.obs, 0, 0.0)
+
+    def _await(self) -> tuple[str, UAVCommand | None, float]:
+        """The command answering the state just sent: (kind, command, hold) as :func:`_await_command`."""
+        options, k, t = self.options, self.k, self.t
+        paced = options.mode == "realtime" and k > options.warmup
+        if paced:
+            deadline = self.t0_wall + t + self.period
+        else:  # lockstep, and real time's warm-up (the node's first steps compile and fill caches)
+            # the node's first steps compile (numba, cold: tens of seconds on a busy machine)
+            warming = k <= options.warmup
+            deadline = time.monotonic() + (options.connect_timeout if warming else options.command_timeout)
+            if not warming:  # the node-lost limit is checked when it falls due, not after a full wait
+                deadline = min(deadline, self.last_heard + options.node_timeout + 1e-3)
+        kind, cmd, hold = _await_command(self.r_cmd, k, self.n, deadline, self.counts, self.rng, options.drop)
+        if kind == "end":
+            return kind, None, hold
+        if cmd is not None:
+            self.last_heard = time.monotonic()
+            if k > options.warmup:  # the warm-up steps time numba compiling, not the loop
+                self.latency.append(self.last_heard - self.sent)
+        if kind == "ok" and k == options.warmup:  # real time starts now: this state "was sent"
+            self.t0_wall = self.last_heard - t - 0.5 * self.period  # half a period ago
+        elif k > options.warmup and time.monotonic() - self.last_heard > options.node_timeout:
+            self.lost_at = t
+        if kind == "late" and paced:
+            self.counts["deadline_misses"] += 1
+        return kind, cmd, hold
+
+    def _flown(self, cmd: UAVCommand | None) -> UAVCommand:
+        """The command flown: the one received, else the last one once, else the failsafe's."""
+        if cmd is not None:
+            self.missing_run = 0
+            self.last = cmd
+            return cmd
+        self.missing_run += 1
+        if self.missing_run == 1 and self.lost_at is None:
+            self.counts["held"] += 1
+            return self.last
+        if self.failsafe_at is None or self.hold_point is None:
+            self.failsafe_at, self.hold_point = self.t, self.obs.truth.position.copy()
+        self.counts["failsafe_steps"] += 1
+        params, yaw = self.backend.params, self.sc.initial.yaw
+        return _failsafe(self.obs.truth, self.hold_point, params, yaw, self.options)
+
+    def _pace(self) -> None:
+        """Real time: wait for the wall clock of the period just flown; its jitter recorded."""
+        if self.options.mode == "realtime" and self.k > self.options.warmup:
+            tick = self.t0_wall + self.t
+            now = time.monotonic()
+            if now < tick:
+                time.sleep(tick - now)
+            self.jitter.append(abs(time.monotonic() - tick))
+
+    def _period(self) -> bool:
+        """One period: await, fly, publish. False when the flight ends (status and reason set)."""
+        options, t = self.options, self.t
+        if self.stop is not None and self.stop.is_set():
+            self.status, self.reason = "stopped", f"stopped at t = {t:.2f} s"
+            return False
+        cmd, hold = None, self.period
+        if self.lost_at is None:
+            kind, cmd, got_hold = self._await()
             if kind == "end":
-                reason = f"the node ended the flight at t = {t:.2f} s"
+                self.status, self.reason = "completed", f"the node ended the flight at t = {t:.2f} s"
+                return False
+            if cmd is not None:
+                hold = got_hold
+        flown = self._flown(cmd)
+        if self.lost_at is not None and t - self.lost_at >= options.failsafe_hold:
+            self.status = "node-lost"
+            self.reason = (
+                f"no command for {options.node_timeout:g} s (node lost at t = {self.lost_at:.2f} s): "
+                f"the failsafe held position for {options.failsafe_hold:g} s, then the simulator stopped"
+            )
+            return False
+        try:
+            self.obs = self.backend.step(flown, hold)
+        except FloatingPointError as exc:
+            self.status, self.reason = "diverged", f"diverged at t = {t:.2f} s: {exc}"
+            return False
+        self.k += 1
+        self.t += hold
+        self._pace()
+        self.sent = self.out.publish(self.obs, self.k, self.t, "failsafe" if self.missing_run > 1 else "ok")
+        return True
+
+    def _final(self, end_t: float) -> None:
+        """After the last period: the node's end message awaited (its end-of-flight work)."""
+        if self.status == "completed" and self.lost_at is None and self.t >= end_t:
+            grace = time.monotonic() + self.options.node_timeout
+            kind, _, _ = _await_command(self.r_cmd, self.k, self.n, grace, self.counts, self.rng, 0.0)
+            if kind == "end":
+                self.reason = f"the node ended the flight at t = {self.t:.2f} s"
             else:
-                reason = f"flown to t = {t:.2f} s (the node sent no end within {options.node_timeout:g} s)"
-    except KeyboardInterrupt:
-        status, reason = "stopped", f"stopped at t = {t:.2f} s"
-    finally:
-        with contextlib.suppress(Exception):  # tell a node still waiting that the flight is over
-            publish(k + 1, t, "end")
-    return SimReport(
-        status,
-        reason,
-        mode,
-        name,
-        steps=k,
-        simulated_s=t,
-        commands=counts["commands"],
-        dropped=counts["dropped"],
-        held=counts["held"],
-        failsafe_steps=counts["failsafe_steps"],
-        failsafe_at=failsafe_at,
-        deadline_misses=counts["deadline_misses"],
-        latency_ms=_stats(latency),
-        period_jitter_ms=_stats(jitter),
+                self.reason = (
+                    f"flown to t = {self.t:.2f} s "
+                    f"(the node sent no end within {self.options.node_timeout:g} s)"
+                )
+
+    def run(self, stop: Any) -> SimReport:
+        """The flight from its first state to its end (module docstring)."""
+        self.stop = stop
+        # the state at t = duration is the flight's last: the node records it and ends the flight
+        # (its monitor's final value, its result) without answering it, so no command is awaited for
+        # it (awaiting one paced in real time counted the node's end-of-flight work as a deadline miss)
+        end_t = float(self.sc.duration) - 0.5 * self.period
+        try:
+            while self.t < end_t and self._period():
+                pass
+            self._final(end_t)
+        except KeyboardInterrupt:
+            self.status, self.reason = "stopped", f"stopped at t = {self.t:.2f} s"
+        finally:
+            with contextlib.suppress(Exception):  # tell a node still waiting that the flight is over
+                self.out.publish(self.obs, self.k + 1, self.t, "end")
+        counts = self.counts
+        return SimReport(
+            self.status, self.reason, self.options.mode, str(self.backend.name), steps=self.k,
+            simulated_s=self.t, commands=counts["commands"], dropped=counts["dropped"], held=counts["held"],
+            failsafe_steps=counts["failsafe_steps"], failsafe_at=self.failsafe_at,
+            deadline_misses=counts["deadline_misses"], latency_ms=_stats(self.latency),
+            period_jitter_ms=_stats(self.jitter), malformed=counts["malformed"],
+        )  # fmt: skip
+
+
+def serve(sc: Scenario, backend: Backend, options: SimOptions, stop: Any = None) -> SimReport:
+    """Serve one flight of scenario ``sc`` on ``backend`` (see module docstring).
+
+    ``stop`` (optional, a ``threading.Event``-like with ``is_set``) ends the service early
+    (status ``stopped``).
+    """
+    bus = dds.Bus(options.domain_id)
+    out = _Publisher(bus, sc, backend, options)
+    r_cmd = bus.reader(dds.COMMAND)
+    matched = dds.wait_until(
+        lambda: r_cmd.matched() > 0 and len(out.w_state.get_matched_subscriptions()) > 0,
+        options.connect_timeout,
     )
+    if not matched:
+        why = f"no node connected within {options.connect_timeout:g} s"
+        return SimReport("no-node", why, options.mode, str(backend.name))
+    return _Service(sc, backend, options, out, r_cmd).run(stop)
 
 
 def _await_command(
