@@ -220,15 +220,7 @@ class ForceQP:
         self.nv = 3 * n + 1 + ns + 1
         self._tr = 3 * n + 1 + ns  # index of the trust-region slack
         self.accel_box = float(accel_box)
-        faces = limits.faces
-        tan_in = math.tan(limits.max_tilt) * math.cos(math.pi / faces)
-        angles = [2.0 * math.pi * k / faces for k in range(faces)]
-        self._cone = np.array([[math.cos(a), math.sin(a), -tan_in] for a in angles])
-        self._zmax = np.array([f * math.cos(limits.max_tilt) for f in limits.max_force])
-        self._xymax = np.array([f * math.sin(limits.max_tilt) for f in limits.max_force])
-        self._static_lo = np.column_stack([-self._xymax, -self._xymax, np.full(n, limits.min_lift)])
-        self._static_hi = np.column_stack([self._xymax, self._xymax, self._zmax])
-        self._static = np.ascontiguousarray(np.stack([self._static_lo, self._static_hi]))
+        self._build_limits()
         self._eps_eye = 2.0 * regularisation * np.eye(3 * n)
         self._rho_att = attitude_weight * options.slack_weight
         self._rate = np.full((n, 3), limits.max_rate * self.dt)  # per-step bound, column 2 fixed
@@ -245,6 +237,40 @@ class ForceQP:
         self.lexicographic = True  #: safety rows met exactly whenever the hard limits allow
         self.hard_solves = 0  #: steps the lexicographic solve ran
         self.hard_failed = 0  #: of those, steps where no force within the hard limits met them
+        self._build_rows(safety_weight, trust_weight)
+        # the compiled set-up's inputs and constants (control/kernels.py)
+        self.compiled = JIT_AVAILABLE if compiled is None else bool(compiled and JIT_AVAILABLE)
+        self._inp = np.zeros(INPUT_SIZE)
+        self._mconst = model_constants(model)
+        self._consts = np.array([
+            options.k1, options.k2, limits.max_rate * self.dt, limits.max_turn * self.dt, limits.min_lift,
+            self.accel_box, translation_weight, regularisation, self._rho_att, BIG,
+        ])  # fmt: skip
+        self._work = np.zeros((7, max(3, 3 * n)))
+        self._daqp = daqp
+        self._model: Any = None
+        self.safety_gains = (options.k1, options.k2)
+        self._x = np.zeros(self.nv)
+        self._out = np.zeros(OUT_SIZE)
+        self._ldp = self._ldp_setup() if self.compiled and least_distance else None
+
+    def _build_limits(self) -> None:
+        """The hard limits as arrays: the tilt cone's faces (inscribed), the thrust boxes."""
+        limits, n = self.limits, self.n
+        faces = limits.faces
+        tan_in = math.tan(limits.max_tilt) * math.cos(math.pi / faces)
+        angles = [2.0 * math.pi * k / faces for k in range(faces)]
+        self._cone = np.array([[math.cos(a), math.sin(a), -tan_in] for a in angles])
+        self._zmax = np.array([f * math.cos(limits.max_tilt) for f in limits.max_force])
+        self._xymax = np.array([f * math.sin(limits.max_tilt) for f in limits.max_force])
+        self._static_lo = np.column_stack([-self._xymax, -self._xymax, np.full(n, limits.min_lift)])
+        self._static_hi = np.column_stack([self._xymax, self._xymax, self._zmax])
+        self._static = np.ascontiguousarray(np.stack([self._static_lo, self._static_hi]))
+
+    def _build_rows(self, safety_weight: float, trust_weight: float) -> None:
+        """The general rows (mission, safety, trust region: 2 per axis, cones), their bounds and
+        the slacks' weights, before any step writes the state's part."""
+        n, ns, faces, options = self.n, len(self.safety), self.limits.faces, self.options
         # general rows: mission, safety, trust region (2 per axis), cones
         self._box0 = 1 + ns
         self._cone0 = self._box0 + 6
@@ -272,21 +298,6 @@ class ForceQP:
             self._f[j] = safety_weight * options.slack_weight_linear
         self._h[self._tr, self._tr] = 2.0 * trust_weight * options.slack_weight
         self._f[self._tr] = trust_weight * options.slack_weight_linear
-        # the compiled set-up's inputs and constants (control/kernels.py)
-        self.compiled = JIT_AVAILABLE if compiled is None else bool(compiled and JIT_AVAILABLE)
-        self._inp = np.zeros(INPUT_SIZE)
-        self._mconst = model_constants(model)
-        self._consts = np.array([
-            options.k1, options.k2, limits.max_rate * self.dt, limits.max_turn * self.dt, limits.min_lift,
-            self.accel_box, translation_weight, regularisation, self._rho_att, BIG,
-        ])  # fmt: skip
-        self._work = np.zeros((7, max(3, 3 * n)))
-        self._daqp = daqp
-        self._model: Any = None
-        self.safety_gains = (options.k1, options.k2)
-        self._x = np.zeros(self.nv)
-        self._out = np.zeros(OUT_SIZE)
-        self._ldp = self._ldp_setup() if self.compiled and least_distance else None
 
     def _ldp_setup(self) -> DaqpLdp | None:
         """The least-distance form of the QP (:func:`payloadstl.control.kernels.force_step`):

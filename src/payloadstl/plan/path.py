@@ -492,42 +492,10 @@ def plan_leg(
         return LegPlan(line, margin, k, True)
     if length < 1e-9:
         return LegPlan(line, margin, k, True)
-    # one obstacle in the way: the exact shortest path around it (tangent, arc, tangent) on the
-    # ball inflated by the tube and clearance (and by room to spare for the spline), if it
-    # keeps clear of the others and inside the walls
-    blocking = [s for s in spheres if segment_clearance(a, b, s) < full]
-    if len(blocking) == 1 and isinstance(blocking[0], Sphere):
-        ball = blocking[0]
-        ends = min(math.dist(a, ball.center), math.dist(b, ball.center))
-        reach = min(ball.radius + full + 0.1, 0.99 * ends)
-        try:
-            around = around_sphere(a, b, ball.center, reach) if reach > ball.radius else None
-        except ValueError:  # degenerate geometry: leave it to the sampling planner
-            around = None
-        if around is not None:
-            for spacing in (1.0, 0.5, 0.25):
-                path = _fitted(around, spacing)
-                margin, k = check(path)
-                if margin >= -0.02:
-                    return LegPlan(path, margin, k, False)
-    # bounds: a box around the leg and the obstacles, cut by the axis-aligned walls
-    ext = np.vstack([a, b] + [np.asarray(s.center) for s in spheres])
-    lo = ext.min(axis=0) - 10.0 - full - max(s.radius for s in spheres)
-    hi = ext.max(axis=0) + 10.0 + full + max(s.radius for s in spheres)
-    for w in walls:
-        n = np.asarray(w.normal)
-        axis = int(np.argmax(np.abs(n)))
-        if abs(n[axis]) > 1 - 1e-9:
-            bound = w.offset / n[axis]
-            if n[axis] > 0:
-                hi[axis] = min(hi[axis], bound)
-            else:
-                lo[axis] = max(lo[axis], bound)
-    for s in spheres:  # a corridor bounds the search to itself
-        if isinstance(s, Corridor):
-            lo, hi = np.maximum(lo, s.lo), np.minimum(hi, s.hi)
-    lo = np.minimum(lo, np.minimum(a, b))
-    hi = np.maximum(hi, np.maximum(a, b))
+    around = _around_one(a, b, spheres, full, check)
+    if around is not None:
+        return around
+    lo, hi = _search_box(a, b, spheres, walls, full)
 
     def validity(spare: float) -> Callable[[float, float, float], bool]:
         # planned with room to spare: rounding the corners cuts toward the obstacle
@@ -560,18 +528,78 @@ def plan_leg(
         if best is not None:
             break
     if best is None:
-        _, j = clearance(a + 0.5 * (b - a), spheres)
-        what = spheres[j].text if j >= 0 else "the walls"
-        corridor = next((s for s in spheres if isinstance(s, Corridor)), None)
-        if corridor is not None and (j < 0 or spheres[j] is corridor):
-            raise PathError(
-                f"{where}: no path from {_point(a)} to {_point(b)} keeps the tube (radius up to "
-                f"{full - need:.2f} m) {need:.2f} m inside the corridor '{corridor.text}': the tube must fit "
-                f"in one box at every point ({full:.2f} m deep), so boxes that overlap by less than "
-                f"{2 * full:.2f} m leave no room"
-            )
-        raise PathError(
-            f"{where}: no path from {_point(a)} to {_point(b)} keeps the tube "
-            f"(radius up to {full - need:.2f} m) {need:.2f} m clear of '{what}' and inside the walls"
-        )
+        raise _no_path(a, b, spheres, full, need, where)
     return best
+
+
+def _around_one(
+    a: np.ndarray,
+    b: np.ndarray,
+    spheres: Sequence[Obstacle],
+    full: float,
+    check: Callable[[GeometricPath], tuple[float, int]],
+) -> LegPlan | None:
+    """One obstacle in the way: the exact shortest path around it (tangent, arc, tangent) on the
+    ball inflated by the tube and clearance (and by room to spare for the spline), if it keeps
+    clear of the others and inside the walls (``check``); else None."""
+    blocking = [s for s in spheres if segment_clearance(a, b, s) < full]
+    if len(blocking) != 1 or not isinstance(blocking[0], Sphere):
+        return None
+    ball = blocking[0]
+    ends = min(math.dist(a, ball.center), math.dist(b, ball.center))
+    reach = min(ball.radius + full + 0.1, 0.99 * ends)
+    try:
+        around = around_sphere(a, b, ball.center, reach) if reach > ball.radius else None
+    except ValueError:  # degenerate geometry: leave it to the sampling planner
+        around = None
+    if around is None:
+        return None
+    for spacing in (1.0, 0.5, 0.25):
+        path = _fitted(around, spacing)
+        margin, k = check(path)
+        if margin >= -0.02:
+            return LegPlan(path, margin, k, False)
+    return None
+
+
+def _search_box(
+    a: np.ndarray, b: np.ndarray, spheres: Sequence[Obstacle], walls: Sequence[Wall], full: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The sampling planner's bounds (world m): a box around the leg and the obstacles, cut by
+    the axis-aligned walls and by a corridor (the search stays inside it)."""
+    ext = np.vstack([a, b] + [np.asarray(s.center) for s in spheres])
+    lo = ext.min(axis=0) - 10.0 - full - max(s.radius for s in spheres)
+    hi = ext.max(axis=0) + 10.0 + full + max(s.radius for s in spheres)
+    for w in walls:
+        n = np.asarray(w.normal)
+        axis = int(np.argmax(np.abs(n)))
+        if abs(n[axis]) > 1 - 1e-9:
+            bound = w.offset / n[axis]
+            if n[axis] > 0:
+                hi[axis] = min(hi[axis], bound)
+            else:
+                lo[axis] = max(lo[axis], bound)
+    for s in spheres:  # a corridor bounds the search to itself
+        if isinstance(s, Corridor):
+            lo, hi = np.maximum(lo, s.lo), np.minimum(hi, s.hi)
+    return np.minimum(lo, np.minimum(a, b)), np.maximum(hi, np.maximum(a, b))
+
+
+def _no_path(
+    a: np.ndarray, b: np.ndarray, spheres: Sequence[Obstacle], full: float, need: float, where: str
+) -> PathError:
+    """The refusal of a leg no path keeps clear: which obstacle (or corridor) is in the way."""
+    _, j = clearance(a + 0.5 * (b - a), spheres)
+    what = spheres[j].text if j >= 0 else "the walls"
+    corridor = next((s for s in spheres if isinstance(s, Corridor)), None)
+    if corridor is not None and (j < 0 or spheres[j] is corridor):
+        return PathError(
+            f"{where}: no path from {_point(a)} to {_point(b)} keeps the tube (radius up to "
+            f"{full - need:.2f} m) {need:.2f} m inside the corridor '{corridor.text}': the tube must fit "
+            f"in one box at every point ({full:.2f} m deep), so boxes that overlap by less than "
+            f"{2 * full:.2f} m leave no room"
+        )
+    return PathError(
+        f"{where}: no path from {_point(a)} to {_point(b)} keeps the tube "
+        f"(radius up to {full - need:.2f} m) {need:.2f} m clear of '{what}' and inside the walls"
+    )

@@ -375,23 +375,8 @@ class MuJoCoBackend:
     def step(self, command: UAVCommand, duration: float) -> Observation:
         n_steps = max(1, round(duration / self.dt))
         self.rotors.apply_fault(self.t, self.fault)
-        n = self.params.n_uavs
-        if self.compiled:  # the attitude targets by kernels.uav_targets (InnerLoop.target's arithmetic)
-            forces = np.ascontiguousarray(command.forces, dtype=float).reshape(n, 3)
-            yaw = np.asarray(command.yaw, dtype=float)
-            yaw = yaw if yaw.shape == (n,) else np.full(n, float(yaw.reshape(-1)[0]))
-            targets: Any = self._tg
-            if not kernels.uav_targets(forces, np.ascontiguousarray(yaw), targets):
-                raise FloatingPointError(f"the UAV force command is not finite at t = {self.t:.3f} s")
-        else:
-            forces_cmd = np.asarray(command.forces, dtype=float).reshape(n, 3).tolist()
-            if not all(math.isfinite(c) for row in forces_cmd for c in row):
-                raise FloatingPointError(f"the UAV force command is not finite at t = {self.t:.3f} s")
-            yaws = [float(y) for y in np.broadcast_to(command.yaw, (n,))]
-            targets = [loop.target(f, y) for loop, f, y in zip(self.loops, forces_cmd, yaws, strict=True)]
-        table = self.rotors.lag_table(self.dt)
+        targets = self._targets(command)
         air = self.air
-        drag = air.rotor_drag
         if self.turbulence is not None:
             self.turb = self.turbulence.step(n_steps * self.dt)
         t = self.turb
@@ -401,47 +386,19 @@ class MuJoCoBackend:
         kick = air.gust_sigma * math.sqrt(1.0 - decay * decay) if air.gust_sigma > 0 else 0.0
         if self.compiled:
             return self._step_compiled(targets, n_steps, wind0, decay, kick)
+        table = self.rotors.lag_table(self.dt)
         for _ in range(n_steps):
             payload, uavs = self.flat_state()
             if kick > 0:
                 self.gust = self.gust * decay + kick * self.rng.standard_normal(3)
             wind = (wind0[0] + self.gust[0], wind0[1] + self.gust[1], wind0[2] + self.gust[2])
             world_forces, world_torques = [], []
-            r0 = quat_entries(payload[3], payload[4], payload[5], payload[6])
-            vx0, vy0, vz0 = payload[7:10]
-            p0, q0, w0z = payload[10:13]
-            for k in range(n):
-                x = uavs[k]
-                cmd = self.loops[k].rotor_thrusts_to(x, targets[k])
-                kf, wmax, up, down = table[k]
-                ws = self.rotors.speeds[k]
-                rotor = self.params.uavs[k].rotor
-                thrust, tbx, tby, tbz = speed_wrench(
-                    ws, kf, rotor.arm_length, rotor.moment_constant, self.rotors.efficiency[k]
-                )
-                r = quat_entries(x[0], x[1], x[2], x[3])
-                b3x, b3y, b3z = r[2], r[5], r[8]
-                fx, fy, fz = thrust * b3x, thrust * b3y, thrust * b3z
-                twx = r[0] * tbx + r[1] * tby + r[2] * tbz
-                twy = r[3] * tbx + r[4] * tby + r[5] * tbz
-                twz = r[6] * tbx + r[7] * tby + r[8] * tbz
-                if drag:
-                    # air-relative velocity of the UAV CoM, and its part in the rotor plane
-                    sx, sy, sz = self.s[k]
-                    cx, cy, cz = q0 * sz - w0z * sy, w0z * sx - p0 * sz, p0 * sy - q0 * sx  # w0 x s
-                    ux = vx0 + r0[0] * cx + r0[1] * cy + r0[2] * cz - wind[0]
-                    uy = vy0 + r0[3] * cx + r0[4] * cy + r0[5] * cz - wind[1]
-                    uz = vz0 + r0[6] * cx + r0[7] * cy + r0[8] * cz - wind[2]
-                    along = ux * b3x + uy * b3y + uz * b3z
-                    px, py, pz = ux - along * b3x, uy - along * b3y, uz - along * b3z
-                    spin = abs(ws[0]) + abs(ws[1]) + abs(ws[2]) + abs(ws[3])
-                    cd = spin * rotor.rotor_drag_coefficient
-                    cm = spin * rotor.rolling_moment_coefficient
-                    fx, fy, fz = fx - cd * px, fy - cd * py, fz - cd * pz
-                    twx, twy, twz = twx - cm * px, twy - cm * py, twz - cm * pz
-                world_forces.append((fx, fy, fz))
-                world_torques.append((twx, twy, twz))
-                advance_rotors(ws, cmd, kf, wmax, up, down)
+            for k in range(self.params.n_uavs):
+                cmd = self.loops[k].rotor_thrusts_to(uavs[k], targets[k])
+                force, torque = self._uav_wrench(k, uavs[k], payload, wind, table[k][0])
+                world_forces.append(force)
+                world_torques.append(torque)
+                advance_rotors(self.rotors.speeds[k], cmd, *table[k])
             self.apply_wrench(world_forces, world_torques)
             if self._body_drag:
                 self._drag(wind)
@@ -452,6 +409,58 @@ class MuJoCoBackend:
         if not np.all(np.isfinite(self.data.qpos)):
             raise FloatingPointError(f"MuJoCo state is not finite at t = {self.t:.3f} s")
         return self._observe()
+
+    def _targets(self, command: UAVCommand) -> Any:
+        """The UAVs' attitude targets of a force command (``InnerLoop.target``; compiled:
+        ``kernels.uav_targets``, the same arithmetic). Raises FloatingPointError when the
+        command is not finite."""
+        n = self.params.n_uavs
+        if self.compiled:
+            forces = np.ascontiguousarray(command.forces, dtype=float).reshape(n, 3)
+            yaw = np.asarray(command.yaw, dtype=float)
+            yaw = yaw if yaw.shape == (n,) else np.full(n, float(yaw.reshape(-1)[0]))
+            targets: Any = self._tg
+            if not kernels.uav_targets(forces, np.ascontiguousarray(yaw), targets):
+                raise FloatingPointError(f"the UAV force command is not finite at t = {self.t:.3f} s")
+            return targets
+        forces_cmd = np.asarray(command.forces, dtype=float).reshape(n, 3).tolist()
+        if not all(math.isfinite(c) for row in forces_cmd for c in row):
+            raise FloatingPointError(f"the UAV force command is not finite at t = {self.t:.3f} s")
+        yaws = [float(y) for y in np.broadcast_to(command.yaw, (n,))]
+        return [loop.target(f, y) for loop, f, y in zip(self.loops, forces_cmd, yaws, strict=True)]
+
+    def _uav_wrench(
+        self, k: int, x: Any, payload: Any, wind: tuple[float, float, float], kf: float
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """UAV k's rotor force and torque in the world (N, N m): thrust along its body z, the
+        rotors' torques, and the rotor drag of the air-relative velocity in the rotor plane."""
+        ws = self.rotors.speeds[k]
+        rotor = self.params.uavs[k].rotor
+        thrust, tbx, tby, tbz = speed_wrench(ws, kf, rotor.arm_length, rotor.moment_constant, self.rotors.efficiency[k])
+        r = quat_entries(x[0], x[1], x[2], x[3])
+        b3x, b3y, b3z = r[2], r[5], r[8]
+        fx, fy, fz = thrust * b3x, thrust * b3y, thrust * b3z
+        twx = r[0] * tbx + r[1] * tby + r[2] * tbz
+        twy = r[3] * tbx + r[4] * tby + r[5] * tbz
+        twz = r[6] * tbx + r[7] * tby + r[8] * tbz
+        if self.air.rotor_drag:
+            # air-relative velocity of the UAV CoM, and its part in the rotor plane
+            r0 = quat_entries(payload[3], payload[4], payload[5], payload[6])
+            vx0, vy0, vz0 = payload[7:10]
+            p0, q0, w0z = payload[10:13]
+            sx, sy, sz = self.s[k]
+            cx, cy, cz = q0 * sz - w0z * sy, w0z * sx - p0 * sz, p0 * sy - q0 * sx  # w0 x s
+            ux = vx0 + r0[0] * cx + r0[1] * cy + r0[2] * cz - wind[0]
+            uy = vy0 + r0[3] * cx + r0[4] * cy + r0[5] * cz - wind[1]
+            uz = vz0 + r0[6] * cx + r0[7] * cy + r0[8] * cz - wind[2]
+            along = ux * b3x + uy * b3y + uz * b3z
+            px, py, pz = ux - along * b3x, uy - along * b3y, uz - along * b3z
+            spin = abs(ws[0]) + abs(ws[1]) + abs(ws[2]) + abs(ws[3])
+            cd = spin * rotor.rotor_drag_coefficient
+            cm = spin * rotor.rolling_moment_coefficient
+            fx, fy, fz = fx - cd * px, fy - cd * py, fz - cd * pz
+            twx, twy, twz = twx - cm * px, twy - cm * py, twz - cm * pz
+        return (fx, fy, fz), (twx, twy, twz)
 
     def _drag(self, wind: tuple[float, float, float]) -> None:
         """Body drag of the payload frame, rods and UAV frames into ``xfrc_applied``."""
