@@ -40,6 +40,8 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+#: A point, world m.
+Vec3 = tuple[float, float, float]
 #: "violated" keeps every safety conjunct; "broken" is a flight that broke one (not lost)
 OUTCOMES = ("satisfied", "violated", "broken", "refused", "lost", "error")
 #: Shortest reach window, s: a 3 m hop at 1.5 m/s (2 s) would need 3 m/s^2 from rest to rest.
@@ -95,6 +97,62 @@ def _max_payload(n: int, preset: str, radius: float) -> float:
     return lo
 
 
+def _place_obstacles(
+    rng: random.Random,
+    lines: list[str],
+    legs: list[tuple[Vec3, Vec3]],
+    start: Vec3,
+    stops: list[tuple[Vec3, float]],
+    horizon: float,
+) -> int:
+    """0-3 ball obstacles on random legs (module docstring) appended to ``lines``; how many."""
+    n_obs = 0 if rng.random() < 1 / 3 else rng.randint(1, 3)
+    placed = 0
+    for _ in range(n_obs):
+        for _attempt in range(20):
+            a, b = rng.choice(legs)
+            f = rng.uniform(0.25, 0.75)
+            p = [a[i] + f * (b[i] - a[i]) for i in range(3)]
+            ro = rng.uniform(0.4, 2.0)
+            # a random direction perpendicular to the leg
+            d = [b[i] - a[i] for i in range(3)]
+            w = [rng.gauss(0, 1) for _ in range(3)]
+            dd = sum(x * x for x in d) or 1.0
+            k = sum(w[i] * d[i] for i in range(3)) / dd
+            w = [w[i] - k * d[i] for i in range(3)]
+            wn = math.sqrt(sum(x * x for x in w)) or 1.0
+            off = rng.uniform(0, 1.2) * ro
+            obstacle = tuple(p[i] + off * w[i] / wn for i in range(3))
+            clear = all(math.dist(obstacle, q) > ro + rr + 0.3 for q, rr in [(start, 0.0), *stops])
+            if clear and obstacle[2] - ro < 12.0:
+                cc = ", ".join(_fmt(v) for v in obstacle)
+                lines.append(f"always[0:{horizon:.2f}](dist(x, y, z, {cc}) >= {_fmt(ro)})")
+                placed += 1
+                break
+    return placed
+
+
+def _floor_and_box(
+    rng: random.Random, start: Vec3, stops: list[tuple[Vec3, float]], points: list[Vec3], horizon: float
+) -> list[str]:
+    """A floor in a quarter of the missions, a safe box in a quarter (module docstring)."""
+    lines: list[str] = []
+    lowest = min([start[2]] + [c[2] - r for c, r in stops])
+    if rng.random() < 0.25:
+        floor = lowest - rng.uniform(0.3, 1.0)
+        lines.append(f"always[0:{horizon:.2f}](z >= {_fmt(floor)})")
+    if rng.random() < 0.25:
+        lo = [min(p[i] for p in points) - rng.uniform(2, 6) for i in range(3)]
+        hi = [max(p[i] for p in points) + rng.uniform(2, 6) for i in range(3)]
+        lo[2] = min(lo[2], 0.0)
+        parts = []
+        for i, name in enumerate("xyz"):
+            cen, half = 0.5 * (lo[i] + hi[i]), 0.5 * (hi[i] - lo[i])
+            parts.append(f"abs({name} - {_fmt(cen)}) <= {_fmt(half)}")
+        lines.append(f"always[0:{horizon:.2f}]({' and '.join(parts)})")
+    return lines
+
+
 def random_mission(rng: random.Random, index: int, seed: int = 0) -> MissionDraw:
     """One mission drawn from the distributions of the module docstring."""
     n = rng.choice((3, 4, 4, 4, 5, 6))
@@ -127,42 +185,8 @@ def random_mission(rng: random.Random, index: int, seed: int = 0) -> MissionDraw
     horizon = t
     points = [start] + [c for c, _ in stops]
     legs = list(itertools.pairwise(points))
-    n_obs = 0 if rng.random() < 1 / 3 else rng.randint(1, 3)
-    placed = 0
-    for _ in range(n_obs):
-        for _attempt in range(20):
-            a, b = rng.choice(legs)
-            f = rng.uniform(0.25, 0.75)
-            p = [a[i] + f * (b[i] - a[i]) for i in range(3)]
-            ro = rng.uniform(0.4, 2.0)
-            # a random direction perpendicular to the leg
-            d = [b[i] - a[i] for i in range(3)]
-            w = [rng.gauss(0, 1) for _ in range(3)]
-            dd = sum(x * x for x in d) or 1.0
-            k = sum(w[i] * d[i] for i in range(3)) / dd
-            w = [w[i] - k * d[i] for i in range(3)]
-            wn = math.sqrt(sum(x * x for x in w)) or 1.0
-            off = rng.uniform(0, 1.2) * ro
-            obstacle = tuple(p[i] + off * w[i] / wn for i in range(3))
-            clear = all(math.dist(obstacle, q) > ro + rr + 0.3 for q, rr in [(start, 0.0), *stops])
-            if clear and obstacle[2] - ro < 12.0:
-                cc = ", ".join(_fmt(v) for v in obstacle)
-                lines.append(f"always[0:{horizon:.2f}](dist(x, y, z, {cc}) >= {_fmt(ro)})")
-                placed += 1
-                break
-    lowest = min([start[2]] + [c[2] - r for c, r in stops])
-    if rng.random() < 0.25:
-        floor = lowest - rng.uniform(0.3, 1.0)
-        lines.append(f"always[0:{horizon:.2f}](z >= {_fmt(floor)})")
-    if rng.random() < 0.25:
-        lo = [min(p[i] for p in points) - rng.uniform(2, 6) for i in range(3)]
-        hi = [max(p[i] for p in points) + rng.uniform(2, 6) for i in range(3)]
-        lo[2] = min(lo[2], 0.0)
-        parts = []
-        for i, name in enumerate("xyz"):
-            cen, half = 0.5 * (lo[i] + hi[i]), 0.5 * (hi[i] - lo[i])
-            parts.append(f"abs({name} - {_fmt(cen)}) <= {_fmt(half)}")
-        lines.append(f"always[0:{horizon:.2f}]({' and '.join(parts)})")
+    placed = _place_obstacles(rng, lines, legs, start, stops, horizon)
+    lines += _floor_and_box(rng, start, stops, points, horizon)
     spec = "\nand ".join(lines)
     system = f'preset = "{preset}"\npayload_mass = {mass:.3f}\n'
     if preset == "regular":
