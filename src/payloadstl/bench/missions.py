@@ -12,7 +12,7 @@ with ``payloadstl run FILE``). The generator's distributions (docs/controller.md
 - 1-4 stops, each U(3, 15) m from the previous one in a uniformly random horizontal
   direction, at height U(1, 8) m; tolerance R = U(0.3, 1.5) m;
 - reach window ``eventually[a:b]`` opening when the previous hold ends, of length
-  ``max(5 s, L / v)`` with L the straight distance and v = U(0.5, 1.5) m/s; hold
+  ``max(3 s, L / v)`` with L the straight distance and v = U(0.5, 1.5) m/s; hold
   ``always[b:b + h]`` with h = U(3, 10) s;
 - 0-3 ball obstacles (no obstacle in a third of the missions), each on a random leg at a
   fraction U(0.25, 0.75) of it, moved sideways by U(0, 1.2) of its radius U(0.4, 2) m,
@@ -44,8 +44,9 @@ from pathlib import Path
 Vec3 = tuple[float, float, float]
 #: "violated" keeps every safety conjunct; "broken" is a flight that broke one (not lost)
 OUTCOMES = ("satisfied", "violated", "broken", "refused", "lost", "error")
-#: Shortest reach window, s: a 3 m hop at 1.5 m/s (2 s) would need 3 m/s^2 from rest to rest.
-MIN_REACH = 5.0
+#: Shortest reach window, s (3 s as first written; a window too short for the detour an
+#: obstacle asks is refused with its reason, a miss the fuzzer counts, issue 28).
+MIN_REACH = 3.0
 
 
 @dataclass(frozen=True)
