@@ -107,6 +107,39 @@ def check_falsify_out(out: Path) -> None:
             )
 
 
+def search_bounds(spec: CampaignSpec) -> list[tuple[float, float]]:
+    """The box searched, one interval per coordinate of the ``vary`` keys (a ``ball``: three;
+    ``normal``: mu +- 3 sigma; ``choice``: its index)."""
+    bounds: list[tuple[float, float]] = []
+    for d in spec.vary:
+        if d.kind == "ball":
+            bounds += [(-d.args[0], d.args[0])] * 3
+        elif d.kind == "uniform":
+            bounds.append((float(d.args[0]), float(d.args[1])))
+        elif d.kind == "normal":
+            bounds.append((d.args[0] - 3 * d.args[1], d.args[0] + 3 * d.args[1]))
+        else:
+            bounds.append((0.0, len(d.args) - 1e-9))
+    return bounds
+
+
+def decode_draw(spec: CampaignSpec, z: Sequence[float] | np.ndarray) -> dict[str, Any]:
+    """A point of :func:`search_bounds`'s box as the draw it stands for (key -> value; a ball's
+    point projected onto the ball, a choice's index read as its value)."""
+    draw: dict[str, Any] = {}
+    k = 0
+    for d in spec.vary:
+        if d.kind == "ball":
+            u = np.asarray(z[k : k + 3], dtype=float)
+            n = float(np.linalg.norm(u))
+            draw[d.key] = [float(c) for c in (u * (d.args[0] / n) if n > d.args[0] else u)]
+            k += 3
+        else:
+            draw[d.key] = d.args[int(z[k])] if d.kind == "choice" else float(z[k])
+            k += 1
+    return draw
+
+
 def falsify(
     spec: CampaignSpec,
     budget: int,
@@ -141,30 +174,10 @@ def falsify(
     validate(spec)
     out = Path(out)
     check_falsify_out(out)
-    bounds = []
-    for d in spec.vary:
-        if d.kind == "ball":
-            bounds += [(-d.args[0], d.args[0])] * 3
-        elif d.kind == "uniform":
-            bounds.append((float(d.args[0]), float(d.args[1])))
-        elif d.kind == "normal":
-            bounds.append((d.args[0] - 3 * d.args[1], d.args[0] + 3 * d.args[1]))
-        else:
-            bounds.append((0.0, len(d.args) - 1e-9))
+    bounds = search_bounds(spec)
 
     def decode(z: Sequence[float] | np.ndarray) -> dict[str, Any]:
-        draw: dict[str, Any] = {}
-        k = 0
-        for d in spec.vary:
-            if d.kind == "ball":
-                u = np.asarray(z[k : k + 3], dtype=float)
-                n = float(np.linalg.norm(u))
-                draw[d.key] = [float(c) for c in (u * (d.args[0] / n) if n > d.args[0] else u)]
-                k += 3
-            else:
-                draw[d.key] = d.args[int(z[k])] if d.kind == "choice" else float(z[k])
-                k += 1
-        return draw
+        return decode_draw(spec, z)
 
     def overrides(draw: dict[str, Any]) -> list[str]:
         return [*spec.sets, *(override(k, v) for k, v in draw.items()), f"seed={spec.seed_start}"]

@@ -211,6 +211,21 @@ def _close(client: Any, cluster: Any, interrupted: bool = False) -> None:
         quiet.setLevel(level)
 
 
+def _check_request(spec: CampaignSpec, workers: int | None, keep_worst: int) -> Any:
+    """Dask's ``as_completed`` once the request is known good (raises otherwise: Dask missing,
+    a worker count or ``keep_worst`` out of range, or the spec's own check)."""
+    try:
+        from dask.distributed import as_completed
+    except ImportError:
+        raise BackendUnavailable("campaigns need Dask: pip install 'payloadstl[campaign]'") from None
+    if workers is not None and not 1 <= workers <= 1024:
+        raise CampaignError(f"--workers must be between 1 and 1024, got {workers}")
+    if keep_worst < 0:
+        raise CampaignError(f"--keep-worst must be >= 0, got {keep_worst}")
+    validate(spec)
+    return as_completed
+
+
 def run_campaign(
     spec: CampaignSpec,
     out: str | Path,
@@ -229,15 +244,7 @@ def run_campaign(
     Raises :class:`CampaignError` (or the scenario's error) for bad input before anything
     is flown or written.
     """
-    try:
-        from dask.distributed import as_completed
-    except ImportError:
-        raise BackendUnavailable("campaigns need Dask: pip install 'payloadstl[campaign]'") from None
-    if workers is not None and not 1 <= workers <= 1024:
-        raise CampaignError(f"--workers must be between 1 and 1024, got {workers}")
-    if keep_worst < 0:
-        raise CampaignError(f"--keep-worst must be >= 0, got {keep_worst}")
-    validate(spec)
+    as_completed = _check_request(spec, workers, keep_worst)
     out = Path(out)
     manifest = manifest_of(spec)
     check_campaign_out(out, manifest)  # before anything is written

@@ -52,17 +52,8 @@ def _rho(rows: Sequence[dict[str, str]]) -> np.ndarray:
     return np.array(out)
 
 
-def plot_campaign(
-    out: Path, rows: Sequence[dict[str, str]], keys: Sequence[str], kept: Sequence[Path]
-) -> list[str]:
-    """Write the campaign figures into ``out``; returns their file names."""
-    plt = _pyplot()
-    names = []
-    rho = _rho(rows)
-    ok = np.array([r["satisfied"] == "True" for r in rows])
-    finite = np.isfinite(rho)
-    floor = float(np.nanmin(rho[finite])) if finite.any() else 0.0
-    shown = np.where(np.isfinite(rho), rho, floor)  # -inf drawn at the lowest finite value
+def _histogram(plt: Any, out: Path, rows: Sequence[dict[str, str]], shown: np.ndarray, ok: np.ndarray) -> str:
+    """robustness.png: the satisfied runs' histogram, then all runs stacked by outcome."""
     # histogram: the satisfied runs alone (their spread is what a user tunes against), then all
     fig, (left, right) = plt.subplots(1, 2, figsize=(10.5, 3.6), dpi=110)
     from matplotlib.ticker import MaxNLocator
@@ -96,61 +87,87 @@ def plot_campaign(
     fig.tight_layout()
     fig.savefig(out / "robustness.png")
     plt.close(fig)
-    names.append("robustness.png")
-    # robustness against each varied key
-    if keys:
-        cols = min(3, len(keys))
-        nrows = math.ceil(len(keys) / cols)
-        fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 3.0 * nrows), dpi=100, squeeze=False)
-        for ax, key in zip(axes.flat, keys, strict=False):
-            x = np.array([_number(r.get(key, "")) for r in rows])
-            ax.scatter(x[ok], shown[ok], s=10, color="tab:green")
-            ax.scatter(x[~ok], shown[~ok], s=14, color="tab:red", marker="x")
-            ax.axhline(0.0, color="k", lw=0.6)
-            vector = any(r.get(key, "").startswith("[") for r in rows)
-            unit = key_unit(key)
-            label = f"|{key}|" if vector else key
-            ax.set_xlabel(f"{label} [{unit}]" if unit else label, fontsize=8)
-            ax.set_ylabel("robustness [m]", fontsize=8)
-        for ax in list(axes.flat)[len(keys) :]:
-            ax.set_visible(False)
-        fig.tight_layout()
-        fig.savefig(out / "sensitivity.png")
-        plt.close(fig)
-        names.append("sensitivity.png")
-    # the kept runs against their envelopes
-    if kept:
-        from payloadstl.report.output import load_run
+    return "robustness.png"
 
-        fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), dpi=110)
-        runs = [(folder, *load_run(folder)) for folder in kept]
-        # the envelopes over the longest trace (a run that stopped early would cut them)
-        _, longest, ref = max(runs, key=lambda r: float(r[1]["t"][-1]) if len(r[1]["t"]) else 0.0)
-        # scaled to the flown paths: a far-off envelope (a funnel's start) is cut at their extent
-        span = []
-        for col in ("x", "y", "z"):
-            lo_v = min(float(np.nanmin(tr[col])) for _, tr, _ in runs)
-            hi_v = max(float(np.nanmax(tr[col])) for _, tr, _ in runs)
-            pad = 0.15 * (hi_v - lo_v) + 0.5
-            span.append((lo_v - pad, hi_v + pad))
-        for a, ts, lo, hi, _ in envelopes(list(ref.barrier_terms), longest["t"]):
-            lo_c, hi_c = np.maximum(lo, span[a][0]), np.minimum(hi, span[a][1])
-            axes[a].fill_between(ts, lo_c, hi_c, color="tab:green", alpha=0.15, lw=0)
-        for folder, trace, summary in runs:
-            for axis, col in enumerate(("x", "y", "z")):
-                axes[axis].plot(
-                    trace["t"], trace[col], lw=0.9, label=f"{folder.name} ({summary.robustness:+.3f} m)"
-                )
+
+def _sensitivity(
+    plt: Any, out: Path, rows: Sequence[dict[str, str]], keys: Sequence[str], shown: np.ndarray,
+    ok: np.ndarray,
+) -> str:  # fmt: skip
+    """sensitivity.png: robustness against each varied key (a vector key by its norm)."""
+    # robustness against each varied key
+    cols = min(3, len(keys))
+    nrows = math.ceil(len(keys) / cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 3.0 * nrows), dpi=100, squeeze=False)
+    for ax, key in zip(axes.flat, keys, strict=False):
+        x = np.array([_number(r.get(key, "")) for r in rows])
+        ax.scatter(x[ok], shown[ok], s=10, color="tab:green")
+        ax.scatter(x[~ok], shown[~ok], s=14, color="tab:red", marker="x")
+        ax.axhline(0.0, color="k", lw=0.6)
+        vector = any(r.get(key, "").startswith("[") for r in rows)
+        unit = key_unit(key)
+        label = f"|{key}|" if vector else key
+        ax.set_xlabel(f"{label} [{unit}]" if unit else label, fontsize=8)
+        ax.set_ylabel("robustness [m]", fontsize=8)
+    for ax in list(axes.flat)[len(keys) :]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    fig.savefig(out / "sensitivity.png")
+    plt.close(fig)
+    return "sensitivity.png"
+
+
+def _worst(plt: Any, out: Path, kept: Sequence[Path]) -> str:
+    """worst.png: the kept lowest runs' x, y, z against the envelopes of their barrier terms."""
+    from payloadstl.report.output import load_run
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), dpi=110)
+    runs = [(folder, *load_run(folder)) for folder in kept]
+    # the envelopes over the longest trace (a run that stopped early would cut them)
+    _, longest, ref = max(runs, key=lambda r: float(r[1]["t"][-1]) if len(r[1]["t"]) else 0.0)
+    # scaled to the flown paths: a far-off envelope (a funnel's start) is cut at their extent
+    span = []
+    for col in ("x", "y", "z"):
+        lo_v = min(float(np.nanmin(tr[col])) for _, tr, _ in runs)
+        hi_v = max(float(np.nanmax(tr[col])) for _, tr, _ in runs)
+        pad = 0.15 * (hi_v - lo_v) + 0.5
+        span.append((lo_v - pad, hi_v + pad))
+    for a, ts, lo, hi, _ in envelopes(list(ref.barrier_terms), longest["t"]):
+        lo_c, hi_c = np.maximum(lo, span[a][0]), np.minimum(hi, span[a][1])
+        axes[a].fill_between(ts, lo_c, hi_c, color="tab:green", alpha=0.15, lw=0)
+    for folder, trace, summary in runs:
         for axis, col in enumerate(("x", "y", "z")):
-            axes[axis].set_xlabel("t [s]")
-            axes[axis].set_ylabel(f"{col} [m]")
-            axes[axis].set_ylim(*span[axis])
-        axes[0].legend(fontsize=7)
-        fig.suptitle("lowest-robustness runs against the envelopes center +- Gamma(t)", fontsize=9)
-        fig.tight_layout()
-        fig.savefig(out / "worst.png")
-        plt.close(fig)
-        names.append("worst.png")
+            axes[axis].plot(
+                trace["t"], trace[col], lw=0.9, label=f"{folder.name} ({summary.robustness:+.3f} m)"
+            )
+    for axis, col in enumerate(("x", "y", "z")):
+        axes[axis].set_xlabel("t [s]")
+        axes[axis].set_ylabel(f"{col} [m]")
+        axes[axis].set_ylim(*span[axis])
+    axes[0].legend(fontsize=7)
+    fig.suptitle("lowest-robustness runs against the envelopes center +- Gamma(t)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "worst.png")
+    plt.close(fig)
+    return "worst.png"
+
+
+def plot_campaign(
+    out: Path, rows: Sequence[dict[str, str]], keys: Sequence[str], kept: Sequence[Path]
+) -> list[str]:
+    """Write the campaign figures into ``out``; returns their file names."""
+    plt = _pyplot()
+    names = []
+    rho = _rho(rows)
+    ok = np.array([r["satisfied"] == "True" for r in rows])
+    finite = np.isfinite(rho)
+    floor = float(np.nanmin(rho[finite])) if finite.any() else 0.0
+    shown = np.where(np.isfinite(rho), rho, floor)  # -inf drawn at the lowest finite value
+    names.append(_histogram(plt, out, rows, shown, ok))
+    if keys:
+        names.append(_sensitivity(plt, out, rows, keys, shown, ok))
+    if kept:
+        names.append(_worst(plt, out, kept))
     return names
 
 

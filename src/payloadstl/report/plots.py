@@ -160,7 +160,13 @@ def _trajectory(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summar
         handles.append(
             Line2D([], [], color="tab:red", lw=0.9, ls="-.", label=f"t = {ev['t']:g} s: {ev['what']}")
         )
-    axes[0].legend(handles=handles, loc="best", fontsize=7)
+    labels = [h.get_label() for h in handles]
+    if env and summary.waypoints:  # the darker band: both drawn one over the other
+        both = (Patch(color="0.6", alpha=0.3), Patch(color="tab:green", alpha=0.25))
+        at = labels.index("stop +- tolerance while its term holds it") + 1
+        handles.insert(at, both)
+        labels.insert(at, "envelope and tolerance overlapping")
+    axes[0].legend(handles, labels, loc="best", fontsize=7)
     fig.suptitle(f"{summary.scenario}: payload position against the mission", fontsize=10)
     fig.tight_layout()
     fig.savefig(run_dir / "trajectory.png")
@@ -197,6 +203,53 @@ def _barrier(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: 
     fig.savefig(run_dir / "barrier.png")
     plt.close(fig)
     return "barrier.png"
+
+
+def _safe_box_3d(ax: Any, box: Any, ends: list[np.ndarray], handles: list[Any]) -> str:
+    """The safe box's edges (those within reach of the view) into ``ax``, ``ends`` widened to
+    it and its legend entry; returns the title's part that states the bounds the spec sets."""
+    from matplotlib.lines import Line2D
+
+    if not box:
+        return ""
+    title = ""
+    lo, hi = np.array(box[0], dtype=float), np.array(box[1], dtype=float)
+    edges = box_edges(box, float(np.max(ends[1] - ends[0])) + 1.0)
+    for p, q in edges:
+        ax.plot(*zip(p, q, strict=True), color="0.4", lw=0.6, ls=":")
+    if edges:
+        ends[0], ends[1] = np.minimum(ends[0], lo), np.maximum(ends[1], hi)
+        handles.append(Line2D([], [], color="0.4", lw=0.6, ls=":", label="safe box"))
+    bounds = []
+    for name, a, b in zip("xyz", lo, hi, strict=True):  # only the bounds the spec sets
+        if np.isfinite(a) and np.isfinite(b):
+            bounds.append(f"{name} in [{_fmt_m(a)}, {_fmt_m(b)}]")
+        elif np.isfinite(a):
+            bounds.append(f"{name} >= {_fmt_m(a)}")
+        elif np.isfinite(b):
+            bounds.append(f"{name} <= {_fmt_m(b)}")
+    if bounds:
+        far = "" if edges or len(bounds) < 3 else " (beyond the view)"
+        title += "; safe region " + ", ".join(bounds) + " m" + far
+    return title
+
+
+def _equal_metres(ax: Any, ends: list[np.ndarray]) -> str:
+    """Equal metres: one cube around everything drawn; a flat flight (its height less than
+    FLAT_SHARE of its width) keeps equal metres in x and y and its z stretched, said in the
+    returned title part."""
+    mid, span = 0.5 * (ends[0] + ends[1]), ends[1] - ends[0]
+    half = 0.5 * float(np.max(span)) * 1.05 + 0.25
+    half_z = 0.5 * float(span[2]) * 1.05 + 0.25
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    if half_z < FLAT_SHARE * half:
+        ax.set_zlim(mid[2] - half_z, mid[2] + half_z)
+        ax.set_box_aspect((1.0, 1.0, FLAT_SHARE))
+        return f" (z stretched x{FLAT_SHARE * half / half_z:.1f})"
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+    return ""
 
 
 def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSummary) -> str:
@@ -247,43 +300,10 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
         ax.plot(smp["x"], smp["y"], smp["z"], color="tab:orange", lw=1.0, ls="--")
     if tubes:
         handles.append(Line2D([], [], color="tab:orange", lw=1.0, ls="--", label="planned tube centre"))
-    box = summary.safe_box
-    title = f"{summary.scenario}: path"
-    if box:
-        lo, hi = np.array(box[0], dtype=float), np.array(box[1], dtype=float)
-        edges = box_edges(box, float(np.max(ends[1] - ends[0])) + 1.0)
-        for p, q in edges:
-            ax.plot(*zip(p, q, strict=True), color="0.4", lw=0.6, ls=":")
-        if edges:
-            ends[0], ends[1] = np.minimum(ends[0], lo), np.maximum(ends[1], hi)
-            handles.append(Line2D([], [], color="0.4", lw=0.6, ls=":", label="safe box"))
-        bounds = []
-        for name, a, b in zip("xyz", lo, hi, strict=True):  # only the bounds the spec sets
-            if np.isfinite(a) and np.isfinite(b):
-                bounds.append(f"{name} in [{_fmt_m(a)}, {_fmt_m(b)}]")
-            elif np.isfinite(a):
-                bounds.append(f"{name} >= {_fmt_m(a)}")
-            elif np.isfinite(b):
-                bounds.append(f"{name} <= {_fmt_m(b)}")
-        if bounds:
-            far = "" if edges or len(bounds) < 3 else " (beyond the view)"
-            title += "; safe region " + ", ".join(bounds) + " m" + far
+    title = f"{summary.scenario}: path" + _safe_box_3d(ax, summary.safe_box, ends, handles)
     ax.scatter(trace["x"][0], trace["y"][0], trace["z"][0], color="k", s=15)
     handles.append(Line2D([], [], color="k", marker="o", lw=0, label="start"))
-    # equal metres: one cube around everything drawn; a flat flight (its height less than
-    # FLAT_SHARE of its width) keeps equal metres in x and y and its z stretched, said in the title
-    mid, span = 0.5 * (ends[0] + ends[1]), ends[1] - ends[0]
-    half = 0.5 * float(np.max(span)) * 1.05 + 0.25
-    half_z = 0.5 * float(span[2]) * 1.05 + 0.25
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    if half_z < FLAT_SHARE * half:
-        ax.set_zlim(mid[2] - half_z, mid[2] + half_z)
-        ax.set_box_aspect((1.0, 1.0, FLAT_SHARE))
-        title += f" (z stretched x{FLAT_SHARE * half / half_z:.1f})"
-    else:
-        ax.set_zlim(mid[2] - half, mid[2] + half)
-        ax.set_box_aspect((1.0, 1.0, 1.0))
+    title += _equal_metres(ax, ends)
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
         axis.set_major_locator(MaxNLocator(5))
     ax.set_xlabel("x [m]")
