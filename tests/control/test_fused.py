@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import random
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -116,13 +117,9 @@ def test_the_fused_step_equals_the_readable_one_over_a_flight(name, overrides, m
 
 
 def test_the_fused_step_recovers_as_the_readable_one(monkeypatch, tmp_path):
-    """A generated mission whose barrier goes negative for longer than recovery_after."""
-    from payloadstl.bench.missions import random_mission
-
-    rng = random.Random(51)
-    draws = [random_mission(rng, i, 51) for i in range(9)]
-    path = tmp_path / "m.toml"
-    path.write_text(draws[8].text, encoding="utf-8")
+    """A generated mission whose barrier goes negative for longer than recovery_after (``bench
+    missions`` seed 51, #12, kept as a file: the generator's distributions may change)."""
+    path = Path(__file__).with_name("recovering_mission.toml")
     worst, seen = _twin_flight(load_scenario(str(path), ["backend.name=analytic"]), monkeypatch)
     assert seen["recovery"] > 10
     _assert_agree(worst)

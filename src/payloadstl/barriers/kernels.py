@@ -303,8 +303,10 @@ def _term(row: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray
     out[10], out[11] = dg, ddg
 
 
+# One compiled call per step (numba): split, each part is typed and compiled on its own and
+# called across a dispatcher boundary; kept whole on purpose (docs/architecture.md, Kernels).
 @njit(cache=True)
-def composite_eval(terms: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray, eta: float,
+def composite_eval(terms: np.ndarray, knots: np.ndarray, coef: np.ndarray, prof: np.ndarray, eta: float,  # noqa: PLR0915
                    r: np.ndarray, t: float, scratch: np.ndarray, out: np.ndarray) -> None:  # fmt: skip
     """The smooth minimum and its derivatives (compose.CompositeBarrier.eval_reference) into ``out``.
 

@@ -63,7 +63,7 @@ CALLEE_MODULES = (
     "payloadstl.control.daqp_c",
     "payloadstl.jit",
 )
-CALLEES_DIGEST = "58be3b2431d44e65"
+CALLEES_DIGEST = "b4e5d557c475a419"
 
 
 def callees_digest() -> str:
@@ -297,8 +297,10 @@ def _reference(lean: np.ndarray, level: np.ndarray, rref: np.ndarray) -> None:
             rref[i, j] = m[i, 0] * level[0, j] + m[i, 1] * level[1, j] + m[i, 2] * level[2, j]
 
 
+# One compiled call per step (numba): split, each part is typed and compiled on its own and
+# called across a dispatcher boundary; kept whole on purpose (docs/architecture.md, Kernels).
 @njit(cache=True)
-def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np.ndarray, lay: np.ndarray,
+def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np.ndarray, lay: np.ndarray,  # noqa: PLR0915
                  lean: np.ndarray, rref: np.ndarray, rot: np.ndarray, omega: np.ndarray, pos: np.ndarray,
                  vel: np.ndarray, t: float, contact: bool) -> int:  # fmt: skip
     """One 50 Hz step of the force-QP controller (MissionController._step_forces) at time t (s).

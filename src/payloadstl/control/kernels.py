@@ -70,8 +70,10 @@ def _b0(r20: float, r21: float, r22: float, p_: float, q_: float, r_: float, mod
     return b0
 
 
+# One compiled call per step (numba): split, each part is typed and compiled on its own and
+# called across a dispatcher boundary; kept whole on purpose (docs/architecture.md, Kernels).
 @njit(cache=True)
-def force_setup(
+def force_setup(  # noqa: PLR0915
     rot: np.ndarray,
     omega: np.ndarray,
     pos: np.ndarray,
@@ -327,8 +329,10 @@ NONFINITE_FLAG = -50.0
 OUT_SIZE = 10
 
 
+# One compiled call per step (numba): split, each part is typed and compiled on its own and
+# called across a dispatcher boundary; kept whole on purpose (docs/architecture.md, Kernels).
 @njit(cache=True)
-def force_step(
+def force_step(  # noqa: PLR0915
     addr: np.ndarray, res_i32: np.ndarray, exit_index: int,
     rot: np.ndarray, omega: np.ndarray, pos: np.ndarray, vel: np.ndarray, model: np.ndarray,
     inp: np.ndarray, fr: np.ndarray, prev: np.ndarray, consts: np.ndarray, g3: np.ndarray,

@@ -187,8 +187,10 @@ def _step_uav(x: np.ndarray, bx: float, by: float, bz: float, jm: np.ndarray, ji
     out[4], out[5], out[6] = p0 + c * c4, q0 + c * c5, r0 + c * c6
 
 
+# One compiled call per step (numba): split, each part is typed and compiled on its own and
+# called across a dispatcher boundary; kept whole on purpose (docs/architecture.md, Kernels).
 @njit(cache=True)
-def _step_payload(x: np.ndarray, forces: np.ndarray, s: np.ndarray, mt: float, g: float, cc: np.ndarray,
+def _step_payload(x: np.ndarray, forces: np.ndarray, s: np.ndarray, mt: float, g: float, cc: np.ndarray,  # noqa: PLR0915
                   jb: np.ndarray, minv: np.ndarray, dt: float) -> None:  # fmt: skip
     """PayloadModel.step_payload_flat on arrays, in place: ``x`` (13,) under UAV forces (N, 3)."""
     fx = fy = fz = 0.0
@@ -672,8 +674,10 @@ def imu_flush(qvel: np.ndarray, qacc: np.ndarray, imu: np.ndarray) -> None:
         imu[7] = 0.0
 
 
+# One compiled call per step (numba): split, each part is typed and compiled on its own and
+# called across a dispatcher boundary; kept whole on purpose (docs/architecture.md, Kernels).
 @njit(cache=True)
-def estimator_step(
+def estimator_step(  # noqa: PLR0915
     qpos: np.ndarray,
     qvel: np.ndarray,
     imu: np.ndarray,

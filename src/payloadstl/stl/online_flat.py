@@ -80,6 +80,8 @@ def is_flat(f: Formula) -> bool:
     return False
 
 
+# One compiled call per step (numba): split, each part is typed and compiled on its own and
+# called across a dispatcher boundary; kept whole on purpose (docs/architecture.md, Kernels).
 @dataclass(frozen=True)
 class FlatProgram:
     """A flat formula compiled to arrays (see module docstring).
@@ -101,6 +103,129 @@ class FlatProgram:
     n_conjuncts: int
 
 
+class _FlatCompiler:
+    """The postfix programs of one flat formula (:func:`compile_flat`), built up by its methods."""
+
+    def __init__(self, signals: tuple[str, ...]) -> None:
+        self.index = {name: k for k, name in enumerate(signals)}
+        self.code: list[tuple[int, int]] = []
+        self.consts: list[float] = []
+        self.preds: dict[Predicate, int] = {}
+        self.states: dict[Formula, int] = {}
+        self.leaves: list[tuple[int, int, int]] = []
+        self.windows: list[tuple[float, float]] = []
+        self.leaf_of: dict[Formula, int] = {}
+        self.icode: list[tuple[int, int]] = []
+
+    def expr(self, e: Expr) -> None:
+        code = self.code
+        if isinstance(e, Var):
+            code.append((VAR, self.index[e.name]))
+        elif isinstance(e, Const):
+            self.consts.append(float(e.value))
+            code.append((CONST, len(self.consts) - 1))
+        elif isinstance(e, Neg):
+            self.expr(e.arg)
+            code.append((NEG, 0))
+        elif isinstance(e, BinOp):
+            self.expr(e.left)
+            self.expr(e.right)
+            code.append(({"+": ADD, "-": SUB, "*": MUL, "/": DIV}[e.op], 0))
+        elif isinstance(e, Call):
+            if e.name not in _CALLS:
+                raise ValueError(f"function {e.name!r} has no compiled form")
+            for a in e.args:
+                self.expr(a)
+            code.append((_CALLS[e.name], len(e.args)))
+        else:
+            raise TypeError(f"not an expression: {e!r}")
+
+    def predicate(self, p: Predicate) -> int:
+        preds, code = self.preds, self.code
+        if p not in preds:
+            if p.op in ("<=", "<"):
+                self.expr(p.rhs)
+                self.expr(p.lhs)
+                code.append((SUB, 0))
+            elif p.op in (">=", ">"):
+                self.expr(p.lhs)
+                self.expr(p.rhs)
+                code.append((SUB, 0))
+            else:  # == : -|l - r|, != : |l - r|
+                self.expr(p.lhs)
+                self.expr(p.rhs)
+                code.append((SUB, 0))
+                code.append((ABS, 1))
+                if p.op == "==":
+                    code.append((NEG, 0))
+            preds[p] = len(preds)
+            code.append((PRED, preds[p]))
+        return preds[p]
+
+    def connective(self, f: Formula, out: list, atom: Callable[[Formula], bool]) -> None:
+        """Postfix code of the Boolean connectives over ``f`` into ``out``; ``atom(g)`` emits an
+        operand (True) or declines (False: ``g`` must be a connective)."""
+        if atom(f):
+            return
+        if isinstance(f, Not):
+            self.connective(f.arg, out, atom)
+            out.append((NEG, 0))
+        elif isinstance(f, And | Or):
+            for c in f.args:
+                self.connective(c, out, atom)
+            out.append((MIN if isinstance(f, And) else MAX, len(f.args)))
+        elif isinstance(f, Implies):
+            self.connective(f.left, out, atom)
+            self.connective(f.right, out, atom)
+            out.append((IMPLIES, 0))
+        else:  # pragma: no cover - is_flat checked
+            raise TypeError(f"not a flat formula: {f!r}")
+
+    def stored_predicate(self, f: Formula) -> bool:
+        """A state formula's operand: a stored predicate."""
+        if isinstance(f, Predicate):
+            self.code.append((LOADP, self.predicate(f)))
+            return True
+        return False
+
+    def state(self, f: Formula) -> int:
+        """The state slot of a state formula (its value from stored predicates)."""
+        if f not in self.states:
+            for p in _walk(f):  # predicates first: a state program only loads them
+                if isinstance(p, Predicate):
+                    self.predicate(p)
+            self.connective(f, self.code, self.stored_predicate)
+            self.states[f] = len(self.states)
+            self.code.append((STATE, self.states[f]))
+        return self.states[f]
+
+    def leaf(self, f: Formula) -> int:
+        if f not in self.leaf_of:
+            if _is_state(f):
+                row, ab = (LEAF_STATE, self.state(f), -1), (0.0, 0.0)
+            elif isinstance(f, Until):
+                row, ab = (LEAF_UNTIL, self.state(f.left), self.state(f.right)), (float(f.a), float(f.b))
+            elif isinstance(f, Always | Eventually):
+                kind = LEAF_ALWAYS if isinstance(f, Always) else LEAF_EVENTUALLY
+                row, ab = (kind, self.state(f.arg), -1), (float(f.a), float(f.b))
+            else:  # pragma: no cover - is_flat checked
+                raise TypeError(f"not a flat leaf: {f!r}")
+            self.leaf_of[f] = len(self.leaves)
+            self.leaves.append(row)
+            self.windows.append(ab)
+        return self.leaf_of[f]
+
+    def leaf_operand(self, f: Formula) -> bool:
+        """An interval program's operand: a leaf's interval."""
+        if _is_state(f) or isinstance(f, _TEMPORAL):
+            self.icode.append((LEAF, self.leaf(f)))
+            return True
+        return False
+
+    def interval(self, f: Formula) -> None:
+        self.connective(f, self.icode, self.leaf_operand)
+
+
 def compile_flat(formula: Formula, signals: tuple[str, ...], conjuncts: tuple[Formula, ...]) -> FlatProgram:
     """Compile a flat ``formula`` whose top-level conjuncts are ``conjuncts`` (the root's
     value is their minimum) over ``signals`` (the order of a sample's values).
@@ -112,133 +237,18 @@ def compile_flat(formula: Formula, signals: tuple[str, ...], conjuncts: tuple[Fo
     """
     if not is_flat(formula):
         raise ValueError(f"not a flat formula (a temporal operator inside another): {formula}")
-    index = {name: k for k, name in enumerate(signals)}
-    code: list[tuple[int, int]] = []
-    consts: list[float] = []
-    preds: dict[Predicate, int] = {}
-    states: dict[Formula, int] = {}
-    leaves: list[tuple[int, int, int]] = []
-    windows: list[tuple[float, float]] = []
-    leaf_of: dict[Formula, int] = {}
-    icode: list[tuple[int, int]] = []
-
-    def expr(e: Expr) -> None:
-        if isinstance(e, Var):
-            code.append((VAR, index[e.name]))
-        elif isinstance(e, Const):
-            consts.append(float(e.value))
-            code.append((CONST, len(consts) - 1))
-        elif isinstance(e, Neg):
-            expr(e.arg)
-            code.append((NEG, 0))
-        elif isinstance(e, BinOp):
-            expr(e.left)
-            expr(e.right)
-            code.append(({"+": ADD, "-": SUB, "*": MUL, "/": DIV}[e.op], 0))
-        elif isinstance(e, Call):
-            if e.name not in _CALLS:
-                raise ValueError(f"function {e.name!r} has no compiled form")
-            for a in e.args:
-                expr(a)
-            code.append((_CALLS[e.name], len(e.args)))
-        else:
-            raise TypeError(f"not an expression: {e!r}")
-
-    def predicate(p: Predicate) -> int:
-        if p not in preds:
-            if p.op in ("<=", "<"):
-                expr(p.rhs)
-                expr(p.lhs)
-                code.append((SUB, 0))
-            elif p.op in (">=", ">"):
-                expr(p.lhs)
-                expr(p.rhs)
-                code.append((SUB, 0))
-            else:  # == : -|l - r|, != : |l - r|
-                expr(p.lhs)
-                expr(p.rhs)
-                code.append((SUB, 0))
-                code.append((ABS, 1))
-                if p.op == "==":
-                    code.append((NEG, 0))
-            preds[p] = len(preds)
-            code.append((PRED, preds[p]))
-        return preds[p]
-
-    def connective(f: Formula, out: list, atom: Callable[[Formula], bool]) -> None:
-        """Postfix code of the Boolean connectives over ``f`` into ``out``; ``atom(g)`` emits an
-        operand (True) or declines (False: ``g`` must be a connective)."""
-        if atom(f):
-            return
-        if isinstance(f, Not):
-            connective(f.arg, out, atom)
-            out.append((NEG, 0))
-        elif isinstance(f, And | Or):
-            for c in f.args:
-                connective(c, out, atom)
-            out.append((MIN if isinstance(f, And) else MAX, len(f.args)))
-        elif isinstance(f, Implies):
-            connective(f.left, out, atom)
-            connective(f.right, out, atom)
-            out.append((IMPLIES, 0))
-        else:  # pragma: no cover - is_flat checked
-            raise TypeError(f"not a flat formula: {f!r}")
-
-    def stored_predicate(f: Formula) -> bool:  # a state formula's operand: a stored predicate
-        if isinstance(f, Predicate):
-            code.append((LOADP, predicate(f)))
-            return True
-        return False
-
-    def state_value(f: Formula) -> None:  # pushes the state formula's value from stored predicates
-        connective(f, code, stored_predicate)
-
-    def state(f: Formula) -> int:
-        if f not in states:
-            for p in _walk(f):  # predicates first: a state program only loads them
-                if isinstance(p, Predicate):
-                    predicate(p)
-            state_value(f)
-            states[f] = len(states)
-            code.append((STATE, states[f]))
-        return states[f]
-
-    def leaf(f: Formula) -> int:
-        if f not in leaf_of:
-            if _is_state(f):
-                row, ab = (LEAF_STATE, state(f), -1), (0.0, 0.0)
-            elif isinstance(f, Until):
-                row, ab = (LEAF_UNTIL, state(f.left), state(f.right)), (float(f.a), float(f.b))
-            elif isinstance(f, Always | Eventually):
-                kind = LEAF_ALWAYS if isinstance(f, Always) else LEAF_EVENTUALLY
-                row, ab = (kind, state(f.arg), -1), (float(f.a), float(f.b))
-            else:  # pragma: no cover - is_flat checked
-                raise TypeError(f"not a flat leaf: {f!r}")
-            leaf_of[f] = len(leaves)
-            leaves.append(row)
-            windows.append(ab)
-        return leaf_of[f]
-
-    def leaf_operand(f: Formula) -> bool:  # an interval program's operand: a leaf's interval
-        if _is_state(f) or isinstance(f, _TEMPORAL):
-            icode.append((LEAF, leaf(f)))
-            return True
-        return False
-
-    def interval(f: Formula) -> None:
-        connective(f, icode, leaf_operand)
-
-    for k, c in enumerate(conjuncts):
-        interval(c)
-        icode.append((CONJ, k))
+    c = _FlatCompiler(signals)
+    for k, conj in enumerate(conjuncts):
+        c.interval(conj)
+        c.icode.append((CONJ, k))
     return FlatProgram(
-        np.array(code, dtype=np.int64).reshape(-1, 2),
-        np.array([*consts, 0.0], dtype=float),
-        tuple(preds),
-        len(states),
-        np.array(leaves, dtype=np.int64).reshape(-1, 3),
-        np.array(windows, dtype=float).reshape(-1, 2),
-        np.array(icode, dtype=np.int64).reshape(-1, 2),
+        np.array(c.code, dtype=np.int64).reshape(-1, 2),
+        np.array([*c.consts, 0.0], dtype=float),
+        tuple(c.preds),
+        len(c.states),
+        np.array(c.leaves, dtype=np.int64).reshape(-1, 3),
+        np.array(c.windows, dtype=float).reshape(-1, 2),
+        np.array(c.icode, dtype=np.int64).reshape(-1, 2),
         len(conjuncts),
     )
 
@@ -249,7 +259,7 @@ O_CONSTS, O_WINDOWS, O_PREDS, O_STATES, O_ACC, O_G, O_STACK, O_OUT, O_SIG = rang
 HEADER = 16
 
 
-def flat_step(t: float, ended: bool, ints: np.ndarray, fl: np.ndarray) -> int:
+def flat_step(t: float, ended: bool, ints: np.ndarray, fl: np.ndarray) -> int:  # noqa: PLR0915
     """Take the sample in ``fl`` (or end the trace, ``ended``) and write the intervals.
 
     ``ints`` holds the header (offsets, see ``HEADER``), the signal program, the leaf table
