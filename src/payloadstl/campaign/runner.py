@@ -155,9 +155,23 @@ def _client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
     return client, cluster
 
 
+class _SchedulerGone(logging.Filter):
+    """Drops a worker's "failed to communicate with scheduler during heartbeat" (with its
+    traceback): when a campaign closes its cluster, under load a worker's heartbeat can still
+    be due after the scheduler has gone (seen with a second test suite beside an interrupted
+    campaign); the worker is ended anyway, and nothing of the campaign is lost."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("Failed to communicate with scheduler")
+
+
 def _quiet_cancels() -> None:
-    """On a worker: a task cancelled by an interrupted campaign is expected, not a warning."""
+    """On a worker: a task cancelled by an interrupted campaign is expected, not a warning; a
+    heartbeat that finds the scheduler closed is the campaign's own shutdown."""
     logging.getLogger("distributed.worker.state_machine").setLevel(logging.ERROR)
+    worker = logging.getLogger("distributed.worker")
+    if not any(isinstance(f, _SchedulerGone) for f in worker.filters):
+        worker.addFilter(_SchedulerGone())
 
 
 def _main_thread() -> bool:

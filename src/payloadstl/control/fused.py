@@ -321,7 +321,11 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
     coef = _v1(arena, lay, COEF)
     prof = _v1(arena, lay, PROF)
     bout = _v1(arena, lay, BOUT)
-    composite_eval(terms, knots, coef, prof, prm[0], pos, t, _v2(arena, lay, SCRATCH), bout)
+    # a writable copy: the state's arrays are read-only, and a read-only r would compile the
+    # composite (and its term kernels) a second time, beside the barrier's own (3 s cold)
+    r = np.empty(3)
+    r[0], r[1], r[2] = pos[0], pos[1], pos[2]
+    composite_eval(terms, knots, coef, prof, prm[0], r, t, _v2(arena, lay, SCRATCH), bout)
     b = bout[0]
     active = bout[15] > 0.5
     dominant = int(bout[16])
