@@ -63,9 +63,8 @@ def _twin_flight(sc, monkeypatch) -> tuple[dict[str, float], dict[str, int]]:
             return original(self, t, state, contact)
         alloc = self.allocation
         lean, rref = alloc.lean_state.copy(), alloc._rref_a.copy()
-        for name, value in fused.export_state().items():
-            setattr(self, name, value)
-        alloc._stale = False  # the kernel keeps the reference up to date
+        self.set_controller_state(fused.export_state())
+        alloc.reference_current()  # the kernel keeps the reference up to date
         cmd_r, rec_r, _ = self._step_forces(self.force_qp, t, state, contact)
         alloc.lean_state[:], alloc._rref_a[:] = lean, rref
         cmd, rec, extra = self._step_fused(fused, t, state, contact)
@@ -129,11 +128,11 @@ def _far_target_controller(fused: bool | None) -> tuple[MissionController, Paylo
     """The delivery's controller (with an observer) at a hover 1 m up, where its first step asks
     more than the UAVs' rate bounds around the allocation's forces allow: daqp says infeasible
     and the step falls back (ForceQP._fallback)."""
-    from payloadstl.bench.controller import _force_controller
+    from payloadstl.bench.controller import force_controller
     from payloadstl.flight import build_barrier, flight_accel_limit
 
     sc = load_scenario("delivery", ["controller.observer_time=0.2"])
-    ctl = _force_controller(sc.params, build_barrier(sc, flight_accel_limit(sc)).barrier, sc, fused=fused)
+    ctl = force_controller(sc.params, build_barrier(sc, flight_accel_limit(sc)).barrier, sc, fused=fused)
     return ctl, PayloadState.hover(sc.params, (0.0, 0.0, 1.0))
 
 
@@ -216,7 +215,7 @@ def test_the_arena_keeps_every_array_and_its_shape():
         np.zeros((0, 3)),
     ]
     ar = Arena()
-    slots = [ar.add(a) for a in arrays]
+    slots = [ar.add(f"a{k}", a) for k, a in enumerate(arrays)]
     buffer, layout, views = ar.build()
     for a, v in zip(arrays, views, strict=True):
         assert v.shape == a.shape and np.array_equal(v, a)
@@ -229,7 +228,51 @@ def test_the_arena_keeps_every_array_and_its_shape():
 
     assert read(buffer, layout) == (10.0, 5.0, 23.0)
     with pytest.raises(ValueError, match="1- to 3-dimensional"):
-        ar.add(np.zeros((1, 1, 1, 1)))
+        ar.add("a4", np.zeros((1, 1, 1, 1)))
+
+
+def test_the_arena_is_filled_by_the_names_of_its_declaration():
+    from payloadstl.layout import Slots
+
+    ar = Arena(Slots("Two", ("first", "second")))
+    with pytest.raises(ValueError, match="'second' added where the declaration has 'first'"):
+        ar.add("second", [1.0])
+    ar.add("first", [1.0])
+    with pytest.raises(ValueError, match="declared but not added: second"):
+        ar.build()
+    ar.add("second", [2.0, 3.0])
+    with pytest.raises(ValueError, match="where the declaration has 'none"):
+        ar.add("third", [4.0])
+    views = ar.build()[2]
+    assert views[1].tolist() == [2.0, 3.0]
+
+
+def test_the_kernel_layouts_are_declared_once_and_filled_by_name():
+    """PARAMS, STATE and REC: named fields whose indices the kernel reads as constants; the
+    fused step's parameters are packed by name (a missing or unknown one is refused by name)."""
+    from payloadstl.control import fused
+    from payloadstl.layout import Field, Record
+
+    assert fused.PARAMS.size == 29 and fused.STATE.size == 16 and fused.REC.size == 21
+    assert fused.STATE.at.d_hat == 3 and fused.STATE.at.v_prev == 13 and fused.REC.at.exact == 20
+    assert fused.SLOTS.at.rec == len(fused.SLOTS.names) - 1
+    r = Record("R", (Field("a"), Field("v", "m/s", "a vector", 3)))
+    assert r.pack({"a": 1.0, "v": (2.0, 3.0, 4.0)}).tolist() == [1.0, 2.0, 3.0, 4.0]
+    assert r.read(np.array([1.0, 2.0, 3.0, 4.0])) == {"a": 1.0, "v": (2.0, 3.0, 4.0)}
+    with pytest.raises(ValueError, match="missing v; not declared b"):
+        r.pack({"a": 1.0, "b": 2.0})
+    with pytest.raises(ValueError, match=r"R\.v: 2 values for a field of size 3"):
+        r.pack({"a": 1.0, "v": (1.0, 2.0)})
+    with pytest.raises(ValueError, match="declared twice: a"):
+        Record("R", (Field("a"), Field("a")))
+    # the shipped controller's parameters by name: every field packed from its part
+    sc = load_scenario("delivery")
+    from payloadstl.flight import assemble
+
+    ctl = assemble(sc).controller
+    ctl._build_fused()
+    params = fused._params(ctl, ctl.force_qp, ctl.allocation, ctl.allocation.kernel_arrays(), 0.3)
+    assert set(params) == {f.name for f in fused.PARAMS.fields}
 
 
 def test_the_cached_kernel_is_recompiled_when_its_callees_change():

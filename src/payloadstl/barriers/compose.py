@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from payloadstl.barriers.kernels import NEGLIGIBLE, OUT_SIZE, composite_eval, pack
+from payloadstl.barriers.kernels import NEGLIGIBLE, OUT_SIZE, PackedTerms, composite_eval, pack
 from payloadstl.barriers.temporal import smoothstep
 from payloadstl.barriers.terms import ZERO3, Term, TubeTerm
 from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
@@ -106,6 +106,11 @@ class CompositeBarrier:
             self._r = np.zeros(3)
             self._scratch = np.zeros((len(self.terms), 20))
             self._out = np.zeros(OUT_SIZE)
+
+    @property
+    def packed(self) -> PackedTerms | None:
+        """The terms as the compiled kernels read them (``kernels.pack``), None on the reference."""
+        return self._packed
 
     @property
     def compiled(self) -> bool:

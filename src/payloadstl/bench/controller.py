@@ -89,7 +89,7 @@ class ControllerBenchResult:
         return out
 
 
-def _states(quick: bool) -> list[tuple[float, PayloadState]]:
+def sample_states(quick: bool) -> list[tuple[float, PayloadState]]:
     sc = load_scenario("delivery", ["backend.name=ideal"] + (["duration=30"] if quick else []))
     result = fly(sc)
     tr = result.trace
@@ -103,12 +103,12 @@ def _states(quick: bool) -> list[tuple[float, PayloadState]]:
     return out
 
 
-def _percentiles(times: list[float]) -> tuple[float, float]:
+def percentiles(times: list[float]) -> tuple[float, float]:
     arr = np.array(times) * 1e6
     return float(np.percentile(arr, 50)), float(np.percentile(arr, 99))
 
 
-def _time_controller(
+def time_controller(
     ctl: MissionController, states: list[tuple[float, PayloadState]], repeat: int
 ) -> list[float]:
     times = []
@@ -168,10 +168,10 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
     params = sc.params
     accel = acceleration_limit(sum(u.max_thrust for u in params.uavs), params.total_mass, params.gravity)
     barrier = build_barrier(sc, accel).barrier
-    states = _states(quick)
+    states = sample_states(quick)
     repeat = 1 if quick else 3
     ctl = _controller(params, barrier, sc, "6dof")
-    p50, p99 = _percentiles(_time_controller(ctl, states, repeat))
+    p50, p99 = percentiles(time_controller(ctl, states, repeat))
     cv50 = cv99 = speedup = vdiff = None
     try:
         ref = _CvxpyQP(ctl.qp)
@@ -190,7 +190,7 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
             times.append(time.perf_counter() - t0)
             ours = ctl.qp.solve(bv, vel, v_nom).v
             diffs.append(max(abs(a - b) for a, b in zip(ours, v, strict=True)))
-        cv50, cv99 = _percentiles(times)
+        cv50, cv99 = percentiles(times)
         speedup = cv50 / p50
         vdiff = float(np.max(diffs))
     # by N and by barrier terms: the force QP's step (the default controller), on the same states
@@ -198,9 +198,9 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
     for n in (3, 4, 6, 8, 16):
         sc_n = sc if n == 4 else load_scenario("delivery", ["system.preset=regular", f"system.n_uavs={n}",
                                                           f"system.radius={0.35 + 0.02 * n}"])  # fmt: skip
-        c = _force_controller(sc_n.params, barrier, sc_n)
-        _time_controller(c, states[:20], 1)  # warm: the first solve sets daqp up
-        by_n[str(n)] = _percentiles(_time_controller(c, states, 1))[0]
+        c = force_controller(sc_n.params, barrier, sc_n)
+        time_controller(c, states[:20], 1)  # warm: the first solve sets daqp up
+        by_n[str(n)] = percentiles(time_controller(c, states, 1))[0]
     by_terms = {}
     rng = np.random.default_rng(0)
     for m in (1, 10, 50, 100, 200):
@@ -208,28 +208,28 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
             BallTerm(tuple(rng.uniform(0, 40, 3)), SmoothStep(60.0, 0.5, 0.0, 80.0), t_on=0.0, eps=0.25)
             for _ in range(m)
         ]
-        c = _force_controller(params, CompositeBarrier(terms), sc)
-        _time_controller(c, states[:20], 1)
-        by_terms[str(m)] = _percentiles(_time_controller(c, states, 1))[0]
-    force = _force_controller(params, barrier, sc)
-    readable = _force_controller(params, barrier, sc, fused=False)
-    world = _force_controller(params, barrier, sc, least_distance=False)  # the world QP, daqp.Model
+        c = force_controller(params, CompositeBarrier(terms), sc)
+        time_controller(c, states[:20], 1)
+        by_terms[str(m)] = percentiles(time_controller(c, states, 1))[0]
+    force = force_controller(params, barrier, sc)
+    readable = force_controller(params, barrier, sc, fused=False)
+    world = force_controller(params, barrier, sc, least_distance=False)  # the world QP, daqp.Model
     for c in (force, readable, world):
-        _time_controller(c, states[:20], 1)
+        time_controller(c, states[:20], 1)
     f_times: list[float] = []
     r_times: list[float] = []
     w_times: list[float] = []
     for _ in range(repeat):  # interleaved: the same minute for all three
-        f_times += _time_controller(force, states, 1)
-        r_times += _time_controller(readable, states, 1)
-        w_times += _time_controller(world, states, 1)
-    f50, f99 = _percentiles(f_times)
-    r50, _ = _percentiles(r_times)
-    w50, _ = _percentiles(w_times)
+        f_times += time_controller(force, states, 1)
+        r_times += time_controller(readable, states, 1)
+        w_times += time_controller(world, states, 1)
+    f50, f99 = percentiles(f_times)
+    r50, _ = percentiles(r_times)
+    w50, _ = percentiles(w_times)
     return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms, f50, f99, w50, r50)
 
 
-def _force_controller(
+def force_controller(
     params: SystemParams,
     barrier: CompositeBarrier,
     sc,

@@ -256,10 +256,10 @@ def _controller_step(quick: bool) -> tuple[float, float]:
 
     sc = load_scenario("delivery")
     barrier = build_barrier(sc, flight_accel_limit(sc)).barrier
-    states = bc._states(quick)
-    ctl = bc._force_controller(sc.params, barrier, sc)
-    bc._time_controller(ctl, states[:50], 1)  # warm
-    return bc._percentiles(bc._time_controller(ctl, states, 1 if quick else 3))
+    states = bc.sample_states(quick)
+    ctl = bc.force_controller(sc.params, barrier, sc)
+    bc.time_controller(ctl, states[:50], 1)  # warm
+    return bc.percentiles(bc.time_controller(ctl, states, 1 if quick else 3))
 
 
 def _campaign_wall(runs: int) -> float | None:

@@ -81,6 +81,21 @@ class AttitudeGains:
     tilt_time: float = 0.0
 
 
+@dataclass(frozen=True)
+class SixDofArrays:
+    """The arrays the compiled allocation reads (``kernels.six_dof_forces``; the fused step
+    copies them into its arena): the mass matrix ``M`` (6, 6), the model's constants, ``B``'s
+    pseudo-inverse (3N, 6), each UAV's attachment (x, y) in the payload frame (N, 2; m), the
+    attitude reference R_ref (3, 3; updated in place, shared) and the lean stiffness (N m/rad)."""
+
+    mass: np.ndarray
+    model: np.ndarray
+    b_pinv: np.ndarray
+    xy: np.ndarray
+    r_ref: np.ndarray
+    lean_stiffness: float
+
+
 class SixDofAllocation:
     """``ubar = pinv(B) (M [R0^T v; w'_des] - b0(x))``: tracks v and levels the payload.
 
@@ -190,6 +205,17 @@ class SixDofAllocation:
         """The attitude reference (payload body -> world)."""
         self._fresh()
         return self._rref_a.copy()
+
+    def kernel_arrays(self) -> SixDofArrays:
+        """The arrays the compiled allocation reads (R_ref shared, the others copies)."""
+        return SixDofArrays(
+            self._mass_a.copy(), self._mconst.copy(), self._b_pinv_c.copy(),
+            np.array(self._xy_list, dtype=float).reshape(-1, 2), self._rref_a, self._lean_stiffness,
+        )  # fmt: skip
+
+    def reference_current(self) -> None:
+        """Mark the attitude reference as up to date (the fused step keeps R_ref itself)."""
+        self._stale = False
 
     def _set_reference(self, r_ref: np.ndarray) -> None:
         self._stale = False

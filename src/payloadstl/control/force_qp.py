@@ -167,6 +167,39 @@ class ForceResult(NamedTuple):
     exact: bool = False
 
 
+@dataclass(frozen=True)
+class ForceQPArrays:
+    """The arrays of a compiled :class:`ForceQP`'s step (``kernels.force_setup`` and
+    ``force_step``; the fused step copies them into its arena), named as the kernels' arguments:
+    the step's inputs and constants, the model's constants, the blocks of ``M^-1 B`` (6, N, 3),
+    ``M^-1`` (6, 6), the safety rows' normals (S, 3) and offsets (S,), the tilt cone's faces,
+    the static force bounds (2, N, 3), the QP's rows, Hessian, linear cost and bounds, the work
+    rows, the least-distance form's constants and arrays, the solution, the thrust caps and the
+    step's outputs."""
+
+    inp: np.ndarray
+    consts: np.ndarray
+    mconst: np.ndarray
+    g3: np.ndarray
+    minv: np.ndarray
+    normals: np.ndarray
+    offsets: np.ndarray
+    cone: np.ndarray
+    static: np.ndarray
+    a: np.ndarray
+    h: np.ndarray
+    f: np.ndarray
+    bl: np.ndarray
+    bu: np.ndarray
+    work: np.ndarray
+    ldp: np.ndarray
+    lm: np.ndarray
+    lb: np.ndarray
+    x: np.ndarray
+    zmax: np.ndarray
+    out: np.ndarray
+
+
 class ForceQP:
     """The per-step QP over the UAV forces (see module docstring).
 
@@ -331,6 +364,27 @@ class ForceQP:
                 solver.z, self._x, self._zmax, self._out,
             )  # fmt: skip
         return solver
+
+    @property
+    def least_distance(self) -> bool:
+        """Whether the step runs in its least-distance form on daqp's C API (``force_step``)."""
+        return self._ldp is not None
+
+    @property
+    def dynamic_rows(self) -> bool:
+        """Whether some safety row moves with the state (:meth:`update_rows` each step)."""
+        return bool(self._dynamic)
+
+    def kernel_arrays(self) -> ForceQPArrays:
+        """The compiled step's arrays (:class:`ForceQPArrays`; the least-distance form's only
+        when :attr:`least_distance`)."""
+        if self._ldp is None:
+            raise ValueError("the force QP has no least-distance form (daqp's C API or numba missing)")
+        return ForceQPArrays(
+            self._inp, self._consts, self._mconst, self._g3, self._minv, self._normals.reshape(-1, 3),
+            self._offsets.reshape(-1), self._cone, self._static, self._a, self._h, self._f, self._bl,
+            self._bu, self._work, self._ldp_c, self._lm, self._lb, self._x, self._zmax, self._out,
+        )  # fmt: skip
 
     def update_rows(
         self,

@@ -31,7 +31,7 @@ import numpy as np
 from payloadstl.barriers.compose import CompositeBarrier
 from payloadstl.barriers.kernels import WIDTH, composite_eval, fade_window, tube_centre
 from payloadstl.control import daqp_c, hocbf_qp
-from payloadstl.control.allocation import SixDofAllocation
+from payloadstl.control.allocation import SixDofAllocation, SixDofArrays
 from payloadstl.control.daqp_c import EXITFLAG_INT32, DaqpLdp
 from payloadstl.control.force_qp import SAFETY_TOL, ForceQP
 from payloadstl.control.hocbf_qp import CLASS_K
@@ -44,8 +44,10 @@ from payloadstl.control.nominal import (
     pd_nominal,
     zero_nominal,
 )
+from payloadstl.control.step_state import ControllerState
 from payloadstl.jit import AVAILABLE as JIT_AVAILABLE
 from payloadstl.jit import njit
+from payloadstl.layout import Field, Record, Slots
 from payloadstl.model.payload import PayloadState
 
 if TYPE_CHECKING:
@@ -79,23 +81,82 @@ def callees_digest() -> str:
     return h.hexdigest()[:16]
 
 
-# the arena's slots, in order (Arena.add returns them)
-(TERMS, KNOTS, COEF, PROF, SCRATCH, BOUT, MASS, MCONST_A, BPINV, LEVEL, XY, INP, CONSTS, MCONST_Q, G3,
- MINV, NORMALS, OFFSETS, CONE, STATIC, A, H, F, BL, BU, WORK, LDP, LM, LB, X, ZMAX, QOUT, FREF, FPREV,
- FORCES, PARAMS, STATE, REC) = range(38)  # fmt: skip
+#: The arena's arrays, in their order (:class:`Arena`); ``SLOT.terms`` etc. are the kernel's
+#: constants (a named tuple of ints, frozen into the compiled code).
+SLOTS = Slots("Slot", (
+    "terms", "knots", "coef", "prof", "scratch", "bout", "mass", "mconst_a", "bpinv", "level", "xy", "inp",
+    "consts", "mconst_q", "g3", "minv", "normals", "offsets", "cone", "static", "a", "h", "f", "bl", "bu",
+    "work", "ldp", "lm", "lb", "x", "zmax", "qout", "fref", "fprev", "forces", "params", "state", "rec",
+))  # fmt: skip
+SLOT = SLOTS.at
 
-#: ``PARAMS``: eta, nominal (0 zero, 1 damped, 2 pd), kp, kd, max_accel, recovery_after, limits
-#: enabled, observer_time, circulation_reach, class-K (0 linear, 1 square), k1, k2, margin, mixed
-#: terms, robust, attitude kp, kd, lean_time, max_lean, tilt_time, lean stiffness, g, tan of the
-#: inscribed cone, min lift, tilt preview, tube kp, tube kd, exit-flag index, the safety slack
-#: above which the step is handed back uncommitted (0: never; the lexicographic solve).
-PARAMS_SIZE = 29
-#: ``STATE``: t_prev, has previous forces, negative since (nan: b not negative), d_hat (3),
-#: previous velocity (3), has it, the acceleration last sent (3), the last acceleration (3).
-STATE_SIZE = 16
-#: ``REC``: b, psi_1, r0'' (3), v_nom (3), slack, status, recovery, d_hat (3), at_rate, at_cone,
-#: at_thrust, safety slack, |lean|, exact.
-REC_SIZE = 21
+#: The kernel's parameters (slot ``params``), set once per flight from the controller's parts.
+PARAMS = Record("Params", (
+    Field("eta", "1/m", "the smooth minimum's sharpness"),
+    Field("nominal", "", "the nominal: 0 zero, 1 damped, 2 pd"),
+    Field("kp", "1/s^2", "the nominal's position gain"),
+    Field("kd", "1/s", "the nominal's velocity gain"),
+    Field("max_accel", "m/s^2", "the nominal's cap, and recovery's push"),
+    Field("recovery_after", "s", "b negative this long: recovery"),
+    Field("limits", "", "1: recovery and the circulation around obstacles on"),
+    Field("observer_time", "s", "the disturbance observer's time constant (0: off)"),
+    Field("circulation_reach", "m", "the circulation acts within this gap of an obstacle"),
+    Field("class_k", "", "the class-K function: 0 linear, 1 square"),
+    Field("k1", "1/s", "alpha_1's gain"),
+    Field("k2", "1/s", "alpha_2's gain"),
+    Field("margin", "m/s^2", "the HOCBF row's margin delta"),
+    Field("mixed_terms", "", "1: the mixed derivative grad b_t in the row"),
+    Field("robust", "m/s^2", "the robust term's gain on |grad b|"),
+    Field("attitude_kp", "1/s^2", "the 6-DOF allocation's attitude gain"),
+    Field("attitude_kd", "1/s", "the 6-DOF allocation's rate gain"),
+    Field("lean_time", "s", "the lean's adaptation time (0: off)"),
+    Field("max_lean", "rad", "the lean's cap"),
+    Field("tilt_time", "s", "the tilt's time constant toward a tube's acceleration (0: off)"),
+    Field("lean_stiffness", "N m/rad", "the lean's stiffness"),
+    Field("gravity", "m/s^2", "g"),
+    Field("tan_cone", "", "tan of the inscribed tilt cone (the failed solve's fallback)"),
+    Field("min_lift", "N", "each UAV's least lift"),
+    Field("tilt_preview", "s", "how far ahead the tilt reads a tube's acceleration"),
+    Field("tube_kp", "1/s^2", "the pd nominal's least position gain on a tube"),
+    Field("tube_kd", "1/s", "the pd nominal's least velocity gain on a tube"),
+    Field("exitflag", "", "the index of daqp's exit flag in its int32 results"),
+    Field("safety_tol", "m/s^2", "a safety slack above this hands the step back uncommitted (0: never)"),
+))  # fmt: skip
+PRM = PARAMS.at
+
+#: The controller's state the kernel keeps between steps (slot ``state``;
+#: :meth:`FusedStep.export_state` gives it back as ``MissionController``'s attributes).
+STATE = Record("State", (
+    Field("t_prev", "s", "the previous step's time"),
+    Field("has_prev", "", "1: a previous step (its forces in slot fprev)"),
+    Field("negative_since", "s", "since when b is negative (nan: it is not)"),
+    Field("d_hat", "m/s^2", "the disturbance observer's estimate", 3),
+    Field("vel_prev", "m/s", "the previous velocity (the observer's)", 3),
+    Field("has_vel", "", "1: vel_prev is set"),
+    Field("sent_prev", "m/s^2", "the acceleration last sent, less d_hat", 3),
+    Field("v_prev", "m/s^2", "the acceleration last sent", 3),
+))  # fmt: skip
+ST = STATE.at
+
+#: The step's record (slot ``rec``), read by ``MissionController._step_fused``.
+REC = Record("Rec", (
+    Field("b", "m", "the barrier's value"),
+    Field("psi1", "m/s", "psi_1 = b' + alpha_1(b)"),
+    Field("accel", "m/s^2", "the payload acceleration the forces give, world", 3),
+    Field("v_nom", "m/s^2", "the nominal", 3),
+    Field("slack", "m/s^2", "the mission row's slack (nan: failed solve)"),
+    Field("status", "", "daqp's exit flag (1: the exact allocation)"),
+    Field("recovery", "", "1: recovering"),
+    Field("d_hat", "m/s^2", "the disturbance estimate", 3),
+    Field("at_rate", "", "UAVs at their rate bound"),
+    Field("at_cone", "", "UAVs on their tilt cone"),
+    Field("at_thrust", "", "UAVs at a thrust bound"),
+    Field("safety_slack", "m/s^2", "the largest safety-row slack"),
+    Field("lean", "rad", "|lean|"),
+    Field("contact", "", "1: in contact"),
+    Field("exact", "", "1: the exact allocation, no QP"),
+))  # fmt: skip
+RC = REC.at
 
 
 #: the nominals the kernel computes (NOMINALS' shipped entries), by name
@@ -105,23 +166,40 @@ _KNOWN_NOMINALS = {"zero": zero_nominal, "damped": damped_nominal, "pd": pd_nomi
 class Arena:
     """Arrays laid end to end in one float64 buffer, each then a view of it.
 
-    ``add`` copies an array in (its shape kept, up to three dimensions) and returns its slot;
-    ``build`` allocates the buffer and returns ``(buffer, layout, views)``: ``layout`` (K, 4)
-    int64 holds each slot's offset and shape (padded with 1s), which :func:`_v1`, :func:`_v2`,
-    :func:`_v3` read back inside a kernel.
+    ``add(name, array)`` copies an array in (its shape kept, up to three dimensions), the
+    names in the order of ``slots`` (a :class:`~payloadstl.layout.Slots`; None: any names, in
+    the order added); ``build`` allocates the buffer and returns ``(buffer, layout, views)``:
+    ``layout`` (K, 4) int64 holds each slot's offset and shape (padded with 1s), which
+    :func:`_v1`, :func:`_v2`, :func:`_v3` read back inside a kernel.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, slots: Slots | None = None) -> None:
+        self._slots = slots
         self._items: list[np.ndarray] = []
 
-    def add(self, array: np.ndarray | float | list[float]) -> int:
+    def add(self, name: str, array: np.ndarray | float | list[float]) -> int:
+        """Copy ``array`` in as slot ``name``; returns its slot number.
+
+        Raises
+        ------
+        ValueError
+            When ``name`` is not the next slot of the declaration, or the array has 0 or more
+            than 3 dimensions.
+        """
+        k = len(self._items)
+        if self._slots is not None and (k >= len(self._slots.names) or self._slots.names[k] != name):
+            want = self._slots.names[k] if k < len(self._slots.names) else "none (all added)"
+            raise ValueError(f"arena slot {k}: {name!r} added where the declaration has {want!r}")
         a = np.array(array, dtype=float)
         if a.ndim == 0 or a.ndim > 3:
-            raise ValueError(f"an arena holds 1- to 3-dimensional arrays, got shape {a.shape}")
+            raise ValueError(f"arena slot {name!r}: 1- to 3-dimensional arrays, got shape {a.shape}")
         self._items.append(a)
-        return len(self._items) - 1
+        return k
 
     def build(self) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        if self._slots is not None and len(self._items) != len(self._slots.names):
+            missing = ", ".join(self._slots.names[len(self._items) :])
+            raise ValueError(f"arena: slots declared but not added: {missing}")
         layout = np.ones((len(self._items), 4), dtype=np.int64)
         offset = 0
         for k, a in enumerate(self._items):
@@ -176,7 +254,7 @@ def _nominal(prm: np.ndarray, terms: np.ndarray, knots: np.ndarray, coef: np.nda
              ) -> tuple[float, float, float]:  # fmt: skip
     """The registered nominals zero, damped and pd (control/nominal.py) on the packed terms;
     ``tube`` the moving tube's index (:func:`_moving_tube`), -1 if none."""
-    kind, kp, kd, cap = prm[1], prm[2], prm[3], prm[4]
+    kind, kp, kd, cap = prm[PRM.nominal], prm[PRM.kp], prm[PRM.kd], prm[PRM.max_accel]
     if kind == 0.0:
         return 0.0, 0.0, 0.0
     vx, vy, vz = vel[0], vel[1], vel[2]
@@ -188,8 +266,8 @@ def _nominal(prm: np.ndarray, terms: np.ndarray, knots: np.ndarray, coef: np.nda
         cd = np.empty(3)
         cdd = np.empty(3)
         tube_centre(terms[k], knots, coef, prof, t, c, cd, cdd)
-        kd2 = max(kd, prm[26])
-        kp = max(kp, prm[25])
+        kd2 = max(kd, prm[PRM.tube_kd])
+        kp = max(kp, prm[PRM.tube_kp])
         d0, d1, d2 = cdd[0] + kd2 * (cd[0] - vx), cdd[1] + kd2 * (cd[1] - vy), cdd[2] + kd2 * (cd[2] - vz)
         cx, cy, cz = c[0], c[1], c[2]
     elif k >= 0 and terms[k, 0] == 0.0:
@@ -250,19 +328,19 @@ def _hocbf_row(prm: np.ndarray, bout: np.ndarray, vel: np.ndarray) -> tuple[floa
     quad = (
         hxx * vx * vx + hyy * vy * vy + hzz * vz * vz + 2.0 * (hxy * vx * vy + hxz * vx * vz + hyz * vy * vz)
     )
-    mixed = 2.0 * (vx * bout[12] + vy * bout[13] + vz * bout[14]) if prm[13] > 0.5 else 0.0
+    mixed = 2.0 * (vx * bout[12] + vy * bout[13] + vz * bout[14]) if prm[PRM.mixed_terms] > 0.5 else 0.0
     bdot = gx * vx + gy * vy + gz * vz + bout[10]
     b = bout[0]
-    k1, k2 = prm[10], prm[11]
-    if prm[9] == 0.0:
+    k1, k2 = prm[PRM.k1], prm[PRM.k2]
+    if prm[PRM.class_k] == 0.0:
         a1, da1 = k1 * b, k1
     else:
         a1, da1 = b * b, 2.0 * b
     psi1 = bdot + a1
-    a2 = k2 * psi1 if prm[9] == 0.0 else psi1 * psi1
-    rhs = prm[12] - quad - mixed - bout[11] - da1 * bdot - a2
-    if prm[14] > 0.0:
-        rhs += prm[14] * math.sqrt(gx * gx + gy * gy + gz * gz)
+    a2 = k2 * psi1 if prm[PRM.class_k] == 0.0 else psi1 * psi1
+    rhs = prm[PRM.margin] - quad - mixed - bout[11] - da1 * bdot - a2
+    if prm[PRM.robust] > 0.0:
+        rhs += prm[PRM.robust] * math.sqrt(gx * gx + gy * gy + gz * gz)
     return rhs, psi1
 
 
@@ -314,63 +392,63 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
     more slack than ``PARAMS[28]`` (> 0): nothing is committed then either (the caller takes
     the step with the lexicographic solve, docs/controller.md "Safety rows").
     """
-    prm = _v1(arena, lay, PARAMS)
-    st = _v1(arena, lay, STATE)
-    terms = _v2(arena, lay, TERMS)
-    knots = _v1(arena, lay, KNOTS)
-    coef = _v1(arena, lay, COEF)
-    prof = _v1(arena, lay, PROF)
-    bout = _v1(arena, lay, BOUT)
+    prm = _v1(arena, lay, SLOT.params)
+    st = _v1(arena, lay, SLOT.state)
+    terms = _v2(arena, lay, SLOT.terms)
+    knots = _v1(arena, lay, SLOT.knots)
+    coef = _v1(arena, lay, SLOT.coef)
+    prof = _v1(arena, lay, SLOT.prof)
+    bout = _v1(arena, lay, SLOT.bout)
     # a writable copy: the state's arrays are read-only, and a read-only r would compile the
     # composite (and its term kernels) a second time, beside the barrier's own (3 s cold)
     r = np.empty(3)
     r[0], r[1], r[2] = pos[0], pos[1], pos[2]
-    composite_eval(terms, knots, coef, prof, prm[0], r, t, _v2(arena, lay, SCRATCH), bout)
+    composite_eval(terms, knots, coef, prof, prm[PRM.eta], r, t, _v2(arena, lay, SLOT.scratch), bout)
     b = bout[0]
     active = bout[15] > 0.5
     dominant = int(bout[16])
-    enabled = prm[6] > 0.5
+    enabled = prm[PRM.limits] > 0.5
     # the tube whose centre moves at t: the pd nominal tracks it, the tilt reads it ahead
-    tube = _moving_tube(terms, prof, t) if prm[1] == 2.0 or prm[19] > 0.0 else -1
+    tube = _moving_tube(terms, prof, t) if prm[PRM.nominal] == 2.0 or prm[PRM.tilt_time] > 0.0 else -1
     # recovery: b negative for recovery_after s
-    neg = st[2]
+    neg = st[ST.negative_since]
     if b < 0.0:
         if math.isnan(neg):
             neg = t
     else:
         neg = math.nan
-    recovery = enabled and not math.isnan(neg) and t - neg >= prm[5]
+    recovery = enabled and not math.isnan(neg) and t - neg >= prm[PRM.recovery_after]
     if recovery:  # ascend b (capped) on top of the PD, or damped to rest
         gx, gy, gz = bout[1], bout[2], bout[3]
         gn = math.sqrt(gx * gx + gy * gy + gz * gz)
-        push = min(prm[4], 4.0 * prm[2] * -b) / gn if gn > 0 else 0.0
-        if prm[1] == 2.0:
+        push = min(prm[PRM.max_accel], 4.0 * prm[PRM.kp] * -b) / gn if gn > 0 else 0.0
+        if prm[PRM.nominal] == 2.0:
             bx, by, bz = _nominal(prm, terms, knots, coef, prof, pos, vel, dominant, tube, t)
         else:
-            kd = max(prm[3], 1.0)
+            kd = max(prm[PRM.kd], 1.0)
             bx, by, bz = -kd * vel[0], -kd * vel[1], -kd * vel[2]
         vn = (bx + push * gx, by + push * gy, bz + push * gz)
     else:
         vn = _nominal(prm, terms, knots, coef, prof, pos, vel, dominant, tube, t)
-    if enabled and prm[1] != 0.0:  # around the obstacles, in recovery too
-        vn = _circulate(vn, pos, terms, t, prm[8], prm[4])
+    if enabled and prm[PRM.nominal] != 0.0:  # around the obstacles, in recovery too
+        vn = _circulate(vn, pos, terms, t, prm[PRM.circulation_reach], prm[PRM.max_accel])
     # the disturbance observer
-    t_prev = st[0]
-    d0, d1, d2 = st[3], st[4], st[5]
-    if prm[7] > 0.0 and st[9] > 0.5 and t > t_prev and not contact:
+    t_prev = st[ST.t_prev]
+    d0, d1, d2 = st[ST.d_hat], st[ST.d_hat + 1], st[ST.d_hat + 2]
+    if prm[PRM.observer_time] > 0.0 and st[ST.has_vel] > 0.5 and t > t_prev and not contact:
         h = t - t_prev
-        k = min(1.0, h / prm[7])
-        d0 = d0 + k * ((vel[0] - st[6]) / h - st[10] - d0)
-        d1 = d1 + k * ((vel[1] - st[7]) / h - st[11] - d1)
-        d2 = d2 + k * ((vel[2] - st[8]) / h - st[12] - d2)
+        k = min(1.0, h / prm[PRM.observer_time])
+        d0 = d0 + k * ((vel[0] - st[ST.vel_prev]) / h - st[ST.sent_prev] - d0)
+        d1 = d1 + k * ((vel[1] - st[ST.vel_prev + 1]) / h - st[ST.sent_prev + 1] - d1)
+        d2 = d2 + k * ((vel[2] - st[ST.vel_prev + 2]) / h - st[ST.sent_prev + 2] - d2)
     # the allocation's forces for v_nom - d
-    inp = _v1(arena, lay, INP)
+    inp = _v1(arena, lay, SLOT.inp)
     inp[0], inp[1], inp[2] = vn[0] - d0, vn[1] - d1, vn[2] - d2  # the target, then the QP's inputs
-    fref = _v2(arena, lay, FREF)
-    six_dof_forces(rot, omega, inp[0:3], rref, _v2(arena, lay, MASS), _v1(arena, lay, MCONST_A),
-                   _v2(arena, lay, BPINV), prm[15], prm[16], fref)  # fmt: skip
-    has_prev = st[1] > 0.5
-    prev = _v2(arena, lay, FPREV) if has_prev else fref
+    fref = _v2(arena, lay, SLOT.fref)
+    six_dof_forces(rot, omega, inp[0:3], rref, _v2(arena, lay, SLOT.mass), _v1(arena, lay, SLOT.mconst_a),
+                   _v2(arena, lay, SLOT.bpinv), prm[PRM.attitude_kp], prm[PRM.attitude_kd], fref)  # fmt: skip
+    has_prev = st[ST.has_prev] > 0.5
+    prev = _v2(arena, lay, SLOT.fprev) if has_prev else fref
     # the HOCBF row (psi_1 recorded in recovery too, where the row is left out)
     psi1 = math.inf
     rhs = 0.0
@@ -382,24 +460,25 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
         inp[6], inp[7], inp[8], inp[9], inp[10] = bout[1], bout[2], bout[3], rhs, 1.0
     else:
         inp[6], inp[7], inp[8], inp[9], inp[10] = 0.0, 0.0, 0.0, 0.0, 0.0
-    consts = _v1(arena, lay, CONSTS)
-    cone = _v2(arena, lay, CONE)
-    zmax = _v1(arena, lay, ZMAX)
-    work = _v2(arena, lay, WORK)
-    qout = _v1(arena, lay, QOUT)
-    x = _v1(arena, lay, X)
-    bl = _v1(arena, lay, BL)
-    bu = _v1(arena, lay, BU)
+    consts = _v1(arena, lay, SLOT.consts)
+    cone = _v2(arena, lay, SLOT.cone)
+    zmax = _v1(arena, lay, SLOT.zmax)
+    work = _v2(arena, lay, SLOT.work)
+    qout = _v1(arena, lay, SLOT.qout)
+    x = _v1(arena, lay, SLOT.x)
+    bl = _v1(arena, lay, SLOT.bl)
+    bu = _v1(arena, lay, SLOT.bu)
     code = force_step(
-        addr, res_i32, int(prm[27]), rot, omega, pos, vel, _v1(arena, lay, MCONST_Q), inp, fref, prev, consts,
-        _v3(arena, lay, G3), _v2(arena, lay, MINV), _v2(arena, lay, NORMALS), _v1(arena, lay, OFFSETS), cone,
-        _v3(arena, lay, STATIC), _v2(arena, lay, A), _v2(arena, lay, H), _v1(arena, lay, F), bl, bu, work,
-        _v2(arena, lay, LDP), _v2(arena, lay, LM), _v2(arena, lay, LB), z, x, zmax, qout,
+        addr, res_i32, int(prm[PRM.exitflag]), rot, omega, pos, vel, _v1(arena, lay, SLOT.mconst_q), inp,
+        fref, prev, consts, _v3(arena, lay, SLOT.g3), _v2(arena, lay, SLOT.minv),
+        _v2(arena, lay, SLOT.normals), _v1(arena, lay, SLOT.offsets), cone, _v3(arena, lay, SLOT.static),
+        _v2(arena, lay, SLOT.a), _v2(arena, lay, SLOT.h), _v1(arena, lay, SLOT.f), bl, bu, work,
+        _v2(arena, lay, SLOT.ldp), _v2(arena, lay, SLOT.lm), _v2(arena, lay, SLOT.lb), z, x, zmax, qout,
     )  # fmt: skip
     if code == 2:
         return 2
     n = fref.shape[0]
-    forces = _v2(arena, lay, FORCES)
+    forces = _v2(arena, lay, SLOT.forces)
     min_lift = consts[4]
     exact = 0.0
     if code == 0:  # the allocation is exact
@@ -409,7 +488,7 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
         ax, ay, az, c_rate, c_cone, c_thrust = qout[0], qout[1], qout[2], qout[3], qout[4], qout[5]
         slack, s_safe, status, exact = 0.0, 0.0, 1.0, 1.0
     elif qout[6] < 0.0 or qout[9] == 0.0:  # failed: ForceQP._fallback
-        tan_in = prm[22]
+        tan_in = prm[PRM.tan_cone]
         for i in range(n):
             for j in range(3):
                 q = 3 * i + j
@@ -429,37 +508,37 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
                 forces[i, j] = x[3 * i + j]
         ax, ay, az, c_rate, c_cone, c_thrust = qout[0], qout[1], qout[2], qout[3], qout[4], qout[5]
         slack, s_safe, status = qout[7], qout[8], qout[6]
-    if prm[28] > 0.0 and s_safe > prm[28]:  # a safety row took slack: nothing committed, the
-        rec = _v1(arena, lay, REC)  # caller takes this step with the lexicographic solve
-        rec[17] = s_safe
+    if prm[PRM.safety_tol] > 0.0 and s_safe > prm[PRM.safety_tol]:  # a safety row took slack: nothing
+        rec = _v1(arena, lay, SLOT.rec)  # committed, the caller takes this step with the lexicographic solve
+        rec[RC.safety_slack] = s_safe
         return 3
     dt = t - t_prev
-    g = prm[21]
-    if has_prev and not contact and prm[17] > 0.0 and dt > 0.0:  # SixDofAllocation.adapt
+    g = prm[PRM.gravity]
+    if has_prev and not contact and prm[PRM.lean_time] > 0.0 and dt > 0.0:  # SixDofAllocation.adapt
         r00, r01, r02 = rot[0, 0], rot[0, 1], rot[0, 2]
         r10, r11, r12 = rot[1, 0], rot[1, 1], rot[1, 2]
         r22 = rot[2, 2]
-        xy_att = _v2(arena, lay, XY)
+        xy_att = _v2(arena, lay, SLOT.xy)
         tbx = tby = 0.0
         for i in range(n):
             along = forces[i, 0] * r02 + forces[i, 1] * r12 + forces[i, 2] * r22
             tbx += xy_att[i, 1] * along
             tby -= xy_att[i, 0] * along
-        k = dt / (prm[20] * prm[17])
+        k = dt / (prm[PRM.lean_stiffness] * prm[PRM.lean_time])
         lx = lean[0] - k * (r00 * tbx + r01 * tby)
         ly = lean[1] - k * (r10 * tbx + r11 * tby)
         nl = math.hypot(lx, ly)
-        if nl > prm[18]:
-            lx, ly = lx * prm[18] / nl, ly * prm[18] / nl
+        if nl > prm[PRM.max_lean]:
+            lx, ly = lx * prm[PRM.max_lean] / nl, ly * prm[PRM.max_lean] / nl
         lean[0], lean[1] = lx, ly
-        _cap_lean(lean, prm[18])
-    if has_prev and prm[19] > 0.0 and dt > 0.0:  # SixDofAllocation.follow, a little ahead on a tube
+        _cap_lean(lean, prm[PRM.max_lean])
+    if has_prev and prm[PRM.tilt_time] > 0.0 and dt > 0.0:  # SixDofAllocation.follow, a little ahead on tubes
         hx = hy = hz = 0.0
         if tube >= 0:
             c = np.empty(3)
             cd = np.empty(3)
             cdd = np.empty(3)
-            tube_centre(terms[tube], knots, coef, prof, t + prm[24], c, cd, cdd)
+            tube_centre(terms[tube], knots, coef, prof, t + prm[PRM.tilt_preview], c, cd, cdd)
             hx, hy, hz = cdd[0], cdd[1], cdd[2]
         nx, ny, nz = hx, hy, hz + g
         sin_t = math.hypot(nx, ny)
@@ -468,29 +547,53 @@ def mission_step(addr: np.ndarray, res_i32: np.ndarray, z: np.ndarray, arena: np
             wx, wy = -ny / sin_t * angle, nx / sin_t * angle
         else:
             wx = wy = 0.0
-        k = min(1.0, dt / prm[19])
+        k = min(1.0, dt / prm[PRM.tilt_time])
         lean[2], lean[3] = lean[2] + k * (wx - lean[2]), lean[3] + k * (wy - lean[3])
-        _cap_lean(lean, prm[18])
-    if has_prev and dt > 0.0 and ((prm[17] > 0.0 and not contact) or prm[19] > 0.0):
-        _reference(lean, _v2(arena, lay, LEVEL), rref)  # the next step's reference
+        _cap_lean(lean, prm[PRM.max_lean])
+    if has_prev and dt > 0.0 and ((prm[PRM.lean_time] > 0.0 and not contact) or prm[PRM.tilt_time] > 0.0):
+        _reference(lean, _v2(arena, lay, SLOT.level), rref)  # the next step's reference
     # commit the step
-    fprev = _v2(arena, lay, FPREV)
+    fprev = _v2(arena, lay, SLOT.fprev)
     for i in range(n):
         for j in range(3):
             fprev[i, j] = forces[i, j]
-    st[0], st[1], st[2] = t, 1.0, neg
-    st[3], st[4], st[5] = d0, d1, d2
-    if prm[7] > 0.0:
-        st[6], st[7], st[8], st[9] = vel[0], vel[1], vel[2], 1.0
-    st[10], st[11], st[12] = ax - d0, ay - d1, az - d2
-    st[13], st[14], st[15] = ax, ay, az
-    rec = _v1(arena, lay, REC)
-    rec[0], rec[1], rec[2], rec[3], rec[4] = b, psi1, ax, ay, az
-    rec[5], rec[6], rec[7], rec[8], rec[9] = vn[0], vn[1], vn[2], slack, status
-    rec[10], rec[11], rec[12], rec[13] = 1.0 if recovery else 0.0, d0, d1, d2
-    rec[14], rec[15], rec[16], rec[17] = c_rate, c_cone, c_thrust, s_safe
-    rec[18], rec[19], rec[20] = math.hypot(lean[4], lean[5]), 1.0 if contact else 0.0, exact
+    st[ST.t_prev], st[ST.has_prev], st[ST.negative_since] = t, 1.0, neg
+    st[ST.d_hat], st[ST.d_hat + 1], st[ST.d_hat + 2] = d0, d1, d2
+    if prm[PRM.observer_time] > 0.0:
+        st[ST.vel_prev], st[ST.vel_prev + 1], st[ST.vel_prev + 2] = vel[0], vel[1], vel[2]
+        st[ST.has_vel] = 1.0
+    st[ST.sent_prev], st[ST.sent_prev + 1], st[ST.sent_prev + 2] = ax - d0, ay - d1, az - d2
+    st[ST.v_prev], st[ST.v_prev + 1], st[ST.v_prev + 2] = ax, ay, az
+    rec = _v1(arena, lay, SLOT.rec)
+    rec[RC.b], rec[RC.psi1], rec[RC.accel], rec[RC.accel + 1], rec[RC.accel + 2] = b, psi1, ax, ay, az
+    rec[RC.v_nom], rec[RC.v_nom + 1], rec[RC.v_nom + 2] = vn[0], vn[1], vn[2]
+    rec[RC.slack], rec[RC.status], rec[RC.recovery] = slack, status, 1.0 if recovery else 0.0
+    rec[RC.d_hat], rec[RC.d_hat + 1], rec[RC.d_hat + 2] = d0, d1, d2
+    rec[RC.at_rate], rec[RC.at_cone], rec[RC.at_thrust] = c_rate, c_cone, c_thrust
+    rec[RC.safety_slack], rec[RC.lean] = s_safe, math.hypot(lean[4], lean[5])
+    rec[RC.contact], rec[RC.exact] = 1.0 if contact else 0.0, exact
     return 0
+
+
+def _params(
+    ctl: MissionController, fqp: ForceQP, alloc: SixDofAllocation, sx: SixDofArrays, tilt_preview: float
+) -> dict[str, float]:
+    """The kernel's :data:`PARAMS` of a controller's parts, by name."""
+    opts, nom, lim, gains = fqp.options, ctl.nominal, ctl.limits, alloc.gains
+    return {
+        "eta": ctl.barrier.eta, "nominal": {"zero": 0.0, "damped": 1.0, "pd": 2.0}[nom.kind],
+        "kp": nom.kp, "kd": nom.kd, "max_accel": nom.max_accel, "recovery_after": lim.recovery_after,
+        "limits": 1.0 if lim.enabled else 0.0, "observer_time": lim.observer_time,
+        "circulation_reach": lim.circulation_reach, "class_k": 0.0 if opts.alpha == "linear" else 1.0,
+        "k1": opts.k1, "k2": opts.k2, "margin": opts.margin, "mixed_terms": 1.0 if opts.mixed_terms else 0.0,
+        "robust": opts.robust, "attitude_kp": gains.kp, "attitude_kd": gains.kd, "lean_time": gains.lean_time,
+        "max_lean": gains.max_lean, "tilt_time": gains.tilt_time, "lean_stiffness": sx.lean_stiffness,
+        "gravity": alloc.model.params.gravity,
+        "tan_cone": math.tan(fqp.limits.max_tilt) * math.cos(math.pi / fqp.limits.faces),
+        "min_lift": fqp.limits.min_lift, "tilt_preview": tilt_preview, "tube_kp": TUBE_KP, "tube_kd": TUBE_KD,
+        "exitflag": float(EXITFLAG_INT32),
+        "safety_tol": SAFETY_TOL if (fqp.lexicographic and fqp.safety) else 0.0,
+    }  # fmt: skip
 
 
 class FusedStep:
@@ -501,57 +604,48 @@ class FusedStep:
         self, ctl: MissionController, fqp: ForceQP, alloc: SixDofAllocation, tilt_preview: float
     ) -> None:
         barrier = ctl.barrier
-        pk = barrier._packed
+        pk = barrier.packed
         terms = pk.terms if pk is not None else np.zeros((0, WIDTH))
-        opts, nom, lim, gains = fqp.options, ctl.nominal, ctl.limits, alloc.gains
         n = fqp.n
-        ar = Arena()
-        ar.add(terms)
-        for extra in (pk.knots, pk.coef, pk.profiles) if pk is not None else ([0.0],) * 3:
-            ar.add(extra)
-        ar.add(np.zeros((max(terms.shape[0], 1), 20)))
-        ar.add(np.zeros(17))
-        ar.add(alloc._mass_a)
-        ar.add(alloc._mconst)
-        ar.add(alloc._b_pinv_c)
-        ar.add(alloc.level)
-        ar.add(np.array(alloc._xy_list, dtype=float).reshape(n, 2))
-        for a in (fqp._inp, fqp._consts, fqp._mconst, fqp._g3, fqp._minv, fqp._normals.reshape(-1, 3),
-                  fqp._offsets.reshape(-1), fqp._cone, fqp._static, fqp._a, fqp._h, fqp._f, fqp._bl, fqp._bu,
-                  fqp._work, fqp._ldp_c, fqp._lm, fqp._lb, fqp._x, fqp._zmax, fqp._out):  # fmt: skip
-            ar.add(a)
-        for _ in range(3):  # FREF, FPREV, FORCES
-            ar.add(np.zeros((n, 3)))
-        kinds = {"zero": 0.0, "damped": 1.0, "pd": 2.0}
-        tan_in = math.tan(fqp.limits.max_tilt) * math.cos(math.pi / fqp.limits.faces)
-        ar.add([
-            barrier.eta, kinds[nom.kind], nom.kp, nom.kd, nom.max_accel, lim.recovery_after,
-            1.0 if lim.enabled else 0.0, lim.observer_time, lim.circulation_reach,
-            0.0 if opts.alpha == "linear" else 1.0, opts.k1, opts.k2, opts.margin,
-            1.0 if opts.mixed_terms else 0.0, opts.robust, gains.kp, gains.kd, gains.lean_time,
-            gains.max_lean, gains.tilt_time, alloc._lean_stiffness, alloc.model.params.gravity, tan_in,
-            fqp.limits.min_lift, tilt_preview, TUBE_KP, TUBE_KD, float(EXITFLAG_INT32),
-            SAFETY_TOL if (fqp.lexicographic and fqp.safety) else 0.0,
-        ])  # fmt: skip
-        ar.add(np.zeros(STATE_SIZE))
-        ar.add(np.zeros(REC_SIZE))
+        q, sx = fqp.kernel_arrays(), alloc.kernel_arrays()
+        ar = Arena(SLOTS)
+        ar.add("terms", terms)
+        ar.add("knots", pk.knots if pk is not None else [0.0])
+        ar.add("coef", pk.coef if pk is not None else [0.0])
+        ar.add("prof", pk.profiles if pk is not None else [0.0])
+        ar.add("scratch", np.zeros((max(terms.shape[0], 1), 20)))
+        ar.add("bout", np.zeros(17))
+        for name, value in (("mass", sx.mass), ("mconst_a", sx.model), ("bpinv", sx.b_pinv),
+                            ("level", alloc.level), ("xy", sx.xy)):  # fmt: skip
+            ar.add(name, value)
+        qp = (("inp", q.inp), ("consts", q.consts), ("mconst_q", q.mconst), ("g3", q.g3), ("minv", q.minv),
+              ("normals", q.normals), ("offsets", q.offsets), ("cone", q.cone), ("static", q.static),
+              ("a", q.a), ("h", q.h), ("f", q.f), ("bl", q.bl), ("bu", q.bu), ("work", q.work),
+              ("ldp", q.ldp), ("lm", q.lm), ("lb", q.lb), ("x", q.x), ("zmax", q.zmax),
+              ("qout", q.out))  # fmt: skip
+        for name, value in qp:
+            ar.add(name, value)
+        for name in ("fref", "fprev", "forces"):
+            ar.add(name, np.zeros((n, 3)))
+        ar.add("params", PARAMS.pack(_params(ctl, fqp, alloc, sx, tilt_preview)))
+        ar.add("state", np.zeros(STATE.size))
+        ar.add("rec", np.zeros(REC.size))
         self.arena, self.layout, views = ar.build()
-        self._forces = views[FORCES]
-        self._state = views[STATE]
-        self._fprev = views[FPREV]
-        self._rec = views[REC]
-        self._normals, self._offsets = views[NORMALS], views[OFFSETS]
+        self._forces = views[SLOT.forces]
+        self._state = views[SLOT.state]
+        self._fprev = views[SLOT.fprev]
+        self._rec = views[SLOT.rec]
+        self._normals, self._offsets = views[SLOT.normals], views[SLOT.offsets]
         self._fqp = fqp
-        self._lean, self._rref = alloc.lean_state, alloc._rref_a
-        self._dynamic_rows = bool(fqp._dynamic)
+        self._dynamic_rows = fqp.dynamic_rows
         ms = fqp.nv - 3 * n
-        solver = daqp_c.load(views[LM], views[LB][0], views[LB][1], ms)
+        solver = daqp_c.load(views[SLOT.lm], views[SLOT.lb][0], views[SLOT.lb][1], ms)
         if solver is None:
             raise RuntimeError("daqp's C API is not usable")  # of() checked the force QP has it
         self.solver: DaqpLdp = solver
         self._head = (
             solver.addresses, solver.result_i32, solver.z, self.arena, self.layout, alloc.lean_state,
-            alloc._rref_a,
+            sx.r_ref,
         )  # fmt: skip
         self.reset()
 
@@ -564,7 +658,7 @@ class FusedStep:
             JIT_AVAILABLE
             and type(fqp) is ForceQP
             and fqp.compiled
-            and fqp._ldp is not None
+            and fqp.least_distance
             and type(alloc) is SixDofAllocation
             and alloc.compiled
             and type(barrier) is CompositeBarrier
@@ -582,7 +676,7 @@ class FusedStep:
         """Forget the previous step (start of a flight)."""
         st = self._state
         st[:] = 0.0
-        st[2] = math.nan
+        st[ST.negative_since] = math.nan
         self._fprev[:] = 0.0
 
     def step(
@@ -608,34 +702,34 @@ class FusedStep:
             return False
         return self._forces.copy(), self._rec.tolist()
 
-    def import_state(self, ctl: MissionController) -> None:
-        """The controller state from ``ctl``'s attributes (the inverse of :meth:`export_state`)."""
+    def import_state(self, cs: ControllerState) -> None:
+        """The controller state into the arena (the inverse of :meth:`export_state`)."""
         st = self._state
-        f_prev, v_prev, vel_prev, neg = ctl._f_prev, ctl._v_prev, ctl._vel_prev, ctl._negative_since
-        st[0] = ctl._t_prev
-        st[1] = 1.0 if f_prev is not None else 0.0
-        if f_prev is not None:
-            self._fprev[:] = f_prev
-        st[2] = math.nan if neg is None else neg
-        st[3:6] = ctl._d_hat
-        st[6:9] = vel_prev if vel_prev is not None else (0.0, 0.0, 0.0)
-        st[9] = 1.0 if vel_prev is not None else 0.0
-        st[10:13] = ctl._sent_prev
-        st[13:16] = v_prev if v_prev is not None else (0.0, 0.0, 0.0)
+        st[ST.t_prev] = cs.t_prev
+        st[ST.has_prev] = 1.0 if cs.f_prev is not None else 0.0
+        if cs.f_prev is not None:
+            self._fprev[:] = cs.f_prev
+        st[ST.negative_since] = math.nan if cs.negative_since is None else cs.negative_since
+        st[ST.d_hat : ST.d_hat + 3] = cs.d_hat
+        st[ST.vel_prev : ST.vel_prev + 3] = cs.vel_prev if cs.vel_prev is not None else (0.0, 0.0, 0.0)
+        st[ST.has_vel] = 1.0 if cs.vel_prev is not None else 0.0
+        st[ST.sent_prev : ST.sent_prev + 3] = cs.sent_prev
+        st[ST.v_prev : ST.v_prev + 3] = cs.v_prev if cs.v_prev is not None else (0.0, 0.0, 0.0)
 
-    def export_state(self) -> dict[str, object]:
-        """The controller state the kernel keeps, as MissionController's attributes hold it."""
-        st = self._state.tolist()
-        has = st[1] > 0.5
-        return {
-            "_t_prev": st[0],
-            "_f_prev": self._fprev.copy() if has else None,
-            "_negative_since": None if math.isnan(st[2]) else st[2],
-            "_d_hat": (st[3], st[4], st[5]),
-            "_vel_prev": (st[6], st[7], st[8]) if st[9] > 0.5 else None,
-            "_sent_prev": (st[10], st[11], st[12]),
-            "_v_prev": (st[13], st[14], st[15]) if has else None,
-        }
+    def export_state(self) -> ControllerState:
+        """The controller state the kernel keeps (:class:`ControllerState`)."""
+        v = STATE.read(self._state)
+        has = v["has_prev"] > 0.5  # type: ignore[operator]
+        neg = float(v["negative_since"])  # type: ignore[arg-type]
+        return ControllerState(
+            t_prev=float(v["t_prev"]),  # type: ignore[arg-type]
+            f_prev=self._fprev.copy() if has else None,
+            negative_since=None if math.isnan(neg) else neg,
+            d_hat=v["d_hat"],  # type: ignore[arg-type]
+            vel_prev=v["vel_prev"] if v["has_vel"] > 0.5 else None,  # type: ignore[arg-type, operator]
+            sent_prev=v["sent_prev"],  # type: ignore[arg-type]
+            v_prev=v["v_prev"] if has else None,  # type: ignore[arg-type]
+        )
 
 
-__all__ = ["Arena", "FusedStep", "mission_step"]
+__all__ = ["PARAMS", "REC", "SLOTS", "STATE", "Arena", "FusedStep", "mission_step"]

@@ -12,12 +12,13 @@ import numpy as np
 
 from payloadstl.barriers.compose import INACTIVE, BarrierValue, CompositeBarrier, fade_weight
 from payloadstl.barriers.terms import OutsideBallTerm
-from payloadstl.control.allocation import Allocation
+from payloadstl.control.allocation import Allocation, SixDofAllocation
 from payloadstl.control.command import UAVCommand
 from payloadstl.control.force_qp import ForceQP
-from payloadstl.control.fused import FusedStep
+from payloadstl.control.fused import RC, FusedStep
 from payloadstl.control.hocbf_qp import HOCBFQP, QPResult, hocbf_row
 from payloadstl.control.nominal import NOMINALS, NominalOptions, circulate, moving_tube
+from payloadstl.control.step_state import ControllerState
 from payloadstl.errors import ParameterError
 from payloadstl.model.payload import PayloadState
 
@@ -307,13 +308,25 @@ class MissionController:
         self._negative_since = None
         self._fused, self._fused_built = None, self.set_down_height is not None
 
+    def controller_state(self) -> ControllerState:
+        """The state the next step needs of the previous ones (:class:`ControllerState`)."""
+        return ControllerState(
+            self._t_prev, self._f_prev, self._negative_since, self._d_hat, self._vel_prev, self._sent_prev,
+            self._v_prev,
+        )  # fmt: skip
+
+    def set_controller_state(self, cs: ControllerState) -> None:
+        """Go on from ``cs`` (the inverse of :meth:`controller_state`)."""
+        self._t_prev, self._f_prev, self._negative_since = cs.t_prev, cs.f_prev, cs.negative_since
+        self._d_hat, self._vel_prev = cs.d_hat, cs.vel_prev
+        self._sent_prev, self._v_prev = cs.sent_prev, cs.v_prev
+
     def _take_state(self, fused: FusedStep) -> None:
         """The fused kernel's controller state into this controller's attributes (the readable
         step goes on from it; the kernel keeps the attitude reference up to date)."""
-        for name, value in fused.export_state().items():
-            setattr(self, name, value)
-        if hasattr(self.allocation, "_stale"):
-            self.allocation._stale = False
+        self.set_controller_state(fused.export_state())
+        if isinstance(self.allocation, SixDofAllocation):
+            self.allocation.reference_current()
 
     def _build_fused(self) -> None:
         self._fused_built = True
@@ -321,7 +334,8 @@ class MissionController:
             return
         self._fused = FusedStep.of(self, TILT_PREVIEW)
         if self._fused is not None:
-            self._fused.import_state(self)  # at a flight's start: the reset state; later: the one kept
+            # at a flight's start: the reset state; later: the one kept
+            self._fused.import_state(self.controller_state())
         if self._fused is None and self.fused:
             raise ParameterError(
                 "fused = True but this controller has a part the fused step does not know (it needs "
@@ -336,20 +350,22 @@ class MissionController:
         t0 = time.perf_counter()
         out = fused.step(float(t), state, bool(contact))
         if out is None:  # daqp's set-up failed: the readable step from here on, from the same state
-            for name, value in fused.export_state().items():
-                setattr(self, name, value)
+            self.set_controller_state(fused.export_state())
             self._fused = None
             return self._step_forces(self.force_qp, t, state, contact)  # type: ignore[arg-type]
         if isinstance(out, bool):  # a safety row took slack: this step readable, its lexicographic solve
             self._take_state(fused)
             done = self._step_forces(self.force_qp, t, state, contact)  # type: ignore[arg-type]
-            fused.import_state(self)
+            fused.import_state(self.controller_state())
             return done
         forces, r = out
         us = (time.perf_counter() - t0) * 1e6
+        c = RC  # the kernel's record, by name (control/fused.py, REC)
         rec = ControlRecord(
-            t, r[0], r[1], (r[2], r[3], r[4]), (r[5], r[6], r[7]), r[8], int(r[9]), us, us, 1.0, r[10] > 0.5,
-            (r[11], r[12], r[13]), int(r[14]), int(r[15]), int(r[16]), r[17], r[18], bool(contact),
+            t, r[c.b], r[c.psi1], (r[c.accel], r[c.accel + 1], r[c.accel + 2]),
+            (r[c.v_nom], r[c.v_nom + 1], r[c.v_nom + 2]), r[c.slack], int(r[c.status]), us, us, 1.0,
+            r[c.recovery] > 0.5, (r[c.d_hat], r[c.d_hat + 1], r[c.d_hat + 2]), int(r[c.at_rate]),
+            int(r[c.at_cone]), int(r[c.at_thrust]), r[c.safety_slack], r[c.lean], bool(contact),
         )  # fmt: skip
         return UAVCommand(forces, self.yaw), rec, None
 

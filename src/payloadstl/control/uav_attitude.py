@@ -110,6 +110,12 @@ class InnerLoop:
         )
         self.f_max = uav.rotor.max_thrust
 
+    @property
+    def torque_gains(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """``(k_R, k_w)``: the attitude loop's stiffness (N m/rad) and damping (N m s/rad) per
+        body axis (J omega^2 and 2 zeta J omega), as the compiled simulator reads them."""
+        return self._kr, self._kw
+
     def target(self, force: Sequence[float], yaw_ref: float) -> tuple[float, ...]:
         """Desired attitude for a world force: ``(fx, fy, fz, b1 (3), b2 (3), b3 (3))``.
 

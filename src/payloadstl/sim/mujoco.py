@@ -502,7 +502,8 @@ class MuJoCoBackend:
             left = n_steps
             while left > 0:
                 t_last = sens.t_last_est if sens is not None else 0.0
-                done = kernels.mujoco_run(step_c, m._address, d._address, left, dt, clock, period, t_last,
+                # MjModel/MjData's address is MuJoCo's own (private) attribute: the C structs mj_step takes
+                done = kernels.mujoco_run(step_c, m._address, d._address, left, dt, clock, period, t_last,  # noqa: SLF001
                                           sens is not None, imu, args)  # fmt: skip
                 left -= done
                 self.t = float(clock[0])

@@ -548,6 +548,11 @@ class OnlineMonitor:
         """Samples taken."""
         return self._n
 
+    @property
+    def conjunct_texts(self) -> tuple[str, ...]:
+        """The top-level conjuncts' texts, in the order of ``OnlineValue.conjuncts``."""
+        return self._top_text
+
     def final_values(self) -> list[float]:
         """The robustness signal as far as it can no longer change: its value at each of the first
         samples whose window the samples seen cover (needs ``keep_signal=True``)."""
@@ -693,7 +698,7 @@ def monitor_trace(formula: Formula | str, trace: Mapping[str, Any]) -> MonitorTr
     cols = [np.asarray(trace[name], dtype=float) for name in mon.signals]
     n = t.size
     lo, hi = np.empty(n), np.empty(n)
-    k_conj = len(mon._top_text)
+    k_conj = len(mon.conjunct_texts)
     clo, chi = np.empty((k_conj, n)), np.empty((k_conj, n))
     decided = None
     rows = [c.tolist() for c in cols]
@@ -705,7 +710,7 @@ def monitor_trace(formula: Formula | str, trace: Mapping[str, Any]) -> MonitorTr
         if decided is None and v.verdict != "open":
             decided = float(t[k])
     end = mon.finish()
-    conj = tuple((text, clo[j], chi[j]) for j, text in enumerate(mon._top_text))
+    conj = tuple((text, clo[j], chi[j]) for j, text in enumerate(mon.conjunct_texts))
     return MonitorTrace(t, lo, hi, conj, decided, end.verdict, end.lo)
 
 
