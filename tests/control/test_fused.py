@@ -275,18 +275,6 @@ def test_the_kernel_layouts_are_declared_once_and_filled_by_name():
     assert set(params) == {f.name for f in fused.PARAMS.fields}
 
 
-def test_the_cached_kernel_is_recompiled_when_its_callees_change():
-    """numba caches fused.py's kernels by fused.py's content alone: the digest of the kernels
-    they call in other modules is written into fused.py, so that editing those edits it too."""
-    from payloadstl.control import fused
-
-    now = fused.callees_digest()
-    assert now == fused.CALLEES_DIGEST, (
-        f"{', '.join(fused.CALLEE_MODULES)} changed: set CALLEES_DIGEST = {now!r} in "
-        "src/payloadstl/control/fused.py (its cached kernels are then compiled again)"
-    )
-
-
 def test_the_fused_step_hands_a_traded_safety_row_to_the_lexicographic_solve(monkeypatch, tmp_path):
     """A stop behind a ball with too short a window, tubes and the deadline check off: the
     weighted QP trades the obstacle's row for the reach; the fused step hands those steps to

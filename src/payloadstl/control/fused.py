@@ -57,28 +57,17 @@ if TYPE_CHECKING:
 #: module is keyed by this file's content only, so an edit there would leave a stale kernel
 #: compiled into :func:`mission_step` (it happened: a changed array layout under a cached
 #: kernel gave garbage forces). :data:`CALLEES_DIGEST` is their digest written here: an edit
-#: to them changes this file too (``tests/control/test_fused.py`` fails and says the new
-#: value), which recompiles the cached kernels.
+#: to them changes this file too (``tests/test_kernel_caches.py`` fails and says the new
+#: value), which recompiles the cached kernels. ``layout`` derives the indices the kernels
+#: read as constants.
 CALLEE_MODULES = (
     "payloadstl.barriers.kernels",
     "payloadstl.control.kernels",
     "payloadstl.control.daqp_c",
     "payloadstl.jit",
+    "payloadstl.layout",
 )
-CALLEES_DIGEST = "b4e5d557c475a419"
-
-
-def callees_digest() -> str:
-    """The SHA-256 (16 hex digits) of the sources of :data:`CALLEE_MODULES` (LF line endings)."""
-    import hashlib
-    import importlib
-
-    h = hashlib.sha256()
-    for name in CALLEE_MODULES:
-        module = importlib.import_module(name)
-        with open(str(module.__file__), "rb") as f:
-            h.update(f.read().replace(b"\r\n", b"\n"))  # a checkout's line endings aside
-    return h.hexdigest()[:16]
+CALLEES_DIGEST = "2b9024f2ef5b65df"
 
 
 #: The arena's arrays, in their order (:class:`Arena`); ``SLOT.terms`` etc. are the kernel's
