@@ -21,7 +21,7 @@ import numpy as np
 
 from payloadstl.barriers.explicit import explicit_barrier
 from payloadstl.barriers.synthesis import CompiledBarrier, SynthesisOptions, TermPlan, compile_spec
-from payloadstl.columns import ESTIMATE_COLUMNS, TRACE_COLUMNS
+from payloadstl.columns import ESTIMATE_COLUMNS, TRACE_COLUMNS, row_of
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.command import UAVCommand
 from payloadstl.control.degrade import Event, Supervisor, SupervisorSettings
@@ -926,21 +926,23 @@ class _Loop:
 
 
 def _trace_row(t: float, truth: PayloadState, rec: ControlRecord) -> list[float]:
-    """One row of trace.csv's first columns (:data:`TRACE_COLUMNS`): the true state, then the
-    controller's record (a NaN barrier recorded as NaN, never as met)."""
+    """One row of trace.csv's first columns (:data:`payloadstl.columns.TRACE_SCHEMA`, by name):
+    the true state, then the controller's record (a NaN barrier recorded as NaN, never as met)."""
     roll, pitch, yaw = truth.euler
     p, v = truth.position, truth.velocity
     active = not math.isinf(rec.b)
-    return [
-        t, p[0], p[1], p[2], v[0], v[1], v[2], roll, pitch, yaw,
-        rec.b if active else 0.0, rec.psi1 if active else 0.0, rec.status,
-        rec.slack,  # NaN on a failed solve (docs/controller.md)
-        rec.v[0], rec.v[1], rec.v[2], rec.solve_us, rec.step_us, 1.0 if active else 0.0,
-        rec.v_scale, 1.0 if rec.recovery else 0.0, rec.d_hat[0], rec.d_hat[1], rec.d_hat[2],
-        rec.at_rate, rec.at_cone, rec.at_thrust,
-        rec.safety_slack, rec.lean,
-        1.0 if rec.frozen else 0.0,
-    ]  # fmt: skip
+    return row_of({
+        "t": t, "x": p[0], "y": p[1], "z": p[2], "vx": v[0], "vy": v[1], "vz": v[2],
+        "roll": roll, "pitch": pitch, "yaw": yaw,
+        "b": rec.b if active else 0.0, "psi1": rec.psi1 if active else 0.0, "qp_status": rec.status,
+        "slack": rec.slack,  # NaN on a failed solve (docs/controller.md)
+        "ax_cmd": rec.v[0], "ay_cmd": rec.v[1], "az_cmd": rec.v[2], "solve_us": rec.solve_us,
+        "step_us": rec.step_us, "b_active": 1.0 if active else 0.0, "v_scale": rec.v_scale,
+        "recovery": 1.0 if rec.recovery else 0.0,
+        "dist_x": rec.d_hat[0], "dist_y": rec.d_hat[1], "dist_z": rec.d_hat[2],
+        "at_rate": rec.at_rate, "at_cone": rec.at_cone, "at_thrust": rec.at_thrust,
+        "safety_slack": rec.safety_slack, "lean": rec.lean, "observer_frozen": 1.0 if rec.frozen else 0.0,
+    })  # fmt: skip
 
 
 def _live_monitor(sc: Scenario) -> tuple[OnlineMonitor, Callable[..., list[float]]]:

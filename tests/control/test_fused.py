@@ -36,7 +36,7 @@ pytestmark = pytest.mark.skipif(
 )
 
 FIELDS = ("b", "psi1", "v", "v_nom", "slack", "status", "recovery", "d_hat", "at_rate", "at_cone",
-          "at_thrust", "safety_slack", "lean", "frozen")  # fmt: skip
+          "at_thrust", "safety_slack", "lean", "frozen", "exact")  # fmt: skip
 
 
 def _gap(a: object, b: object) -> float:
@@ -52,7 +52,7 @@ def _gap(a: object, b: object) -> float:
 def _twin_flight(sc, monkeypatch) -> tuple[dict[str, float], dict[str, int]]:
     """Fly ``sc`` on the fused step, taking every step with the readable one too (same state)."""
     worst: dict[str, float] = {}
-    seen = {"fused": 0, "recovery": 0, "frozen": 0, "solved": 0, "failed": 0}
+    seen = {"fused": 0, "recovery": 0, "frozen": 0, "solved": 0, "failed": 0, "qp": 0}
     original = MissionController.step
 
     def twin(self, t, state, contact=False):
@@ -76,6 +76,7 @@ def _twin_flight(sc, monkeypatch) -> tuple[dict[str, float], dict[str, int]]:
         seen["frozen"] += rec.frozen
         seen["solved"] += rec.slack > 0.0 or rec.at_rate + rec.at_cone + rec.at_thrust > 0
         seen["failed"] += rec.status < 0
+        seen["qp"] += not rec.exact  # the QP solved (not the exact allocation's shortcut)
         return cmd, rec, extra
 
     monkeypatch.setattr(MissionController, "step", twin)
@@ -89,7 +90,7 @@ def _assert_agree(worst: dict[str, float]) -> None:
     assert worst["v"] <= 1e-5 and worst["slack"] <= 1e-5 and worst["safety_slack"] <= 1e-5, worst
     for name in ("b", "psi1", "v_nom", "d_hat", "lean"):
         assert worst[name] <= 1e-9, (name, worst)
-    for name in ("status", "recovery", "frozen", "at_cone", "at_thrust"):
+    for name in ("status", "recovery", "frozen", "at_cone", "at_thrust", "exact"):
         assert worst[name] == 0.0, (name, worst)
 
 
@@ -110,6 +111,7 @@ def _assert_agree(worst: dict[str, float]) -> None:
 def test_the_fused_step_equals_the_readable_one_over_a_flight(name, overrides, monkeypatch):
     worst, seen = _twin_flight(load_scenario(name, overrides), monkeypatch)
     assert seen["fused"] > 100
+    assert seen["qp"] > 0, seen  # the QP path itself was compared, not only the exact shortcut
     _assert_agree(worst)
     if name == "hub-touchdown":
         assert seen["frozen"] > 0

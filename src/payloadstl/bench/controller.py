@@ -43,6 +43,11 @@ class ControllerBenchResult:
     force_world_p50_us: float | None = None
     #: the same step taken by the readable path (its parts compiled, Python between them)
     force_readable_p50_us: float | None = None
+    #: share of the timed force-QP steps that solved the QP (the others kept the allocation's
+    #: exact forces: the shortcut, no solve), and the p50 of those steps alone and of the others
+    force_qp_share: float | None = None
+    force_qp_p50_us: float | None = None
+    force_exact_p50_us: float | None = None
 
     def to_json(self) -> dict[str, object]:
         return asdict(self)
@@ -54,6 +59,14 @@ class ControllerBenchResult:
                 f"  force QP (default: barrier + nominal + observer + QP over the UAV forces, one compiled "
                 f"call): p50 {self.force_p50_us:7.1f} us   p99 {self.force_p99_us:7.1f} us"
             )
+            if self.force_qp_share is not None:
+                q50, e50 = self.force_qp_p50_us, self.force_exact_p50_us
+                qp = f"p50 {q50:.1f} us" if q50 is not None else "none"
+                ex = f"p50 {e50:.1f} us" if e50 is not None else "none"
+                out.append(
+                    f"    of its steps {self.force_qp_share:.0%} solved the QP ({qp}); the others kept the "
+                    f"allocation's exact forces, no solve ({ex})"
+                )
             if self.force_readable_p50_us is not None:
                 r50 = self.force_readable_p50_us
                 out.append(
@@ -217,16 +230,38 @@ def run_controller_bench(quick: bool = False) -> ControllerBenchResult:
     for c in (force, readable, world):
         time_controller(c, states[:20], 1)
     f_times: list[float] = []
+    f_exact: list[bool] = []
     r_times: list[float] = []
     w_times: list[float] = []
     for _ in range(repeat):  # interleaved: the same minute for all three
-        f_times += time_controller(force, states, 1)
+        times, exact = time_steps(force, states)
+        f_times += times
+        f_exact += exact
         r_times += time_controller(readable, states, 1)
         w_times += time_controller(world, states, 1)
     f50, f99 = percentiles(f_times)
     r50, _ = percentiles(r_times)
     w50, _ = percentiles(w_times)
-    return ControllerBenchResult(p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms, f50, f99, w50, r50)
+    solved = [x for x, e in zip(f_times, f_exact, strict=True) if not e]
+    kept = [x for x, e in zip(f_times, f_exact, strict=True) if e]
+    return ControllerBenchResult(
+        p50, p99, cv50, cv99, speedup, vdiff, by_n, by_terms, f50, f99, w50, r50,
+        len(solved) / max(len(f_times), 1), percentiles(solved)[0] if solved else None,
+        percentiles(kept)[0] if kept else None,
+    )  # fmt: skip
+
+
+def time_steps(
+    ctl: MissionController, states: list[tuple[float, PayloadState]]
+) -> tuple[list[float], list[bool]]:
+    """Each step's wall time (s) and whether it kept the allocation's exact forces (no QP solved)."""
+    times, exact = [], []
+    for t, s in states:
+        t0 = time.perf_counter()
+        rec = ctl.step(t, s)[1]
+        times.append(time.perf_counter() - t0)
+        exact.append(bool(rec.exact))
+    return times, exact
 
 
 def force_controller(

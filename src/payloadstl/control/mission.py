@@ -85,6 +85,7 @@ class ControlRecord(NamedTuple):
     safety_slack: float = 0.0  # force QP: largest slack of the implicit safety rows (ground, envelope), m/s^2
     lean: float = 0.0  # tilt of the payload's attitude reference, rad
     frozen: bool = False  # the observer and the lean are frozen (contact)
+    exact: bool = False  # force QP: the allocation's forces kept every limit and row, no QP solved
 
 
 class MissionController:
@@ -366,6 +367,7 @@ class MissionController:
             (r[c.v_nom], r[c.v_nom + 1], r[c.v_nom + 2]), r[c.slack], int(r[c.status]), us, us, 1.0,
             r[c.recovery] > 0.5, (r[c.d_hat], r[c.d_hat + 1], r[c.d_hat + 2]), int(r[c.at_rate]),
             int(r[c.at_cone]), int(r[c.at_thrust]), r[c.safety_slack], r[c.lean], bool(contact),
+            r[c.exact] > 0.5,
         )  # fmt: skip
         return UAVCommand(forces, self.yaw), rec, None
 
@@ -425,6 +427,7 @@ class MissionController:
         rec = ControlRecord(
             t, bv.b, psi1, a, v_nom, res.slack, res.status, res.solve_us, step_us, 1.0, recovery, dh,
             res.at_rate, res.at_cone, res.at_thrust, res.safety_slack, math.hypot(lean[0], lean[1]), frozen,
+            res.exact,
         )  # fmt: skip
         return UAVCommand(forces, self.yaw), rec, None
 

@@ -319,6 +319,16 @@ def _sil_section(run_dir: Path) -> str:
     return f"<h2>Software in the loop</h2><table>{body}</table>\n"
 
 
+def _timing_rows(summary: RunSummary) -> list[tuple[str, str]]:
+    """The step's timing: the QP apart when it was timed apart; a fused step (one compiled call,
+    its QP inside) gives one figure, not the same one twice."""
+    step = f"{summary.control_step_us_p50:.1f} / {summary.control_step_us_p99:.1f}"
+    solve = f"{summary.qp_solve_us_p50:.1f} / {summary.qp_solve_us_p99:.1f}"
+    if solve == step:
+        return [("control step p50 / p99 [us] (one compiled call: its QP not timed apart)", step)]
+    return [("QP solve p50 / p99 [us]", solve), ("control step p50 / p99 [us]", step)]
+
+
 def write_report(run_dir: Path, summary: RunSummary) -> Path:
     """report.html: verdict, robustness per conjunct, QP statistics and the figures."""
     verdict = "SATISFIED" if summary.satisfied else "VIOLATED"
@@ -345,11 +355,7 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
         ("smooth-min sharpness eta [1/m]", summary.sharpness),
         ("solver failures", summary.solver_failures),
         ("max slack [m/s^2]", summary.max_slack),
-        ("QP solve p50 / p99 [us]", f"{summary.qp_solve_us_p50:.1f} / {summary.qp_solve_us_p99:.1f}"),
-        (
-            "control step p50 / p99 [us]",
-            f"{summary.control_step_us_p50:.1f} / {summary.control_step_us_p99:.1f}",
-        ),
+        *_timing_rows(summary),
         ("acceleration box [m/s^2]", summary.accel_limit),
         ("wall time [s]", summary.wall_s),
         ("real-time factor", summary.real_time_factor),
