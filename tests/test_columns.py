@@ -50,3 +50,18 @@ def test_a_flight_writes_the_schema_in_order(tmp_path):
     flight = fly(load_scenario("delivery", ["backend.name=analytic", "duration=2"]))
     names = list(flight.trace.keys())
     assert names == [c.name for c in schema(4, sensors=False)]
+
+
+def test_the_planned_scene_is_read_once_into_typed_objects():
+    from payloadstl.barriers.synthesis import SynthesisOptions, compile_spec
+    from payloadstl.report.scene import scene_of_terms
+    from payloadstl.scenario import load_scenario
+
+    sc = load_scenario("obstacle-on-path")
+    start = tuple(sc.initial.position)
+    compiled = compile_spec(sc.fragment, start, sc.duration, SynthesisOptions(accel_limit=2.0))
+    scene = scene_of_terms(t.to_dict() for t in compiled.barrier.terms)
+    (ob,) = scene.obstacles
+    assert ob.center == (10.0, 0.0, 3.0) and ob.radius == 2.0 and "10" in ob.label
+    (tube,) = scene.tubes
+    assert len(tube.points()) == len(tube.t) > 2 and tube.points()[-1] == (tube.x[-1], tube.y[-1], tube.z[-1])

@@ -31,6 +31,7 @@ import numpy as np
 from payloadstl.errors import BackendUnavailable
 from payloadstl.model.rigid_body import euler_zyx_to_matrix, matrix_to_quat
 from payloadstl.report.plots import box_edges
+from payloadstl.report.scene import scene_of_terms
 from payloadstl.report.summary import RunSummary
 
 FILE = "flight.mcap"
@@ -249,17 +250,13 @@ def _markers(T: Any, head: Any, summary: RunSummary, trace: Mapping[str, np.ndar
     for w in summary.waypoints:
         d = 2.0 * float(w.radius)
         add("stops", 2, w.center, (d, d, d), (0.1, 0.7, 0.2, 0.35))
-    for term in summary.barrier_terms:
-        if term.get("kind") == "outside":
-            d = 2.0 * float(term["radius"])
-            add("obstacles", 2, term["center"], (d, d, d), (0.85, 0.1, 0.1, 0.6))
-        elif term.get("kind") == "tube":
-            smp = term["samples"]
-            pts = [
-                point(x=float(a), y=float(b), z=float(c))
-                for a, b, c in zip(smp["x"], smp["y"], smp["z"], strict=True)
-            ]
-            add("tubes", 4, (0.0, 0.0, 0.0), (0.05, 0.0, 0.0), (1.0, 0.6, 0.0, 1.0), pts)
+    scene = scene_of_terms(summary.barrier_terms)
+    for ob in scene.obstacles:
+        d = 2.0 * ob.radius
+        add("obstacles", 2, ob.center, (d, d, d), (0.85, 0.1, 0.1, 0.6))
+    for tube in scene.tubes:
+        pts = [point(x=a, y=b, z=c) for a, b, c in tube.points()]
+        add("tubes", 4, (0.0, 0.0, 0.0), (0.05, 0.0, 0.0), (1.0, 0.6, 0.0, 1.0), pts)
     pts_xyz = np.column_stack([trace["x"], trace["y"], trace["z"]])
     extent = float(np.max(np.nanmax(pts_xyz, axis=0) - np.nanmin(pts_xyz, axis=0))) + 1.0
     edges = box_edges(summary.safe_box, extent)

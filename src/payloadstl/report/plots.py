@@ -11,6 +11,7 @@ import numpy as np
 
 from payloadstl.barriers.temporal import temporal_from_dict
 from payloadstl.errors import BackendUnavailable
+from payloadstl.report.scene import scene_of_terms
 from payloadstl.report.summary import RunSummary
 
 
@@ -275,11 +276,11 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
         ax.scatter(*w.center, color="tab:green", s=12)
     if summary.waypoints:
         handles.append(Line2D([], [], color="tab:green", marker="o", lw=0.5, label="stop (tolerance sphere)"))
-    obstacles = [term for term in summary.barrier_terms if term.get("kind") == "outside"]
-    for term in obstacles:  # outside-ball terms the payload must avoid
-        sphere(term["center"], term["radius"], "tab:red")
-    if obstacles:
-        handles.append(Line2D([], [], color="tab:red", lw=0.5, label=f"obstacle ({len(obstacles)})"))
+    scene = scene_of_terms(summary.barrier_terms)
+    for ob in scene.obstacles:  # outside-ball terms the payload must avoid
+        sphere(ob.center, ob.radius, "tab:red")
+    if scene.obstacles:
+        handles.append(Line2D([], [], color="tab:red", lw=0.5, label=f"obstacle ({len(scene.obstacles)})"))
     for b_lo, b_hi in summary.box_obstacles:  # box obstacles: their edges
         for p, q in box_edges((b_lo, b_hi), math.inf):
             ax.plot(*zip(p, q, strict=True), color="tab:red", lw=0.8)
@@ -294,11 +295,9 @@ def _path3d(plt: Any, run_dir: Path, trace: Mapping[str, np.ndarray], summary: R
     if summary.corridor_boxes:
         label = f"corridor ({len(summary.corridor_boxes)} boxes)"
         handles.append(Line2D([], [], color="tab:olive", lw=0.6, label=label))
-    tubes = [term for term in summary.barrier_terms if term.get("kind") == "tube"]
-    for term in tubes:  # the planned paths of the tubes
-        smp = term["samples"]
-        ax.plot(smp["x"], smp["y"], smp["z"], color="tab:orange", lw=1.0, ls="--")
-    if tubes:
+    for tube in scene.tubes:  # the planned paths of the tubes
+        ax.plot(tube.x, tube.y, tube.z, color="tab:orange", lw=1.0, ls="--")
+    if scene.tubes:
         handles.append(Line2D([], [], color="tab:orange", lw=1.0, ls="--", label="planned tube centre"))
     title = f"{summary.scenario}: path" + _safe_box_3d(ax, summary.safe_box, ends, handles)
     ax.scatter(trace["x"][0], trace["y"][0], trace["z"][0], color="k", s=15)

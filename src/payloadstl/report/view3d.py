@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from payloadstl.report.plots import FLAT_SHARE, box_edges
+from payloadstl.report.scene import scene_of_terms
 from payloadstl.report.summary import RunSummary
 
 FILE = "view3d.html"
@@ -60,14 +61,13 @@ def write_view3d(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSum
     ]  # fmt: skip
     for k, w in enumerate(summary.waypoints):
         data.append(_sphere(go, w.center, w.radius, "green", "stop (tolerance)", k == 0))
-    obstacles = [term for term in summary.barrier_terms if term.get("kind") == "outside"]
-    for k, term in enumerate(obstacles):
-        data.append(_sphere(go, term["center"], term["radius"], "red", "obstacle", k == 0))
-    for k, term in enumerate(term for term in summary.barrier_terms if term.get("kind") == "tube"):
-        smp = term["samples"]
+    scene = scene_of_terms(summary.barrier_terms)
+    for k, ob in enumerate(scene.obstacles):
+        data.append(_sphere(go, ob.center, ob.radius, "red", "obstacle", k == 0))
+    for k, tube in enumerate(scene.tubes):
         line = {"color": "orange", "dash": "dash", "width": 3}
-        data.append(go.Scatter3d(x=smp["x"], y=smp["y"], z=smp["z"], mode="lines", name="planned tube centre",
-                                 line=line, showlegend=k == 0))  # fmt: skip
+        data.append(go.Scatter3d(x=list(tube.x), y=list(tube.y), z=list(tube.z), mode="lines",
+                                 name="planned tube centre", line=line, showlegend=k == 0))  # fmt: skip
     pts = np.column_stack([trace["x"], trace["y"], trace["z"]])
     extent = float(np.max(np.nanmax(pts, axis=0) - np.nanmin(pts, axis=0))) + 1.0
     groups = [
@@ -93,7 +93,7 @@ def write_view3d(run_dir: Path, trace: Mapping[str, np.ndarray], summary: RunSum
     # said in the title; the ranges hold everything drawn, and the camera sees all of it at once
     lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)
     balls = [(w.center, w.radius) for w in summary.waypoints]
-    balls += [(o["center"], o["radius"]) for o in obstacles]
+    balls += [(o.center, o.radius) for o in scene.obstacles]
     for c, r in balls:
         lo, hi = np.minimum(lo, np.asarray(c) - r), np.maximum(hi, np.asarray(c) + r)
     for b_lo, b_hi in (*summary.box_obstacles, *summary.corridor_boxes):

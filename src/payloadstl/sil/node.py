@@ -25,6 +25,7 @@ from payloadstl.errors import BackendUnavailable
 from payloadstl.flight import Flight, fly
 from payloadstl.model.payload import PayloadState
 from payloadstl.plan.fragment import Ball, InsideUnion, OutsideBox
+from payloadstl.report.scene import scene_of_terms
 from payloadstl.scenario import Scenario
 from payloadstl.sil import dds
 from payloadstl.sil import messages as msg
@@ -210,14 +211,9 @@ class RemoteBackend:
                 boxes.append(((p.literal.lo, p.literal.hi), False))
             elif isinstance(p.literal, InsideUnion):
                 boxes += [(b, True) for b in p.literal.boxes]
-        obstacles, tubes = [], []
-        for term in compiled.barrier.terms:
-            d = term.to_dict()
-            if d.get("kind") == "outside":
-                obstacles.append((tuple(d["center"]), float(d["radius"])))
-            elif d.get("kind") == "tube":
-                smp = d["samples"]
-                tubes.append(list(zip(smp["x"], smp["y"], smp["z"], strict=True)))
+        scene = scene_of_terms(term.to_dict() for term in compiled.barrier.terms)
+        obstacles = [(ob.center, ob.radius) for ob in scene.obstacles]
+        tubes = [tube.points() for tube in scene.tubes]
         self._w_scene.write(scene_markers(stops, obstacles, tubes, boxes))
 
     def publish_robustness(self, t: float, v: OnlineValue, b: float) -> None:
