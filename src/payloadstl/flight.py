@@ -22,6 +22,7 @@ import numpy as np
 from payloadstl.barriers.explicit import explicit_barrier
 from payloadstl.barriers.synthesis import CompiledBarrier, SynthesisOptions, TermPlan, compile_spec
 from payloadstl.columns import ESTIMATE_COLUMNS, TRACE_COLUMNS, row_of
+from payloadstl.control.acceleration import AccelerationController
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.command import UAVCommand
 from payloadstl.control.degrade import Event, Supervisor, SupervisorSettings
@@ -679,7 +680,8 @@ def assemble(sc: Scenario) -> Mission:
         lean_time=c.lean_time if c.graceful else 0.0, max_lean=math.radians(c.max_lean),
         tilt_time=c.tilt_time if c.force_qp else 0.0,
     )  # fmt: skip
-    controller = MissionController(
+    kind = MissionController if c.force_qp else AccelerationController  # version 2: its own class
+    controller = kind(
         compiled.barrier,
         HOCBFQP(hocbf, accel),
         allocation,

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from payloadstl.barriers import BallTerm, CompositeBarrier, Constant
+from payloadstl.control.acceleration import AccelerationController
 from payloadstl.control.hocbf_qp import HOCBFQP, HOCBFOptions, hocbf_row
-from payloadstl.control.mission import CommandLimits, MissionController
+from payloadstl.control.mission import CommandLimits
 from payloadstl.control.nominal import NominalOptions
 from payloadstl.model.payload import PayloadState
 from payloadstl.params import SystemParams
@@ -31,7 +32,7 @@ def _fly(robust: float, rate: float = 1.0, tau: float = 1.0, seconds: float = 14
     bar = CompositeBarrier([BallTerm((0.0, 0.0, 0.0), Constant(1.0))])
     qp = HOCBFQP(HOCBFOptions(margin=0.2, robust=robust), accel_limit=40.0)
     alloc = _Direct()
-    ctl = MissionController(
+    ctl = AccelerationController(
         bar, qp, alloc, NominalOptions(kind="zero"), 1, limits=CommandLimits(observer_time=tau)
     )
     state = PayloadState.hover(SystemParams.paper(), (0.0, 0.0, 0.0))
@@ -70,7 +71,7 @@ def test_a_reset_controller_starts_level_again():
     params = SystemParams.paper()
     alloc = make_allocation(PayloadModel(params), "6dof", lean_time=1.0)
     bar = CompositeBarrier([BallTerm((0.0, 0.0, 0.0), Constant(1.0))])
-    ctl = MissionController(bar, HOCBFQP(HOCBFOptions(), 4.0), alloc, NominalOptions(), 4)
+    ctl = AccelerationController(bar, HOCBFQP(HOCBFOptions(), 4.0), alloc, NominalOptions(), 4)
     state = PayloadState.hover(params, (0.0, 0.0, 0.0))
     uneven = np.array([[0.0, 0.0, 14.0], [0.0, 0.0, 14.0], [0.0, 0.0, 4.0], [0.0, 0.0, 4.0]])
     alloc.adapt(state, uneven, 0.5)  # a thrust differential: the reference leans

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from payloadstl.barriers import BallTerm, CompositeBarrier, SmoothStep
+from payloadstl.control.acceleration import AccelerationController
 from payloadstl.control.allocation import make_allocation
 from payloadstl.control.hocbf_qp import HOCBFQP, acceleration_limit, hocbf_row
 from payloadstl.control.mission import MissionController
@@ -170,7 +171,7 @@ class _CvxpyQP:
 def _controller(params: SystemParams, barrier: CompositeBarrier, sc, allocation: str) -> MissionController:
     accel = acceleration_limit(sum(u.max_thrust for u in params.uavs), params.total_mass, params.gravity)
     alloc = make_allocation(PayloadModel(params), allocation)
-    return MissionController(
+    return AccelerationController(
         barrier, HOCBFQP(sc.controller.hocbf(), accel), alloc, sc.controller.nominal_options(), params.n_uavs
     )
 
