@@ -253,7 +253,7 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
-def _term_row(term: dict[str, Any]) -> str:
+def _term_row(term: dict[str, Any], accel_box: float | None = None) -> str:
     """One barrier term of summary.json as a table row (a tube with its planned path)."""
     kind = term.get("kind", "?")
     how = ""
@@ -269,7 +269,10 @@ def _term_row(term: dict[str, Any]) -> str:
         if "shrink_margin" in term:
             how += f"; shrink condition margin {_fmt(term['shrink_margin'])} m/s^2"
         if "peak_accel" in term:
-            how += f"; centre's peak acceleration {_fmt(term['peak_accel'])} m/s^2"
+            peak = float(term["peak_accel"])
+            how += f"; centre's peak acceleration {_fmt(peak)} m/s^2"
+            if accel_box is not None and peak > accel_box:  # honest: the plan asks more than the box
+                how += f", more than the {_fmt(accel_box)} m/s^2 given in any direction (the payload may lag it)"
     elif kind == "ball" and isinstance(term.get("gamma"), dict):
         how = "Gamma " + ", ".join(f"{k} = {_fmt(v)}" for k, v in term["gamma"].items())
     elif kind == "outside":
@@ -377,7 +380,7 @@ def write_report(run_dir: Path, summary: RunSummary) -> Path:
         ("replay", "payloadstl run scenario.toml (in this folder)"),
     ]
     prov_rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in provenance)
-    term_rows = "".join(_term_row(t) for t in summary.barrier_terms)
+    term_rows = "".join(_term_row(t, summary.accel_limit) for t in summary.barrier_terms)
     figs = "".join(
         f'<figure><img src="{name}" alt="{html.escape(text)}"><figcaption>{html.escape(text)} '
         f"<small>({name})</small></figcaption></figure>"
