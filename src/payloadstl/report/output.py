@@ -272,7 +272,8 @@ def _term_row(term: dict[str, Any], accel_box: float | None = None) -> str:
             peak = float(term["peak_accel"])
             how += f"; centre's peak acceleration {_fmt(peak)} m/s^2"
             if accel_box is not None and peak > accel_box:  # honest: the plan asks more than the box
-                how += f", more than the {_fmt(accel_box)} m/s^2 given in any direction (the payload may lag it)"
+                box = _fmt(accel_box)
+                how += f", more than the {box} m/s^2 given in any direction (the payload may lag it)"
     elif kind == "ball" and isinstance(term.get("gamma"), dict):
         how = "Gamma " + ", ".join(f"{k} = {_fmt(v)}" for k, v in term["gamma"].items())
     elif kind == "outside":
