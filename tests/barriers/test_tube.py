@@ -7,6 +7,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from payloadstl.barriers import CompositeBarrier, Constant
 from payloadstl.barriers.synthesis import DeadlineError, SynthesisOptions, compile_spec
@@ -318,3 +320,31 @@ def test_a_thinner_tube_through_a_gap_before_refusing(monkeypatch):
     monkeypatch.undo()
     (wide,) = compile_spec(_gap_spec(8.0), np.array([0.0, 0.0, 2.0]), 13.0, opts).tubes()
     assert wide.radius_cruise == pytest.approx(0.5)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    g0=st.floats(0.3, 2.0),
+    end=st.floats(0.1, 1.0),
+    length=st.floats(0.5, 12.0),
+    duration=st.floats(1.0, 10.0),
+    delta=st.floats(0.0, 0.3),
+    k=st.floats(0.8, 4.0),
+)
+def test_any_radius_law_meets_the_row_it_was_built_for(g0, end, length, duration, delta, k):
+    """Property: for random tubes (start and end radii, path length, time law) and random rows
+    (gains, margin), the radius law, when one exists, meets the row everywhere, checked by
+    finite differences of the term's own value at its centre; when none exists, the end radius
+    really is too small for the margin."""
+    from payloadstl.barriers.shrink import LAW_MARGIN, RowGains, shrink_law
+
+    path = GeometricPath.straight((0.0, 0.0, 2.0), (length, 0.0, 2.0))
+    timing = rest_to_rest(length, 0.0, 3.0, 3.0, 12.0, duration=duration)
+    tube = TubeTerm(path, timing, g0, end, (length, 0.0, 2.0), 0.5 * (g0 + end), 0.25, 0.5 * end, "p")
+    gains = RowGains(k, k, "linear", delta)
+    law = shrink_law(tube, gains)
+    if law is None:  # the static row at the end radius: k^2 / 2 (r* - eps) - delta below the margin
+        assert 0.5 * k * k * (end - tube.eps) - delta < LAW_MARGIN + 1e-9
+        return
+    shaped = replace(tube, radius_law=law)
+    assert _row_on_centre(shaped, k, k, delta) > -1e-3  # FD error; the law keeps 0.02 at its knots
