@@ -245,6 +245,37 @@ def test_the_endpoint_shortcut_on_long_nested_windows(outer, inner):
     assert [(v.lo, v.hi) for v in [*fast, fast_end]] == [(v.lo, v.hi) for v in [*slow, slow_end]]
 
 
+@pytest.mark.parametrize(
+    "spec",
+    [
+        "always[1:12](eventually[0:3](x >= 0.2) and always[0:1](y <= 0.5))",
+        "always[1:12](eventually[0:3](x >= 0.2) and (y <= 0.5 and always[0.5:2](x <= 1.5)))",
+        "eventually[1:12](always[0:3](x >= 0.2) or eventually[0:1](y <= 0.5) or x >= 2)",
+        "always[0:9](eventually[0:3](x >= 0.2) and y <= 0.8)",
+    ],
+)
+def test_the_endpoint_shortcut_on_a_conjunction_of_long_windows(spec):
+    """A window over a conjunction (always) or a disjunction (eventually) of windows of either
+    kind and state formulas: its moving part is aggregated per operand (final values by a
+    suffix stack, the open part at its two ends); every interval equals the plain loop's."""
+    import payloadstl.stl.online as online
+
+    phi = parse(spec)
+    rng = np.random.default_rng(9)
+    t = np.arange(300) * 0.1
+    trace = {"t": t, "x": np.cumsum(rng.normal(0, 0.3, t.size)), "y": np.cumsum(rng.normal(0, 0.3, t.size))}
+    got = []
+    for flag in (True, False):
+        online.ENDPOINTS = flag
+        try:
+            got.append(_fly(phi, trace, "tree"))
+        finally:
+            online.ENDPOINTS = True
+    (fast, fast_end), (slow, slow_end) = got
+    assert [(v.lo, v.hi) for v in [*fast, fast_end]] == [(v.lo, v.hi) for v in [*slow, slow_end]]
+    assert len({(v.lo, v.hi) for v in fast}) > 3  # the intervals move: the comparison has teeth
+
+
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     formulas(step=1.0),

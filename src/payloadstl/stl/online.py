@@ -232,6 +232,28 @@ class _Boolean(_Node):
         return max(-ahi, blo), max(-alo, bhi)
 
 
+class _SuffixStack:
+    """min (``is_min``) or max over any suffix ``vals[s:]`` of a list that only grows: the
+    indices whose value beats every later one, extended as ``vals`` grows, read by bisection."""
+
+    def __init__(self, is_min: bool) -> None:
+        self.is_min = is_min
+        self.idx: list[int] = []
+        self.val: list[float] = []
+
+    def query(self, vals: list[float], s: int) -> float:
+        idx, val, is_min = self.idx, self.val, self.is_min
+        for j in range(idx[-1] + 1 if idx else 0, len(vals)):
+            v = vals[j]
+            while val and (v <= val[-1] if is_min else v >= val[-1]):
+                idx.pop()
+                val.pop()
+            idx.append(j)
+            val.append(v)
+        k = bisect.bisect_left(idx, s)
+        return val[k] if k < len(idx) else (INF if is_min else -INF)
+
+
 class _Window(_Node):
     """always (min) or eventually (max) over [t + a, t + b]."""
 
@@ -249,6 +271,8 @@ class _Window(_Node):
         # [s, newest] is the first such index >= s (an open window's known part, O(log n))
         self.suffix_idx: list[int] = []
         self.suffix_val: list[float] = []
+        #: the same over an operand's own final values, per operand (a conjunction's, _open)
+        self.leaf_stacks: dict[int, _SuffixStack] = {}
 
     def _better(self, x: float, y: float) -> bool:
         return x <= y if self.is_min else x >= y
@@ -313,7 +337,9 @@ class _Window(_Node):
             self.folds[i] = (max(upto, stop + 1), agg)
         lo = hi = agg
         j0 = max(first, nf)
-        if ENDPOINTS and last >= j0 and _over_state(child):
+        moving = ENDPOINTS and last >= j0
+        leaves = _monotone_leaves(child, self.is_min) if moving and not _over_state(child) else None
+        if moving and _over_state(child):
             # the part still moving is a window over a state formula at samples whose windows
             # are all open: each one's known part is [its start, the newest sample], so its lo
             # and hi are running max/min over shrinking suffixes, monotone in j, and their
@@ -321,6 +347,26 @@ class _Window(_Node):
             for j in (j0, last):
                 clo, chi = child.interval(m, j)
                 lo, hi = op(lo, clo), op(hi, chi)
+        elif leaves is not None:
+            # a conjunction under always (a disjunction under eventually) of such windows and
+            # state formulas: min over j of min over the operands is min over the operands of
+            # min over j (both bounds: the conjunction's interval is its operands' min, bound by
+            # bound); per operand, its final values in the range, then its still-open part's two
+            # ends (monotone there, as above)
+            for leaf in leaves:
+                nl = len(leaf.finals)
+                if j0 < nl:  # its final values from j0 on: a suffix of them, [j0, last] within it
+                    if last >= nl - 1:
+                        stack = self.leaf_stacks.get(id(leaf))
+                        if stack is None:
+                            stack = self.leaf_stacks[id(leaf)] = _SuffixStack(self.is_min)
+                        v = stack.query(leaf.finals, j0)
+                    else:
+                        v = op(leaf.finals[j0 : last + 1])
+                    lo, hi = op(lo, v), op(hi, v)
+                for j in {max(j0, nl), last} if max(j0, nl) <= last else ():
+                    clo, chi = leaf.interval(m, j)
+                    lo, hi = op(lo, clo), op(hi, chi)
         else:
             for j in range(j0, last + 1):  # the part of the window still moving
                 clo, chi = child.interval(m, j)
@@ -341,6 +387,26 @@ ENDPOINTS = True
 def _over_state(node: _Node) -> bool:
     """``node`` is a window whose operand is a state formula (final at every sample at once)."""
     return isinstance(node, _Window) and _is_state_node(node.children[0])
+
+
+def _monotone_leaves(node: _Node, is_min: bool) -> list[_Node] | None:
+    """The operands whose ends bound a window's moving part over ``node`` (``_Window._open``):
+    ``node`` itself when it is a window over a state formula; for a conjunction under a min
+    window (a disjunction under a max one) the leaves of its operands, each such a window or
+    a state formula; None otherwise (the plain loop)."""
+    if _over_state(node):
+        return [node]
+    if _is_state_node(node):
+        return [node]
+    if isinstance(node, _Boolean) and node.kind == ("and" if is_min else "or"):
+        out: list[_Node] = []
+        for c in node.children:
+            sub = _monotone_leaves(c, is_min)
+            if sub is None:
+                return None
+            out += sub
+        return out
+    return None
 
 
 def _is_state_node(node: _Node) -> bool:
