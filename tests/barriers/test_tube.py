@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from payloadstl.barriers import CompositeBarrier, Constant
@@ -338,6 +338,9 @@ def test_any_radius_law_meets_the_row_it_was_built_for(g0, end, length, duration
     really is too small for the margin."""
     from payloadstl.barriers.shrink import LAW_MARGIN, RowGains, shrink_law
 
+    # a start radius below what eps and the margin need starts with the row broken at rest
+    # (the law repairs it in its first step): not a shrink; the synthesis' starts are above it
+    assume(0.5 * k * k * (g0 - 0.5 * end) - delta >= LAW_MARGIN)
     path = GeometricPath.straight((0.0, 0.0, 2.0), (length, 0.0, 2.0))
     timing = rest_to_rest(length, 0.0, 3.0, 3.0, 12.0, duration=duration)
     tube = TubeTerm(path, timing, g0, end, (length, 0.0, 2.0), 0.5 * (g0 + end), 0.25, 0.5 * end, "p")

@@ -138,3 +138,19 @@ def test_a_hurried_leg_from_a_wide_stop_flies_a_radius_law_that_keeps_the_shrink
     assert all(0.0 < t["peak_accel"] < 10.0 for t in entries)
     assert summary.least_tube_margin is not None and summary.least_tube_margin >= 0.0
     assert check(sc.formula, flight.trace).satisfied
+
+
+def test_a_wide_stop_behind_an_obstacle_flies_its_tube(tmp_path):
+    """A stop of R = 4 m behind a ball: its tube grows from 0.5 m at the start to r* = 2 m. Its
+    smoothing eps from r* alone (1 m) made b = 0.5 - 1 < 0 at the tube's own start, and the
+    mission was refused ("the safe set is empty there"); eps now stays below both radii."""
+    spec = (
+        "eventually[0:25](dist(x, y, z, 20, 0, 3) <= 4) and always[25:40](dist(x, y, z, 20, 0, 3) <= 4) "
+        "and always[0:40](dist(x, y, z, 10, 0, 3) >= 2)"
+    )
+    sc = _scenario(tmp_path, "wide", spec, 40.0)
+    flight = fly(sc)
+    (tube,) = flight.compiled.tubes()
+    assert tube.radius_start < tube.radius_end and tube.eps < tube.radius_start
+    assert flight.status is FlightStatus.COMPLETED, flight.reason
+    assert check(sc.formula, flight.trace).satisfied

@@ -9,13 +9,13 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from payloadstl.errors import SpecError
 from payloadstl.stl import parse, robustness
 from payloadstl.stl.online import OnlineMonitor, verdict_of
-from payloadstl.stl.syntax import And
+from payloadstl.stl.syntax import Always, And, Eventually, Until
 
 from stl_reference import flat_formulas, formulas, nonuniform_traces, uniform_traces
 
@@ -416,6 +416,17 @@ def test_final_values_equal_rtamts_online_monitor(phi, trace):
         robustness(phi, trace)
     except SpecError:
         return
+
+    def temporal_texts(f):
+        out = [str(f)] if isinstance(f, Always | Eventually | Until) else []
+        for c in f.children():
+            out += temporal_texts(c)
+        return out
+
+    texts = temporal_texts(phi)
+    # RTAMT (0.3) shares a repeated temporal subformula's node and updates it once per use:
+    # "F[0:1] p and F[0:1] p" takes each sample twice into one window (seen: 0.586 for -0.0)
+    assume(len(texts) == len(set(texts)))
     spec = rtamt.StlDiscreteTimeOnlineSpecification()
     spec.declare_var("x", "float")
     spec.declare_var("y", "float")

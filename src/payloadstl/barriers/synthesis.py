@@ -679,7 +679,9 @@ def _tube_once(
         center=lit.center,
         radius_cruise=cruise,
         shrink=TUBE_SHRINK,
-        eps=opts.eps_fraction * target,
+        # the smoothing below both ends' radii: a wide stop (r* above the start radius, a tube
+        # that grows) with eps from r* alone had b = g0 - eps < 0 at its own start (refused)
+        eps=opts.eps_fraction * min(target, g0),
         label=lit.text,
         t_on=t_on,
         t_off=t_off,
