@@ -21,13 +21,32 @@ from payloadstl.scenario import load_scenario  # noqa: E402
 from payloadstl.sil import messages as msg  # noqa: E402
 from payloadstl.sil.launch import fly_sil  # noqa: E402
 
-_DOMAIN = [100 + os.getpid() % 60]
+#: the domains this test process holds (their lock files stay open until it ends)
+_HELD: list[object] = []
 
 
 def _domain() -> int:
-    """A fresh DDS domain per test (tests never meet each other's participants)."""
-    _DOMAIN[0] += 1
-    return _DOMAIN[0]
+    """A fresh DDS domain per test, claimed on this machine for the rest of the session: an
+    exclusive flock on the same lock files ``payloadstl sil`` claims (launch.free_domain), so
+    neither a second test suite beside this one (two pytest processes one pid apart took
+    overlapping domains, and one suite's simulator flew the other's node) nor a user's flight
+    meets these tests' participants."""
+    import fcntl
+    import tempfile
+    from pathlib import Path
+
+    start = 101 + os.getpid() % 100
+    for k in range(132):  # DDS domain ids go up to 232
+        dom = 101 + (start - 101 + k) % 132
+        fh = (Path(tempfile.gettempdir()) / f"payloadstl-dds-{dom}.lock").open("a")
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        _HELD.append(fh)
+        return dom
+    raise RuntimeError("every DDS domain 101-232 is held on this machine")
 
 
 def _typestore():
