@@ -269,8 +269,7 @@ class _Window(_Node):
         # over every final child value so far: the indices whose value beats every later one
         # (max: decreasing values; min: increasing), so that the aggregate of a suffix
         # [s, newest] is the first such index >= s (an open window's known part, O(log n))
-        self.suffix_idx: list[int] = []
-        self.suffix_val: list[float] = []
+        self.suffix = _SuffixStack(self.is_min)
         #: the same over an operand's own final values, per operand (a conjunction's, _open)
         self.leaf_stacks: dict[int, _SuffixStack] = {}
 
@@ -301,19 +300,6 @@ class _Window(_Node):
             self.finals.append(vals[self.wedge[0]] if self.wedge else self.identity)
             self.folds.pop(i, None)
 
-    def _suffix(self, vals: list[float], s: int) -> float:
-        """min (always) or max (eventually) of ``vals[s:]``, the stack extended to ``vals``."""
-        idx, val = self.suffix_idx, self.suffix_val
-        for j in range(idx[-1] + 1 if idx else 0, len(vals)):
-            v = vals[j]
-            while val and self._better(v, val[-1]):
-                idx.pop()
-                val.pop()
-            idx.append(j)
-            val.append(v)
-        k = bisect.bisect_left(idx, s)
-        return val[k] if k < len(idx) else self.identity
-
     def _open(self, m: _Monitor, i: int) -> Interval:
         if i >= len(m.t):
             return (-INF, INF)  # a sample not seen yet
@@ -328,7 +314,7 @@ class _Window(_Node):
         vals = child.finals
         op = min if self.is_min else max
         if ENDPOINTS and stop == len(m.t) - 1 and stop >= first:  # a suffix: the stack's answer
-            agg = self._suffix(vals, first)
+            agg = self.suffix.query(vals, first)
         else:
             upto, agg = self.folds.get(i, (first, self.identity))
             upto = max(upto, first)  # no sample before the window's start is folded in
