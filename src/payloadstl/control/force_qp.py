@@ -292,6 +292,8 @@ class ForceQP:
         limits, n = self.limits, self.n
         faces = limits.faces
         tan_in = math.tan(limits.max_tilt) * math.cos(math.pi / faces)
+        #: tan of the tilt cone inscribed in the polygon of faces (the fallback's cap)
+        self.tan_cone = tan_in
         angles = [2.0 * math.pi * k / faces for k in range(faces)]
         self._cone = np.array([[math.cos(a), math.sin(a), -tan_in] for a in angles])
         self._zmax = np.array([f * math.cos(limits.max_tilt) for f in limits.max_force])
@@ -730,7 +732,7 @@ class ForceQP:
         forces = np.clip(fr3, lo, hi)
         fz = np.maximum(forces[:, 2], self.limits.min_lift)
         forces[:, 2] = fz
-        tan_in = math.tan(self.limits.max_tilt) * math.cos(math.pi / self.limits.faces)
+        tan_in = self.tan_cone
         xy = np.hypot(forces[:, 0], forces[:, 1])
         scale = np.minimum(1.0, tan_in * fz / np.maximum(xy, 1e-300))
         forces[:, :2] *= scale[:, None]

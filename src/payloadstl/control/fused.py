@@ -578,7 +578,7 @@ def _params(
         "robust": opts.robust, "attitude_kp": gains.kp, "attitude_kd": gains.kd, "lean_time": gains.lean_time,
         "max_lean": gains.max_lean, "tilt_time": gains.tilt_time, "lean_stiffness": sx.lean_stiffness,
         "gravity": alloc.model.params.gravity,
-        "tan_cone": math.tan(fqp.limits.max_tilt) * math.cos(math.pi / fqp.limits.faces),
+        "tan_cone": fqp.tan_cone,
         "min_lift": fqp.limits.min_lift, "tilt_preview": tilt_preview, "tube_kp": TUBE_KP, "tube_kd": TUBE_KD,
         "exitflag": float(EXITFLAG_INT32),
         "safety_tol": SAFETY_TOL if (fqp.lexicographic and fqp.safety) else 0.0,
