@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench prebuilt clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,10 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/payloadstl bench
+
+# the shipped compiled kernels (src/payloadstl/_prebuilt): rebuild after editing a kernel
+prebuilt: $(STAMP)
+	$(BIN)/python -c 'import sys; from payloadstl.prebuilt import main; sys.exit(main())'
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info .pytest_cache

@@ -1,0 +1,168 @@
+"""The shipped compiled kernels (payloadstl.prebuilt): current, loaded by numba, honest when not."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from payloadstl import prebuilt
+
+MANIFEST = prebuilt.Manifest.read()
+REBUILD = "the shipped kernels are older than the source: run `make prebuilt` and commit src/payloadstl/_prebuilt"
+
+
+def _kernel_modules() -> set[str]:
+    """Modules below the package that cache a numba kernel (``cache=True``)."""
+    out = set()
+    for f in prebuilt.HERE.rglob("*.py"):
+        if re.search(r"njit\([^)]*cache=True", f.read_text()):
+            out.add(f.relative_to(prebuilt.HERE).as_posix())
+    return out
+
+
+def test_the_shipped_kernels_are_built_from_the_current_sources() -> None:
+    built = {module: sha for module, sha, _ in MANIFEST.sources}
+    for module, sha in built.items():
+        assert prebuilt.source_sha256(module) == sha, f"{module}: {REBUILD}"
+    missing = _kernel_modules() - set(built)
+    assert not missing, f"kernel modules without shipped files {sorted(missing)}: {REBUILD}"
+    for module, _, files in MANIFEST.sources:  # index and data of every kernel, for this Python
+        assert any(f.endswith(".nbi") for f in files) and any(f.endswith(".nbc") for f in files), module
+        assert all(f".{MANIFEST.python}." in f for f in files), module
+    assert MANIFEST.cpu == "generic"  # portable: any x86-64, not the build machine's CPU
+
+
+def _fits_here() -> str:
+    if prebuilt._numba_version() != MANIFEST.numba:
+        return f"the shipped kernels are for numba {MANIFEST.numba}, {prebuilt._numba_version()} is installed"
+    if prebuilt.python_tag() != MANIFEST.python:
+        return f"the shipped kernels are for {MANIFEST.python}"
+    return ""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["mujoco", "analytic"])
+def test_a_fresh_install_flies_the_delivery_without_compiling_a_kernel(tmp_path: Path, backend: str) -> None:
+    """A fresh process with an empty numba cache: payloadstl puts the shipped files in place and
+    the delivery flies with zero numba compiles (numba's own compile events counted), the
+    flight the same as one compiled in the process."""
+    why = _fits_here()
+    if why:
+        pytest.skip(why)
+    if backend == "mujoco":
+        pytest.importorskip("mujoco")
+    code = (
+        "import json, sys\n"
+        "import payloadstl\n"
+        "from numba.core import event\n"
+        "compiled = []\n"
+        "class L(event.Listener):\n"
+        "    def on_start(self, ev): compiled.append(ev.data['dispatcher'].py_func.__qualname__)\n"
+        "    def on_end(self, ev): pass\n"
+        "event.register('numba:compile', L())\n"
+        "from payloadstl.scenario import load_scenario\nfrom payloadstl.flight import fly\n"
+        f"f = fly(load_scenario('delivery', ['backend.name={backend}', 'duration=3']))\n"
+        "p = payloadstl.PREBUILT\n"
+        "print(json.dumps({'used': p.used, 'reason': p.reason, 'installed': p.installed,\n"
+        "                  'compiled': compiled, 'x': f.trace['x'][-1], 'status': f.status.value}))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "cache")
+    env.pop("PAYLOADSTL_PREBUILT", None)
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["used"], out["reason"]
+    assert out["installed"] > 0
+    assert out["compiled"] == [], f"compiled in a fresh install: {out['compiled']}"
+    assert (tmp_path / "cache").is_dir()
+    # the same flight here (kernels compiled or loaded by this process) ends in the same state
+    from payloadstl.flight import fly
+    from payloadstl.scenario import load_scenario
+
+    f = fly(load_scenario("delivery", [f"backend.name={backend}", "duration=3"]))
+    assert out["status"] == f.status.value
+    assert out["x"] == float(f.trace["x"][-1])
+
+
+def _package_copy(tmp_path: Path) -> tuple[Path, Path]:
+    """The kernel modules and the shipped files copied below tmp_path: (here, directory)."""
+    here = tmp_path / "pkg"
+    for module, _, _ in MANIFEST.sources:
+        (here / module).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(prebuilt.HERE / module, here / module)
+    directory = tmp_path / "pkg" / "_prebuilt"
+    shutil.copytree(prebuilt.DIR, directory)
+    return here, directory
+
+
+def test_prepare_installs_once_never_overwrites_and_skips_a_changed_source(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    why = _fits_here()
+    if why:
+        pytest.skip(why)
+    here, directory = _package_copy(tmp_path)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
+    monkeypatch.setenv("NUMBA_CPU_NAME", MANIFEST.cpu)
+    changed, _, changed_files = MANIFEST.sources[0]
+    with open(here / changed, "a") as f:
+        f.write("\n# an edit\n")
+    first = prebuilt._prepare(here, directory)
+    assert first.used and first.stale == (changed,)
+    expected = sum(len(files) for m, _, files in MANIFEST.sources if m != changed)
+    assert first.installed == expected
+    dest = prebuilt.cache_dir(here / changed)
+    assert dest is not None and not any((dest / n).exists() for n in changed_files)  # numba compiles those
+    # numba's layout: the index of a kernel of another module where numba's locator looks
+    other, _, other_files = MANIFEST.sources[1]
+    loc = cache / f"{(here / other).parent.name}_"
+    assert any(p.name.startswith(loc.name) for p in cache.iterdir())
+    target = prebuilt.cache_dir(here / other)
+    assert target is not None
+    kept = target / other_files[0]
+    kept.write_bytes(b"numba's own")
+    again = prebuilt._prepare(here, directory)
+    assert again.installed == 0  # in place: nothing written
+    assert kept.read_bytes() == b"numba's own"  # never overwritten
+    assert not list(target.glob(".*.tmp"))
+
+
+def test_prepare_says_why_the_shipped_kernels_are_not_used(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    here, directory = _package_copy(tmp_path)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("PAYLOADSTL_PREBUILT", "0")
+    off = prebuilt._prepare(here, directory)
+    assert not off.used and off.reason == "PAYLOADSTL_PREBUILT=0" and off.installed == 0
+    monkeypatch.delenv("PAYLOADSTL_PREBUILT")
+    monkeypatch.setenv("NUMBA_CPU_NAME", "znver3")
+    host = prebuilt._prepare(here, directory)
+    assert not host.used and "NUMBA_CPU_NAME=znver3" in host.reason
+    monkeypatch.setenv("NUMBA_CPU_NAME", MANIFEST.cpu)
+    monkeypatch.setattr(prebuilt, "_numba_version", lambda: "0.1.0")
+    other = prebuilt._prepare(here, directory)
+    assert not other.used and f"numba {MANIFEST.numba}" in other.reason and "0.1.0" in other.reason
+    (directory / "manifest.json").write_text("{")
+    broken = prebuilt._prepare(here, directory)
+    assert not broken.used and "unreadable manifest.json" in broken.reason
+    (directory / "manifest.json").unlink()
+    gone = prebuilt._prepare(here, directory)
+    assert not gone.used and gone.reason == "no shipped kernels in this install"
+    assert not (tmp_path / "cache").exists()  # nothing written when not used
+
+
+def test_this_process_uses_the_shipped_kernels_or_says_why() -> None:
+    import payloadstl
+
+    p = payloadstl.PREBUILT
+    assert p.used or p.reason
+    if p.used:
+        assert os.environ["NUMBA_CPU_NAME"] == MANIFEST.cpu
