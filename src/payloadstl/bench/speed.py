@@ -4,7 +4,9 @@
 18-DoF model with the UAV forces written from Python every step (no autopilots, rotors,
 sensors or controller). Each mission is flown with the compiled 1 kHz path and with the
 pure-Python reference; the ratios are wall time over the bare loop's. JIT compile time is
-measured in fresh processes: cold (empty numba cache) and warm (cache filled).
+measured in fresh processes: cold (empty numba cache, the shipped kernels off: every kernel
+compiled), shipped (empty numba cache, the shipped kernels of :mod:`payloadstl.prebuilt` put
+in place: what a fresh install does) and warm (cache filled).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+import payloadstl
 from payloadstl.control.command import UAVCommand
 from payloadstl.flight import fly
 from payloadstl.model import PayloadState
@@ -57,6 +60,10 @@ class SpeedResult:
     #: of a flight compiled, the fused controller step included), then filled
     flight_cold_s: float | None = None
     flight_warm_s: float | None = None
+    #: the same flight in a fresh process with an empty cache and the shipped kernels (a fresh
+    #: install), s; None when they do not fit this install (``shipped_reason`` says why)
+    flight_shipped_s: float | None = None
+    shipped_reason: str = ""
 
     def to_json(self) -> dict[str, object]:
         return asdict(self)
@@ -102,9 +109,14 @@ class SpeedResult:
                 f"warm start {self.jit_warm_s:.2f} s"
             )
         if self.flight_cold_s is not None:
+            shipped = (
+                f"shipped kernels {self.flight_shipped_s:.2f} s"
+                if self.flight_shipped_s is not None
+                else f"shipped kernels not used ({self.shipped_reason})"
+            )
             out.append(
                 f"  first flight in a fresh process (1 s delivery, every kernel): "
-                f"cold {self.flight_cold_s:.1f} s, "
+                f"cold (all compiled) {self.flight_cold_s:.1f} s, {shipped}, "
                 f"warm {self.flight_warm_s:.2f} s"
             )
         if self.scaling:
@@ -165,9 +177,10 @@ _FLIGHT_PROBE = (
 )
 
 
-def _jit_times(code: str | None = None) -> tuple[float | None, float | None]:
+def _jit_times(code: str | None = None, shipped: bool = False) -> tuple[float | None, float | None]:
     """Seconds to import and run one compiled period (or ``code``) in a fresh process: empty
-    numba cache, then filled."""
+    numba cache, then filled; the shipped kernels (:mod:`payloadstl.prebuilt`) off, or on
+    (``shipped``: the first run is a fresh install's)."""
     if not kernels.AVAILABLE:
         return None, None
     code = code or (
@@ -181,7 +194,10 @@ def _jit_times(code: str | None = None) -> tuple[float | None, float | None]:
     )
     times = []
     with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CPU_NAME", "PAYLOADSTL_PREBUILT")}
+        env["NUMBA_CACHE_DIR"] = cache
+        if not shipped:
+            env["PAYLOADSTL_PREBUILT"] = "0"
         for _ in range(2):
             out = subprocess.run(
                 [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
@@ -221,13 +237,15 @@ def run_speed_bench(quick: bool = False) -> SpeedResult:
     an, an_rho = _fly(sc, "analytic", True)
     an_ref, an_ref_rho = _fly(sc, "analytic", False)
     # the compiled estimator sums in another order than numpy's matrix products: rounding only
-    diff = max(abs(mj_rho - mj_ref_rho), abs(an_rho - an_ref_rho))
+    # (a quick 20 s flight ends before the delivery's windows close: -inf on both, equal)
+    diff = max(0.0 if a == b else abs(a - b) for a, b in ((mj_rho, mj_ref_rho), (an_rho, an_ref_rho)))
     if not diff <= 1e-9:
         raise RuntimeError(
             f"compiled and reference flights differ: {mj_rho} {mj_ref_rho} {an_rho} {an_ref_rho}"
         )
     cold, warm = _jit_times()
     f_cold, f_warm = _jit_times(_FLIGHT_PROBE)
+    f_shipped = _jit_times(_FLIGHT_PROBE, shipped=True)[0] if payloadstl.PREBUILT.used else None
     g_sc = load_scenario("delivery-guarantee", [f"duration={duration:g}"])
     g_s, g_rho = _fly_profile(g_sc)
     c50, c99 = _controller_step(quick)
@@ -235,7 +253,7 @@ def run_speed_bench(quick: bool = False) -> SpeedResult:
     camp = _campaign_wall(runs)
     return SpeedResult(
         duration, bare, mj, mj_ref, an, an_ref, mj_rho, an_rho, cold, warm, _scaling(quick),
-        g_s, g_rho, c50, c99, runs, camp, diff, f_cold, f_warm,
+        g_s, g_rho, c50, c99, runs, camp, diff, f_cold, f_warm, f_shipped, payloadstl.PREBUILT.reason,
     )  # fmt: skip
 
 
