@@ -17,7 +17,7 @@ import pytest
 import payloadstl
 
 SRC = Path(payloadstl.__file__).parent
-BASE = {"errors", "registry", "schema", "params", "jit", "draws", "columns", "layout", "__init__"}
+BASE = {"errors", "registry", "schema", "params", "jit", "draws", "columns", "layout", "prebuilt", "__init__"}
 TOP = {
     "scenario", "flight", "replanning", "campaign", "report", "bench", "sil", "cli", "examples", "__main__",
 }  # fmt: skip
@@ -26,6 +26,7 @@ ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "columns": set(),
     "jit": set(),
+    "prebuilt": set(),
     "draws": {"errors"},
     "registry": {"errors"},
     "schema": {"errors"},

@@ -15,7 +15,9 @@ import pytest
 from payloadstl import prebuilt
 
 MANIFEST = prebuilt.Manifest.read()
-REBUILD = "the shipped kernels are older than the source: run `make prebuilt` and commit src/payloadstl/_prebuilt"
+REBUILD = (
+    "the shipped kernels are older than the source: run `make prebuilt` and commit src/payloadstl/_prebuilt"
+)
 
 
 def _kernel_modules() -> set[str]:
@@ -136,7 +138,9 @@ def test_prepare_installs_once_never_overwrites_and_skips_a_changed_source(
     assert not list(target.glob(".*.tmp"))
 
 
-def test_prepare_says_why_the_shipped_kernels_are_not_used(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_prepare_says_why_the_shipped_kernels_are_not_used(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     here, directory = _package_copy(tmp_path)
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setenv("PAYLOADSTL_PREBUILT", "0")
@@ -166,3 +170,29 @@ def test_this_process_uses_the_shipped_kernels_or_says_why() -> None:
     assert p.used or p.reason
     if p.used:
         assert os.environ["NUMBA_CPU_NAME"] == MANIFEST.cpu
+
+
+def test_the_cache_directories_are_the_ones_numba_reads(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """prepare mirrors numba's locators (NUMBA_CACHE_DIR, the module's __pycache__, the
+    user-wide cache): each path equals the one numba's own locator class gives."""
+    numba = pytest.importorskip("numba")
+    from numba.core import caching
+
+    module = prebuilt.HERE / "sim" / "kernels.py"
+
+    def probe() -> None:  # numba's locators read the function's first line only
+        return None
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "nc"))
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path / "nc"))
+    ours = prebuilt.cache_dir(module)
+    assert ours == Path(caching.UserProvidedCacheLocator(probe, str(module)).get_cache_path())
+    monkeypatch.delenv("NUMBA_CACHE_DIR")
+    assert prebuilt.cache_dir(module) == Path(caching.InTreeCacheLocator(probe, str(module)).get_cache_path())
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.setattr(prebuilt, "_writable", lambda p: p.name != "__pycache__")  # a read-only install
+    wide = prebuilt.cache_dir(module)
+    assert wide == Path(caching.UserWideCacheLocator(probe, str(module)).get_cache_path())
+    assert str(wide).startswith(str(tmp_path / "xdg"))

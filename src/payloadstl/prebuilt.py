@@ -59,8 +59,9 @@ class Manifest:
         only with exactly these.
     cpu : str
         numba's CPU target name of the build (``"generic"``).
-    machine : str
-        ``platform.machine()`` of the build (``"x86_64"``).
+    machine, system : str
+        ``platform.machine()`` and ``platform.system()`` of the build (``"x86_64"``,
+        ``"Linux"``).
     sources : dict
         Each kernel module's path below the package (``"sim/kernels.py"``) to the SHA-256 of
         its source at the build, and the cache files of that module (names as numba writes
@@ -71,6 +72,7 @@ class Manifest:
     python: str
     cpu: str
     machine: str
+    system: str
     sources: tuple[tuple[str, str, tuple[str, ...]], ...]
 
     @classmethod
@@ -81,6 +83,7 @@ class Manifest:
             python=str(d["python"]),
             cpu=str(d["cpu"]),
             machine=str(d["machine"]),
+            system=str(d["system"]),
             sources=tuple(
                 (str(m), str(s["sha256"]), tuple(s["files"])) for m, s in sorted(d["sources"].items())
             ),
@@ -92,6 +95,7 @@ class Manifest:
             "python": self.python,
             "cpu": self.cpu,
             "machine": self.machine,
+            "system": self.system,
             "sources": {m: {"sha256": sha, "files": list(files)} for m, sha, files in self.sources},
         }
         path.write_text(json.dumps(d, indent=1, sort_keys=True) + "\n")
@@ -167,8 +171,9 @@ def _fits(manifest: Manifest) -> str:
         return f"built for numba {manifest.numba}, numba {version} is installed"
     if python_tag() != manifest.python:
         return f"built for {manifest.python}, this is {python_tag()}"
-    if platform.machine() != manifest.machine:
-        return f"built for {manifest.machine}, this is {platform.machine()}"
+    here = f"{platform.machine()} {platform.system()}"
+    if here != f"{manifest.machine} {manifest.system}":
+        return f"built for {manifest.machine} {manifest.system}, this is {here}"
     if os.environ.get("NUMBA_CACHE_LOCATOR_CLASSES"):
         return "NUMBA_CACHE_LOCATOR_CLASSES is set"
     cpu = os.environ.get("NUMBA_CPU_NAME")
@@ -180,19 +185,30 @@ def _fits(manifest: Manifest) -> str:
 
 
 def cache_dir(module_file: Path) -> Path | None:
-    """The directory numba reads a module's cache from (numba's locator order for a source
-    file: ``NUMBA_CACHE_DIR`` if set, then the module's own ``__pycache__`` if writable);
-    None when neither applies (numba then uses a user-wide directory: the kernels compile)."""
+    """The directory numba reads a module's cache from, in numba's locator order for a source
+    file: ``NUMBA_CACHE_DIR`` if set, the module's own ``__pycache__`` if writable, else the
+    user-wide cache (``$XDG_CACHE_HOME/numba`` or ``~/.cache/numba`` on Linux); None when no
+    directory can be written (the kernels compile, and numba does not cache them either)."""
     root = os.environ.get("NUMBA_CACHE_DIR")
     src = module_file.resolve().parent
     if root:
         return _user_cache_subdir(Path(root), src)
     here = src / "__pycache__"
+    if _writable(here):
+        return here
+    if sys.platform.startswith("linux"):  # numba's UserWideCacheLocator (appdirs' user cache)
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache").expanduser()
+        wide = _user_cache_subdir(base / "numba", src)
+        return wide if _writable(wide) else None
+    return None
+
+
+def _writable(path: Path) -> bool:
     try:
-        here.mkdir(exist_ok=True)
+        path.mkdir(parents=True, exist_ok=True)
     except OSError:
-        return None
-    return here if os.access(here, os.W_OK) else None
+        return False
+    return os.access(path, os.W_OK)
 
 
 def _user_cache_subdir(root: Path, src: Path) -> Path:
@@ -318,7 +334,8 @@ def build(out: Path = DIR, warmup: tuple[tuple[str, ...], ...] = WARMUP) -> Mani
     out.mkdir(parents=True, exist_ok=True)
     (out / ARCHIVE.name).write_bytes(buf.getvalue())
     version = _numba_version() or "none"
-    manifest = Manifest(version, python_tag(), CPU_NAME, platform.machine(), tuple(sources))
+    machine = (platform.machine(), platform.system())
+    manifest = Manifest(version, python_tag(), CPU_NAME, *machine, tuple(sources))
     manifest.write(out / MANIFEST.name)
     return manifest
 
