@@ -154,6 +154,13 @@ def test_prepare_says_why_the_shipped_kernels_are_not_used(
     monkeypatch.setattr(prebuilt, "_numba_version", lambda: "0.1.0")
     other = prebuilt._prepare(here, directory)
     assert not other.used and f"numba {MANIFEST.numba}" in other.reason and "0.1.0" in other.reason
+    monkeypatch.setattr(prebuilt, "_numba_version", lambda: MANIFEST.numba)
+    d = json.loads((directory / "manifest.json").read_text())
+    module = next(iter(d["sources"]))
+    d["sources"][module]["files"].append("../../etc/x.nbi")
+    (directory / "manifest.json").write_text(json.dumps(d))
+    hostile = prebuilt._prepare(here, directory)
+    assert not hostile.used and "outside" in hostile.reason
     (directory / "manifest.json").write_text("{")
     broken = prebuilt._prepare(here, directory)
     assert not broken.used and "unreadable manifest.json" in broken.reason

@@ -179,6 +179,8 @@ def _fits(manifest: Manifest) -> str:
     cpu = os.environ.get("NUMBA_CPU_NAME")
     if cpu is not None and cpu != manifest.cpu:
         return f"NUMBA_CPU_NAME={cpu} (the files are built for {manifest.cpu})"
+    if os.environ.get("NUMBA_CPU_FEATURES"):
+        return "NUMBA_CPU_FEATURES is set (the files are built with none)"
     if cpu is None and "numba" in sys.modules:
         return "numba was imported before payloadstl with the host's CPU target"
     return ""
@@ -254,6 +256,8 @@ def _prepare(here: Path = HERE, directory: Path = DIR) -> Prepared:
         if dest is None:
             continue
         for name in files:
+            if Path(name).name != name or not name.startswith(Path(module).stem + "."):
+                return Prepared(False, f"{manifest_path.name} names a file {name!r} outside {module}'s cache")
             if not (dest / name).exists():
                 wanted[f"{module}/{name}"] = dest / name
     installed = _extract(archive, wanted) if wanted else 0
