@@ -94,6 +94,37 @@ def test_a_fresh_install_flies_the_delivery_without_compiling_a_kernel(tmp_path:
     assert out["x"] == float(f.trace["x"][-1])
 
 
+@pytest.mark.slow
+def test_a_fresh_install_monitors_without_compiling_a_kernel(tmp_path: Path) -> None:
+    """payloadstl monitor's first use in a fresh install (empty cache): no numba compile."""
+    why = _fits_here()
+    if why:
+        pytest.skip(why)
+    code = (
+        "import sys\n"
+        "import payloadstl\n"
+        "from numba.core import event\n"
+        "compiled = []\n"
+        "class L(event.Listener):\n"
+        "    def on_start(self, ev): compiled.append(ev.data['dispatcher'].py_func.__qualname__)\n"
+        "    def on_end(self, ev): pass\n"
+        "event.register('numba:compile', L())\n"
+        "from payloadstl.cli import main\n"
+        "rc = main(['monitor', '--spec', 'eventually[0:1](x >= 0.3) and always[0:2](y <= 1)'])\n"
+        "print('compiled', compiled, 'rc', rc, file=sys.stderr)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "cache")
+    env.pop("PAYLOADSTL_PREBUILT", None)
+    rows = "t,x,y\n" + "".join(f"{0.02 * k:.2f},{0.01 * k:.2f},0\n" for k in range(120))
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, input=rows, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "satisfied" in done.stdout
+    assert done.stderr.strip().splitlines()[-1] == "compiled [] rc 0", done.stderr[-3000:]
+
+
 def _package_copy(tmp_path: Path) -> tuple[Path, Path]:
     """The kernel modules and the shipped files copied below tmp_path: (here, directory)."""
     here = tmp_path / "pkg"

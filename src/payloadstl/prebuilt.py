@@ -46,6 +46,8 @@ WARMUP: tuple[tuple[str, ...], ...] = (
     ("run", "box-walls", "--backend", "analytic", "--no-figures"),
     ("run", "toy-full", "--backend", "analytic", "--no-figures"),
 )
+#: and ``payloadstl monitor`` on a short CSV (its block kernel, ``flat_run``): (spec, input)
+MONITOR_WARMUP = ("always[0:1](x <= 1)", "t,x\n0,0\n0.02,0.1\n0.04,0.2\n")
 
 
 @dataclass(frozen=True)
@@ -292,9 +294,10 @@ def _extract(archive: Path, wanted: dict[str, Path]) -> int:
 
 
 def build(out: Path = DIR, warmup: tuple[tuple[str, ...], ...] = WARMUP) -> Manifest:
-    """Compile the kernels for :data:`CPU_NAME` by flying ``warmup`` in a fresh process with
-    an empty cache, and write the cache files and their manifest to ``out`` (``make
-    prebuilt``; takes a few minutes: it is the compile the shipped files save).
+    """Compile the kernels for :data:`CPU_NAME` by flying ``warmup`` (and running the monitor
+    on :data:`MONITOR_WARMUP`) in fresh processes with an empty cache, and write the cache
+    files and their manifest to ``out`` (``make prebuilt``; takes a few minutes: it is the
+    compile the shipped files save).
 
     Raises
     ------
@@ -318,6 +321,11 @@ def build(out: Path = DIR, warmup: tuple[tuple[str, ...], ...] = WARMUP) -> Mani
             if done.returncode != 0:
                 what = " ".join(args)
                 raise RuntimeError(f"warm-up flight {what} exited {done.returncode}:\n{done.stderr[-2000:]}")
+        spec, rows = MONITOR_WARMUP
+        cmd = [sys.executable, "-m", "payloadstl", "monitor", "--spec", spec]
+        done = subprocess.run(cmd, env=env, input=rows, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise RuntimeError(f"warm-up monitor exited {done.returncode}:\n{done.stderr[-2000:]}")
         sources = []
         buf = io.BytesIO()
         with tarfile.open(fileobj=buf, mode="w:xz") as tar:
