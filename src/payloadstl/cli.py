@@ -185,7 +185,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def _bench_envelope(args: argparse.Namespace) -> Any:
     from payloadstl.bench.envelope import run_envelope
 
-    return run_envelope(seed=args.seed or 9000, quick=args.quick, workers=args.workers)
+    sets = tuple(args.set or ())
+    return run_envelope(seed=args.seed or 9000, quick=args.quick, workers=args.workers, sets=sets)
 
 
 def _bench_suite(args: argparse.Namespace) -> Any:
@@ -690,7 +691,7 @@ def _parser_bench(sub: Any) -> None:
     p.add_argument("--workers", type=int, default=2, help="missions: processes flying in parallel")
     p.add_argument("--keep", help="missions: folder for the missed missions' scenario files")
     p.add_argument(
-        "--set", action="append", metavar="KEY=VALUE", help="missions: a setting for every mission"
+        "--set", action="append", metavar="KEY=VALUE", help="missions, envelope: a setting for every mission"
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repetitions")

@@ -57,8 +57,11 @@ class EnvelopeResult:
                 "bands": [{**b.__dict__, "violated": b.violated} for b in self.bands]}  # fmt: skip
 
 
-def run_envelope(runs: int = 10, seed: int = 9000, quick: bool = False, workers: int = 2) -> EnvelopeResult:
-    """Fly ``runs`` campaign runs per band (seeds from ``seed``, each band its own block)."""
+def run_envelope(
+    runs: int = 10, seed: int = 9000, quick: bool = False, workers: int = 2, sets: tuple[str, ...] = ()
+) -> EnvelopeResult:
+    """Fly ``runs`` campaign runs per band (seeds from ``seed``, each band its own block);
+    ``sets``: scenario settings (``KEY=VALUE``) for every run."""
     from payloadstl.campaign import CampaignSpec, Distribution, run_campaign
     from payloadstl.scenario import load_scenario
 
@@ -68,8 +71,9 @@ def run_envelope(runs: int = 10, seed: int = 9000, quick: bool = False, workers:
     bands = []
     for k, (lo, hi) in enumerate(QUICK_BANDS if quick else BANDS):
         vary = (f"disturbance.wind_speed=uniform({lo},{hi})", *keep)
+        draws = tuple(Distribution.parse(v) for v in vary)
         spec = CampaignSpec("delivery-guarantee", 4 if quick else runs, seed_start=seed + 1000 * k,
-                            vary=tuple(Distribution.parse(v) for v in vary), backend="mujoco")  # fmt: skip
+                            vary=draws, sets=sets, backend="mujoco")  # fmt: skip
         with tempfile.TemporaryDirectory(prefix="payloadstl-envelope-") as folder:
             res = run_campaign(spec, folder, workers=workers, keep_worst=0, figures=False)
         down, lost = res.failures.get("set-down", 0), res.failures.get("diverged", 0)
