@@ -201,6 +201,17 @@ def test_prepare_says_why_the_shipped_kernels_are_not_used(
     assert not (tmp_path / "cache").exists()  # nothing written when not used
 
 
+def test_an_unreadable_install_is_a_reason_not_an_import_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    def unreadable() -> prebuilt.Prepared:
+        raise PermissionError(13, "Permission denied", "sim/kernels.py")
+
+    monkeypatch.setattr(prebuilt, "_prepare", unreadable)
+    monkeypatch.setattr(prebuilt, "_PREPARED", [])
+    p = prebuilt.prepare()
+    assert not p.used and "Permission denied" in p.reason
+    assert prebuilt.prepare() is p  # once per process
+
+
 def test_this_process_uses_the_shipped_kernels_or_says_why() -> None:
     import payloadstl
 

@@ -201,7 +201,10 @@ def cache_dir(module_file: Path) -> Path | None:
     if _writable(here):
         return here
     if sys.platform.startswith("linux"):  # numba's UserWideCacheLocator (appdirs' user cache)
-        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache").expanduser()
+        try:
+            base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache").expanduser()
+        except (RuntimeError, KeyError):  # no home directory to find
+            return None
         wide = _user_cache_subdir(base / "numba", src)
         return wide if _writable(wide) else None
     return None
@@ -229,7 +232,10 @@ def prepare() -> Prepared:
     """
     if _PREPARED:
         return _PREPARED[0]
-    result = _prepare()
+    try:
+        result = _prepare()
+    except OSError as exc:  # an unreadable source or cache directory: numba compiles as before
+        result = Prepared(False, f"cannot read or write the shipped kernels: {exc}")
     _PREPARED.append(result)
     return result
 
