@@ -562,6 +562,7 @@ def force_limits_of(sc: Scenario, share: float) -> ForceLimits:
         max_tilt=math.radians(c.max_tilt),
         max_rate=c.max_force_rate,
         max_turn=c.max_force_turn,
+        turn_thrust=c.turn_full_lift * share,
     )
 
 

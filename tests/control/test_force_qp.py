@@ -23,7 +23,13 @@ pytest.importorskip("daqp")
 PARAMS = SystemParams.paper()
 MODEL = PayloadModel(PARAMS)
 SHARE = PARAMS.total_mass * PARAMS.gravity / PARAMS.n_uavs
-LIMITS = ForceLimits(0.25 * SHARE, tuple(0.9 * u.max_thrust for u in PARAMS.uavs))
+LIMITS = ForceLimits(0.25 * SHARE, tuple(0.9 * u.max_thrust for u in PARAMS.uavs), turn_thrust=SHARE)
+
+
+def _turn_step(lim, fz_prev, dt=0.02):
+    """The largest horizontal change per step (N): max_turn dt F min(1, F / turn_thrust)."""
+    f = np.maximum(fz_prev, lim.min_lift)
+    return lim.max_turn * dt * f * (np.minimum(1.0, f / lim.turn_thrust) if lim.turn_thrust > 0 else 1.0)
 
 
 def _qp(safety=()):
@@ -81,10 +87,35 @@ def test_every_limit_holds_when_the_row_asks_too_much():
             # z within the rate, the horizontal within the turn rate (or the static bounds when
             # the previous force lies outside them, which a solve never leaves)
             assert np.all(np.abs(f[:, 2] - f_prev[:, 2]) <= lim.max_rate * 0.02 + 1e-6)
-            turn = lim.max_turn * 0.02 * np.maximum(f_prev[:, 2], lim.min_lift)
+            turn = np.minimum(lim.max_rate * 0.02, _turn_step(lim, f_prev[:, 2]))
             assert np.all(np.abs(f[:, :2] - f_prev[:, :2]) <= turn[:, None] + 1e-6)
         assert res.status >= 1 and res.slack > 0  # the row gives way, the limits do not
         prev = f
+
+
+@pytest.mark.parametrize("compiled", [False, True] if JIT_AVAILABLE else [False])
+def test_a_uav_near_its_minimum_lift_turns_its_force_slower(compiled):
+    """Below ``turn_thrust`` the direction turns in proportion to the force (a UAV's torque room
+    is a share of its thrust): at 0.3 of the hover share, 0.3 of the turn it has at hover."""
+    alloc = SixDofAllocation(MODEL, AttitudeGains())
+    rng = np.random.default_rng(5)
+    state = _state(rng, 0.02, 0.02)
+    f_ref = alloc.forces(state, (0.0, 0.0, 0.0))
+    prev = f_ref.copy()
+    prev[:, 2] = 0.3 * SHARE  # every UAV light: the allocation's direction far from the previous
+    prev[:, :2] = 0.0
+    bv = _wanting((1.0, 0.0, 0.0))
+    moves = {}
+    for turn_thrust in (0.0, SHARE):
+        lim = dataclasses.replace(LIMITS, turn_thrust=turn_thrust)
+        qp = ForceQP(MODEL, HOCBFOptions(), lim, (), dt=0.02, accel_box=4.0, compiled=compiled)
+        f = qp.solve(state, bv, (3.0, 0.0, 0.0), (0.0, 0.0, 0.0), prev, f_ref).forces
+        step = np.abs(f[:, :2] - prev[:, :2])
+        assert np.all(step <= _turn_step(lim, prev[:, 2])[:, None] + 1e-6)
+        moves[turn_thrust] = step.max()
+    full = LIMITS.max_turn * 0.02 * 0.3 * SHARE
+    assert moves[0.0] == pytest.approx(full, rel=1e-6)  # the old bound binds
+    assert moves[SHARE] == pytest.approx(0.3 * full, rel=1e-6)  # the new one, 0.3 of it
 
 
 def test_forces_are_continuous_in_the_disturbance_estimate():

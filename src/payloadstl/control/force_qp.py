@@ -94,6 +94,13 @@ class ForceLimits:
         Largest turn rate of each force's direction, rad/s: the horizontal components change
         by at most ``max_turn dt F_z`` per step (the UAV's attitude loop tilts its thrust at
         a finite rate, and the less thrust it has the less torque it can make).
+    turn_thrust : float
+        Upward force (N) below which the turn rate falls in proportion to the force (the
+        horizontal step ``max_turn dt F_z min(1, F_z / turn_thrust)``): a UAV's roll/pitch
+        torque room is the bottom of its rotors' range, a share of its thrust, so a UAV held
+        near its minimum lift cannot swing its thrust around (one that was asked to, in
+        10 m/s wind, lost its attitude and tipped over: docs/controller.md, "Beyond the
+        envelope"). 0: ``max_turn`` at any force (before stop 35).
     faces : int
         Faces of the polyhedral cone.
     """
@@ -104,6 +111,15 @@ class ForceLimits:
     max_rate: float = 60.0
     max_turn: float = 2.0
     faces: int = 8
+    turn_thrust: float = 0.0
+
+
+def turn_force(fz: np.ndarray, min_lift: float, turn_thrust: float) -> np.ndarray:
+    """The force (N) the horizontal turn step is ``max_turn dt`` times: ``F = max(F_z,
+    min_lift)``, times ``min(1, F / turn_thrust)`` when ``turn_thrust > 0``
+    (:class:`ForceLimits`; ``kernels.force_setup`` the same arithmetic)."""
+    f = np.maximum(fz, min_lift)
+    return f * np.minimum(1.0, f / turn_thrust) if turn_thrust > 0.0 else f
 
 
 @dataclass(frozen=True)
@@ -277,7 +293,7 @@ class ForceQP:
         self._mconst = model_constants(model)
         self._consts = np.array([
             options.k1, options.k2, limits.max_rate * self.dt, limits.max_turn * self.dt, limits.min_lift,
-            self.accel_box, translation_weight, regularisation, self._rho_att, BIG,
+            self.accel_box, translation_weight, regularisation, self._rho_att, BIG, limits.turn_thrust,
         ])  # fmt: skip
         self._work = np.zeros((7, max(3, 3 * n)))
         self._daqp = daqp
@@ -801,7 +817,8 @@ class ForceQP:
         # bounds: thrust interval, rate, turn rate, cone extent
         lim = self.limits
         step = lim.max_rate * self.dt
-        turn = np.minimum(step, (lim.max_turn * self.dt) * np.maximum(prev[:, 2], lim.min_lift))
+        f_turn = turn_force(prev[:, 2], lim.min_lift, lim.turn_thrust)
+        turn = np.minimum(step, (lim.max_turn * self.dt) * f_turn)
         rate = self._rate.copy()
         rate[:, 0] = turn
         rate[:, 1] = turn

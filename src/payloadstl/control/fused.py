@@ -67,7 +67,7 @@ CALLEE_MODULES = (
     "payloadstl.jit",
     "payloadstl.layout",
 )
-CALLEES_DIGEST = "2b9024f2ef5b65df"
+CALLEES_DIGEST = "fe998ef197e540ea"
 
 
 #: The arena's arrays, in their order (:class:`Arena`); ``SLOT.terms`` etc. are the kernel's

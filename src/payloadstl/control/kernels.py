@@ -113,6 +113,7 @@ def force_setup(  # noqa: PLR0915
     nv = nf + 1 + ns + 1
     k1, k2, step, turn, min_lift = consts[0], consts[1], consts[2], consts[3], consts[4]
     box, wt, eps, rho, big = consts[5], consts[6], consts[7], consts[8], consts[9]
+    turn_thrust = consts[10]
     r = rot.ravel()
     b0 = _b0(r[6], r[7], r[8], omega[0], omega[1], omega[2], model)
     # c = M^-1 b0; c_t = R0 c[:3] + d
@@ -160,7 +161,10 @@ def force_setup(  # noqa: PLR0915
     hi = work[5, 0:nf]
     rate = work[6, 0:nf]
     for i in range(n):
-        tr = min(step, turn * max(prev[i, 2], min_lift))
+        ft = max(prev[i, 2], min_lift)  # force_qp.turn_force
+        if turn_thrust > 0.0 and ft < turn_thrust:
+            ft = ft * ft / turn_thrust
+        tr = min(step, turn * ft)
         for j in range(3):
             q = 3 * i + j
             rq = step if j == 2 else tr

@@ -134,6 +134,14 @@ class ControllerSection:
     max_force_turn: float = setting(
         2.0, "force QP: largest turn rate of each UAV force's direction", unit="rad/s", gt=0, le=100
     )
+    turn_full_lift: float = setting(
+        1.0,
+        "force QP: below this share of its hover force a UAV's force direction turns proportionally "
+        "slower than max_force_turn (its torque room is a share of its thrust); 0 turns at max_force_turn "
+        "at any force (before stop 35)",
+        ge=0,
+        le=10,
+    )
     safety_rows: bool = setting(
         True, "force QP: implicit HOCBF rows for the ground and an envelope around the mission, always kept"
     )
