@@ -63,3 +63,22 @@ def test_past_the_wind_envelope_the_payload_is_set_down_not_lost(tmp_path, case)
 
     z = Trace.from_csv(out / "trace.csv")["z"]
     assert float(z[-1]) <= 0.5 and float(np.min(z)) > -0.05  # down, never below the ground
+
+
+def test_a_set_down_carried_out_of_the_safe_region_lands_at_the_fastest_descent(tmp_path):
+    """A rotor at 60 % from take-off in 12 m/s wind: the wind carries the setting-down payload
+    out of the safe box; with nothing left to hold it descends at the fastest rate and lands
+    (it was carried past the runaway limit, 95.7 m, at 1 m/s: diverged)."""
+    pytest.importorskip("mujoco")
+    from payloadstl.flight import fly
+    from payloadstl.scenario import load_scenario
+
+    sets = ["seed=107", "disturbance.wind_speed=12", "disturbance.rotor_fault=0.6"]
+    sets.append("disturbance.rotor_fault_time=0")
+    sc = load_scenario("delivery-guarantee", sets)
+    f = fly(sc)
+    assert f.status.value == "set-down", f.reason
+    x = np.asarray(f.trace["x"])
+    z = np.asarray(f.trace["z"])
+    assert float(np.max(np.abs(x))) > 50.0  # out of the safe box (its conjunct broken, reported)
+    assert float(z[-1]) <= 0.5 and float(np.min(z)) > -0.05

@@ -335,6 +335,8 @@ class MissionController:
             # faster when the drift will reach a safety row (a wall, the safe box) before the ground
             reach = fqp.time_to_rows(state.position, state.velocity) - 1.0
             down = max(SET_DOWN_SPEED, min(MAX_SET_DOWN_SPEED, height / max(reach, 0.5)))
+            if fqp.released:  # already carried out of the safe region: nothing left to hold, land
+                down = MAX_SET_DOWN_SPEED
             vz_ref = -min(down, 0.8 * height)
             speed = math.hypot(vel[0], vel[1])
             over = max(0.0, speed - DRIFT_SPEED) / speed if speed > 0.0 else 0.0  # resisted beyond the cap
