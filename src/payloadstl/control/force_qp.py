@@ -100,7 +100,7 @@ class ForceLimits:
         torque room is the bottom of its rotors' range, a share of its thrust, so a UAV held
         near its minimum lift cannot swing its thrust around (one that was asked to, in
         10 m/s wind, lost its attitude and tipped over: docs/controller.md, "Beyond the
-        envelope"). 0: ``max_turn`` at any force (before stop 35).
+        envelope"). 0: ``max_turn`` at any force (the constant rate of earlier versions).
     faces : int
         Faces of the polyhedral cone.
     """

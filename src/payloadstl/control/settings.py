@@ -138,7 +138,7 @@ class ControllerSection:
         1.0,
         "force QP: below this share of its hover force a UAV's force direction turns proportionally "
         "slower than max_force_turn (its torque room is a share of its thrust); 0 turns at max_force_turn "
-        "at any force (before stop 35)",
+        "at any force (the constant rate of earlier versions)",
         ge=0,
         le=10,
     )
