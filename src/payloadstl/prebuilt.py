@@ -134,9 +134,9 @@ def python_tag() -> str:
     return f"py{sys.version_info[0]}{sys.version_info[1]}{getattr(sys, 'abiflags', '')}"
 
 
-def source_sha256(module: str) -> str:
-    """SHA-256 (hex) of a kernel module's source, ``module`` relative to the package."""
-    return hashlib.sha256((HERE / module).read_bytes()).hexdigest()
+def source_sha256(module: str, here: Path = HERE) -> str:
+    """SHA-256 (hex) of a kernel module's source, ``module`` relative to the package at ``here``."""
+    return hashlib.sha256((here / module).read_bytes()).hexdigest()
 
 
 def _numba_version() -> str | None:
@@ -257,7 +257,7 @@ def _prepare(here: Path = HERE, directory: Path = DIR) -> Prepared:
     stale = []
     for module, sha, files in manifest.sources:
         source = here / module
-        if not source.is_file() or hashlib.sha256(source.read_bytes()).hexdigest() != sha:
+        if not source.is_file() or source_sha256(module, here) != sha:
             stale.append(module)
             continue
         dest = cache_dir(source)

@@ -93,5 +93,4 @@ class AccelerationController(MissionController):
         return UAVCommand(forces, self.yaw), rec, res
 
 
-
 __all__ = ["AccelerationController"]

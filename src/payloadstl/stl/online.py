@@ -270,8 +270,12 @@ class _Window(_Node):
         # (max: decreasing values; min: increasing), so that the aggregate of a suffix
         # [s, newest] is the first such index >= s (an open window's known part, O(log n))
         self.suffix = _SuffixStack(self.is_min)
-        #: the same over an operand's own final values, per operand (a conjunction's, _open)
-        self.leaf_stacks: dict[int, _SuffixStack] = {}
+        # the shape of the moving part's shortcut (_open), fixed by the child: a window over a
+        # state formula, else the monotone leaves of a conjunction (always) / disjunction
+        # (eventually) of such, each with its own suffix stack over its final values
+        self.over_state = _over_state(child)
+        self.leaves = None if self.over_state else _monotone_leaves(child, self.is_min)
+        self.leaf_stacks = [_SuffixStack(self.is_min) for _ in self.leaves or ()]
 
     def _better(self, x: float, y: float) -> bool:
         return x <= y if self.is_min else x >= y
@@ -324,8 +328,7 @@ class _Window(_Node):
         lo = hi = agg
         j0 = max(first, nf)
         moving = ENDPOINTS and last >= j0
-        leaves = _monotone_leaves(child, self.is_min) if moving and not _over_state(child) else None
-        if moving and _over_state(child):
+        if moving and self.over_state:
             # the part still moving is a window over a state formula at samples whose windows
             # are all open: each one's known part is [its start, the newest sample], so its lo
             # and hi are running max/min over shrinking suffixes, monotone in j, and their
@@ -333,22 +336,17 @@ class _Window(_Node):
             for j in (j0, last):
                 clo, chi = child.interval(m, j)
                 lo, hi = op(lo, clo), op(hi, chi)
-        elif leaves is not None:
+        elif moving and self.leaves is not None:
             # a conjunction under always (a disjunction under eventually) of such windows and
             # state formulas: min over j of min over the operands is min over the operands of
             # min over j (both bounds: the conjunction's interval is its operands' min, bound by
             # bound); per operand, its final values in the range, then its still-open part's two
             # ends (monotone there, as above)
-            for leaf in leaves:
+            for leaf, stack in zip(self.leaves, self.leaf_stacks, strict=True):
                 nl = len(leaf.finals)
                 if j0 < nl:  # its final values from j0 on: a suffix of them, [j0, last] within it
-                    if last >= nl - 1:
-                        stack = self.leaf_stacks.get(id(leaf))
-                        if stack is None:
-                            stack = self.leaf_stacks[id(leaf)] = _SuffixStack(self.is_min)
-                        v = stack.query(leaf.finals, j0)
-                    else:
-                        v = op(leaf.finals[j0 : last + 1])
+                    suffix = last >= nl - 1
+                    v = stack.query(leaf.finals, j0) if suffix else op(leaf.finals[j0 : last + 1])
                     lo, hi = op(lo, v), op(hi, v)
                 for j in {max(j0, nl), last} if max(j0, nl) <= last else ():
                     clo, chi = leaf.interval(m, j)
